@@ -1,0 +1,251 @@
+"""The ``herding`` command line: the one place that knows the world, the policies and the server.
+
+    herding eval       bot-vs-bot trials of one or more pairs → table, summary.json, boxplot
+    herding eval --sweep   the sensitivity study of success around the chosen values
+    herding calibrate  replay human trials against simulated targets → calibration.json
+    herding presets    list the task presets and their values
+
+Run ``herding COMMAND --help`` for each command's options.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from herding.config import PRESETS, ConfigError, TaskConfig, preset
+
+__all__ = ["main"]
+
+
+def _progress_bar(label: str):
+    """A one-line progress printer for long work (stderr, only when it is a terminal)."""
+    tty = sys.stderr.isatty()
+
+    def show(done: int, total: int) -> None:
+        if tty:
+            width = 30
+            fill = int(width * done / max(total, 1))
+            end = "\n" if done >= total else ""
+            print(f"\r{label} [{'#' * fill}{'.' * (width - fill)}] {done}/{total} frames",
+                  end=end, file=sys.stderr, flush=True)
+
+    return show
+
+
+def _parse_value(text: str) -> Any:
+    """'0.1' → 0.1, 'true' → True, 'centre' → 'centre'."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def _assignments(items: list[str] | None, what: str) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            raise ConfigError(f"{what} {item!r}: expected NAME=VALUE")
+        out[name.strip()] = _parse_value(value.strip())
+    return out
+
+
+def _write_json(path: Path, data: Any) -> None:
+    """Write JSON atomically: a finished file or none."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump(data, f, indent=2)
+        f.write("\n")
+    os.replace(tmp, path)
+
+
+def _task_config(args: argparse.Namespace) -> TaskConfig:
+    return preset(args.preset, **_assignments(args.set, "--set"))
+
+
+# ---------------------------------------------------------------------------------- eval
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from policies import evaluate
+    from policies.registry import make, names
+
+    config = _task_config(args)
+    params = _assignments(args.param, "--param")
+    pairs = [tuple(p) for p in (args.pair or [["dpmp", "dpmp"]])]
+    # Every name and parameter is checked before any work starts.
+    for name in sorted({n for pair in pairs for n in pair}):
+        if name not in names():
+            raise ConfigError(f"--pair: unknown controller {name!r}; known: {', '.join(names())}")
+        try:
+            make(name, **params)
+        except TypeError:
+            raise ConfigError(f"--param: controller {name!r} takes no parameters") from None
+    if args.trials < 1:
+        raise ConfigError(f"--trials={args.trials}: must be >= 1")
+    if args.seed < 0:
+        raise ConfigError(f"--seed={args.seed}: must be >= 0")
+    seeds = list(range(args.seed, args.seed + args.trials))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"preset {args.preset}: {args.trials} trials per pair, seeds {seeds[0]}–{seeds[-1]}, "
+          f"{config.n_targets} targets, {config.trial_length_s:g} s limit", file=sys.stderr)
+
+    if args.sweep:
+        if len(pairs) != 1:
+            raise ConfigError("--sweep studies one pair: give a single --pair")
+        rows = evaluate.sweep(
+            pairs[0], config, seeds,
+            progress=lambda what: print(f"  sweep: {what}", file=sys.stderr, flush=True),
+        )
+        print(evaluate.format_sweep(rows))
+        _write_json(out / "sweep.json", {
+            "pair": list(pairs[0]), "preset": args.preset, "config": config.to_dict(),
+            "seeds": seeds, "rows": rows,
+        })
+        title = f"{' + '.join(pairs[0])}, {args.preset}, {args.trials} trials per value"
+        evaluate.sweep_plot(rows, str(out / "sweep.png"), title)
+        print(f"wrote {out / 'sweep.json'} and {out / 'sweep.png'}", file=sys.stderr)
+        return 0
+
+    results = []
+    for pair in pairs:
+        label = " + ".join(pair)
+        r = evaluate.evaluate_pair(
+            pair, config, seeds, (params, params), args.osc_window,
+            progress=_progress_bar(label), keep_rollout=args.record,
+        )
+        results.append(r)
+        if args.record:
+            _save_recordings(r, out / "recordings")
+    print(evaluate.format_table(results))
+    data = evaluate.summary(results)
+    data.update({"preset": args.preset, "osc_window_s": args.osc_window})
+    _write_json(out / "summary.json", data)
+    evaluate.boxplot(results, str(out / "completion_times.png"),
+                     f"{args.preset}: {args.trials} trials per pair")
+    print(f"wrote {out / 'summary.json'} and {out / 'completion_times.png'}", file=sys.stderr)
+    return 0
+
+
+def _save_recordings(result: Any, folder: Path) -> None:
+    from herding.record import trial_from_rollout, write_trial
+
+    folder.mkdir(parents=True, exist_ok=True)
+    drivers = [{"name": n, "params": result.params[h]} for h, n in enumerate(result.pair)]
+    for i, seed in enumerate(result.seeds):
+        trial = trial_from_rollout(result.rollout, i, drivers, {"source": "herding eval"})
+        write_trial(folder / f"{'_'.join(result.pair)}_seed{seed}.jsonl.gz", trial)
+    print(f"wrote {len(result.seeds)} recordings to {folder}", file=sys.stderr)
+
+
+# ---------------------------------------------------------------------------------- calibrate
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from herding.calibration import calibrate, format_table
+    from herding.humans import read_lab_dir
+
+    folder = Path(args.humans)
+    if not folder.is_dir():
+        raise ConfigError(f"--humans {folder}: not a folder")
+    trials = read_lab_dir(folder)
+    if not trials:
+        raise ConfigError(f"--humans {folder}: no *.json or *.json.gz trials found")
+    print(f"replaying {len(trials)} human trials × {args.seeds_per_trial} seeds", file=sys.stderr)
+    result = calibrate(trials, seeds_per_trial=args.seeds_per_trial, base_seed=args.seed)
+    print(format_table(result))
+    out = Path(args.out)
+    _write_json(out / "calibration.json", result)
+    print(f"wrote {out / 'calibration.json'}", file=sys.stderr)
+    return 0
+
+
+# ---------------------------------------------------------------------------------- presets
+def _cmd_presets(args: argparse.Namespace) -> int:
+    chosen = [args.name] if args.name else sorted(PRESETS)
+    for name in chosen:
+        cfg = preset(name)
+        print(f"[{name}]")
+        for key, value in cfg.to_dict().items():
+            print(f"  {key} = {value}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``herding`` command."""
+    parser = argparse.ArgumentParser(
+        prog="herding",
+        description="A testbed for human–AI herding (after Patil et al. 2021): "
+        "evaluate herder models, calibrate the world against human trials.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    ev = sub.add_parser(
+        "eval", help="run bot-vs-bot trials and print the paper's measures",
+        description="Run batched bot-vs-bot trials. Prints success (95%% Wilson interval) beside "
+        "the paper's figure, completion time median and quartiles, containment and %%OSC; writes "
+        "OUT/summary.json and OUT/completion_times.png. With --sweep, the sensitivity study.",
+    )
+    ev.add_argument("--pair", nargs=2, action="append", metavar=("HERDER0", "HERDER1"),
+                    help="controller names for herder 0 and 1 (repeat for several pairs; "
+                    "default: dpmp dpmp). Known: dpmp, dpmp-coc, still")
+    ev.add_argument("--trials", type=int, default=60, help="trials per pair (default 60)")
+    ev.add_argument("--seed", type=int, default=1000,
+                    help="first seed; trial i uses seed+i (default 1000)")
+    ev.add_argument("--preset", default="paper", help=f"task preset: {', '.join(sorted(PRESETS))}")
+    ev.add_argument("--set", action="append", metavar="FIELD=VALUE",
+                    help="override a task field, e.g. --set target_max_speed=0.1 (repeatable)")
+    ev.add_argument("--param", action="append", metavar="NAME=VALUE",
+                    help="override a controller parameter for both herders, e.g. "
+                    "--param omega_sr=5.652 (repeatable)")
+    ev.add_argument("--osc-window", type=float, default=4.0,
+                    help="%%OSC spectral window, s (default 4)")
+    ev.add_argument("--record", action="store_true",
+                    help="also save every trial as a recording in OUT/recordings/")
+    ev.add_argument("--sweep", action="store_true",
+                    help="sensitivity study: success against target v_max, ω in S&R, b_θ, the "
+                    "inside rule and the contact model; writes OUT/sweep.json and OUT/sweep.png")
+    ev.add_argument("--out", required=True, help="output folder (created if missing)")
+    ev.set_defaults(func=_cmd_eval)
+
+    ca = sub.add_parser(
+        "calibrate", help="check the target physics against recorded human trials",
+        description="For each human trial, replay the recorded herder paths against simulated "
+        "targets that start where the recorded ones did, and compare target speed statistics "
+        "(free targets after 4 s: p50, p95; the ramp from rest: median in 0–1 s, 1–2 s). "
+        "Writes OUT/calibration.json.",
+    )
+    ca.add_argument("--humans", required=True,
+                    help="folder of lab-format trials (*.json or *.json.gz)")
+    ca.add_argument("--out", required=True, help="output folder (created if missing)")
+    ca.add_argument("--seeds-per-trial", type=int, default=4,
+                    help="simulated repeats of each human trial (default 4)")
+    ca.add_argument("--seed", type=int, default=0, help="first seed of the repeats (default 0)")
+    ca.set_defaults(func=_cmd_calibrate)
+
+    pr = sub.add_parser("presets", help="list the task presets and their values")
+    pr.add_argument("name", nargs="?", choices=sorted(PRESETS), help="one preset only")
+    pr.set_defaults(func=_cmd_presets)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``herding`` console command; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except (ConfigError, ValueError, OSError) as err:
+        print(f"herding {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"herding {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,36 @@
+"""Frames of reference: each herder sees the field from its own side.
+
+Herder 0 sits at the bottom (y < 0) and sees the world as it is. Herder 1 sits at the top and
+sees it rotated by 180°: (x, y) → (−x, −y) about the field centre. One policy thus serves
+both herders. Polar coordinates are about the containment centre, with θ = 0 pointing to the
+herder's own side (−y in its own frame) and θ increasing counter-clockwise, in (−π, π].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["SIGN", "from_polar", "own_frame", "to_polar"]
+
+#: Multiplier that takes world vectors into herder h's own frame (and back): +1, −1.
+SIGN = np.array([1.0, -1.0])
+
+
+def own_frame(vec: np.ndarray, herder: int) -> np.ndarray:
+    """World positions or velocities (..., 2) seen by ``herder`` (0 or 1). Its own inverse."""
+    return vec * SIGN[herder]
+
+
+def to_polar(pos: np.ndarray, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Own-frame positions (..., 2) → (r in m, θ in rad) about ``centre`` (own frame, (2,)).
+
+    θ = 0 points to −y (the herder's own side); θ = π/2 points to +x.
+    """
+    dx = pos[..., 0] - centre[..., 0]
+    dy = pos[..., 1] - centre[..., 1]
+    return np.sqrt(dx * dx + dy * dy), np.arctan2(dx, -dy)
+
+
+def from_polar(r: np.ndarray, theta: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """(r, θ) about ``centre`` → own-frame positions (..., 2); inverse of ``to_polar``."""
+    return np.stack([centre[..., 0] + r * np.sin(theta), centre[..., 1] - r * np.cos(theta)], -1)

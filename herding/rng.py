@@ -1,0 +1,60 @@
+"""Counter-based random numbers: a value depends only on (seed, stream, counter, index).
+
+A trial's randomness is keyed by its seed and the frame number, never by a shared generator's
+position, so a trial draws the same numbers whether it runs alone, inside a batch of any size or
+under any driver. The hash is SplitMix64's finaliser applied to a combined key; every operation
+is a vectorised uint64 operation, so a batch needs no per-world Python loop.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["STREAMS", "as_seeds", "uniform"]
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+_S30, _S27, _S31, _S11 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(11)
+_TO_UNIT = 2.0**-53
+
+#: Independent streams: one name per use, so that adding a use never shifts another's numbers.
+STREAMS: dict[str, int] = {
+    "spawn": 1,
+    "target_noise": 2,
+    "dpmp_noise": 3,
+    "dpmp_delay": 4,
+}
+
+
+def _mix(z: np.ndarray) -> np.ndarray:
+    """SplitMix64 finaliser on uint64 values (wrapping arithmetic)."""
+    z = (z ^ (z >> _S30)) * _M1
+    z = (z ^ (z >> _S27)) * _M2
+    return z ^ (z >> _S31)
+
+
+def as_seeds(seeds: int | np.ndarray | list[int]) -> np.ndarray:
+    """Seeds as a 1-D uint64 array; negative or non-integer seeds raise ValueError."""
+    arr = np.atleast_1d(np.asarray(seeds))
+    if arr.ndim != 1 or arr.size == 0:
+        raise ValueError(f"seeds must be an integer or a non-empty 1-D list, got shape {arr.shape}")
+    if not np.issubdtype(arr.dtype, np.integer):
+        raise ValueError(f"seeds must be integers, got dtype {arr.dtype}")
+    if np.any(arr < 0):
+        raise ValueError(f"seeds must be >= 0, got {arr[arr < 0][0]}")
+    return arr.astype(np.uint64)
+
+
+def uniform(seeds: np.ndarray, stream: str, counter: np.ndarray | int, n: int) -> np.ndarray:
+    """Uniform floats in [0, 1), shape (B, n), one row per world.
+
+    seeds: (B,) uint64 trial seeds. stream: a name of STREAMS. counter: (B,) or scalar, usually
+    the frame number (or a herder index folded in by the caller). n: values per world.
+    """
+    key = _mix(seeds * _GOLDEN + np.uint64(STREAMS[stream]))
+    ctr = np.atleast_1d(np.asarray(counter)).astype(np.uint64)
+    key = _mix(key ^ (ctr * _M2 + _GOLDEN))
+    idx = np.arange(1, n + 1, dtype=np.uint64) * _GOLDEN
+    bits = _mix(key[:, None] + idx[None, :])
+    return (bits >> _S11).astype(np.float64) * _TO_UNIT

@@ -1,0 +1,127 @@
+"""The world's state: plain arrays with a leading batch axis, and the start of a trial.
+
+A trial is identified by (config, seed). ``reset`` places the targets from the seed's own
+random stream, so a world's spawn does not depend on the batch it is in.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from herding.config import TaskConfig
+from herding.rng import as_seeds, uniform
+
+__all__ = ["WorldState", "reset", "select", "stack", "where"]
+
+_SPAWN_ROUNDS = 16  # candidate spawns drawn per world; the first without overlaps is used
+
+
+@dataclass(frozen=True)
+class WorldState:
+    """B worlds at one instant. Positions in m (field centre at the origin), velocities in m/s.
+
+    target_pos, target_vel, target_force: (B, T, 2); target_force is the persistent
+    random-walk force of the PNAS law (dimensionless force units, mass 1).
+    herder_pos, herder_vel: (B, 2, 2); herder_vel is the velocity actually achieved last step.
+    frame: (B,) int64 steps taken. hold: (B,) int64 consecutive frames with all targets inside.
+    success_frame: (B,) int64 frame at which the hold first reached the success time, −1 if not.
+    done: (B,) bool, the trial has ended (success with end_on_success, or the time limit).
+    seed: (B,) uint64 trial seeds.
+    """
+
+    target_pos: np.ndarray
+    target_vel: np.ndarray
+    target_force: np.ndarray
+    herder_pos: np.ndarray
+    herder_vel: np.ndarray
+    frame: np.ndarray
+    hold: np.ndarray
+    success_frame: np.ndarray
+    done: np.ndarray
+    seed: np.ndarray
+
+    @property
+    def batch(self) -> int:
+        """Number of worlds B."""
+        return int(self.frame.shape[0])
+
+    @property
+    def n_targets(self) -> int:
+        """Targets per world T."""
+        return int(self.target_pos.shape[1])
+
+
+def _overlaps(pos: np.ndarray, min_dist: float) -> np.ndarray:
+    """True where any two discs of a layout (..., T, 2) are closer than min_dist."""
+    d = pos[..., :, None, :] - pos[..., None, :, :]
+    d2 = d[..., 0] ** 2 + d[..., 1] ** 2
+    t = pos.shape[-2]
+    d2 = d2 + np.eye(t) * 1e9
+    return np.any(d2 < min_dist**2, axis=(-1, -2))
+
+
+def _spawn_targets(config: TaskConfig, seeds: np.ndarray) -> np.ndarray:
+    """Start positions (B, T, 2) of the targets, from each seed's 'spawn' stream."""
+    t = config.n_targets
+    centre = np.array([config.region_x, config.region_y])
+    if config.spawn_layout == "hexagon":
+        angles = np.arange(t - 1) * (np.pi / 3.0)
+        ring = config.spawn_hexagon_radius * np.stack([np.cos(angles), np.sin(angles)], -1)
+        layout = np.concatenate([np.zeros((1, 2)), ring], 0) + centre
+        return np.broadcast_to(layout, (seeds.shape[0], t, 2)).copy()
+    b = seeds.shape[0]
+    half = np.array([config.spawn_half_x, config.spawn_half_y])
+    u = np.stack([uniform(seeds, "spawn", k, 2 * t) for k in range(_SPAWN_ROUNDS)], 1)
+    cand = centre + (2.0 * u.reshape(b, _SPAWN_ROUNDS, t, 2) - 1.0) * half
+    ok = ~_overlaps(cand, config.target_diameter)
+    # First candidate without overlap; if none (a crowded spawn area), the last one, which the
+    # contact solver then separates on the first steps.
+    pick = np.where(ok.any(1), ok.argmax(1), _SPAWN_ROUNDS - 1)
+    return cand[np.arange(b), pick]
+
+
+def reset(config: TaskConfig, seeds: int | np.ndarray | list[int]) -> WorldState:
+    """The start of one trial per seed: targets at rest at their spawn, herders at their start.
+
+    Herder 0 starts at (0, −herder_start_y), herder 1 at (0, +herder_start_y); the targets
+    spawn per ``config.spawn_layout``. Seeds are non-negative integers.
+    """
+    s = as_seeds(seeds)
+    b, t = s.shape[0], config.n_targets
+    herders = np.array([[0.0, -config.herder_start_y], [0.0, config.herder_start_y]])
+    return WorldState(
+        target_pos=_spawn_targets(config, s),
+        target_vel=np.zeros((b, t, 2)),
+        target_force=np.zeros((b, t, 2)),
+        herder_pos=np.broadcast_to(herders, (b, 2, 2)).copy(),
+        herder_vel=np.zeros((b, 2, 2)),
+        frame=np.zeros(b, dtype=np.int64),
+        hold=np.zeros(b, dtype=np.int64),
+        success_frame=np.full(b, -1, dtype=np.int64),
+        done=np.zeros(b, dtype=bool),
+        seed=s,
+    )
+
+
+def select(state: WorldState, index: np.ndarray | slice) -> WorldState:
+    """The worlds at ``index`` (a mask, indices or a slice) as a new state."""
+    return WorldState(**{f.name: getattr(state, f.name)[index] for f in fields(state)})
+
+
+def stack(states: list[WorldState]) -> WorldState:
+    """Concatenate states along the batch axis."""
+    return WorldState(
+        **{f.name: np.concatenate([getattr(s, f.name) for s in states]) for f in fields(WorldState)}
+    )
+
+
+def where(mask: np.ndarray, a: WorldState, b: WorldState) -> WorldState:
+    """Per world: ``a`` where mask (B,) is true, else ``b``."""
+    out = {}
+    for f in fields(WorldState):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        m = mask.reshape(mask.shape + (1,) * (x.ndim - 1))
+        out[f.name] = np.where(m, x, y)
+    return WorldState(**out)

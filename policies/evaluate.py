@@ -1,0 +1,321 @@
+"""Bot-vs-bot evaluation: batched trials of a pair of herder models → the paper's measures.
+
+``evaluate_pair`` runs every trial of a pair in one batch and measures success (with a 95 %
+Wilson interval), completion times, containment fraction and %OSC. ``sweep`` varies one factor
+at a time around the chosen values (the sensitivity study), and ``boxplot`` / ``sweep_plot``
+draw the figures.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from herding.config import TaskConfig
+from herding.measures import OSC_WINDOW_S, containment_fraction, osc_fraction
+from herding.rollout import Rollout, run
+from policies.registry import make
+
+__all__ = [
+    "PAPER_SUCCESS",
+    "SWEEP_FACTORS",
+    "PairResult",
+    "boxplot",
+    "evaluate_pair",
+    "format_sweep",
+    "format_table",
+    "summary",
+    "sweep",
+    "sweep_plot",
+    "wilson_interval",
+]
+
+#: The paper's success rates (2 herders, 4 targets, 60 trials; Patil et al. 2021 §5).
+PAPER_SUCCESS: dict[tuple[str, str], float] = {
+    ("dpmp", "dpmp"): 0.2667,
+    ("ad", "ad"): 0.9833,
+    ("ts", "ts"): 1.0,
+}
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval of a binomial proportion (95 % by default)."""
+    if n == 0:
+        return (math.nan, math.nan)
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+@dataclass
+class PairResult:
+    """One pair's trials: per-trial measures (arrays of length n) and what produced them."""
+
+    pair: tuple[str, str]
+    config: TaskConfig
+    seeds: list[int]
+    params: tuple[dict[str, Any], dict[str, Any]]
+    success: np.ndarray
+    completion_time_s: np.ndarray
+    """Per trial, s; NaN where the trial failed."""
+    containment_fraction: np.ndarray
+    osc_fraction: np.ndarray
+    """Per trial; NaN where no frame had all targets contained."""
+    wall_s: float
+    rollout: Rollout | None = field(default=None, repr=False)
+
+    @property
+    def label(self) -> str:
+        """'a + b' for tables and plots."""
+        return " + ".join(self.pair)
+
+    @property
+    def success_rate(self) -> float:
+        """Fraction of trials that succeeded."""
+        return float(self.success.mean())
+
+    @property
+    def success_interval(self) -> tuple[float, float]:
+        """95 % Wilson interval of the success rate."""
+        return wilson_interval(int(self.success.sum()), len(self.success))
+
+    @property
+    def times(self) -> np.ndarray:
+        """Completion times of the successful trials, s."""
+        return self.completion_time_s[self.success]
+
+    @property
+    def mean_osc(self) -> float:
+        """%OSC as a fraction, mean over the trials that had contained frames (NaN if none)."""
+        v = self.osc_fraction[np.isfinite(self.osc_fraction)]
+        return float(v.mean()) if v.size else math.nan
+
+
+def evaluate_pair(
+    pair: Sequence[str],
+    config: TaskConfig,
+    seeds: Sequence[int],
+    params: Sequence[dict[str, Any]] = ({}, {}),
+    osc_window_s: float = OSC_WINDOW_S,
+    progress: Callable[[int, int], None] | None = None,
+    keep_rollout: bool = False,
+) -> PairResult:
+    """Run one trial per seed with ``pair[h]`` (a registry name) driving herder h.
+
+    params: per-herder keyword arguments for the controllers (e.g. {"omega_sr": 5.652}).
+    """
+    if len(pair) != 2:
+        raise ValueError(f"a pair names two controllers, got {list(pair)}")
+    controllers = [make(name, **p) for name, p in zip(pair, params, strict=True)]
+    t0 = time.perf_counter()
+    ro = run(config, np.asarray(seeds), controllers, progress=progress)
+    wall = time.perf_counter() - t0
+    ok = ro.success
+    length = ro.length
+    assert ro.herder_pos is not None and ro.target_pos is not None
+    return PairResult(
+        pair=(pair[0], pair[1]),
+        config=config,
+        seeds=[int(s) for s in seeds],
+        params=(dict(params[0]), dict(params[1])),
+        success=ok,
+        completion_time_s=np.where(ok, ro.final.success_frame * config.dt, np.nan),
+        containment_fraction=containment_fraction(ro.target_pos, length, config),
+        osc_fraction=osc_fraction(ro.herder_pos, ro.target_pos, length, config, osc_window_s),
+        wall_s=wall,
+        rollout=ro if keep_rollout else None,
+    )
+
+
+def _paper(pair: tuple[str, str]) -> float | None:
+    return PAPER_SUCCESS.get(pair)
+
+
+def _fmt_times(t: np.ndarray) -> str:
+    if t.size == 0:
+        return "—"
+    q1, med, q3 = np.percentile(t, [25, 50, 75])
+    return f"{med:5.1f} [{q1:4.1f}, {q3:4.1f}]"
+
+
+def format_table(results: Sequence[PairResult]) -> str:
+    """The evaluation table: success with its 95 % interval beside the paper's, times, %OSC."""
+    head = (
+        f"{'pair':<22} {'n':>4} {'success':>8} {'95% CI':>15} {'paper':>7} "
+        f"{'time s: median [q1, q3]':>24} {'contained':>9} {'%OSC':>6} {'wall s':>7}"
+    )
+    lines = [head, "-" * len(head)]
+    for r in results:
+        lo, hi = r.success_interval
+        paper = _paper(r.pair)
+        lines.append(
+            f"{r.label:<22} {len(r.success):>4} {100 * r.success_rate:>7.2f}% "
+            f"{f'[{100 * lo:.1f}, {100 * hi:.1f}]':>15} "
+            f"{(f'{100 * paper:.2f}%' if paper is not None else '—'):>7} "
+            f"{_fmt_times(r.times):>24} {100 * float(r.containment_fraction.mean()):>8.1f}% "
+            f"{(f'{100 * r.mean_osc:.1f}' if math.isfinite(r.mean_osc) else '—'):>6} "
+            f"{r.wall_s:>7.2f}"
+        )
+    return "\n".join(lines)
+
+
+def _finite_or_none(values: np.ndarray) -> list[float | None]:
+    return [float(v) if math.isfinite(v) else None for v in values]
+
+
+def summary(results: Sequence[PairResult]) -> dict[str, Any]:
+    """A JSON-ready summary: per pair the rates, per-trial measures, config, seeds, params."""
+    pairs = []
+    for r in results:
+        lo, hi = r.success_interval
+        pairs.append({
+            "pair": list(r.pair),
+            "params": list(r.params),
+            "n_trials": len(r.success),
+            "success_rate": r.success_rate,
+            "success_ci95": [lo, hi],
+            "paper_success_rate": _paper(r.pair),
+            "completion_times_s": [float(t) for t in r.times],
+            "completion_time_quartiles_s": (
+                [float(v) for v in np.percentile(r.times, [25, 50, 75])] if r.times.size else None
+            ),
+            "osc_fraction": r.mean_osc if math.isfinite(r.mean_osc) else None,
+            "osc_fraction_per_trial": _finite_or_none(r.osc_fraction),
+            "containment_fraction": float(r.containment_fraction.mean()),
+            "containment_fraction_per_trial": [float(v) for v in r.containment_fraction],
+            "success_per_trial": [bool(v) for v in r.success],
+            "seeds": r.seeds,
+            "config": r.config.to_dict(),
+            "wall_s": r.wall_s,
+        })
+    return {"pairs": pairs}
+
+
+def boxplot(results: Sequence[PairResult], path: str, title: str = "") -> None:
+    """A Fig. 3-style figure: completion times per pair (box) with the success rate above."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(1.8 + 1.6 * len(results), 4.2))
+    data = [r.times for r in results]
+    pos = np.arange(1, len(results) + 1)
+    ax.boxplot([d if d.size else [np.nan] for d in data], positions=pos, widths=0.5)
+    for p, d in zip(pos, data, strict=True):
+        if d.size:
+            jitter = np.random.default_rng(0).uniform(-0.12, 0.12, d.size)
+            ax.plot(p + jitter, d, "o", ms=3, alpha=0.5, color="tab:blue")
+    ax.set_xticks(pos, [r.label for r in results])
+    top = max([r.config.trial_length_s for r in results])
+    ax.set_ylim(0, top * 1.12)
+    for p, r in zip(pos, results, strict=True):
+        ax.text(p, top * 1.04, f"{100 * r.success_rate:.1f}% success", ha="center", fontsize=9)
+    ax.set_ylabel("completion time of successful trials (s)")
+    ax.set_title(title or "Completion time by pair")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+#: The sensitivity study: (factor, where it lives, values). Task factors change the TaskConfig,
+#: model factors the controllers' parameters; every other value stays as chosen.
+SWEEP_FACTORS: list[tuple[str, str, list[Any]]] = [
+    ("target_max_speed", "task", [0.075, 0.0875, 0.1]),
+    ("omega_sr", "model", [5.652, 8.0, 11.304, 14.0]),
+    ("b_theta", "model", [6.0, 10.9987, 16.0]),
+    ("inside_rule", "task", ["touching", "centre"]),
+    ("contact_model", "task", ["inelastic", "none"]),
+]
+
+
+def sweep(
+    pair: Sequence[str],
+    config: TaskConfig,
+    seeds: Sequence[int],
+    factors: Sequence[tuple[str, str, list[Any]]] = SWEEP_FACTORS,
+    progress: Callable[[str], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Success of ``pair`` as each factor takes each of its values, the rest as chosen.
+
+    Returns rows {factor, value, chosen, success_rate, ci95, median_time_s, n}.
+    """
+    rows = []
+    for name, where, values in factors:
+        chosen = getattr(config, name) if where == "task" else _model_default(pair, name)
+        for value in values:
+            if progress is not None:
+                progress(f"{name} = {value}")
+            cfg = config.replace(**{name: value}) if where == "task" else config
+            params = ({name: value}, {name: value}) if where == "model" else ({}, {})
+            r = evaluate_pair(pair, cfg, seeds, params)
+            rows.append({
+                "factor": name,
+                "value": value,
+                "chosen": value == chosen,
+                "success_rate": r.success_rate,
+                "ci95": list(r.success_interval),
+                "median_time_s": float(np.median(r.times)) if r.times.size else None,
+                "containment_fraction": float(r.containment_fraction.mean()),
+                "n": len(r.success),
+            })
+    return rows
+
+
+def _model_default(pair: Sequence[str], name: str) -> Any:
+    params = getattr(make(pair[0]), "params", None)
+    if params is None or not hasattr(params, name):
+        raise ValueError(f"controller {pair[0]!r} has no parameter {name!r} to sweep")
+    return getattr(params, name)
+
+
+def format_sweep(rows: Sequence[dict[str, Any]]) -> str:
+    """The sensitivity table, one line per (factor, value); * marks the chosen value."""
+    head = f"{'factor':<18} {'value':>10} {'success':>8} {'95% CI':>15} {'median s':>9}"
+    lines = [head, "-" * len(head)]
+    for row in rows:
+        lo, hi = row["ci95"]
+        mark = "*" if row["chosen"] else " "
+        med = row["median_time_s"]
+        lines.append(
+            f"{row['factor']:<18} {str(row['value']) + mark:>10} "
+            f"{100 * row['success_rate']:>7.1f}% {f'[{100 * lo:.1f}, {100 * hi:.1f}]':>15} "
+            f"{(f'{med:.1f}' if med is not None else '—'):>9}"
+        )
+    return "\n".join(lines)
+
+
+def sweep_plot(rows: Sequence[dict[str, Any]], path: str, title: str = "") -> None:
+    """One panel per factor: success rate (95 % interval) against its values."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    factors = list(dict.fromkeys(r["factor"] for r in rows))
+    fig, axes = plt.subplots(1, len(factors), figsize=(3.0 * len(factors), 3.2), sharey=True)
+    for ax, name in zip(np.atleast_1d(axes), factors, strict=True):
+        sub = [r for r in rows if r["factor"] == name]
+        x = np.arange(len(sub))
+        y = np.array([100 * r["success_rate"] for r in sub])
+        err = np.array([[y[i] - 100 * r["ci95"][0], 100 * r["ci95"][1] - y[i]]
+                        for i, r in enumerate(sub)]).T
+        colors = ["tab:red" if r["chosen"] else "tab:blue" for r in sub]
+        ax.errorbar(x, y, yerr=err, fmt="none", ecolor="gray", capsize=3)
+        ax.scatter(x, y, c=colors, zorder=3)
+        ax.set_xticks(x, [str(r["value"]) for r in sub], rotation=30)
+        ax.set_title(name, fontsize=10)
+        ax.set_ylim(-5, 105)
+        ax.grid(alpha=0.3)
+    np.atleast_1d(axes)[0].set_ylabel("success (%)")
+    fig.suptitle(title or "Sensitivity of success (red: chosen value)", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -1,0 +1,22 @@
+"""Helpers shared by the tests."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from herding.config import TaskConfig
+from herding.world import WorldState, reset
+
+
+def place(config: TaskConfig, targets, herders=None, target_vel=None) -> WorldState:
+    """A one-world state with targets (and herders) where a test wants them, at rest."""
+    state = reset(config, [0])
+    tp = np.asarray(targets, dtype=float)[None]
+    changes = {"target_pos": tp, "target_vel": np.zeros_like(tp), "target_force": np.zeros_like(tp)}
+    if target_vel is not None:
+        changes["target_vel"] = np.asarray(target_vel, dtype=float)[None]
+    if herders is not None:
+        changes["herder_pos"] = np.asarray(herders, dtype=float)[None]
+    return dataclasses.replace(state, **changes)
