@@ -35,8 +35,8 @@ __all__ = ["clean_command", "step"]
 
 def _clip_norm(vx: np.ndarray, vy: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray]:
     """Scale the vectors (vx, vy) down to norm ``limit`` where they are longer."""
-    n2 = vx * vx + vy * vy
-    scale = np.where(n2 > limit * limit, limit / np.sqrt(np.maximum(n2, 1e-300)), 1.0)
+    # sqrt(l·l) == l exactly in IEEE arithmetic, so vectors within the limit get scale 1.0.
+    scale = limit / np.sqrt(np.maximum(vx * vx + vy * vy, limit * limit))
     return vx * scale, vy * scale
 
 
@@ -58,6 +58,13 @@ def _matchings(n: int) -> tuple[tuple[np.ndarray, int], ...]:
     return tuple(rounds)
 
 
+@lru_cache(maxsize=16)
+def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Index arrays (i, j) of all pairs i < j of n discs."""
+    i, j = np.triu_indices(n, 1)
+    return i, j
+
+
 def _resolve_contacts(
     px: np.ndarray, py: np.ndarray, vx: np.ndarray, vy: np.ndarray, diameter: float, passes: int
 ) -> None:
@@ -68,12 +75,12 @@ def _resolve_contacts(
     worlds have an overlap, only those are solved.
     """
     b, t = px.shape
-    upper = np.triu(np.ones((t, t), dtype=bool), 1)
+    first, second = _pairs(t)
     d_sq = diameter * diameter
     for _ in range(passes):
-        dx = px[:, :, None] - px[:, None, :]
-        dy = py[:, :, None] - py[:, None, :]
-        worlds = np.flatnonzero((((dx * dx + dy * dy) < d_sq) & upper).any((1, 2)))
+        dx = px[:, first] - px[:, second]
+        dy = py[:, first] - py[:, second]
+        worlds = np.flatnonzero(((dx * dx + dy * dy) < d_sq).any(1))
         if worlds.size == 0:
             return
         subset = worlds.size <= b // 4
@@ -114,18 +121,16 @@ def _walls(
 ) -> None:
     """Keep centres within ±lim and remove velocity into a wall, in place."""
     for p, v, lim in ((px, vx, lim_x), (py, vy, lim_y)):
-        hi = p > lim
-        lo = p < -lim
-        np.clip(p, -lim, lim, out=p)
-        v[hi & (v > 0)] = 0.0
-        v[lo & (v < 0)] = 0.0
+        into = ((p > lim) & (v > 0)) | ((p < -lim) & (v < 0))
+        np.minimum(p, lim, out=p)
+        np.maximum(p, -lim, out=p)
+        np.copyto(v, 0.0, where=into)
 
 
 def clean_command(command: np.ndarray, config: TaskConfig) -> np.ndarray:
     """A herder command (B, 2, 2) in m/s with NaN/inf set to 0 and each axis clipped."""
-    cmd = np.asarray(command, dtype=np.float64)
-    cmd = np.where(np.isfinite(cmd), cmd, 0.0)
-    return np.clip(cmd, -config.herder_max_speed, config.herder_max_speed)
+    cmd = np.where(np.isfinite(command), command, 0.0)
+    return np.maximum(np.minimum(cmd, config.herder_max_speed), -config.herder_max_speed)
 
 
 def step(state: WorldState, command: np.ndarray, config: TaskConfig) -> WorldState:
@@ -144,7 +149,7 @@ def step(state: WorldState, command: np.ndarray, config: TaskConfig) -> WorldSta
     hv = clean_command(command, config)
     hp = state.herder_pos + hv * dt
     lim = np.array([config.half_width, config.half_height]) - config.herder_radius
-    hp = np.clip(hp, -lim, lim)
+    hp = np.maximum(np.minimum(hp, lim), -lim)
     hv = (hp - state.herder_pos) / dt
 
     # 2. Targets: repulsion from the herders' positions at the start of the step.

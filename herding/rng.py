@@ -15,8 +15,9 @@ __all__ = ["STREAMS", "as_seeds", "uniform"]
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _M1 = np.uint64(0xBF58476D1CE4E5B9)
 _M2 = np.uint64(0x94D049BB133111EB)
-_S30, _S27, _S31, _S11 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(11)
-_TO_UNIT = 2.0**-53
+_S30, _S27, _S31, _S32 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(32)
+_LOW32 = np.uint64(0xFFFFFFFF)
+_TO_UNIT = 2.0**-32
 
 #: Independent streams: one name per use, so that adding a use never shifts another's numbers.
 STREAMS: dict[str, int] = {
@@ -47,7 +48,7 @@ def as_seeds(seeds: int | np.ndarray | list[int]) -> np.ndarray:
 
 
 def uniform(seeds: np.ndarray, stream: str, counter: np.ndarray | int, n: int) -> np.ndarray:
-    """Uniform floats in [0, 1), shape (B, n), one row per world.
+    """Uniform floats in [0, 1) with 32 random bits each, shape (B, n), one row per world.
 
     seeds: (B,) uint64 trial seeds. stream: a name of STREAMS. counter: (B,) or scalar, usually
     the frame number (or a herder index folded in by the caller). n: values per world.
@@ -55,6 +56,12 @@ def uniform(seeds: np.ndarray, stream: str, counter: np.ndarray | int, n: int) -
     key = _mix(seeds * _GOLDEN + np.uint64(STREAMS[stream]))
     ctr = np.atleast_1d(np.asarray(counter)).astype(np.uint64)
     key = _mix(key ^ (ctr * _M2 + _GOLDEN))
-    idx = np.arange(1, n + 1, dtype=np.uint64) * _GOLDEN
+    half = (n + 1) // 2
+    idx = np.arange(1, half + 1, dtype=np.uint64) * _GOLDEN
     bits = _mix(key[:, None] + idx[None, :])
-    return (bits >> _S11).astype(np.float64) * _TO_UNIT
+    # Each 64-bit hash gives two values of 32 bits: its high and its low half.
+    out = np.empty((bits.shape[0], 2 * half))
+    out[:, :half] = (bits >> _S32).astype(np.float64)
+    out[:, half:] = (bits & _LOW32).astype(np.float64)
+    out *= _TO_UNIT
+    return out[:, :n] if n % 2 else out
