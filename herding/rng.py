@@ -57,8 +57,10 @@ def uniform(seeds: np.ndarray, stream: str, counter: np.ndarray | int, n: int) -
     ctr = np.atleast_1d(np.asarray(counter)).astype(np.uint64)
     key = _mix(key ^ (ctr * _M2 + _GOLDEN))
     half = (n + 1) // 2
-    idx = np.arange(1, half + 1, dtype=np.uint64) * _GOLDEN
-    bits = _mix(key[:, None] + idx[None, :])
+    if half == 1:  # the key is itself a full hash
+        bits = key[:, None]
+    else:
+        bits = _mix(key[:, None] + np.arange(1, half + 1, dtype=np.uint64) * _GOLDEN)
     # Each 64-bit hash gives two values of 32 bits: its high and its low half.
     out = np.empty((bits.shape[0], 2 * half))
     out[:, :half] = (bits >> _S32).astype(np.float64)

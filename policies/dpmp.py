@@ -213,7 +213,10 @@ class DPMP:
         s["ix"] = np.where(waiting, x, r * np.sin(th))
         s["iy"] = np.where(waiting, y, -r * np.cos(th))
         sg = SIGN[herder] / config.dt
-        return np.stack([(s["ix"] - x) * sg, (s["iy"] - y) * sg], -1)
+        cmd = np.empty((state.batch, 2))
+        np.multiply(s["ix"] - x, sg, out=cmd[:, 0])
+        np.multiply(s["iy"] - y, sg, out=cmd[:, 1])
+        return cmd
 
 
 class DPMPCOC(DPMP):

@@ -47,7 +47,7 @@ def test_herder_goes_behind_its_target():
     target = np.array([0.35, -0.2])
     s = place(cfg, [target, target + [0.03, 0], target + [0, 0.03], target + [0.03, 0.03]],
               herders=[[0.0, -0.25], [0.0, 0.45]])
-    ctrl = [make("dpmp", noise=0.0), make("still")]
+    ctrl = [make("dpmp", noise=0.0, delay_min_s=0.0, delay_max_s=0.0), make("still")]
     for h, c in enumerate(ctrl):
         c.reset(s, cfg, h)
     for _ in range(60):  # 1.2 s, before the targets have moved far
