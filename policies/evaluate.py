@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from herding.config import TaskConfig
+from herding.config import PRESETS, TaskConfig
 from herding.measures import OSC_WINDOW_S, containment_fraction, osc_fraction
 from herding.rollout import Rollout, run
 from policies.registry import make
@@ -134,8 +134,9 @@ def evaluate_pair(
     )
 
 
-def _paper(pair: tuple[str, str]) -> float | None:
-    return PAPER_SUCCESS.get(pair)
+def _paper(result: PairResult) -> float | None:
+    """The paper's success rate for this pair, only where the task is the paper's."""
+    return PAPER_SUCCESS.get(result.pair) if result.config == PRESETS["paper"] else None
 
 
 def _fmt_times(t: np.ndarray) -> str:
@@ -154,7 +155,7 @@ def format_table(results: Sequence[PairResult]) -> str:
     lines = [head, "-" * len(head)]
     for r in results:
         lo, hi = r.success_interval
-        paper = _paper(r.pair)
+        paper = _paper(r)
         lines.append(
             f"{r.label:<22} {len(r.success):>4} {100 * r.success_rate:>7.2f}% "
             f"{f'[{100 * lo:.1f}, {100 * hi:.1f}]':>15} "
@@ -181,7 +182,7 @@ def summary(results: Sequence[PairResult]) -> dict[str, Any]:
             "n_trials": len(r.success),
             "success_rate": r.success_rate,
             "success_ci95": [lo, hi],
-            "paper_success_rate": _paper(r.pair),
+            "paper_success_rate": _paper(r),
             "completion_times_s": [float(t) for t in r.times],
             "completion_time_quartiles_s": (
                 [float(v) for v in np.percentile(r.times, [25, 50, 75])] if r.times.size else None
@@ -240,15 +241,16 @@ def sweep(
     pair: Sequence[str],
     config: TaskConfig,
     seeds: Sequence[int],
-    factors: Sequence[tuple[str, str, list[Any]]] = SWEEP_FACTORS,
+    factors: Sequence[tuple[str, str, list[Any]]] | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> list[dict[str, Any]]:
     """Success of ``pair`` as each factor takes each of its values, the rest as chosen.
 
+    factors: (name, "task" or "model", values) triples; default ``SWEEP_FACTORS``.
     Returns rows {factor, value, chosen, success_rate, ci95, median_time_s, n}.
     """
     rows = []
-    for name, where, values in factors:
+    for name, where, values in SWEEP_FACTORS if factors is None else factors:
         chosen = getattr(config, name) if where == "task" else _model_default(pair, name)
         for value in values:
             if progress is not None:
@@ -306,7 +308,7 @@ def sweep_plot(rows: Sequence[dict[str, Any]], path: str, title: str = "") -> No
         x = np.arange(len(sub))
         y = np.array([100 * r["success_rate"] for r in sub])
         err = np.array([[y[i] - 100 * r["ci95"][0], 100 * r["ci95"][1] - y[i]]
-                        for i, r in enumerate(sub)]).T
+                        for i, r in enumerate(sub)]).T.clip(0.0)  # rounding at 0 % or 100 %
         colors = ["tab:red" if r["chosen"] else "tab:blue" for r in sub]
         ax.errorbar(x, y, yerr=err, fmt="none", ecolor="gray", capsize=3)
         ax.scatter(x, y, c=colors, zorder=3)

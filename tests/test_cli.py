@@ -1,0 +1,91 @@
+"""The ``herding`` command line: eval (pairs, mixed pairs, sweep, recordings) and its errors."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from herding.cli import main
+
+SHORT = ["--set", "trial_length_s=4", "--set", "success_hold_s=1"]
+
+
+def test_eval_writes_summary_and_plot(tmp_path, capsys):
+    out = tmp_path / "ev"
+    code = main(["eval", "--pair", "dpmp", "dpmp", "--pair", "dpmp", "dpmp-coc", "--trials", "3",
+                 "--seed", "7", *SHORT, "--out", str(out)])
+    assert code == 0
+    table = capsys.readouterr().out
+    assert "dpmp + dpmp" in table and "dpmp + dpmp-coc" in table and "95% CI" in table
+    data = json.loads((out / "summary.json").read_text())
+    assert [p["pair"] for p in data["pairs"]] == [["dpmp", "dpmp"], ["dpmp", "dpmp-coc"]]
+    pair = data["pairs"][0]
+    for key in ("success_rate", "completion_times_s", "osc_fraction", "config", "seeds"):
+        assert key in pair
+    assert pair["seeds"] == [7, 8, 9]
+    assert pair["config"]["trial_length_s"] == 4
+    assert pair["paper_success_rate"] is None  # not the paper's task: no comparison shown
+    assert (out / "completion_times.png").stat().st_size > 1000
+
+
+def test_eval_paper_preset_shows_paper_figure(tmp_path, capsys):
+    assert main(["eval", "--trials", "2", "--out", str(tmp_path)]) == 0
+    assert "26.67%" in capsys.readouterr().out
+    data = json.loads((tmp_path / "summary.json").read_text())
+    assert data["pairs"][0]["paper_success_rate"] == pytest.approx(0.2667)
+
+
+def test_eval_same_seed_same_summary(tmp_path):
+    args = ["eval", "--trials", "2", *SHORT, "--seed", "3"]
+    main([*args, "--out", str(tmp_path / "a")])
+    main([*args, "--out", str(tmp_path / "b")])
+    a = json.loads((tmp_path / "a" / "summary.json").read_text())["pairs"][0]
+    b = json.loads((tmp_path / "b" / "summary.json").read_text())["pairs"][0]
+    a.pop("wall_s"), b.pop("wall_s")
+    assert a == b
+
+
+def test_eval_sweep(tmp_path, monkeypatch):
+    from policies import evaluate
+
+    small = [("target_max_speed", "task", [0.0875, 0.1]), ("omega_sr", "model", [11.304, 5.652])]
+    monkeypatch.setattr(evaluate, "SWEEP_FACTORS", small)
+    assert main(["eval", "--sweep", "--trials", "2", *SHORT, "--out", str(tmp_path)]) == 0
+    rows = json.loads((tmp_path / "sweep.json").read_text())["rows"]
+    assert [(r["factor"], r["value"], r["chosen"]) for r in rows] == [
+        ("target_max_speed", 0.0875, True), ("target_max_speed", 0.1, False),
+        ("omega_sr", 11.304, True), ("omega_sr", 5.652, False),
+    ]
+    assert (tmp_path / "sweep.png").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--preset", "nope"], "unknown preset 'nope'"),
+        (["--pair", "dpmp", "robot"], "unknown controller 'robot'"),
+        (["--set", "target_diameter=-1"], "target_diameter=-1"),
+        (["--set", "oops"], "expected NAME=VALUE"),
+        (["--param", "omega=2"], "unknown dpmp parameter"),
+        (["--trials", "0"], "--trials=0"),
+    ],
+)
+def test_eval_bad_input_is_a_clear_error_and_writes_nothing(tmp_path, capsys, args, needle):
+    out = tmp_path / "out"
+    assert main(["eval", *args, "--out", str(out)]) == 2
+    assert needle in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_presets_lists_values(capsys):
+    assert main(["presets", "pnas-exp1"]) == 0
+    text = capsys.readouterr().out
+    assert "[pnas-exp1]" in text and "n_targets = 7" in text
+
+
+def test_help_explains(capsys):
+    with pytest.raises(SystemExit):
+        main(["eval", "--help"])
+    text = capsys.readouterr().out
+    assert "--sweep" in text and "--record" in text and "summary.json" in text
