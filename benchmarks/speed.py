@@ -73,7 +73,8 @@ def main() -> int:
     print(f"python {platform.python_version()}, numpy {np.__version__}, "
           f"{platform.machine()}, frames per timing: {frames}")
     rows = []
-    header = f"{'batch':>6} {'controllers':>12} {'world-frames/s':>15} {'per-world loop':>15} {'ratio':>7}"
+    header = (f"{'batch':>6} {'controllers':>12} {'world-frames/s':>15} "
+              f"{'per-world loop':>15} {'ratio':>7}")
     print(header)
     print("-" * len(header))
     baseline: dict[str | None, float] = {}

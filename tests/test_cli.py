@@ -89,3 +89,33 @@ def test_help_explains(capsys):
         main(["eval", "--help"])
     text = capsys.readouterr().out
     assert "--sweep" in text and "--record" in text and "summary.json" in text
+
+
+def test_eval_record_saves_readable_recordings(tmp_path):
+    from herding.record import read_trial
+
+    assert main(["eval", "--trials", "2", *SHORT, "--seed", "11", "--record",
+                 "--out", str(tmp_path)]) == 0
+    files = sorted((tmp_path / "recordings").glob("*.jsonl.gz"))
+    assert [f.name for f in files] == ["dpmp_dpmp_seed11.jsonl.gz", "dpmp_dpmp_seed12.jsonl.gz"]
+    trial = read_trial(files[0])
+    assert trial.seed == 11 and trial.drivers[0]["name"] == "dpmp"
+    assert trial.config.trial_length_s == 4
+
+
+def test_calibrate_on_a_folder_of_lab_files(tmp_path, capsys):
+    from tests.test_humans import lab_dict, write_lab
+
+    humans = tmp_path / "humans"
+    humans.mkdir()
+    write_lab(humans / "a.json.gz", lab_dict())
+    write_lab(humans / "b.json", lab_dict(region=(0.0, 0.0), hold_s=15))
+    assert main(["calibrate", "--humans", str(humans), "--out", str(tmp_path / "cal"),
+                 "--seeds-per-trial", "2"]) == 0
+    assert "free_p50" in capsys.readouterr().out
+    data = json.loads((tmp_path / "cal" / "calibration.json").read_text())
+    assert set(data["free_p95"]) == {"simulated", "recorded"}
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["calibrate", "--humans", str(empty), "--out", str(tmp_path / "x")]) == 2
+    assert "no *.json" in capsys.readouterr().err

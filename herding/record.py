@@ -1,0 +1,595 @@
+"""Trial recordings: one trial's frames, who drove it and how it ended, and its file format.
+
+A ``Trial`` holds one trial as arrays; the same type serves simulated trials (evaluation), the
+lab's human trials (``herding.humans``) and, later, browser co-play sessions.
+
+File format, version 1: UTF-8 JSON Lines, gzip-compressed when the file name ends in ``.gz``.
+
+- line 1: the header ``{"format": "herding-trial", "version": 1, "config": {...} | null,
+  "seed": int | null, "drivers": [{...}, {...}], "meta": {...}}``;
+- lines 2 .. F + 1, one per frame k = 0 .. F − 1: ``{"k": k, "t": time_s, "h": [[x, y], [x, y]],
+  "ta": [[x, y], ...]}``, plus ``"hv"`` and ``"tv"`` (herder and target velocities) in every
+  frame or in none;
+- last line: ``{"end": {"success": bool, "completion_time_s": float | null, "frames": F, ...},
+  "frames": F}``.
+
+Positions are in m and velocities in m/s, world frame (x along the field's long axis, y along
+its short axis, origin at the field centre); times in s. Floats are written with Python's
+shortest round-trip repr, so a trial written and read back is bit-for-bit equal. ``drivers``,
+``meta`` and ``outcome`` must hold JSON-native values (dicts with string keys, lists, strings,
+finite numbers, booleans, None) to round-trip equal.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import math
+import os
+import zlib
+from collections.abc import Iterator
+from contextlib import closing
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from types import TracebackType
+from typing import Any, NoReturn
+
+import numpy as np
+
+from herding.config import ConfigError, TaskConfig
+from herding.rollout import Rollout
+
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "RecordingError",
+    "RecordingWriter",
+    "Trial",
+    "read_trial",
+    "trial_from_rollout",
+    "write_trial",
+]
+
+FORMAT = "herding-trial"
+"""The header's "format" value."""
+FORMAT_VERSION = 1
+"""The version this module writes and the only one it reads."""
+
+_HEADER_KEYS = ("format", "version", "config", "seed", "drivers", "meta")
+_FRAME_KEYS = frozenset({"k", "t", "h", "ta"})
+_VELOCITY_KEYS = frozenset({"hv", "tv"})
+_ARRAY_FIELDS = ("time_s", "herder_pos", "target_pos", "herder_vel", "target_vel")
+
+
+class RecordingError(ValueError):
+    """A recording file is unreadable or invalid; the message names the file, line and fault."""
+
+
+# ---------------------------------------------------------------------------- validation
+def _is_number(value: Any) -> bool:
+    """True for a JSON number (int or float, not bool)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _finite(value: float) -> bool:
+    """True for a finite number (an int too large for a float counts as non-finite)."""
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
+
+
+def _check_header_fields(
+    config: TaskConfig | None, seed: int | None, drivers: Any, meta: Any
+) -> None:
+    """Raise ValueError unless config, seed, drivers and meta are of the recorded kinds."""
+    if config is not None and not isinstance(config, TaskConfig):
+        raise ValueError(f"config must be a TaskConfig or None, got {type(config).__name__}")
+    if seed is not None and (not isinstance(seed, int) or isinstance(seed, bool) or seed < 0):
+        raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
+    if not (isinstance(drivers, list) and len(drivers) == 2
+            and all(isinstance(d, dict) for d in drivers)):
+        raise ValueError(f"drivers must be a list of 2 dicts (one per herder), got {drivers!r}")
+    if not isinstance(meta, dict):
+        raise ValueError(f"meta must be a dict, got {type(meta).__name__}")
+
+
+def _check_outcome(outcome: Any, frames: int) -> None:
+    """Raise ValueError unless outcome has a bool success, a completion time and F frames."""
+    if not isinstance(outcome, dict):
+        raise ValueError(f"outcome must be a dict, got {type(outcome).__name__}")
+    missing = [k for k in ("success", "completion_time_s", "frames") if k not in outcome]
+    if missing:
+        raise ValueError(f"outcome lacks {', '.join(missing)}")
+    if not isinstance(outcome["success"], bool):
+        raise ValueError(f"outcome success must be true or false, got {outcome['success']!r}")
+    done = outcome["completion_time_s"]
+    if done is not None and not (_is_number(done) and _finite(done) and done >= 0):
+        raise ValueError(f"outcome completion_time_s must be a time >= 0 s or None, got {done!r}")
+    if outcome["frames"] != frames or isinstance(outcome["frames"], bool):
+        raise ValueError(f"outcome frames={outcome['frames']!r} but the trial has {frames} frames")
+
+
+def _array(value: Any, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
+    """``value`` as a read-only float64 copy of ``shape`` (None: any size), all finite."""
+    try:
+        arr = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} is not a numeric array") from None
+    if arr.ndim != len(shape) or any(
+        n is not None and n != m for n, m in zip(shape, arr.shape, strict=True)
+    ):
+        want = " × ".join("·" if n is None else str(n) for n in shape)
+        raise ValueError(f"{name} has shape {arr.shape}, expected ({want})")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} holds NaN or infinite values")
+    arr.setflags(write=False)
+    return arr
+
+
+# ---------------------------------------------------------------------------- the trial
+@dataclass(frozen=True, eq=False, kw_only=True)
+class Trial:
+    """One recorded trial. F frames, T targets; arrays are read-only float64 copies.
+
+    config: the task (None only for foreign data whose layout maps to no TaskConfig).
+    seed: the trial seed of a simulated trial, None for human data.
+    drivers: one dict per herder (0 = bottom, 1 = top), e.g. {"name": "dpmp", "params": {...}}
+    or {"name": "human", "type": "human_expert"}.
+    time_s: (F,) strictly increasing times, s (0 at the first frame for new recordings).
+    herder_pos: (F, 2, 2) and target_pos: (F, T, 2) positions, m, world frame.
+    herder_vel: (F, 2, 2) and target_vel: (F, T, 2) velocities, m/s, or None (not recorded).
+    outcome: at least "success" (bool), "completion_time_s" (s, or None) and "frames" (F).
+    meta: free-form JSON-native details (source, creation time, ...).
+
+    Two trials are equal when every field is, the arrays bit for bit.
+    """
+
+    config: TaskConfig | None
+    seed: int | None
+    drivers: list[dict[str, Any]]
+    time_s: np.ndarray
+    herder_pos: np.ndarray
+    target_pos: np.ndarray
+    herder_vel: np.ndarray | None = None
+    target_vel: np.ndarray | None = None
+    outcome: dict[str, Any]
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        """Validate every field; store the arrays as read-only float64 copies."""
+        _check_header_fields(self.config, self.seed, self.drivers, self.meta)
+        time_s = _array(self.time_s, "time_s", (None,))
+        f = time_s.shape[0]
+        if f < 1:
+            raise ValueError("a trial needs at least one frame")
+        if np.any(np.diff(time_s) <= 0):
+            raise ValueError("time_s must be strictly increasing")
+        t = None if self.config is None else self.config.n_targets
+        target_pos = _array(self.target_pos, "target_pos", (f, t, 2))
+        t = target_pos.shape[1]
+        if t < 1:
+            raise ValueError("a trial needs at least one target")
+        arrays = {
+            "time_s": time_s,
+            "herder_pos": _array(self.herder_pos, "herder_pos", (f, 2, 2)),
+            "target_pos": target_pos,
+        }
+        if (self.herder_vel is None) != (self.target_vel is None):
+            raise ValueError("give both herder_vel and target_vel or neither")
+        if self.herder_vel is not None:
+            arrays["herder_vel"] = _array(self.herder_vel, "herder_vel", (f, 2, 2))
+        if self.target_vel is not None:
+            arrays["target_vel"] = _array(self.target_vel, "target_vel", (f, t, 2))
+        for name, arr in arrays.items():
+            object.__setattr__(self, name, arr)
+        _check_outcome(self.outcome, f)
+
+    @property
+    def frames(self) -> int:
+        """Number of frames F."""
+        return int(self.time_s.shape[0])
+
+    @property
+    def n_targets(self) -> int:
+        """Number of targets T."""
+        return int(self.target_pos.shape[1])
+
+    def __eq__(self, other: object) -> bool:
+        """Every field equal, the arrays bit for bit."""
+        if not isinstance(other, Trial):
+            return NotImplemented
+        for f in fields(self):
+            a, b = getattr(self, f.name), getattr(other, f.name)
+            if f.name in _ARRAY_FIELDS:
+                if (a is None) != (b is None):
+                    return False
+                if a is not None and (a.shape != b.shape or a.tobytes() != b.tobytes()):
+                    return False
+            elif a != b:
+                return False
+        return True
+
+
+def trial_from_rollout(
+    rollout: Rollout,
+    index: int,
+    drivers: list[dict[str, Any]],
+    meta: dict[str, Any] | None = None,
+) -> Trial:
+    """World ``index`` of a recorded rollout as a Trial: frames 0 .. its length, time k·dt s.
+
+    The outcome is read from ``rollout.final``: success when the success frame was reached,
+    completion_time_s = success_frame · dt (s) or None.
+    """
+    if rollout.herder_pos is None or rollout.target_pos is None:
+        raise ValueError("the rollout holds no frames (it was run with record=False)")
+    if not 0 <= index < rollout.final.batch:
+        raise IndexError(f"world {index} is out of range for a batch of {rollout.final.batch}")
+    dt = rollout.config.dt
+    n = int(rollout.length[index]) + 1
+    done = int(rollout.final.success_frame[index])
+    return Trial(
+        config=rollout.config,
+        seed=int(rollout.final.seed[index]),
+        drivers=drivers,
+        time_s=np.arange(n) * dt,
+        herder_pos=rollout.herder_pos[:n, index],
+        target_pos=rollout.target_pos[:n, index],
+        herder_vel=None if rollout.herder_vel is None else rollout.herder_vel[:n, index],
+        target_vel=None if rollout.target_vel is None else rollout.target_vel[:n, index],
+        outcome={
+            "success": done >= 0,
+            "completion_time_s": done * dt if done >= 0 else None,
+            "frames": n,
+        },
+        meta={} if meta is None else meta,
+    )
+
+
+# ---------------------------------------------------------------------------- writing
+def _dumps(obj: Any) -> str:
+    """One compact JSON line; NaN and infinity are refused (ValueError)."""
+    return json.dumps(obj, allow_nan=False, separators=(",", ":"))
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Make a rename in ``folder`` durable where the platform allows it."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+class RecordingWriter:
+    """Stream a trial to ``path`` frame by frame (see the module docstring for the format).
+
+    Frames go to ``path + ".partial"`` (gzip-compressed like the final file), flushed after every
+    frame, so a crash loses at most the frame being written. ``close(outcome)`` adds the end
+    line, fsyncs and renames the partial file to ``path`` atomically. As a context manager:
+    if the block raises, or ends without ``close``, the partial file is left for recovery and
+    no final file is created. An existing partial file is never overwritten (FileExistsError).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        config: TaskConfig | None,
+        seed: int | None,
+        drivers: list[dict[str, Any]],
+        meta: dict[str, Any],
+    ) -> None:
+        _check_header_fields(config, seed, drivers, meta)
+        header = _dumps({
+            "format": FORMAT,
+            "version": FORMAT_VERSION,
+            "config": None if config is None else config.to_dict(),
+            "seed": seed,
+            "drivers": drivers,
+            "meta": meta,
+        })
+        self.path = Path(path)
+        self.partial_path = self.path.with_name(self.path.name + ".partial")
+        self.frames = 0
+        """Frames appended so far."""
+        self._n_targets = None if config is None else config.n_targets
+        self._velocities: bool | None = None
+        self._last_t = -math.inf
+        self._open = True
+        self._raw = open(self.partial_path, "xb")  # closed by close() or __exit__
+        self._stream: Any = self._raw
+        if self.path.name.endswith(".gz"):
+            self._stream = gzip.GzipFile(filename="", mode="wb", fileobj=self._raw, mtime=0)
+        self._write(header)
+
+    def _write(self, line: str) -> None:
+        self._stream.write((line + "\n").encode("utf-8"))
+        self._stream.flush()
+
+    def append(
+        self,
+        time_s: float,
+        herder_pos: np.ndarray,
+        target_pos: np.ndarray,
+        herder_vel: np.ndarray | None = None,
+        target_vel: np.ndarray | None = None,
+    ) -> None:
+        """Write the next frame: time (s), positions (2, 2) and (T, 2) in m, velocities in m/s.
+
+        The first frame fixes T and whether velocities are recorded; later frames must match.
+        """
+        if not self._open:
+            raise RuntimeError(f"{self.path}: the writer is closed")
+        t = float(time_s)
+        if not math.isfinite(t) or t <= self._last_t:
+            raise ValueError(f"time_s={t!r} must be finite and after the last frame's")
+        vel = herder_vel is not None
+        if vel != (target_vel is not None):
+            raise ValueError("give both herder_vel and target_vel or neither")
+        if self._velocities is not None and vel != self._velocities:
+            raise ValueError("velocities must be recorded in every frame or in none")
+        h = _array(herder_pos, "herder_pos", (2, 2))
+        ta = _array(target_pos, "target_pos", (self._n_targets, 2))
+        line: dict[str, Any] = {"k": self.frames, "t": t, "h": h.tolist(), "ta": ta.tolist()}
+        if vel:
+            line["hv"] = _array(herder_vel, "herder_vel", (2, 2)).tolist()
+            line["tv"] = _array(target_vel, "target_vel", ta.shape).tolist()
+        self._write(_dumps(line))
+        self._n_targets = ta.shape[0]
+        self._velocities = vel
+        self._last_t = t
+        self.frames += 1
+
+    def _release(self) -> None:
+        """Finish the stream, flush and fsync it and close the partial file."""
+        self._open = False
+        if self._stream is not self._raw:
+            self._stream.close()
+        self._raw.flush()
+        os.fsync(self._raw.fileno())
+        self._raw.close()
+
+    def close(self, outcome: dict[str, Any]) -> Path:
+        """Write the end line and publish the file atomically; returns its path.
+
+        outcome: "success" (bool) and "completion_time_s" (s, or None); "frames" is filled in
+        from the frames appended (if given, it must match).
+        """
+        if not self._open:
+            raise RuntimeError(f"{self.path}: the writer is closed")
+        if self.frames == 0:
+            raise ValueError(f"{self.path}: a trial needs at least one frame")
+        end = {"frames": self.frames, **outcome}
+        _check_outcome(end, self.frames)
+        self._write(_dumps({"end": end, "frames": self.frames}))
+        self._release()
+        os.replace(self.partial_path, self.path)
+        _fsync_dir(self.path.parent)
+        return self.path
+
+    def _discard(self) -> None:
+        """Close and delete the partial file (for ``write_trial``'s failures)."""
+        if self._open:
+            self._release()
+        self.partial_path.unlink(missing_ok=True)
+
+    def __enter__(self) -> RecordingWriter:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if not self._open:
+            return
+        self._release()
+        if exc_type is None:
+            raise RuntimeError(
+                f"{self.path}: the block ended without close(outcome); "
+                f"{self.frames} frame(s) are kept in {self.partial_path}"
+            )
+
+
+def write_trial(path: str | os.PathLike[str], trial: Trial) -> Path:
+    """Write ``trial`` to ``path`` atomically (gzip when the name ends in .gz); returns the path.
+
+    On failure nothing is left behind: neither the final file nor a partial one.
+    """
+    writer = RecordingWriter(path, trial.config, trial.seed, trial.drivers, trial.meta)
+    try:
+        vel = trial.herder_vel is not None and trial.target_vel is not None
+        for k in range(trial.frames):
+            writer.append(
+                trial.time_s[k],
+                trial.herder_pos[k],
+                trial.target_pos[k],
+                trial.herder_vel[k] if vel else None,
+                trial.target_vel[k] if vel else None,
+            )
+        return writer.close(trial.outcome)
+    except BaseException:
+        writer._discard()
+        raise
+
+
+# ---------------------------------------------------------------------------- reading
+class _Fault(Exception):
+    """What is wrong with one line (the reader adds the file and line number)."""
+
+
+def _reject_constant(name: str) -> NoReturn:
+    """json's hook for NaN and ±Infinity literals: refuse them."""
+    raise _Fault(f"non-finite number {name}")
+
+
+def _lines(path: Path) -> Iterator[tuple[int, str]]:
+    """(line number, text) of each line; unreadable or broken gzip data → RecordingError."""
+    gz = path.name.endswith(".gz")
+    n = 0
+    with gzip.open(path, "rt", encoding="utf-8") if gz else open(path, encoding="utf-8") as f:
+        try:
+            for n, line in enumerate(f, 1):
+                yield n, line
+        except gzip.BadGzipFile as e:
+            raise RecordingError(f"{path}, line {n + 1}: not gzip data (the name ends in .gz): "
+                                 f"{e}") from e
+        except EOFError as e:
+            raise RecordingError(f"{path}, line {n + 1}: truncated gzip data: {e}") from e
+        except (OSError, zlib.error) as e:
+            raise RecordingError(f"{path}, line {n + 1}: corrupt gzip data: {e}") from e
+        except UnicodeDecodeError as e:
+            raise RecordingError(f"{path}, line {n + 1}: not UTF-8 text: {e}") from e
+
+
+def _parse(text: str) -> dict[str, Any]:
+    """One line as a JSON object."""
+    try:
+        obj = json.loads(text, parse_constant=_reject_constant)
+    except json.JSONDecodeError as e:
+        raise _Fault(f"not JSON ({e.msg} at column {e.colno})") from None
+    if not isinstance(obj, dict):
+        raise _Fault(f"expected a JSON object, got {type(obj).__name__}")
+    return obj
+
+
+def _points(obj: dict[str, Any], key: str, rows: int | None) -> list[list[float]]:
+    """``obj[key]`` checked as a list of ``rows`` (any number ≥ 1 if None) finite [x, y]."""
+    value = obj[key]
+    if not isinstance(value, list) or not value:
+        raise _Fault(f'"{key}" must be a non-empty list of [x, y] points')
+    if rows is not None and len(value) != rows:
+        raise _Fault(f'"{key}" has {len(value)} points, expected {rows}')
+    for p in value:
+        if not (isinstance(p, list) and len(p) == 2 and all(_is_number(c) for c in p)):
+            raise _Fault(f'"{key}" holds {p!r}, not an [x, y] pair of numbers')
+        if not all(_finite(c) for c in p):
+            raise _Fault(f'"{key}" holds a non-finite number')
+    return value
+
+
+def _header(obj: dict[str, Any]) -> tuple[TaskConfig | None, Any, Any, Any]:
+    """Config, seed, drivers and meta of a header line."""
+    if obj.get("format") != FORMAT:
+        raise _Fault(f"not a {FORMAT} file (format {obj.get('format')!r})")
+    missing = [k for k in _HEADER_KEYS if k not in obj]
+    if missing:
+        raise _Fault(f"header lacks {', '.join(missing)}")
+    version = obj["version"]
+    if version != FORMAT_VERSION or isinstance(version, bool):
+        raise _Fault(f"unknown format version {version!r} (this reader knows {FORMAT_VERSION})")
+    config = None
+    if obj["config"] is not None:
+        try:
+            config = TaskConfig.from_dict(obj["config"])
+        except ConfigError as e:
+            raise _Fault(f"invalid config: {e}") from None
+    try:
+        _check_header_fields(config, obj["seed"], obj["drivers"], obj["meta"])
+    except ValueError as e:
+        raise _Fault(str(e)) from None
+    return config, obj["seed"], obj["drivers"], obj["meta"]
+
+
+def _end_line(obj: dict[str, Any], frames: int) -> dict[str, Any]:
+    """The outcome of an end line, checked against the ``frames`` frame lines read."""
+    if set(obj) != {"end", "frames"}:
+        raise _Fault('the end line must hold exactly "end" and "frames"')
+    if obj["frames"] != frames or isinstance(obj["frames"], bool):
+        raise _Fault(f"end line says {obj['frames']!r} frames, the file has {frames}")
+    try:
+        _check_outcome(obj["end"], frames)
+    except ValueError as e:
+        raise _Fault(str(e)) from None
+    return obj["end"]
+
+
+def _frame_line(
+    obj: dict[str, Any], k: int, last_t: float, n_targets: int | None, velocities: bool | None
+) -> tuple[float, list[Any], list[Any], list[Any] | None, list[Any] | None]:
+    """(t, h, ta, hv, tv) of frame line ``k``, checked against what the frames before fixed."""
+    keys = set(obj)
+    if not _FRAME_KEYS <= keys or not keys <= _FRAME_KEYS | _VELOCITY_KEYS:
+        raise _Fault(f"a frame line holds k, t, h, ta (and optionally hv, tv), got "
+                     f"{', '.join(sorted(keys))}")
+    if obj["k"] != k or isinstance(obj["k"], bool):
+        raise _Fault(f"frame {obj['k']!r} out of order (expected frame {k})")
+    t = obj["t"]
+    if not (_is_number(t) and _finite(t)):
+        raise _Fault(f'"t" must be a finite number, got {t!r}')
+    if t <= last_t:
+        raise _Fault(f"time {t!r} s is not after the previous frame's {last_t!r} s")
+    has_vel = bool(keys & _VELOCITY_KEYS)
+    if has_vel and not _VELOCITY_KEYS <= keys:
+        raise _Fault('a frame with velocities must hold both "hv" and "tv"')
+    if velocities is not None and has_vel != velocities:
+        raise _Fault("velocities must be recorded in every frame or in none")
+    h = _points(obj, "h", 2)
+    ta = _points(obj, "ta", n_targets)
+    if not has_vel:
+        return t, h, ta, None, None
+    return t, h, ta, _points(obj, "hv", 2), _points(obj, "tv", len(ta))
+
+
+def read_trial(path: str | os.PathLike[str]) -> Trial:
+    """Read and validate a recording (gzip when the name ends in .gz).
+
+    Any fault raises RecordingError naming the file, the line and what is wrong; a file that
+    ends before its end line is reported as truncated. A half-read trial is never returned.
+    """
+    path = Path(path)
+    header: tuple[TaskConfig | None, Any, Any, Any] | None = None
+    rows: list[tuple[float, list[Any], list[Any], list[Any] | None, list[Any] | None]] = []
+    end: dict[str, Any] | None = None
+    n = 0
+    with closing(_lines(path)) as lines:
+        for n, text in lines:
+            try:
+                obj = _parse(text)
+                if header is None:
+                    header = _header(obj)
+                elif end is not None:
+                    raise _Fault("data after the end line")
+                elif "end" in obj:
+                    end = _end_line(obj, len(rows))
+                else:
+                    last = rows[-1] if rows else None
+                    n_targets = header[0].n_targets if header[0] is not None else None
+                    rows.append(_frame_line(
+                        obj,
+                        len(rows),
+                        -math.inf if last is None else last[0],
+                        n_targets if last is None else len(last[2]),
+                        None if last is None else last[3] is not None,
+                    ))
+            except _Fault as e:
+                raise RecordingError(f"{path}, line {n}: {e}") from None
+    if header is None:
+        raise RecordingError(f"{path}, line 1: empty file (no header)")
+    if end is None:
+        raise RecordingError(f"{path}, line {n}: truncated: no end line after "
+                             f"{len(rows)} frame(s)")
+    config, seed, drivers, meta = header
+    velocities = bool(rows) and rows[0][3] is not None
+    try:
+        return Trial(
+            config=config,
+            seed=seed,
+            drivers=drivers,
+            time_s=np.array([r[0] for r in rows]),
+            herder_pos=np.array([r[1] for r in rows]),
+            target_pos=np.array([r[2] for r in rows]),
+            herder_vel=np.array([r[3] for r in rows]) if velocities else None,
+            target_vel=np.array([r[4] for r in rows]) if velocities else None,
+            outcome=end,
+            meta=meta,
+        )
+    except ValueError as e:
+        raise RecordingError(f"{path}: {e}") from None
