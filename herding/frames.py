@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["SIGN", "from_polar", "own_frame", "to_polar"]
+__all__ = ["SIGN", "cartesian", "own_frame", "polar", "to_polar"]
 
 #: Multiplier that takes world vectors into herder h's own frame (and back): +1, −1.
 SIGN = np.array([1.0, -1.0])
@@ -21,16 +21,19 @@ def own_frame(vec: np.ndarray, herder: int) -> np.ndarray:
     return vec * SIGN[herder]
 
 
-def to_polar(pos: np.ndarray, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Own-frame positions (..., 2) → (r in m, θ in rad) about ``centre`` (own frame, (2,)).
+def polar(dx: np.ndarray, dy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Own-frame offsets from the centre (m) → (r in m, θ in rad).
 
     θ = 0 points to −y (the herder's own side); θ = π/2 points to +x.
     """
-    dx = pos[..., 0] - centre[..., 0]
-    dy = pos[..., 1] - centre[..., 1]
     return np.sqrt(dx * dx + dy * dy), np.arctan2(dx, -dy)
 
 
-def from_polar(r: np.ndarray, theta: np.ndarray, centre: np.ndarray) -> np.ndarray:
-    """(r, θ) about ``centre`` → own-frame positions (..., 2); inverse of ``to_polar``."""
-    return np.stack([centre[..., 0] + r * np.sin(theta), centre[..., 1] - r * np.cos(theta)], -1)
+def cartesian(r: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(r in m, θ in rad) → own-frame offsets (dx, dy) from the centre, m; inverse of ``polar``."""
+    return r * np.sin(theta), -r * np.cos(theta)
+
+
+def to_polar(pos: np.ndarray, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Own-frame positions (..., 2) → (r, θ) about ``centre`` (own frame, (2,)); see ``polar``."""
+    return polar(pos[..., 0] - centre[..., 0], pos[..., 1] - centre[..., 1])

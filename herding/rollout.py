@@ -69,6 +69,8 @@ def run(
     """
     if len(controllers) != 2:
         raise ValueError(f"need one controller per herder (2), got {len(controllers)}")
+    if start is not None and np.any(start.frame != 0):
+        raise ValueError("a start state must be at frame 0 (recorded frames count from it)")
     state = start if start is not None else reset(config, seeds)
     for h, c in enumerate(controllers):
         c.reset(state, config, h)

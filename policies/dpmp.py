@@ -25,7 +25,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from herding.config import TaskConfig
-from herding.frames import SIGN
+from herding.frames import SIGN, cartesian, polar
 from herding.rng import uniform
 from herding.world import WorldState
 from policies.selection import select_target
@@ -136,8 +136,9 @@ class DPMP:
         x, y = self._relative(state.herder_pos[:, herder], config, herder)
         u = uniform(state.seed, "dpmp_delay", herder, 1)[:, 0]
         delay_s = p.delay_min_s + (p.delay_max_s - p.delay_min_s) * u
+        r, th = polar(x, y)
         fresh = {
-            "r": np.sqrt(x * x + y * y), "th": np.arctan2(x, -y), "rd": 0.0, "thd": 0.0,
+            "r": r, "th": th, "rd": 0.0, "thd": 0.0,
             "b": p.b_theta, "om": p.omega_pref, "ix": x, "iy": y,
             "delay": state.frame + np.round(delay_s / config.dt),
         }
@@ -178,8 +179,9 @@ class DPMP:
         waiting = state.frame < s["delay"]
         rest = waiting | ~np.isfinite(s["rd"] + s["thd"])
         sync = off | rest
-        s["r"] = np.where(sync, np.sqrt(x * x + y * y), s["r"])
-        s["th"] = np.where(sync, np.arctan2(x, -y), s["th"])
+        r_a, th_a = polar(x, y)
+        s["r"] = np.where(sync, r_a, s["r"])
+        s["th"] = np.where(sync, th_a, s["th"])
         s["rd"] = np.where(rest, 0.0, s["rd"])
         s["thd"] = np.where(rest, 0.0, s["thd"])
 
@@ -190,9 +192,10 @@ class DPMP:
         qx, qy = self._relative(state.herder_pos[:, partner], config, partner)
         qv = state.herder_vel[:, partner] * SIGN[partner]
         xi = (2.0 * uniform(state.seed, "dpmp_noise", 2 * state.frame + herder, 2) - 1.0) * p.noise
+        r_t, th_t = polar(tx, ty)
         env = {
-            "r_t": np.sqrt(tx * tx + ty * ty), "th_t": np.arctan2(tx, -ty),
-            "th_j": np.arctan2(qx, -qy),
+            "r_t": r_t, "th_t": th_t,
+            "th_j": np.arctan2(qx, -qy),  # the partner's angle about its own side
             "thd_j": (qx * qv[:, 1] - qy * qv[:, 0]) / np.maximum(qx * qx + qy * qy, 1e-6),
             "xi_r": xi[:, 0], "xi_th": xi[:, 1],
         }
@@ -210,8 +213,9 @@ class DPMP:
         r = np.maximum(s["r"], 0.0)
         th = np.pi - np.mod(np.pi - s["th"], 2.0 * np.pi)  # wrap into (−π, π]
         s["r"], s["th"] = r, th
-        s["ix"] = np.where(waiting, x, r * np.sin(th))
-        s["iy"] = np.where(waiting, y, -r * np.cos(th))
+        ix, iy = cartesian(r, th)
+        s["ix"] = np.where(waiting, x, ix)
+        s["iy"] = np.where(waiting, y, iy)
         sg = SIGN[herder] / config.dt
         cmd = np.empty((state.batch, 2))
         np.multiply(s["ix"] - x, sg, out=cmd[:, 0])

@@ -63,10 +63,9 @@ class HerdingParallelEnv:
     | 4, 5             | partner x, y           | −W/2, −H/2 | W/2, H/2  | m    |
     | 6, 7             | partner vx, vy         | −v_h       | v_h       | m/s  |
     | 8 + 4k, 9 + 4k   | target k x, y          | −W/2, −H/2 | W/2, H/2  | m    |
-    | 10 + 4k, 11 + 4k | target k vx, vy        | −√T v_t    | √T v_t    | m/s  |
+    | 10 + 4k, 11 + 4k | target k vx, vy        | −v_t       | v_t       | m/s  |
 
-    for k = 0 … T − 1. The target law caps speeds at v_t; contacts can raise one above it (by
-    ≈ 20 % in practice), never above √T v_t.
+    for k = 0 … T − 1 (the world caps target speeds at v_t, after contacts too).
 
     ## Action Space (per agent)
 
