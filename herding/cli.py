@@ -3,6 +3,8 @@
     herding eval       bot-vs-bot trials of one or more pairs → table, summary.json, boxplot
     herding eval --sweep   the sensitivity study of success around the chosen values
     herding calibrate  replay human trials against simulated targets → calibration.json
+    herding train      train a hybrid agent (ts or ad) with PPO → model zip and card
+    herding reproduce  the paper's protocol: several agents per method → its table and Fig. 3
     herding presets    list the task presets and their values
 
 Run ``herding COMMAND --help`` for each command's options.
@@ -73,15 +75,16 @@ def _task_config(args: argparse.Namespace) -> TaskConfig:
 # ---------------------------------------------------------------------------------- eval
 def _cmd_eval(args: argparse.Namespace) -> int:
     from policies import evaluate
-    from policies.registry import make, names
+    from policies.registry import is_model_path, make, names
 
     config = _task_config(args)
     params = _assignments(args.param, "--param")
     pairs = [tuple(p) for p in (args.pair or [["dpmp", "dpmp"]])]
     # Every name and parameter is checked before any work starts.
     for name in sorted({n for pair in pairs for n in pair}):
-        if name not in names():
-            raise ConfigError(f"--pair: unknown controller {name!r}; known: {', '.join(names())}")
+        if name not in names() and not is_model_path(name):
+            raise ConfigError(f"--pair: unknown controller {name!r}; known: {', '.join(names())}"
+                              ", or a path to a model .zip")
         try:
             make(name, **params)
         except TypeError:
@@ -164,6 +167,38 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------------- train
+def _cmd_train(args: argparse.Namespace) -> int:
+    from policies.train import default_hyperparameters, override, train
+
+    if args.steps < 1:
+        raise ConfigError(f"--steps={args.steps}: must be >= 1")
+    if args.seed < 0:
+        raise ConfigError(f"--seed={args.seed}: must be >= 0")
+    changes = _assignments(args.hp, "--hp")
+    if args.envs is not None:
+        changes["worlds"] = args.envs
+    hp = override(default_hyperparameters(args.method), **changes)
+    card = train(args.method, args.steps, args.seed, Path(args.out), hp, resume=args.resume,
+                 progress_bar=sys.stderr.isatty())
+    final = card["final_evaluation"]
+    print(f"{args.method}: {card['steps']:,} steps in {card['wall_time_s']:.0f} s "
+          f"({card['steps_per_s']:,.0f} steps/s); success on {final['trials']} held-out trials "
+          f"{100 * final['success_rate']:.1f}%; model {Path(args.out) / (args.method + '.zip')}")
+    return 0
+
+
+# ---------------------------------------------------------------------------------- reproduce
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from policies.reproduce import format_reproduce, reproduce
+
+    table = reproduce(Path(args.out), seeds=args.seeds, steps=args.steps, keep=args.keep,
+                      trials=args.trials, workers=args.workers)
+    print(format_reproduce(table))
+    print(f"wrote {Path(args.out) / 'table.json'} and the Fig. 3 boxplots", file=sys.stderr)
+    return 0
+
+
 # ---------------------------------------------------------------------------------- presets
 def _cmd_presets(args: argparse.Namespace) -> int:
     chosen = [args.name] if args.name else sorted(PRESETS)
@@ -227,6 +262,40 @@ def build_parser() -> argparse.ArgumentParser:
     ca.add_argument("--seed", type=int, default=0, help="first seed of the repeats (default 0)")
     ca.set_defaults(func=_cmd_calibrate)
 
+    tr = sub.add_parser(
+        "train", help="train a hybrid agent (ts or ad) with PPO",
+        description="Train the DRL target-selection (ts) or action-dynamics (ad) hybrid with PPO "
+        "on the batched world, following the paper's curriculum as fractions of --steps. Writes "
+        "OUT/METHOD.zip, its card OUT/METHOD.card.json, checkpoints and TensorBoard logs.",
+    )
+    tr.add_argument("method", choices=["ts", "ad"], help="which hybrid agent")
+    tr.add_argument("--steps", type=int, default=2_000_000,
+                    help="decisions to train for, summed over all rows (default 2,000,000)")
+    tr.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
+    tr.add_argument("--envs", type=int, help="parallel worlds (2 rows each; default 128)")
+    tr.add_argument("--hp", action="append", metavar="NAME=VALUE",
+                    help="override a hyperparameter, e.g. --hp learning_rate=1e-3 (repeatable)")
+    tr.add_argument("--resume", action="store_true",
+                    help="continue from the newest checkpoint in OUT/checkpoints")
+    tr.add_argument("--out", required=True, help="output folder (created if missing)")
+    tr.set_defaults(func=_cmd_train)
+
+    rp = sub.add_parser(
+        "reproduce", help="the paper's protocol: train K agents per method, compare the best",
+        description="Train --seeds agents per method (ts, ad) in parallel processes, keep the "
+        "--keep with the shortest mean episode length over the last 2.5%% of training, run "
+        "--trials trials of each on fresh seeds and --keep × --trials DPMP trials; prints the "
+        "paper's table and writes OUT/table.json and Fig. 3's boxplots.",
+    )
+    rp.add_argument("--seeds", type=int, default=3,
+                    help="agents per method (default 3; the paper: 20)")
+    rp.add_argument("--steps", type=int, default=2_000_000, help="steps per agent")
+    rp.add_argument("--keep", type=int, default=3, help="best agents kept per method (3)")
+    rp.add_argument("--trials", type=int, default=20, help="trials per kept agent (20)")
+    rp.add_argument("--workers", type=int, help="parallel training processes (default: cores)")
+    rp.add_argument("--out", required=True, help="output folder (created if missing)")
+    rp.set_defaults(func=_cmd_reproduce)
+
     pr = sub.add_parser("presets", help="list the task presets and their values")
     pr.add_argument("name", nargs="?", choices=sorted(PRESETS), help="one preset only")
     pr.set_defaults(func=_cmd_presets)
@@ -239,7 +308,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
-    except (ConfigError, ValueError, OSError) as err:
+    except (ConfigError, ValueError, OSError, TypeError) as err:
         print(f"herding {args.command}: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -51,7 +51,7 @@ class TaskConfig:
     """|y| of the herders' start, m: herder 0 at (0, −this), herder 1 at (0, +this).
     [inferred] mid-way between centre and wall in the paper's preset."""
     n_targets: int = 4
-    """Targets (TAs), 3–7."""
+    """Targets (TAs): 3–7 in the tasks, 2 in the first stage of the AD curriculum."""
     target_diameter: float = 0.025
     """Target disc diameter, m (lab data)."""
     spawn_layout: str = "uniform"
@@ -201,7 +201,7 @@ class TaskConfig:
                      "repulsion_gain", "herder_start_y"]:
             need(getattr(self, name) >= 0, name, "must be >= 0")
         need(self.n_herders == 2, "n_herders", "the models are written for exactly 2 herders")
-        need(3 <= self.n_targets <= 7, "n_targets", "must be between 3 and 7")
+        need(2 <= self.n_targets <= 7, "n_targets", "must be between 2 and 7")
         need(self.contact_iterations >= 1, "contact_iterations", "must be >= 1")
         need(self.inside_rule in INSIDE_RULES, "inside_rule", f"must be one of {INSIDE_RULES}")
         need(self.contact_model in CONTACT_MODELS, "contact_model",

@@ -19,6 +19,7 @@ goes round by its own side, never across the partner's.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Any, ClassVar
 
@@ -30,7 +31,10 @@ from herding.rng import uniform
 from herding.world import WorldState
 from policies.selection import select_target
 
-__all__ = ["DPMP", "DPMPCOC", "DPMPParams"]
+__all__ = ["DPMP", "DPMPCOC", "DPMPParams", "Selector"]
+
+Selector = Callable[[WorldState, TaskConfig, int, float], np.ndarray]
+"""Picks each world's target: (state, config, herder, lookahead_s) → (B,) indices."""
 
 
 @dataclass(frozen=True)
@@ -103,13 +107,16 @@ class DPMP:
     """The simplified DPMP herder (paper Eqs. 1–2) with the S&R target selection.
 
     One instance drives one herder slot across a batch. Parameters: ``DPMPParams`` fields as
-    keyword arguments (e.g. ``DPMP(omega_sr=5.652)``).
+    keyword arguments (e.g. ``DPMP(omega_sr=5.652)``). ``select``: who picks the target,
+    select(state, config, herder, lookahead_s) → (B,) indices; default the S&R heuristic
+    (the DRL target-selection agent puts its network here).
     """
 
     name: ClassVar[str] = "dpmp"
     default_params: ClassVar[DPMPParams] = DPMPParams()
 
-    def __init__(self, **params: Any) -> None:
+    def __init__(self, select: Selector | None = None, **params: Any) -> None:
+        self.select = select or select_target
         known = {f.name for f in fields(DPMPParams)}
         unknown = sorted(set(params) - known)
         if unknown:
@@ -186,7 +193,7 @@ class DPMP:
         s["thd"] = np.where(rest, 0.0, s["thd"])
 
         # What the herder perceives: its target and its partner (about the partner's own side).
-        k = select_target(state, config, herder, p.lookahead_s)
+        k = self.select(state, config, herder, p.lookahead_s)
         tx, ty = self._relative(state.target_pos[np.arange(state.batch), k], config, herder)
         partner = 1 - herder
         qx, qy = self._relative(state.herder_pos[:, partner], config, partner)

@@ -1,8 +1,13 @@
-"""Herder models by name. A new partner is one new class plus one line in ``REGISTRY``."""
+"""Herder models by name. A new partner is one new class plus one line in ``REGISTRY``.
+
+``ts`` and ``ad`` are the shipped hybrid agents (trained/ts.zip, trained/ad.zip); a path to any
+trained model zip (with its card beside it) works as a name too.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from herding.drivers import Controller, StillController
@@ -10,10 +15,24 @@ from policies.dpmp import DPMP, DPMPCOC
 
 __all__ = ["REGISTRY", "make", "names"]
 
+
+def _hybrid(method: str) -> Callable[..., Controller]:
+    def load(**params: Any) -> Controller:
+        from policies.hybrid import HybridController
+
+        if params:
+            raise TypeError(f"{method} takes no parameters")
+        return HybridController.load(method)
+
+    return load
+
+
 REGISTRY: dict[str, Callable[..., Controller]] = {
     "dpmp": DPMP,
     "dpmp-coc": DPMPCOC,
     "still": StillController,
+    "ts": _hybrid("ts"),
+    "ad": _hybrid("ad"),
 }
 
 
@@ -22,11 +41,24 @@ def names() -> list[str]:
     return sorted(REGISTRY)
 
 
+def is_model_path(name: str) -> bool:
+    """Whether ``name`` names a model zip rather than a registered controller."""
+    return name.endswith(".zip") or Path(name).suffix == ".zip"
+
+
 def make(name: str, **params: Any) -> Controller:
-    """A new controller by registry name; unknown names raise ValueError listing the known."""
+    """A new controller by registry name or model-zip path; unknown names raise ValueError."""
+    if is_model_path(name):
+        from policies.hybrid import HybridController
+
+        if params:
+            raise TypeError(f"{name} takes no parameters")
+        return HybridController.load(name)
     try:
         factory = REGISTRY[name]
     except KeyError:
         known = ", ".join(names())
-        raise ValueError(f"unknown controller {name!r}; choose one of {known}") from None
+        raise ValueError(
+            f"unknown controller {name!r}; choose one of {known}, or a path to a model .zip"
+        ) from None
     return factory(**params)

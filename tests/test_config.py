@@ -36,7 +36,7 @@ def test_round_trip_dict():
         ({"target_diameter": -0.025}, "target_diameter=-0.025"),
         ({"region_radius": 0.0}, "region_radius=0.0"),
         ({"n_targets": 9}, "n_targets=9"),
-        ({"n_targets": 2}, "n_targets=2"),
+        ({"n_targets": 1}, "n_targets=1"),
         ({"dt": float("nan")}, "dt=nan"),
         ({"inside_rule": "middle"}, "inside_rule='middle'"),
         ({"contact_model": "bouncy"}, "contact_model='bouncy'"),

@@ -1,0 +1,290 @@
+"""The hybrid DPMP–DRL agents of the paper (§3.3): what the network sees and how it moves.
+
+**DRL target selection (TS)**, ``TargetSelection``: every 15 frames (0.3 s) the network picks
+which target to pursue (Discrete(T)); a DPMP moves the herder towards it.
+Observation (4·(2+T) values, 24 for 4 targets): position and velocity of the herder itself, its
+partner and every target, in the herder's own frame (``herding.envs.observation.observe``),
+each divided by its bound (field half-size, speed limits) so that all lie in [−1, 1].
+
+**DRL action dynamics (AD)**, ``ActionDynamics``: every 5 frames (0.1 s) the S&R heuristic picks
+the target and the network moves the herder: action (a_r, a_θ) ∈ [−1, 1]² is a displacement
+(Δr, Δθ) = (a_r · max_dr, a_θ · max_dtheta) of its polar position about the centre, reached at
+constant velocity over the 5 frames (the world clips the speed to 1 m/s per axis).
+Observation (12): the selected target, the herder and its partner (x, y, vx, vy each), own
+frame, scaled as for TS.
+
+Reward (both, per herder): the paper's per-frame reward summed over the frames of a decision.
+
+``HybridController`` runs a trained network with either decision model as an ordinary
+controller (evaluation, co-play, the partner of another learner).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+
+from herding.config import TaskConfig
+from herding.envs.observation import observation_bounds, observe
+from herding.frames import SIGN, cartesian, polar
+from herding.world import WorldState
+from policies.dpmp import DPMP
+from policies.selection import select_target
+
+__all__ = [
+    "METHODS",
+    "ActionDynamics",
+    "HybridController",
+    "ModelError",
+    "TargetSelection",
+    "card_path",
+    "make_decision_model",
+]
+
+TRAINED = Path(__file__).resolve().parents[1] / "trained"
+"""Where the shipped agents live: trained/ts.zip, trained/ad.zip and their cards."""
+
+
+class ModelError(ValueError):
+    """A model file or its card is missing, corrupt, or does not fit the task."""
+
+
+def _row_blocks(state: WorldState, config: TaskConfig, herder: int) -> np.ndarray:
+    """(B, 2 + T, 4) own-frame [x, y, vx, vy] rows (self, partner, targets), scaled to ±1."""
+    high = observation_bounds(config)[1]
+    obs = observe(state, config, herder) / high
+    return obs.reshape(state.batch, -1, 4)
+
+
+class TargetSelection:
+    """TS: the network picks the target every 15 frames; a DPMP herder pursues it."""
+
+    method: ClassVar[str] = "ts"
+    frames_per_decision: int = 15
+
+    def __init__(self, config: TaskConfig, **dpmp_params: Any) -> None:
+        d = 4 * (2 + config.n_targets)
+        self.observation_space = gym.spaces.Box(-1.0, 1.0, (d,), np.float32)
+        self.action_space = gym.spaces.Discrete(config.n_targets)
+        self.choice = np.zeros(0, dtype=np.int64)
+        self.mover = DPMP(select=lambda state, cfg, h, look: self.choice, **dpmp_params)
+
+    def reset(self, state: WorldState, config: TaskConfig, herder: int, mask: np.ndarray) -> None:
+        """Restart the DPMP; until the first decision the heuristic's target is pursued."""
+        if self.choice.shape[0] != state.batch:
+            self.choice = np.zeros(state.batch, dtype=np.int64)
+            mask = np.ones(state.batch, dtype=bool)
+        self.mover.reset(state, config, herder, mask)
+        self.choice = np.where(mask, select_target(state, config, herder), self.choice)
+
+    def observe(self, state: WorldState, config: TaskConfig, herder: int) -> np.ndarray:
+        """(B, 24) for 4 targets: self, partner, targets; own frame, scaled to ±1."""
+        return _row_blocks(state, config, herder).reshape(state.batch, -1)
+
+    def decide(
+        self, state: WorldState, config: TaskConfig, herder: int, action: Any,
+        mask: np.ndarray | None = None,
+    ) -> None:
+        """The target index (B,) for the coming 15 frames (only where ``mask``, if given)."""
+        choice = np.asarray(action).reshape(state.batch).astype(np.int64)
+        choice = np.clip(choice, 0, config.n_targets - 1)
+        self.choice = choice if mask is None else np.where(mask, choice, self.choice)
+
+    def command(self, state: WorldState, config: TaskConfig, herder: int) -> np.ndarray:
+        """The DPMP's velocity towards the chosen target."""
+        return self.mover.act(state, config, herder)
+
+
+@dataclass(frozen=True)
+class _ADLimits:
+    max_dr: float = 0.1
+    """Largest radial displacement per decision, m (= 1 m/s over 0.1 s). [inferred]"""
+    max_dtheta: float = 0.5
+    """Largest angular displacement per decision, rad. [inferred]"""
+
+
+class ActionDynamics:
+    """AD: the heuristic picks the target; the network moves the herder every 5 frames."""
+
+    method: ClassVar[str] = "ad"
+    frames_per_decision: int = 5
+    limits = _ADLimits()
+
+    def __init__(self, config: TaskConfig) -> None:
+        self.observation_space = gym.spaces.Box(-1.0, 1.0, (12,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.velocity = np.zeros((0, 2))
+
+    def reset(self, state: WorldState, config: TaskConfig, herder: int, mask: np.ndarray) -> None:
+        """The herder rests until its first decision."""
+        if self.velocity.shape[0] != state.batch:
+            self.velocity = np.zeros((state.batch, 2))
+        self.velocity[mask] = 0.0
+
+    def observe(self, state: WorldState, config: TaskConfig, herder: int) -> np.ndarray:
+        """(B, 12): self, partner, the heuristic's target; own frame, scaled to ±1."""
+        rows = _row_blocks(state, config, herder)
+        k = select_target(state, config, herder)
+        target = rows[np.arange(state.batch), 2 + k]
+        return np.concatenate([rows[:, 0], rows[:, 1], target], 1)
+
+    def decide(
+        self, state: WorldState, config: TaskConfig, herder: int, action: Any,
+        mask: np.ndarray | None = None,
+    ) -> None:
+        """Turn (a_r, a_θ) into the constant velocity that makes the displacement in 5 frames
+        (only where ``mask``, if given)."""
+        a = np.clip(np.asarray(action, dtype=np.float64).reshape(state.batch, 2), -1.0, 1.0)
+        a = np.where(np.isfinite(a), a, 0.0)
+        sign = SIGN[herder]
+        dx = (state.herder_pos[:, herder, 0] - config.region_x) * sign
+        dy = (state.herder_pos[:, herder, 1] - config.region_y) * sign
+        r, th = polar(dx, dy)
+        gx, gy = cartesian(np.maximum(r + a[:, 0] * self.limits.max_dr, 0.0),
+                           th + a[:, 1] * self.limits.max_dtheta)
+        span = self.frames_per_decision * config.dt
+        velocity = np.stack([(gx - dx) * sign / span, (gy - dy) * sign / span], -1)
+        self.velocity = velocity if mask is None else np.where(mask[:, None], velocity,
+                                                              self.velocity)
+
+    def command(self, state: WorldState, config: TaskConfig, herder: int) -> np.ndarray:
+        """The velocity set at the last decision."""
+        return self.velocity
+
+
+METHODS: dict[str, type] = {"ts": TargetSelection, "ad": ActionDynamics}
+
+
+def make_decision_model(method: str, config: TaskConfig) -> TargetSelection | ActionDynamics:
+    """The decision model of ``method`` ('ts' or 'ad') for ``config``."""
+    try:
+        return METHODS[method](config)
+    except KeyError:
+        raise ValueError(f"unknown method {method!r}; choose 'ts' or 'ad'") from None
+
+
+def card_path(model_path: Path) -> Path:
+    """The model card beside a model zip: NAME.zip → NAME.card.json."""
+    return model_path.with_suffix(".card.json")
+
+
+def file_sha256(path: Path) -> str:
+    """Hex SHA-256 of a file (the card records the zip's, to catch a mismatched pair)."""
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _load_card(model_path: Path) -> dict[str, Any]:
+    path = card_path(model_path)
+    if not path.exists():
+        raise ModelError(f"{model_path}: its model card {path.name} is missing")
+    try:
+        card = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise ModelError(f"{path}: not a readable model card ({err})") from None
+    for key in ("method", "n_targets", "sha256"):
+        if key not in card:
+            raise ModelError(f"{path}: the card has no {key!r}")
+    if card["sha256"] != file_sha256(model_path):
+        raise ModelError(f"{path}: the card does not match {model_path.name} (sha256 differs)")
+    return card
+
+
+class HybridController:
+    """A trained TS or AD network driving one herder slot, as an ordinary controller.
+
+    ``HybridController.load(path)`` reads a model zip with its card beside it (or the name of a
+    shipped agent, 'ts' or 'ad'); the constructor takes an SB3 policy already in memory (as
+    training's periodic evaluation does). Decisions are deterministic (the most likely action).
+    """
+
+    def __init__(self, policy: Any, method: str, name: str, card: dict[str, Any] | None = None,
+                 path: Path | None = None) -> None:
+        if method not in METHODS:
+            raise ModelError(f"unknown method {method!r}; choose 'ts' or 'ad'")
+        self.policy = policy
+        self.method = method
+        self.name = name
+        self.card = card or {}
+        self.path = path
+        self.model: TargetSelection | ActionDynamics | None = None
+        self._next = np.zeros(0, dtype=np.int64)
+
+    @classmethod
+    def load(cls, path: str | Path, expect_method: str | None = None) -> HybridController:
+        """Load a model zip and check it against its card; ModelError names what is wrong."""
+        p = TRAINED / f"{path}.zip" if str(path) in METHODS else Path(path)
+        if not p.exists():
+            raise ModelError(f"{p}: no such model file")
+        card = _load_card(p)
+        method = card["method"]
+        if method not in METHODS:
+            raise ModelError(f"{card_path(p)}: unknown method {method!r}")
+        if expect_method is not None and method != expect_method:
+            raise ModelError(f"{p}: a {method!r} model, not {expect_method!r}")
+        try:
+            from stable_baselines3 import PPO
+
+            policy = PPO.load(p, device="cpu").policy
+        except Exception as err:  # a corrupt zip raises many kinds of error
+            raise ModelError(f"{p}: cannot load the model ({type(err).__name__}: {err})") from None
+        expected = make_decision_model(method, _card_config(card)).observation_space.shape
+        if policy.observation_space.shape != expected:
+            raise ModelError(f"{p}: the network reads {policy.observation_space.shape} values, "
+                             f"a {method!r} model for {card['n_targets']} targets reads {expected}")
+        policy.set_training_mode(False)
+        name = str(path) if str(path) in METHODS else p.stem
+        return cls(policy, method, name, card, p)
+
+    def describe(self) -> dict[str, Any]:
+        """Name, file and card fields, for recordings and summaries."""
+        return {"name": self.name, "path": str(self.path) if self.path else None,
+                "method": self.method, "sha256": self.card.get("sha256"),
+                "steps": self.card.get("steps")}
+
+    def _check(self, config: TaskConfig, model: TargetSelection | ActionDynamics) -> None:
+        where = self.path or self.name
+        if self.policy.observation_space.shape != model.observation_space.shape:
+            raise ModelError(
+                f"{where}: the network reads {self.policy.observation_space.shape} observations, "
+                f"the task gives {model.observation_space.shape} ({config.n_targets} targets)"
+            )
+
+    def reset(
+        self, state: WorldState, config: TaskConfig, herder: int, mask: np.ndarray | None = None
+    ) -> None:
+        """Start afresh; the first decision is taken at the next ``act``."""
+        if self.model is None or mask is None or self._next.shape[0] != state.batch:
+            self.model = make_decision_model(self.method, config)
+            self._check(config, self.model)
+            self._next = np.zeros(state.batch, dtype=np.int64)
+            mask = np.ones(state.batch, dtype=bool)
+        self.model.reset(state, config, herder, mask)
+        self._next = np.where(mask, state.frame, self._next)
+
+    def act(self, state: WorldState, config: TaskConfig, herder: int) -> np.ndarray:
+        """Decide where a world's decision is due (every 15 or 5 frames), then move."""
+        if self.model is None:
+            raise RuntimeError("reset() the controller before act()")
+        due = state.frame >= self._next
+        if due.any():
+            import torch
+
+            obs = self.model.observe(state, config, herder)
+            with torch.no_grad():
+                action, _ = self.policy.predict(obs, deterministic=True)
+            self.model.decide(state, config, herder, action, mask=None if due.all() else due)
+            self._next = np.where(due, state.frame + self.model.frames_per_decision, self._next)
+        return self.model.command(state, config, herder)
+
+
+def _card_config(card: dict[str, Any]) -> TaskConfig:
+    """The task a card was trained for (the paper's, with its target count)."""
+    from herding.config import preset
+
+    return preset("paper", n_targets=int(card["n_targets"]))

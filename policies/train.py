@@ -1,0 +1,377 @@
+"""Headless PPO training of the hybrid agents (stable-baselines3 over the batched world).
+
+``train(method, steps, seed, out, ...)`` builds a ``HerdingVecEnv`` (B worlds × 2 herders, one
+shared network), applies the paper's curriculum as fractions of the run (``CURRICULA``), and
+writes to ``out``: TensorBoard logs (``tb/``), checkpoints (``checkpoints/``), the final model
+``METHOD.zip`` and its card ``METHOD.card.json`` (method, steps, seed, curriculum,
+hyperparameters, the held-out evaluations, wall time, package versions).
+
+Seeds: training trials use seeds ≥ 10⁹ (``TRAINING_SEED_BASE``); the periodic evaluation uses
+``EVAL_SEEDS`` (from 500 000) and the card's final evaluation seeds 1000–1059, so no evaluation
+trial was seen in training.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from herding.config import TaskConfig, preset
+from herding.envs.batched import BatchedHerding
+from policies.hybrid import METHODS, HybridController, card_path, file_sha256, make_decision_model
+
+__all__ = [
+    "CURRICULA",
+    "EVAL_SEEDS_START",
+    "FINAL_EVAL_SEEDS",
+    "Hyperparameters",
+    "curriculum_config",
+    "default_hyperparameters",
+    "train",
+]
+
+EVAL_SEEDS_START = 500_000
+"""First seed of the periodic held-out evaluation."""
+FINAL_EVAL_SEEDS = list(range(1000, 1060))
+"""The card's final evaluation: the paper's 60 trials, on seeds training never uses."""
+
+
+@dataclass(frozen=True)
+class Hyperparameters:
+    """Everything that shapes a PPO run, in one place (override with --hp NAME=VALUE)."""
+
+    worlds: int = 128
+    """Parallel worlds; the VecEnv has 2 × worlds rows (both herders share the network)."""
+    n_steps: int = 64
+    """Decisions per row per rollout (rollout size = n_steps × 2 × worlds)."""
+    batch_size: int = 4096
+    """PPO minibatch size: large, so that each gradient step does real work."""
+    n_epochs: int = 5
+    learning_rate: float = 3e-4
+    gamma: float = 0.99
+    """Discount per decision (0.3 s for TS, 0.1 s for AD)."""
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    hidden: int = 128
+    """Units per hidden layer (the paper: 2 × 128)."""
+    layers: int = 2
+    torch_threads: int = 2
+    """torch intra-op threads (this machine has 2 cores)."""
+    eval_every: float = 0.1
+    """Held-out evaluation every this fraction of the run."""
+    eval_trials: int = 20
+    checkpoint_every: float = 0.1
+    """A checkpoint every this fraction of the run."""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not np.isfinite(v) or v <= 0:
+                if f.name == "ent_coef" and v == 0:
+                    continue
+                raise ValueError(f"hyperparameter {f.name}={v!r} must be positive and finite")
+
+
+def default_hyperparameters(method: str) -> Hyperparameters:
+    """The chosen defaults per method."""
+    if method == "ad":
+        return Hyperparameters(gamma=0.995, ent_coef=0.0)
+    if method == "ts":
+        return Hyperparameters(gamma=0.99, ent_coef=0.003)
+    raise ValueError(f"unknown method {method!r}; choose 'ts' or 'ad'")
+
+
+# The paper's curricula (MODEL.md §4) as (fraction of the run, task fields) stages. TS: 10 M
+# steps, the spawn area grows stepwise over the first 3 M. AD: 25 M steps; from 2 M to 10 M the
+# spawn area and field grow; 2 targets, +1 at 10 M and 15 M; d_c and the random motion take
+# 0.20/0.25, 0.16/0.5, 0.12/1 at 5, 7.5 and 10 M ([inferred] reading: the first value holds from
+# the start).
+def _ad_stages() -> list[tuple[float, dict[str, Any]]]:
+    stages: list[tuple[float, dict[str, Any]]] = []
+    for k in range(6):  # 0, then 2, 4, 6, 8, 10 M of 25 M
+        grow = k / 5
+        at = 0.0 if k == 0 else (2 + 2 * (k - 1)) / 25
+        if k == 5:
+            at = 10 / 25
+        stages.append((at, {
+            "field_width": round(1.2 + 0.6 * grow, 4), "field_height": round(0.8 + 0.2 * grow, 4),
+            "spawn_half_x": round(0.3 + 0.15 * grow, 4),
+            "spawn_half_y": round(0.15 + 0.15 * grow, 4),
+        }))
+    # Fold in the target count and the repulsion / noise schedule.
+    extra = [(0.0, {"n_targets": 2, "repulsion_distance": 0.20, "random_scale": 0.25}),
+             (7.5 / 25, {"repulsion_distance": 0.16, "random_scale": 0.5}),
+             (10 / 25, {"n_targets": 3, "repulsion_distance": 0.12, "random_scale": 1.0}),
+             # [inferred] the last stage is the task the agent is evaluated on, spawn included.
+             (15 / 25, {"n_targets": 4, "spawn_half_x": 0.6, "spawn_half_y": 0.3})]
+    times = sorted({t for t, _ in stages} | {t for t, _ in extra})
+    merged = []
+    for t in times:
+        fields_at: dict[str, Any] = {}
+        for start, change in sorted(stages + extra, key=lambda s: s[0]):
+            if start <= t:
+                fields_at.update(change)
+        merged.append((round(t, 6), fields_at))
+    return merged
+
+
+CURRICULA: dict[str, list[tuple[float, dict[str, Any]]]] = {
+    "ts": [
+        (0.0, {"spawn_half_x": 0.3, "spawn_half_y": 0.15}),
+        (0.1, {"spawn_half_x": 0.4, "spawn_half_y": 0.2}),
+        (0.2, {"spawn_half_x": 0.5, "spawn_half_y": 0.25}),
+        (0.3, {"spawn_half_x": 0.6, "spawn_half_y": 0.3}),
+    ],
+    "ad": _ad_stages(),
+}
+
+
+def curriculum_config(method: str, fraction: float, base: TaskConfig | None = None) -> TaskConfig:
+    """The task at ``fraction`` (0–1) of a run of ``method``: the last stage started by then."""
+    base = base or preset("paper")
+    changes: dict[str, Any] = {}
+    for start, stage in CURRICULA[method]:
+        if start <= fraction + 1e-12:
+            changes = stage
+    return base.replace(**changes)
+
+
+def stage_index(method: str, fraction: float) -> int:
+    """Which stage of CURRICULA[method] is running at ``fraction`` of the run."""
+    return max(i for i, (start, _) in enumerate(CURRICULA[method]) if start <= fraction + 1e-12)
+
+
+def _versions() -> dict[str, str]:
+    import gymnasium
+    import stable_baselines3
+    import torch
+
+    return {"python": platform.python_version(), "numpy": np.__version__,
+            "torch": torch.__version__, "stable_baselines3": stable_baselines3.__version__,
+            "gymnasium": gymnasium.__version__}
+
+
+def evaluate_policy_success(policy: Any, method: str, seeds: list[int],
+                            config: TaskConfig | None = None) -> dict[str, Any]:
+    """Success of a pair of ``method`` herders sharing ``policy`` on ``seeds`` (paper task)."""
+    from herding.measures import osc_fraction
+    from herding.rollout import run
+
+    cfg = config or preset("paper")
+    pair = [HybridController(policy, method, method), HybridController(policy, method, method)]
+    ro = run(cfg, seeds, pair)
+    ok = ro.success
+    times = ro.final.success_frame[ok] * cfg.dt
+    assert ro.herder_pos is not None and ro.target_pos is not None
+    osc = osc_fraction(ro.herder_pos, ro.target_pos, ro.length, cfg)
+    return {
+        "trials": len(seeds), "success_rate": float(ok.mean()),
+        "median_time_s": float(np.median(times)) if ok.any() else None,
+        "osc_fraction": float(np.nanmean(osc)) if np.isfinite(osc).any() else None,
+    }
+
+
+def _callbacks(method: str, total: int, hp: Hyperparameters, eval_config: TaskConfig | None,
+               log: Callable[[str], None], history: list[dict[str, Any]], t0: float) -> list[Any]:
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Curriculum(BaseCallback):
+        """Switches the task at the stage boundaries of CURRICULA[method]."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.stage = -1
+
+        def _apply(self) -> None:
+            i = stage_index(method, self.num_timesteps / total)
+            if i != self.stage:
+                self.stage = i
+                if self.num_timesteps:  # stage 0 is the task the env was built with
+                    cfg = curriculum_config(method, self.num_timesteps / total)
+                    self.training_env.set_config(cfg)
+                log(f"curriculum stage {i} at step {self.num_timesteps:,}: "
+                    f"{CURRICULA[method][i][1]}")
+                self.logger.record("curriculum/stage", i)
+
+        def _on_training_start(self) -> None:
+            self._apply()
+
+        def _on_step(self) -> bool:
+            self._apply()
+            return True
+
+    class Evaluate(BaseCallback):
+        """Held-out evaluation every eval_every of the run, and episode-length tracking."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.next_at = 0.0
+
+        def _on_step(self) -> bool:
+            frac = self.num_timesteps / total
+            if frac + 1e-12 >= self.next_at:
+                self.next_at += hp.eval_every
+                seeds = list(range(EVAL_SEEDS_START, EVAL_SEEDS_START + hp.eval_trials))
+                r = evaluate_policy_success(self.model.policy, method, seeds, eval_config)
+                r.update(steps=int(self.num_timesteps), wall_s=round(time.perf_counter() - t0, 1))
+                history.append(r)
+                self.logger.record("eval/success_rate", r["success_rate"])
+                log(f"eval at step {self.num_timesteps:,}: success {100 * r['success_rate']:.0f}% "
+                    f"({hp.eval_trials} held-out trials), wall {r['wall_s']} s")
+            return True
+
+    return [Curriculum(), Evaluate()]
+
+
+def _lengths_tail(monitor: Any, keep: float) -> float | None:
+    buf = list(getattr(monitor, "length_history", []))
+    if not buf:
+        return None
+    n = max(1, int(len(buf) * keep))
+    return float(np.mean([length for length in buf[-n:]]))
+
+
+def train(
+    method: str,
+    steps: int,
+    seed: int,
+    out: Path,
+    hp: Hyperparameters | None = None,
+    resume: bool = False,
+    progress_bar: bool = True,
+    final_eval_seeds: list[int] | None = None,
+    log: Callable[[str], None] | None = None,
+    eval_config: TaskConfig | None = None,
+) -> dict[str, Any]:
+    """Train ``method`` ('ts' or 'ad') for ``steps`` decisions (summed over rows); returns the
+    card. ``resume`` continues from the newest checkpoint in ``out/checkpoints``.
+    ``eval_config``: the task of the evaluations (default the paper's)."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import CheckpointCallback
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from herding.envs.vec import HerdingVecEnv
+
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; choose 'ts' or 'ad'")
+    if steps < 1:
+        raise ValueError(f"steps={steps}: must be >= 1")
+    hp = hp or default_hyperparameters(method)
+    log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    out = Path(out)
+    ckpt_dir = out / "checkpoints"
+    latest = _latest_checkpoint(ckpt_dir, method)
+    if resume and latest is None:
+        raise FileNotFoundError(f"--resume: no checkpoint of {method!r} in {ckpt_dir}")
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(hp.torch_threads)
+    torch.manual_seed(seed)
+    log(f"training {method} for {steps:,} steps, seed {seed}, {2 * hp.worlds} rows; "
+        f"hyperparameters: {asdict(hp)}")
+    log("curriculum (fraction of the run: task fields): "
+        + "; ".join(f"{start:.3f}: {stage}" for start, stage in CURRICULA[method]))
+
+    core = BatchedHerding(curriculum_config(method, 0.0),
+                          lambda cfg: make_decision_model(method, cfg), hp.worlds, seed)
+    # Returns of −25 would swamp the shared gradient-norm clip: PPO learns from rewards
+    # scaled by a running estimate of the return's spread (training only; play is unchanged).
+    env = VecNormalize(_Monitor(HerdingVecEnv(core)), norm_obs=False, norm_reward=True,
+                       gamma=hp.gamma)
+    if resume:
+        model = PPO.load(latest, env=env, device="cpu")
+        log(f"resuming from {latest} at step {model.num_timesteps:,}")
+    else:
+        model = PPO(
+            "MlpPolicy", env, learning_rate=hp.learning_rate, n_steps=hp.n_steps,
+            batch_size=hp.batch_size, n_epochs=hp.n_epochs, gamma=hp.gamma,
+            gae_lambda=hp.gae_lambda, clip_range=hp.clip_range, ent_coef=hp.ent_coef,
+            vf_coef=hp.vf_coef, max_grad_norm=hp.max_grad_norm, seed=seed, device="cpu",
+            policy_kwargs={"net_arch": {"pi": [hp.hidden] * hp.layers,
+                                        "vf": [hp.hidden] * hp.layers}},
+            tensorboard_log=str(out / "tb"), verbose=0,
+        )
+    history: list[dict[str, Any]] = []
+    t0 = time.perf_counter()
+    every = max(1, int(steps * hp.checkpoint_every) // env.num_envs)
+    callbacks = [*_callbacks(method, steps, hp, eval_config, log, history, t0),
+                 CheckpointCallback(every, str(ckpt_dir), name_prefix=method)]
+    done_before = model.num_timesteps if resume else 0
+    model.learn(total_timesteps=max(steps - done_before, 1), callback=callbacks,
+                progress_bar=progress_bar, tb_log_name=method, reset_num_timesteps=not resume)
+    wall = time.perf_counter() - t0
+    path = out / f"{method}.zip"
+    model.save(path)
+    eval_seeds = final_eval_seeds or FINAL_EVAL_SEEDS
+    final = evaluate_policy_success(model.policy, method, eval_seeds, eval_config)
+    first95 = next((h for h in history if h["success_rate"] >= 0.95), None)
+    card = {
+        "method": method,
+        "steps": int(model.num_timesteps),
+        "seed": seed,
+        "n_targets": preset("paper").n_targets,
+        "task": "paper",
+        "frames_per_decision": make_decision_model(method, preset("paper")).frames_per_decision,
+        "curriculum": [{"from_fraction": s, "fields": f} for s, f in CURRICULA[method]],
+        "hyperparameters": asdict(hp),
+        "evaluations": history,
+        "first_95_percent": first95,
+        "final_evaluation": {**final, "seeds": [min(eval_seeds), max(eval_seeds)]},
+        "mean_episode_length_last_2.5pct": _lengths_tail(env.venv, 0.025),
+        "wall_time_s": round(wall, 1),
+        "steps_per_s": round((model.num_timesteps - done_before) / max(wall, 1e-9), 1),
+        "versions": _versions(),
+        "sha256": file_sha256(path),
+    }
+    tmp = card_path(path).with_suffix(".tmp")
+    tmp.write_text(json.dumps(card, indent=2) + "\n")
+    os.replace(tmp, card_path(path))
+    log(f"final evaluation on seeds {min(eval_seeds)}–{max(eval_seeds)}: "
+        f"success {100 * final['success_rate']:.1f}%; wrote {path} and {card_path(path).name}")
+    return card
+
+
+def _latest_checkpoint(folder: Path, method: str) -> Path | None:
+    found = sorted(folder.glob(f"{method}_*_steps.zip"),
+                   key=lambda p: int(p.stem.split("_")[-2]))
+    return found[-1] if found else None
+
+
+def _Monitor(env: Any) -> Any:
+    """SB3's VecMonitor, also keeping every episode length for the card."""
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    class LengthMonitor(VecMonitor):
+        length_history: list[int]
+
+        def step_wait(self) -> Any:
+            obs, rewards, dones, infos = super().step_wait()
+            for info in infos:
+                if "episode" in info:
+                    self.length_history.append(int(info["episode"]["l"]))
+            return obs, rewards, dones, infos
+
+    mon = LengthMonitor(env)
+    mon.length_history = []
+    return mon
+
+
+def override(hp: Hyperparameters, **changes: Any) -> Hyperparameters:
+    """``hp`` with fields changed; unknown names raise ValueError."""
+    unknown = sorted(set(changes) - {f.name for f in fields(hp)})
+    if unknown:
+        raise ValueError(f"unknown hyperparameter(s): {', '.join(unknown)}")
+    typed = {k: type(getattr(hp, k))(v) for k, v in changes.items()}
+    return replace(hp, **typed)

@@ -1,0 +1,157 @@
+"""Hybrid agents: the batched training env, curricula, a tiny PPO run, loading and bad models."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from herding.config import preset
+from herding.envs.batched import BatchedHerding, SingleWorldView
+from policies.hybrid import HybridController, ModelError, card_path, make_decision_model
+from policies.train import (
+    CURRICULA,
+    Hyperparameters,
+    curriculum_config,
+    stage_index,
+    train,
+)
+
+SHORT = preset("paper", trial_length_s=2.0, success_hold_s=1.0)
+TINY = Hyperparameters(worlds=8, n_steps=16, batch_size=128, n_epochs=1, eval_every=0.5,
+                       eval_trials=2, checkpoint_every=0.5)
+
+
+def _core(method, worlds=4, config=None):
+    cfg = config or preset("paper")
+    return BatchedHerding(cfg, lambda c: make_decision_model(method, c), worlds, seed=3)
+
+
+@pytest.mark.parametrize("method", ["ts", "ad"])
+def test_rows_share_worlds_and_auto_reset(method):
+    cfg = preset("paper", trial_length_s=1.0)
+    core = _core(method, 3, cfg)
+    obs = core.reset()
+    assert obs.shape == (6, 24 if method == "ts" else 12) and np.all(np.abs(obs) <= 1.0)
+    fpd = core.frames_per_decision
+    seen_end = False
+    for _ in range(50 // fpd + 2):
+        actions = np.array([core.action_space.sample() for _ in range(6)])
+        r = core.step(actions)
+        assert np.array_equal(r["reward"][0::2], r["reward"][1::2])  # one reward per world
+        if r["terminal_obs"]:
+            seen_end = True
+            assert set(r["terminal_obs"]) == set(range(6))
+            assert np.all(r["truncated"]) and not np.any(r["terminated"])
+            assert np.all(core.state.frame == 0)  # restarted
+    assert seen_end
+
+
+def test_training_seeds_are_disjoint_from_evaluation_seeds():
+    core = _core("ts")
+    core.reset()
+    assert core.state.seed.min() >= 10**9
+
+
+def test_decision_models_move_the_herder():
+    cfg = preset("paper")
+    ad = _core("ad", 1, cfg)
+    ad.reset()
+    start = ad.state.herder_pos.copy()
+    ad.step(np.array([[1.0, 0.0], [1.0, 0.0]]))  # straight out, both herders
+    r0 = np.linalg.norm(start[0], axis=-1)
+    r1 = np.linalg.norm(ad.state.herder_pos[0], axis=-1)
+    assert np.all(r1 > r0 + 0.05)
+
+
+def test_curriculum_stages_at_fractions():
+    assert [s for s, _ in CURRICULA["ts"]] == [0.0, 0.1, 0.2, 0.3]
+    assert curriculum_config("ts", 0.05).spawn_half_x == 0.3
+    assert curriculum_config("ts", 0.25).spawn_half_x == 0.5
+    assert curriculum_config("ts", 1.0) == preset("paper")
+    ad = [curriculum_config("ad", f) for f in (0.0, 0.39, 0.41, 0.61)]
+    assert [c.n_targets for c in ad] == [2, 2, 3, 4]
+    assert ad[0].field_width == 1.2 and ad[0].repulsion_distance == 0.2
+    assert ad[3] == preset("paper").replace(spawn_half_x=0.6, spawn_half_y=0.3)
+    assert stage_index("ad", 0.0) == 0 and stage_index("ad", 1.0) == len(CURRICULA["ad"]) - 1
+
+
+def test_sb3_check_env_on_a_single_world_view():
+    from stable_baselines3.common.env_checker import check_env
+
+    for method in ("ts", "ad"):
+        view = SingleWorldView(preset("paper"), lambda c, m=method: make_decision_model(m, c))
+        check_env(view, warn=True)
+
+
+@pytest.fixture(scope="module")
+def tiny_models(tmp_path_factory):
+    out = tmp_path_factory.mktemp("train")
+    cards = {}
+    for method in ("ts", "ad"):
+        cards[method] = train(method, 600, 0, out / method, TINY, progress_bar=False,
+                              final_eval_seeds=[1000, 1001], log=lambda _msg: None,
+                              eval_config=SHORT)
+    return out, cards
+
+
+def test_tiny_training_runs_save_load_and_evaluate(tiny_models):
+    from herding.rollout import run
+
+    out, cards = tiny_models
+    for method, card in cards.items():
+        zip_path = out / method / f"{method}.zip"
+        assert zip_path.exists() and card_path(zip_path).exists()
+        on_disk = json.loads(card_path(zip_path).read_text())
+        assert on_disk == json.loads(json.dumps(card))  # the returned card is the file's
+        assert on_disk["method"] == method and on_disk["steps"] >= 600
+        assert on_disk["hyperparameters"]["worlds"] == 8
+        assert on_disk["evaluations"] and "versions" in on_disk
+        assert list((out / method / "checkpoints").glob("*.zip"))
+        pair = [HybridController.load(zip_path), HybridController.load(zip_path)]
+        cfg = preset("paper", trial_length_s=2.0)
+        r = run(cfg, [1, 2], pair)
+        assert np.all(np.isfinite(r.herder_pos))
+        assert np.any(r.herder_pos[-1] != r.herder_pos[0])  # the herders did move
+
+
+def test_resume_continues_and_needs_a_checkpoint(tiny_models, tmp_path):
+    out, _ = tiny_models
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        train("ts", 600, 0, tmp_path / "empty", TINY, resume=True, progress_bar=False)
+    shutil.copytree(out / "ts", tmp_path / "ts")
+    card = train("ts", 900, 0, tmp_path / "ts", TINY, resume=True, progress_bar=False,
+                 final_eval_seeds=[1000], log=lambda _msg: None, eval_config=SHORT)
+    assert card["steps"] >= 900
+
+
+def test_bad_models_are_clear_errors(tiny_models, tmp_path):
+    out, _ = tiny_models
+    with pytest.raises(ModelError, match="no such model file"):
+        HybridController.load(tmp_path / "missing.zip")
+    good = out / "ts" / "ts.zip"
+    corrupt = tmp_path / "corrupt.zip"
+    corrupt.write_bytes(b"not a zip at all")
+    with pytest.raises(ModelError, match=r"card .* is missing"):
+        HybridController.load(corrupt)
+    card = json.loads(card_path(good).read_text())
+    card["sha256"] = __import__("hashlib").sha256(corrupt.read_bytes()).hexdigest()
+    card_path(corrupt).write_text(json.dumps(card))
+    with pytest.raises(ModelError, match="cannot load the model"):
+        HybridController.load(corrupt)
+    other = tmp_path / "other.zip"
+    shutil.copy(good, other)
+    shutil.copy(card_path(good), card_path(other))
+    other.write_bytes(other.read_bytes() + b"x")
+    with pytest.raises(ModelError, match="sha256 differs"):
+        HybridController.load(other)
+    with pytest.raises(ModelError, match="not 'ad'"):
+        HybridController.load(good, expect_method="ad")
+    ctrl = HybridController.load(good)
+    from herding.world import reset
+
+    seven = preset("paper", n_targets=7)
+    with pytest.raises(ModelError, match="7 targets"):
+        ctrl.reset(reset(seven, [0]), seven, 0)
