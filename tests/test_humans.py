@@ -176,9 +176,9 @@ def test_centred_expert_layout_and_failure(tmp_path: Path) -> None:
 
 
 def test_unmappable_layout_gives_no_config(tmp_path: Path) -> None:
-    trial = read_lab_trial(write_lab(tmp_path / "two.json", lab_dict(n_targets=2)))
+    trial = read_lab_trial(write_lab(tmp_path / "one.json", lab_dict(n_targets=1)))
     assert trial.config is None and "n_targets" in trial.meta["config_error"]
-    assert trial.n_targets == 2
+    assert trial.n_targets == 1
 
 
 def test_round_trips_through_the_recording_format(tmp_path: Path, data: dict[str, Any]) -> None:
