@@ -193,7 +193,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     from policies.reproduce import format_reproduce, reproduce
 
     table = reproduce(Path(args.out), seeds=args.seeds, steps=args.steps, keep=args.keep,
-                      trials=args.trials, workers=args.workers)
+                      trials=args.trials, workers=args.workers,
+                      hp_overrides=_assignments(args.hp, "--hp"))
     print(format_reproduce(table))
     print(f"wrote {Path(args.out) / 'table.json'} and the Fig. 3 boxplots", file=sys.stderr)
     return 0
@@ -293,6 +294,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--keep", type=int, default=3, help="best agents kept per method (3)")
     rp.add_argument("--trials", type=int, default=20, help="trials per kept agent (20)")
     rp.add_argument("--workers", type=int, help="parallel training processes (default: cores)")
+    rp.add_argument("--hp", action="append", metavar="NAME=VALUE",
+                    help="override a hyperparameter of every run (repeatable)")
     rp.add_argument("--out", required=True, help="output folder (created if missing)")
     rp.set_defaults(func=_cmd_reproduce)
 

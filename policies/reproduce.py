@@ -18,39 +18,48 @@ from typing import Any
 
 import numpy as np
 
-from herding.config import preset
+from herding.config import TaskConfig, preset
 from policies.evaluate import PAPER_SUCCESS, PairResult, evaluate_pair, wilson_interval
 
 __all__ = ["REPRODUCE_SEEDS_START", "format_reproduce", "reproduce"]
 
 REPRODUCE_SEEDS_START = 2000
 """The comparison trials use seeds from here on (never used in training or its evaluations)."""
+FINAL_CHECK_SEED = 1000
+"""Each run's own card gets a one-trial check only: the comparison is the evaluation."""
 
 
-def _train_one(job: tuple[str, int, int, str]) -> dict[str, Any]:
+def _train_one(job: tuple[str, int, int, str, dict[str, Any], TaskConfig]) -> dict[str, Any]:
     from policies.train import default_hyperparameters, override, train
 
-    method, seed, steps, out = job
-    hp = override(default_hyperparameters(method), torch_threads=1)
+    method, seed, steps, out, changes, config = job
+    hp = override(default_hyperparameters(method), **{"torch_threads": 1, **changes})
     card = train(method, steps, seed, Path(out), hp, progress_bar=False,
-                 log=lambda msg: print(f"[{method} seed {seed}] {msg}", flush=True))
+                 log=lambda msg: print(f"[{method} seed {seed}] {msg}", flush=True),
+                 eval_config=config, final_eval_seeds=[FINAL_CHECK_SEED])
     return {"method": method, "seed": seed, "path": str(Path(out) / f"{method}.zip"),
             "mean_episode_length": card["mean_episode_length_last_2.5pct"]}
 
 
 def reproduce(out: Path, seeds: int = 3, steps: int = 2_000_000, keep: int = 3,
-              trials: int = 20, workers: int | None = None) -> dict[str, Any]:
-    """Run the protocol; returns the table as a dict (also written to ``out/table.json``)."""
+              trials: int = 20, workers: int | None = None,
+              hp_overrides: dict[str, Any] | None = None,
+              config: TaskConfig | None = None) -> dict[str, Any]:
+    """Run the protocol; returns the table as a dict (also written to ``out/table.json``).
+
+    hp_overrides: hyperparameter changes for every run. config: the task of the comparison
+    (default the paper's; training follows the curricula)."""
     if seeds < 1 or keep < 1 or trials < 1 or steps < 1:
         raise ValueError("seeds, keep, trials and steps must all be >= 1")
     keep = min(keep, seeds)
     out.mkdir(parents=True, exist_ok=True)
-    jobs = [(m, s, steps, str(out / f"{m}_seed{s}")) for m in ("ts", "ad") for s in range(seeds)]
+    cfg = config or preset("paper")
+    jobs = [(m, s, steps, str(out / f"{m}_seed{s}"), dict(hp_overrides or {}), cfg)
+            for m in ("ts", "ad") for s in range(seeds)]
     workers = workers or max(1, min(len(jobs), os.cpu_count() or 1))
     with ProcessPoolExecutor(max_workers=workers) as pool:
         trained = list(pool.map(_train_one, jobs))
     eval_seeds = list(range(REPRODUCE_SEEDS_START, REPRODUCE_SEEDS_START + trials))
-    cfg = preset("paper")
     rows: list[dict[str, Any]] = []
     results: dict[str, list[PairResult]] = {}
     for method in ("ts", "ad"):

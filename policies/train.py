@@ -74,22 +74,25 @@ class Hyperparameters:
     eval_trials: int = 20
     checkpoint_every: float = 0.1
     """A checkpoint every this fraction of the run."""
+    clone_worlds: int = 96
+    """Demonstration trials cloned before PPO starts (0: train from scratch, as the paper
+    does; see ``policies.pretrain``)."""
+    clone_epochs: int = 20
 
     def __post_init__(self) -> None:
+        may_be_zero = {"ent_coef", "clone_worlds", "clone_epochs"}
         for f in fields(self):
             v = getattr(self, f.name)
-            if not np.isfinite(v) or v <= 0:
-                if f.name == "ent_coef" and v == 0:
-                    continue
+            if not np.isfinite(v) or v < 0 or (v == 0 and f.name not in may_be_zero):
                 raise ValueError(f"hyperparameter {f.name}={v!r} must be positive and finite")
 
 
 def default_hyperparameters(method: str) -> Hyperparameters:
     """The chosen defaults per method."""
-    if method == "ad":
-        return Hyperparameters(gamma=0.995, ent_coef=0.0)
-    if method == "ts":
-        return Hyperparameters(gamma=0.99, ent_coef=0.003)
+    if method == "ad":  # a decision every 0.1 s: γ = 0.98 looks ≈ 5 s ahead
+        return Hyperparameters(gamma=0.98, learning_rate=1e-3, n_epochs=10, ent_coef=0.0)
+    if method == "ts":  # a decision every 0.3 s: γ = 0.95 looks ≈ 6 s ahead
+        return Hyperparameters(gamma=0.95, learning_rate=1e-3, n_epochs=10, ent_coef=0.01)
     raise ValueError(f"unknown method {method!r}; choose 'ts' or 'ad'")
 
 
@@ -219,6 +222,11 @@ def _callbacks(method: str, total: int, hp: Hyperparameters, eval_config: TaskCo
             super().__init__()
             self.next_at = 0.0
 
+        def _on_training_start(self) -> None:
+            done = self.num_timesteps / total  # > 0 when resuming: the next due evaluation
+            every = hp.eval_every
+            self.next_at = 0.0 if done == 0 else (np.floor(done / every) + 1) * every
+
         def _on_step(self) -> bool:
             frac = self.num_timesteps / total
             if frac + 1e-12 >= self.next_at:
@@ -293,6 +301,15 @@ def train(
     if resume:
         model = PPO.load(latest, env=env, device="cpu")
         log(f"resuming from {latest} at step {model.num_timesteps:,}")
+        stats = latest.with_name(latest.name.replace(f"{method}_", f"{method}_vecnormalize_")
+                                 ).with_suffix(".pkl")
+        if stats.exists():
+            env.ret_rms = VecNormalize.load(str(stats), env.venv).ret_rms
+        else:  # an older checkpoint without reward statistics: measure them afresh
+            obs = env.reset()
+            for _ in range(hp.n_steps):
+                obs, *_ = env.step(model.predict(obs)[0])
+        log(f"reward scale: return spread {float(np.sqrt(env.ret_rms.var)):.3f}")
     else:
         model = PPO(
             "MlpPolicy", env, learning_rate=hp.learning_rate, n_steps=hp.n_steps,
@@ -305,9 +322,17 @@ def train(
         )
     history: list[dict[str, Any]] = []
     t0 = time.perf_counter()
+    if not resume and hp.clone_worlds:
+        from policies.pretrain import clone_heuristic
+
+        scale = clone_heuristic(model, method, preset("paper"), hp.clone_worlds,
+                                hp.clone_epochs, hp.gamma, log)
+        env.ret_rms.var = np.asarray(scale**2)  # VecNormalize starts at the returns' spread
+        env.ret_rms.count = 1e4
     every = max(1, int(steps * hp.checkpoint_every) // env.num_envs)
     callbacks = [*_callbacks(method, steps, hp, eval_config, log, history, t0),
-                 CheckpointCallback(every, str(ckpt_dir), name_prefix=method)]
+                 CheckpointCallback(every, str(ckpt_dir), name_prefix=method,
+                                    save_vecnormalize=True)]
     done_before = model.num_timesteps if resume else 0
     model.learn(total_timesteps=max(steps - done_before, 1), callback=callbacks,
                 progress_bar=progress_bar, tb_log_name=method, reset_num_timesteps=not resume)

@@ -21,10 +21,23 @@ def _imports(path: Path) -> set[str]:
 
 def test_herding_core_imports_no_policies_server_or_torch():
     for path in (ROOT / "herding").rglob("*.py"):
-        if path.name == "cli.py":  # the command line is the one place that knows all three
+        rel = path.relative_to(ROOT).as_posix()
+        if rel == "herding/cli.py":  # the command line is the one place that knows all three
             continue
-        bad = _imports(path) & {"policies", "server", "torch", "stable_baselines3"}
-        assert not bad, f"{path.relative_to(ROOT)} imports {sorted(bad)}"
+        forbidden = {"policies", "server", "torch", "stable_baselines3"}
+        if rel == "herding/envs/vec.py":  # the stable-baselines3 shell over the batched core
+            forbidden -= {"stable_baselines3"}
+        bad = _imports(path) & forbidden
+        assert not bad, f"{rel} imports {sorted(bad)}"
+
+
+def test_importing_the_world_does_not_import_torch():
+    import subprocess
+    import sys
+
+    code = "import herding, herding.envs, herding.rollout, sys; print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
 
 
 def test_policies_import_no_server():

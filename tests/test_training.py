@@ -155,3 +155,43 @@ def test_bad_models_are_clear_errors(tiny_models, tmp_path):
     seven = preset("paper", n_targets=7)
     with pytest.raises(ModelError, match="7 targets"):
         ctrl.reset(reset(seven, [0]), seven, 0)
+
+
+@pytest.mark.parametrize("method", ["ts", "ad"])
+def test_demonstrations_are_labelled_decisions(method):
+    from policies.pretrain import demonstrations
+
+    cfg = preset("paper", trial_length_s=3.0)
+    obs, act, ret = demonstrations(method, cfg, 3, gamma=0.9)
+    per_trial = 3 * 50 // (15 if method == "ts" else 5)
+    assert obs.shape == (2 * per_trial, 24 if method == "ts" else 12)
+    assert len(act) == len(ret) == len(obs) and np.all(np.isfinite(ret))
+    if method == "ts":
+        assert set(np.unique(act)) <= {0, 1, 2, 3}
+    else:
+        assert act.shape[1] == 2 and np.all(np.abs(act) <= 1.0)
+
+
+def test_goal_seeking_demonstrator_moves_behind_its_target():
+    from herding.world import reset
+    from policies.pretrain import seek_goal
+
+    cfg = preset("paper")
+    state = reset(cfg, [0])
+    a = seek_goal(state, cfg, 0)
+    assert a.shape == (1, 2) and np.all(np.abs(a) <= 1.0) and np.any(a != 0)
+
+
+def test_reproduce_protocol_end_to_end(tmp_path):
+    from policies.reproduce import format_reproduce, reproduce
+
+    tiny = {"worlds": 4, "n_steps": 8, "batch_size": 64, "n_epochs": 1, "eval_every": 2.0,
+            "eval_trials": 1, "clone_worlds": 0, "checkpoint_every": 1.0}
+    table = reproduce(tmp_path, seeds=2, steps=200, keep=1, trials=2, workers=2,
+                      hp_overrides=tiny, config=SHORT)
+    methods = [r["method"] for r in table["rows"]]
+    assert methods == ["dpmp", "ts", "ad"]
+    assert table["rows"][1]["trials"] == 2 and table["rows"][0]["trials"] == 2
+    assert (tmp_path / "table.json").exists()
+    assert (tmp_path / "fig3_completion_time.png").exists() and (tmp_path / "fig3_osc.png").exists()
+    assert "dpmp" in format_reproduce(table)

@@ -53,6 +53,11 @@ class DecisionModel(Protocol):
         """(B, 2) commanded velocity of ``herder`` this frame, m/s, world frame."""
 
 
+def per_row(x: np.ndarray) -> np.ndarray:
+    """Per-world values (B,) repeated for both herder rows (2B,)."""
+    return np.repeat(x, 2)
+
+
 class StepResult(dict):
     """What ``BatchedHerding.step`` returns: obs, reward, terminated, truncated (per row),
     terminal_obs (rows that ended → their final observation) and success (per row)."""
@@ -111,6 +116,11 @@ class BatchedHerding:
         if seed < 0:
             raise ValueError(f"seed={seed}: must be >= 0")
         self._seed_base = TRAINING_SEED_BASE + seed * 10_000_000
+        self._seed_next = 0
+
+    def seed_sequence(self, first: int) -> None:
+        """Draw trial seeds first, first + 1, … from now on (demonstrations use their own)."""
+        self._seed_base = first
         self._seed_next = 0
 
     def _next_seeds(self, n: int) -> np.ndarray:
@@ -172,17 +182,16 @@ class BatchedHerding:
             ended[:] = True
         terminated = ended & success & cfg.end_on_success
         truncated = ended & ~terminated
-        rows = np.repeat
         result = StepResult(
-            reward=rows(reward, 2).astype(np.float32),
-            terminated=rows(terminated, 2),
-            truncated=rows(truncated, 2),
-            success=rows(success, 2),
+            reward=per_row(reward).astype(np.float32),
+            terminated=per_row(terminated),
+            truncated=per_row(truncated),
+            success=per_row(success),
             terminal_obs={},
         )
         if ended.any():
             final = self._observe(state)
-            for r in np.flatnonzero(rows(ended, 2)):
+            for r in np.flatnonzero(per_row(ended)):
                 result["terminal_obs"][int(r)] = final[r]
             if self._pending is not None:
                 self.reset()
