@@ -299,7 +299,11 @@ def train(
     env = VecNormalize(_Monitor(HerdingVecEnv(core)), norm_obs=False, norm_reward=True,
                        gamma=hp.gamma)
     if resume:
-        model = PPO.load(latest, env=env, device="cpu")
+        # The optimisation settings may change on resume (e.g. a lower learning rate to fine-tune).
+        tuned = {"learning_rate": hp.learning_rate, "n_epochs": hp.n_epochs,
+                 "batch_size": hp.batch_size, "ent_coef": hp.ent_coef,
+                 "clip_range": hp.clip_range, "max_grad_norm": hp.max_grad_norm}
+        model = PPO.load(latest, env=env, device="cpu", custom_objects=tuned)
         log(f"resuming from {latest} at step {model.num_timesteps:,}")
         stats = latest.with_name(latest.name.replace(f"{method}_", f"{method}_vecnormalize_")
                                  ).with_suffix(".pkl")
@@ -360,12 +364,31 @@ def train(
         "versions": _versions(),
         "sha256": file_sha256(path),
     }
+    if resume and card_path(path).exists():  # one card for the whole run, across resumes
+        card = merge_resumed_card(json.loads(card_path(path).read_text()), card)
     tmp = card_path(path).with_suffix(".tmp")
     tmp.write_text(json.dumps(card, indent=2) + "\n")
     os.replace(tmp, card_path(path))
     log(f"final evaluation on seeds {min(eval_seeds)}–{max(eval_seeds)}: "
         f"success {100 * final['success_rate']:.1f}%; wrote {path} and {card_path(path).name}")
     return card
+
+
+def merge_resumed_card(before: dict[str, Any], after: dict[str, Any]) -> dict[str, Any]:
+    """The card of a resumed run: the evaluations and wall time of both parts, the first
+    95 % over both, the earlier parts' hyperparameters, everything else from the later part."""
+    history = [h for h in before.get("evaluations", []) if h["steps"] < after["evaluations"][0]
+               ["steps"]] if after.get("evaluations") else list(before.get("evaluations", []))
+    offset = before.get("wall_time_s", 0.0)
+    later = [{**h, "wall_s": round(h["wall_s"] + offset, 1)} for h in after.get("evaluations", [])]
+    merged = {**after, "evaluations": history + later,
+              "wall_time_s": round(offset + after["wall_time_s"], 1),
+              "resumed_at_steps": [*before.get("resumed_at_steps", []), before["steps"]],
+              "hyperparameters_of_earlier_parts": [
+                  *before.get("hyperparameters_of_earlier_parts", []), before["hyperparameters"]]}
+    merged["first_95_percent"] = next(
+        (h for h in merged["evaluations"] if h["success_rate"] >= 0.95), None)
+    return merged
 
 
 def _latest_checkpoint(folder: Path, method: str) -> Path | None:

@@ -125,6 +125,9 @@ def test_resume_continues_and_needs_a_checkpoint(tiny_models, tmp_path):
     card = train("ts", 900, 0, tmp_path / "ts", TINY, resume=True, progress_bar=False,
                  final_eval_seeds=[1000], log=lambda _msg: None, eval_config=SHORT)
     assert card["steps"] >= 900
+    assert card["resumed_at_steps"] == [json.loads(card_path(out / "ts" / "ts.zip").read_text())
+                                        ["steps"]]
+    assert card["wall_time_s"] > card["evaluations"][-1]["wall_s"] - 1e-9
 
 
 def test_bad_models_are_clear_errors(tiny_models, tmp_path):
