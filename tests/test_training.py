@@ -166,8 +166,8 @@ def test_demonstrations_are_labelled_decisions(method):
 
     cfg = preset("paper", trial_length_s=3.0)
     obs, act, ret = demonstrations(method, cfg, 3, gamma=0.9)
-    per_trial = 3 * 50 // (15 if method == "ts" else 5)
-    assert obs.shape == (2 * per_trial, 24 if method == "ts" else 12)
+    per_trial = 150 // (15 if method == "ts" else 5)  # 3 s of 50 Hz frames, one per decision
+    assert obs.shape == (2 * 3 * per_trial, 24 if method == "ts" else 12)  # 2 herders, 3 worlds
     assert len(act) == len(ret) == len(obs) and np.all(np.isfinite(ret))
     if method == "ts":
         assert set(np.unique(act)) <= {0, 1, 2, 3}
