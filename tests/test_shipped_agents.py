@@ -30,12 +30,9 @@ def test_shipped_agent_matches_its_card(method):
 
 @pytest.mark.parametrize("method", SHIPPED)
 def test_shipped_agent_regression_on_20_seeded_trials(method):
-    """Success on 20 fresh seeded trials stays within sampling noise of the card's figure."""
-    card = json.loads(card_path(TRAINED / f"{method}.zip").read_text())
-    claimed = card["final_evaluation"]["success_rate"]
+    """At least 90 % success on 20 seeded trials no training used (deterministic: the same
+    seeds give the same trials, so a drop means the agent or the world changed)."""
     cfg = preset("paper")
     r = run(cfg, np.arange(7000, 7020), [make(method), make(method)], record=False)
     rate = float(r.success.mean())
-    # 20 trials: two binomial standard errors of the claimed rate, at least 10 points.
-    margin = max(0.1, 2 * np.sqrt(claimed * (1 - claimed) / 20))
-    assert rate >= claimed - margin, f"{method}: {rate:.0%} on 20 trials, card says {claimed:.0%}"
+    assert rate >= 0.9, f"{method}: {rate:.0%} success on 20 trials"
