@@ -215,8 +215,8 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``herding`` command."""
     parser = argparse.ArgumentParser(
         prog="herding",
-        description="A testbed for human–AI herding (after Patil et al. 2021): "
-        "evaluate herder models, calibrate the world against human trials.",
+        description="A testbed for human–AI herding (after Patil et al. 2021): evaluate herder "
+        "models, calibrate the world against human trials, train the hybrid DRL agents.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -228,7 +228,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument("--pair", nargs=2, action="append", metavar=("HERDER0", "HERDER1"),
                     help="controller names for herder 0 and 1 (repeat for several pairs; "
-                    "default: dpmp dpmp). Known: dpmp, dpmp-coc, still")
+                    "default: dpmp dpmp). Known: dpmp, dpmp-coc, ts, ad, still, or a path to "
+                    "a trained model .zip")
     ev.add_argument("--trials", type=int, default=60, help="trials per pair (default 60)")
     ev.add_argument("--seed", type=int, default=1000,
                     help="first seed; trial i uses seed+i (default 1000)")
