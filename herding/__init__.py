@@ -1,7 +1,8 @@
 """The herding world: a batched, pure simulation of two herders and their targets.
 
-numpy only; no torch, no I/O clock, no knowledge of who drives the herders. The one exception
-is ``herding.cli``, the command line, which wires the world to ``policies`` and ``server``.
+numpy only; no I/O clock, no knowledge of who drives the herders. Two modules reach further:
+``herding.cli``, the command line, which wires the world to ``policies`` and ``server``, and
+``herding.envs.vec``, the stable-baselines3 VecEnv shell (torch), imported only for training.
 """
 
 from herding.config import PRESETS, ConfigError, TaskConfig, preset
