@@ -23,10 +23,17 @@ from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
+import gymnasium
 import numpy as np
+import stable_baselines3
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
+from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
 from herding.config import TaskConfig, preset
 from herding.envs.batched import BatchedHerding
+from herding.envs.vec import HerdingVecEnv
 from policies.hybrid import METHODS, HybridController, card_path, file_sha256, make_decision_model
 
 __all__ = [
@@ -157,10 +164,6 @@ def stage_index(method: str, fraction: float) -> int:
 
 
 def _versions() -> dict[str, str]:
-    import gymnasium
-    import stable_baselines3
-    import torch
-
     return {"python": platform.python_version(), "numpy": np.__version__,
             "torch": torch.__version__, "stable_baselines3": stable_baselines3.__version__,
             "gymnasium": gymnasium.__version__}
@@ -186,69 +189,83 @@ def evaluate_policy_success(policy: Any, method: str, seeds: list[int],
     }
 
 
-def _callbacks(method: str, total: int, hp: Hyperparameters, eval_config: TaskConfig | None,
-               log: Callable[[str], None], history: list[dict[str, Any]], t0: float) -> list[Any]:
-    from stable_baselines3.common.callbacks import BaseCallback
+class Curriculum(BaseCallback):
+    """Switches the task at the stage boundaries of CURRICULA[method] (fractions of ``total``)."""
 
-    class Curriculum(BaseCallback):
-        """Switches the task at the stage boundaries of CURRICULA[method]."""
+    def __init__(self, method: str, total: int, log: Callable[[str], None]) -> None:
+        super().__init__()
+        self.method, self.total, self.log, self.stage = method, total, log, -1
 
-        def __init__(self) -> None:
-            super().__init__()
-            self.stage = -1
+    def _apply(self) -> None:
+        i = stage_index(self.method, self.num_timesteps / self.total)
+        if i != self.stage:
+            self.stage = i
+            if self.num_timesteps:  # stage 0 is the task the env was built with
+                cfg = curriculum_config(self.method, self.num_timesteps / self.total)
+                self.training_env.set_config(cfg)
+            self.log(f"curriculum stage {i} at step {self.num_timesteps:,}: "
+                     f"{CURRICULA[self.method][i][1]}")
+            self.logger.record("curriculum/stage", i)
 
-        def _apply(self) -> None:
-            i = stage_index(method, self.num_timesteps / total)
-            if i != self.stage:
-                self.stage = i
-                if self.num_timesteps:  # stage 0 is the task the env was built with
-                    cfg = curriculum_config(method, self.num_timesteps / total)
-                    self.training_env.set_config(cfg)
-                log(f"curriculum stage {i} at step {self.num_timesteps:,}: "
-                    f"{CURRICULA[method][i][1]}")
-                self.logger.record("curriculum/stage", i)
+    def _on_training_start(self) -> None:
+        self._apply()
 
-        def _on_training_start(self) -> None:
-            self._apply()
-
-        def _on_step(self) -> bool:
-            self._apply()
-            return True
-
-    class Evaluate(BaseCallback):
-        """Held-out evaluation every eval_every of the run, and episode-length tracking."""
-
-        def __init__(self) -> None:
-            super().__init__()
-            self.next_at = 0.0
-
-        def _on_training_start(self) -> None:
-            done = self.num_timesteps / total  # > 0 when resuming: the next due evaluation
-            every = hp.eval_every
-            self.next_at = 0.0 if done == 0 else (np.floor(done / every) + 1) * every
-
-        def _on_step(self) -> bool:
-            frac = self.num_timesteps / total
-            if frac + 1e-12 >= self.next_at:
-                self.next_at += hp.eval_every
-                seeds = list(range(EVAL_SEEDS_START, EVAL_SEEDS_START + hp.eval_trials))
-                r = evaluate_policy_success(self.model.policy, method, seeds, eval_config)
-                r.update(steps=int(self.num_timesteps), wall_s=round(time.perf_counter() - t0, 1))
-                history.append(r)
-                self.logger.record("eval/success_rate", r["success_rate"])
-                log(f"eval at step {self.num_timesteps:,}: success {100 * r['success_rate']:.0f}% "
-                    f"({hp.eval_trials} held-out trials), wall {r['wall_s']} s")
-            return True
-
-    return [Curriculum(), Evaluate()]
+    def _on_step(self) -> bool:
+        self._apply()
+        return True
 
 
-def _lengths_tail(monitor: Any, keep: float) -> float | None:
-    buf = list(getattr(monitor, "length_history", []))
+class Evaluate(BaseCallback):
+    """Held-out evaluation every ``hp.eval_every`` of the run; results appended to ``history``."""
+
+    def __init__(self, method: str, total: int, hp: Hyperparameters,
+                 eval_config: TaskConfig | None, log: Callable[[str], None],
+                 history: list[dict[str, Any]], t0: float) -> None:
+        super().__init__()
+        self.method, self.total, self.hp, self.eval_config = method, total, hp, eval_config
+        self.log, self.history, self.t0, self.next_at = log, history, t0, 0.0
+
+    def _on_training_start(self) -> None:
+        done = self.num_timesteps / self.total  # > 0 when resuming: the next due evaluation
+        every = self.hp.eval_every
+        self.next_at = 0.0 if done == 0 else (np.floor(done / every) + 1) * every
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps / self.total + 1e-12 >= self.next_at:
+            self.next_at += self.hp.eval_every
+            seeds = list(range(EVAL_SEEDS_START, EVAL_SEEDS_START + self.hp.eval_trials))
+            r = evaluate_policy_success(self.model.policy, self.method, seeds, self.eval_config)
+            r.update(steps=int(self.num_timesteps),
+                     wall_s=round(time.perf_counter() - self.t0, 1))
+            self.history.append(r)
+            self.logger.record("eval/success_rate", r["success_rate"])
+            self.log(f"eval at step {self.num_timesteps:,}: success "
+                     f"{100 * r['success_rate']:.0f}% ({self.hp.eval_trials} held-out trials), "
+                     f"wall {r['wall_s']} s")
+        return True
+
+
+class LengthMonitor(VecMonitor):
+    """SB3's VecMonitor, also keeping every episode length (in decisions) for the card."""
+
+    def __init__(self, venv: Any) -> None:
+        super().__init__(venv)
+        self.length_history: list[int] = []
+
+    def step_wait(self) -> Any:
+        obs, rewards, dones, infos = super().step_wait()
+        for info in infos:
+            if "episode" in info:
+                self.length_history.append(int(info["episode"]["l"]))
+        return obs, rewards, dones, infos
+
+
+def _lengths_tail(monitor: LengthMonitor, keep: float) -> float | None:
+    buf = monitor.length_history
     if not buf:
         return None
     n = max(1, int(len(buf) * keep))
-    return float(np.mean([length for length in buf[-n:]]))
+    return float(np.mean(buf[-n:]))
 
 
 def train(
@@ -266,13 +283,6 @@ def train(
     """Train ``method`` ('ts' or 'ad') for ``steps`` decisions (summed over rows); returns the
     card. ``resume`` continues from the newest checkpoint in ``out/checkpoints``.
     ``eval_config``: the task of the evaluations (default the paper's)."""
-    import torch
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import CheckpointCallback
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    from herding.envs.vec import HerdingVecEnv
-
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose 'ts' or 'ad'")
     if steps < 1:
@@ -296,7 +306,7 @@ def train(
                           lambda cfg: make_decision_model(method, cfg), hp.worlds, seed)
     # Returns of −25 would swamp the shared gradient-norm clip: PPO learns from rewards
     # scaled by a running estimate of the return's spread (training only; play is unchanged).
-    env = VecNormalize(_Monitor(HerdingVecEnv(core)), norm_obs=False, norm_reward=True,
+    env = VecNormalize(LengthMonitor(HerdingVecEnv(core)), norm_obs=False, norm_reward=True,
                        gamma=hp.gamma)
     if resume:
         # The optimisation settings may change on resume (e.g. a lower learning rate to fine-tune).
@@ -334,7 +344,8 @@ def train(
         env.ret_rms.var = np.asarray(scale**2)  # VecNormalize starts at the returns' spread
         env.ret_rms.count = 1e4
     every = max(1, int(steps * hp.checkpoint_every) // env.num_envs)
-    callbacks = [*_callbacks(method, steps, hp, eval_config, log, history, t0),
+    callbacks = [Curriculum(method, steps, log),
+                 Evaluate(method, steps, hp, eval_config, log, history, t0),
                  CheckpointCallback(every, str(ckpt_dir), name_prefix=method,
                                     save_vecnormalize=True)]
     done_before = model.num_timesteps if resume else 0
@@ -395,25 +406,6 @@ def _latest_checkpoint(folder: Path, method: str) -> Path | None:
     found = sorted(folder.glob(f"{method}_*_steps.zip"),
                    key=lambda p: int(p.stem.split("_")[-2]))
     return found[-1] if found else None
-
-
-def _Monitor(env: Any) -> Any:
-    """SB3's VecMonitor, also keeping every episode length for the card."""
-    from stable_baselines3.common.vec_env import VecMonitor
-
-    class LengthMonitor(VecMonitor):
-        length_history: list[int]
-
-        def step_wait(self) -> Any:
-            obs, rewards, dones, infos = super().step_wait()
-            for info in infos:
-                if "episode" in info:
-                    self.length_history.append(int(info["episode"]["l"]))
-            return obs, rewards, dones, infos
-
-    mon = LengthMonitor(env)
-    mon.length_history = []
-    return mon
 
 
 def override(hp: Hyperparameters, **changes: Any) -> Hyperparameters:
