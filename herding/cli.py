@@ -140,10 +140,10 @@ def _save_recordings(result: Any, folder: Path) -> None:
     from herding.record import trial_from_rollout, write_trial
 
     folder.mkdir(parents=True, exist_ok=True)
-    drivers = [{"name": n, "params": result.params[h]} for h, n in enumerate(result.pair)]
     for i, seed in enumerate(result.seeds):
-        trial = trial_from_rollout(result.rollout, i, drivers, {"source": "herding eval"})
-        write_trial(folder / f"{'_'.join(result.pair)}_seed{seed}.jsonl.gz", trial)
+        trial = trial_from_rollout(result.rollout, i, result.drivers, {"source": "herding eval"})
+        label = "_".join(Path(n).stem if n.endswith(".zip") else n for n in result.pair)
+        write_trial(folder / f"{label}_seed{seed}.jsonl.gz", trial)
     print(f"wrote {len(result.seeds)} recordings to {folder}", file=sys.stderr)
 
 

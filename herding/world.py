@@ -13,7 +13,7 @@ import numpy as np
 from herding.config import TaskConfig
 from herding.rng import as_seeds, uniform
 
-__all__ = ["WorldState", "reset", "select", "stack", "where"]
+__all__ = ["WorldState", "reset", "where"]
 
 _SPAWN_ROUNDS = 16  # candidate spawns drawn per world; the first without overlaps is used
 
@@ -102,18 +102,6 @@ def reset(config: TaskConfig, seeds: int | np.ndarray | list[int]) -> WorldState
         success_frame=np.full(b, -1, dtype=np.int64),
         done=np.zeros(b, dtype=bool),
         seed=s,
-    )
-
-
-def select(state: WorldState, index: np.ndarray | slice) -> WorldState:
-    """The worlds at ``index`` (a mask, indices or a slice) as a new state."""
-    return WorldState(**{f.name: getattr(state, f.name)[index] for f in fields(state)})
-
-
-def stack(states: list[WorldState]) -> WorldState:
-    """Concatenate states along the batch axis."""
-    return WorldState(
-        **{f.name: np.concatenate([getattr(s, f.name) for s in states]) for f in fields(WorldState)}
     )
 
 

@@ -69,6 +69,8 @@ class PairResult:
     osc_fraction: np.ndarray
     """Per trial; NaN where no frame had all targets contained."""
     wall_s: float
+    drivers: list[dict[str, Any]] = field(default_factory=list)
+    """Each herder's controller: name and parameters (a hybrid's file and SHA-256)."""
     rollout: Rollout | None = field(default=None, repr=False)
 
     @property
@@ -130,8 +132,14 @@ def evaluate_pair(
         containment_fraction=containment_fraction(ro.target_pos, length, config),
         osc_fraction=osc_fraction(ro.herder_pos, ro.target_pos, length, config, osc_window_s),
         wall_s=wall,
+        drivers=[_describe(c) for c in controllers],
         rollout=ro if keep_rollout else None,
     )
+
+
+def _describe(controller: Any) -> dict[str, Any]:
+    describe = getattr(controller, "describe", None)
+    return describe() if describe is not None else {"name": controller.name}
 
 
 def _paper(result: PairResult) -> float | None:
@@ -179,6 +187,7 @@ def summary(results: Sequence[PairResult]) -> dict[str, Any]:
         pairs.append({
             "pair": list(r.pair),
             "params": list(r.params),
+            "drivers": r.drivers,
             "n_trials": len(r.success),
             "success_rate": r.success_rate,
             "success_ci95": [lo, hi],

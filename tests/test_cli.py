@@ -100,6 +100,7 @@ def test_eval_record_saves_readable_recordings(tmp_path):
     assert [f.name for f in files] == ["dpmp_dpmp_seed11.jsonl.gz", "dpmp_dpmp_seed12.jsonl.gz"]
     trial = read_trial(files[0])
     assert trial.seed == 11 and trial.drivers[0]["name"] == "dpmp"
+    assert trial.drivers[0]["params"]["omega_sr"] == 11.304  # the model's full parameters
     assert trial.config.trial_length_s == 4
 
 
