@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
 import numpy as np
+import pytest
 
 from herding.config import TaskConfig
 from herding.world import WorldState, reset
@@ -20,3 +24,15 @@ def place(config: TaskConfig, targets, herders=None, target_vel=None) -> WorldSt
     if herders is not None:
         changes["herder_pos"] = np.asarray(herders, dtype=float)[None]
     return dataclasses.replace(state, **changes)
+
+
+def assert_read_fails(read: Callable[[Path], Any], error: type[Exception], path: Path,
+                      *words: str) -> str:
+    """``read(path)`` raises ``error`` whose message names the file and every one of ``words``."""
+    with pytest.raises(error) as err:
+        read(path)
+    message = str(err.value)
+    assert str(path) in message
+    for w in words:
+        assert w in message, message
+    return message

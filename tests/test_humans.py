@@ -15,6 +15,7 @@ from herding.drivers import ReplayController
 from herding.humans import HUMAN_MAX_SPEED, HumanDataError, read_lab_dir, read_lab_trial
 from herding.record import read_trial, write_trial
 from herding.rollout import run
+from tests.helpers import assert_read_fails
 
 N_FRAMES = 300
 T0 = 273.017  # the lab's clock does not start at 0
@@ -210,12 +211,7 @@ def test_read_lab_dir(tmp_path: Path, data: dict[str, Any]) -> None:
 
 # ---------------------------------------------------------------------------- errors
 def assert_fails(path: Path, *words: str) -> None:
-    with pytest.raises(HumanDataError) as err:
-        read_lab_trial(path)
-    message = str(err.value)
-    assert str(path) in message
-    for w in words:
-        assert w in message, message
+    assert_read_fails(read_lab_trial, HumanDataError, path, *words)
 
 
 def test_truncated_gzip(tmp_path: Path, data: dict[str, Any]) -> None:

@@ -21,6 +21,7 @@ from herding.record import (
     write_trial,
 )
 from herding.rollout import run
+from tests.helpers import assert_read_fails
 
 DRIVERS = [{"name": "replay", "params": {"path": "sweep"}}, {"name": "still"}]
 
@@ -59,13 +60,7 @@ def write_lines(path: Path, lines: list[str]) -> Path:
 
 
 def assert_fails(path: Path, *words: str) -> str:
-    with pytest.raises(RecordingError) as err:
-        read_trial(path)
-    message = str(err.value)
-    assert str(path) in message
-    for w in words:
-        assert w in message, message
-    return message
+    return assert_read_fails(read_trial, RecordingError, path, *words)
 
 
 # ---------------------------------------------------------------------------- round trip
