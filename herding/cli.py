@@ -3,6 +3,7 @@
     herding eval       bot-vs-bot trials of one or more pairs → table, summary.json, boxplot
     herding eval --sweep   the sensitivity study of success around the chosen values
     herding calibrate  replay human trials against simulated targets → calibration.json
+    herding compare    agents against human experts: behaviour measures and their distances
     herding train      train a hybrid agent (ts or ad) with PPO → model zip and card
     herding reproduce  the paper's protocol: several agents per method → its table and Fig. 3
     herding presets    list the task presets and their values
@@ -167,6 +168,52 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------------- compare
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from herding.humans import read_human_dir
+    from policies import compare
+    from policies.registry import is_model_path, make, names
+
+    config = _task_config(args)
+    agents = [a.strip() for a in args.agents.split(",") if a.strip()]
+    if not agents:
+        raise ConfigError("--agents: name at least one agent, e.g. --agents dpmp,ts")
+    for name in agents:
+        if agents.count(name) > 1:
+            raise ConfigError(f"--agents: {name!r} is named twice")
+        if name not in names() and not is_model_path(name):
+            raise ConfigError(f"--agents: unknown agent {name!r}; known: {', '.join(names())}, "
+                              "or a path to a model .zip")
+        make(name)  # a missing or mismatched model fails here, before any work
+    for flag, value in (("--trials", args.trials), ("--bootstrap", args.bootstrap)):
+        if value < 1:
+            raise ConfigError(f"{flag}={value}: must be >= 1")
+    if args.seed < 0:
+        raise ConfigError(f"--seed={args.seed}: must be >= 0")
+    folder = Path(args.humans)
+    if not folder.is_dir():
+        raise ConfigError(f"--humans {folder}: not a folder")
+    humans = read_human_dir(folder)
+    if not humans:
+        raise ConfigError(f"--humans {folder}: no trials found (lab files *.json, *.json.gz or "
+                          "recordings *.jsonl, *.jsonl.gz)")
+    result = compare.compare(
+        humans, agents, config, args.trials, args.seed, args.osc_window, args.bootstrap,
+        preset=args.preset, log=lambda line: print(line, file=sys.stderr, flush=True),
+        bar=_progress_bar,
+    )
+    text = compare.format_report(result.report)
+    print(text)
+    out = Path(args.out)
+    _write_json(out / "compare.json", dict(result.report, humans_folder=str(folder)))
+    (out / "compare.txt").write_text(text + "\n")
+    compare.plot_distributions(result.groups, str(out / "distributions.png"),
+                               f"{args.preset}: experts against {', '.join(agents)}")
+    print(f"wrote {out / 'compare.json'}, {out / 'compare.txt'} and "
+          f"{out / 'distributions.png'}", file=sys.stderr)
+    return 0
+
+
 # ---------------------------------------------------------------------------------- train
 def _cmd_train(args: argparse.Namespace) -> int:
     from policies.train import default_hyperparameters, override, train
@@ -263,6 +310,39 @@ def build_parser() -> argparse.ArgumentParser:
                     help="simulated repeats of each human trial (default 4)")
     ca.add_argument("--seed", type=int, default=0, help="first seed of the repeats (default 0)")
     ca.set_defaults(func=_cmd_calibrate)
+
+    co = sub.add_parser(
+        "compare", help="measure how human-like each agent is against expert human pairs",
+        description="Read human trials (lab files or recordings; expert and novice pairs by "
+        "the drivers' type), run each agent as a pair on the experts' layout (trial i starts "
+        "where expert trial i mod n started, with seed SEED+i), compute the same behaviour "
+        "measures for all (completion time, %%OSC, herder speed, distance behind the pursued "
+        "target, target switches, angular sweep, herder separation) and report, per measure "
+        "and group, the Wasserstein-1 distance from the experts with a 95%% bootstrap interval "
+        "over trials; the novice-expert distance is the yardstick. Prints the tables and "
+        "writes OUT/compare.json, OUT/compare.txt and OUT/distributions.png (distribution "
+        "functions overlaid). See the README, 'Agents against humans'.",
+    )
+    co.add_argument("--humans", required=True,
+                    help="folder of human trials: lab files (*.json, *.json.gz) and/or "
+                    "recordings (*.jsonl, *.jsonl.gz)")
+    co.add_argument("--agents", default="dpmp,dpmp-coc,ts,ad",
+                    help="comma-separated agents, each run as a pair with itself (default "
+                    "dpmp,dpmp-coc,ts,ad; also still or a path to a trained model .zip)")
+    co.add_argument("--preset", default="lab-2020",
+                    help="the agents' task; must match the experts' layout apart from the "
+                    "speed limit and the start (default lab-2020)")
+    co.add_argument("--set", action="append", metavar="FIELD=VALUE",
+                    help="override a task field (repeatable)")
+    co.add_argument("--trials", type=int, default=60, help="trials per agent (default 60)")
+    co.add_argument("--seed", type=int, default=1000,
+                    help="agent trial i uses seed+i; also seeds the bootstrap (default 1000)")
+    co.add_argument("--osc-window", type=float, default=4.0,
+                    help="%%OSC and angular sweep window, s (default 4)")
+    co.add_argument("--bootstrap", type=int, default=500,
+                    help="bootstrap replicates per measure (default 500)")
+    co.add_argument("--out", required=True, help="output folder (created if missing)")
+    co.set_defaults(func=_cmd_compare)
 
     tr = sub.add_parser(
         "train", help="train a hybrid agent (ts or ad) with PPO",

@@ -26,10 +26,17 @@ the layout is described in ``shared/human/README.md``. The reader returns the pr
   pursues, 0 = none, v = the target with IDNumber v (index v − 1 of target_pos; the released
   files list the targets in IDNumber order).
 - Velocities are not stored (None); positions are what the lab recorded.
+
+For comparing herders with people (``policies.compare``): ``read_human_dir`` reads a folder
+that mixes lab files and the project's own recordings (``herding.record``), ``human_group``
+tells an expert pair from a novice pair by the drivers' "type" (the lab's Herders[].Type:
+human_expert, human_novice; a recording of people carries the same key), and ``lab_labels``
+gives the lab's per-frame target labels as target indices.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import gzip
 import json
 import math
@@ -42,9 +49,18 @@ from typing import Any, NoReturn
 import numpy as np
 
 from herding.config import ConfigError, TaskConfig, preset
-from herding.record import Trial
+from herding.record import Trial, read_trial
 
-__all__ = ["HUMAN_MAX_SPEED", "HumanDataError", "read_lab_dir", "read_lab_trial"]
+__all__ = [
+    "HUMAN_GROUPS",
+    "HUMAN_MAX_SPEED",
+    "HumanDataError",
+    "human_group",
+    "lab_labels",
+    "read_human_dir",
+    "read_lab_dir",
+    "read_lab_trial",
+]
 
 HUMAN_MAX_SPEED = 10.0
 """Herder speed limit per axis in configs built for human data, m/s. [inferred] The herders were
@@ -55,6 +71,11 @@ _LENGTH_DECIMALS = 6  # lengths rounded to 1 µm (the file stores float32 values
 _SPAWN_STEP = 1e-3  # a reduced spawn half-extent is rounded down to whole mm
 _HOLD_RE = re.compile(r"(\d+(?:\.\d+)?)\s+consecutive\s+seconds", re.IGNORECASE)
 _GZIP_MAGIC = b"\x1f\x8b"
+_LAB_SUFFIXES = (".json", ".json.gz")
+_RECORDING_SUFFIXES = (".jsonl", ".jsonl.gz")
+
+HUMAN_GROUPS: dict[str, str] = {"human_expert": "expert", "human_novice": "novice"}
+"""A driver "type" → the group of a pair of people whose drivers both have it."""
 
 
 class HumanDataError(ValueError):
@@ -289,5 +310,61 @@ def read_lab_dir(path: str | os.PathLike[str]) -> list[Trial]:
     if not folder.is_dir():
         raise NotADirectoryError(f"{folder} is not a folder")
     names = sorted(p.name for p in folder.iterdir()
-                   if p.is_file() and p.name.endswith((".json", ".json.gz")))
+                   if p.is_file() and p.name.endswith(_LAB_SUFFIXES))
     return [read_lab_trial(folder / name) for name in names]
+
+
+def read_human_dir(path: str | os.PathLike[str]) -> list[Trial]:
+    """Every trial in a folder, sorted by file name: lab files (``*.json``, ``*.json.gz``) and
+    the project's recordings (``*.jsonl``, ``*.jsonl.gz``); other files are ignored.
+
+    A recording's meta gains "file" (its name) where it has none, as a lab trial's has. A
+    faulty file raises HumanDataError or RecordingError naming the file and the fault (target
+    labels included, see ``lab_labels``).
+    """
+    folder = Path(path)
+    if not folder.is_dir():
+        raise NotADirectoryError(f"{folder} is not a folder")
+    names = sorted(p.name for p in folder.iterdir()
+                   if p.is_file() and p.name.endswith(_LAB_SUFFIXES + _RECORDING_SUFFIXES))
+    trials = []
+    for name in names:
+        if name.endswith(_RECORDING_SUFFIXES):
+            trial = read_trial(folder / name)
+            if "file" not in trial.meta:
+                trial = dataclasses.replace(trial, meta={**trial.meta, "file": name})
+        else:
+            trial = read_lab_trial(folder / name)
+        lab_labels(trial, folder / name)
+        trials.append(trial)
+    return trials
+
+
+def human_group(trial: Trial) -> str | None:
+    """'expert' or 'novice' when both drivers are people of that group (``HUMAN_GROUPS``, by
+    the drivers' "type"), None for any other pair (agents, mixed pairs, no type)."""
+    groups = {HUMAN_GROUPS.get(d.get("type")) for d in trial.drivers}
+    return groups.pop() if len(groups) == 1 else None
+
+
+def lab_labels(trial: Trial, source: str | os.PathLike[str] | None = None) -> np.ndarray | None:
+    """(F, 2) the target each herder pursues by the lab's label (meta "targeted_target", in
+    herder order), as an index into target_pos, −1 for none; None when there are no labels.
+
+    Raises HumanDataError naming ``source`` (default: meta "file") when the labels are not 2
+    lists of F target numbers 0..T.
+    """
+    labels = trial.meta.get("targeted_target")
+    if labels is None:
+        return None
+    where = f"{source or trial.meta.get('file', 'trial')}: meta.targeted_target"
+    try:
+        raw = np.asarray(labels)
+    except ValueError:
+        raise HumanDataError(f"{where} must be 2 lists of {trial.frames} labels") from None
+    if raw.shape != (2, trial.frames):
+        raise HumanDataError(f"{where} must be 2 lists of {trial.frames} labels, got shape "
+                             f"{raw.shape}")
+    if raw.dtype.kind not in "iu" or np.any(raw < 0) or np.any(raw > trial.n_targets):
+        raise HumanDataError(f"{where} must hold target numbers 0..{trial.n_targets}")
+    return raw.T.astype(np.int64) - 1

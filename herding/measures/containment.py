@@ -1,4 +1,4 @@
-"""What is measured of a trial (MODEL.md §5) and the per-frame reward (MODEL.md §4).
+"""Containment, %OSC and the per-frame reward (MODEL.md §4–5).
 
 Containment: a target is inside by ``config.inside_rule``. Success: all targets inside
 continuously for ``config.success_hold_s``; the completion time is when that hold is reached.
