@@ -7,6 +7,8 @@
     herding train      train a hybrid agent (ts or ad) with PPO → model zip and card
     herding reproduce  the paper's protocol: several agents per method → its table and Fig. 3
     herding presets    list the task presets and their values
+    herding serve      the co-play server: a person in the browser herds with an agent or a person
+    herding replay     play a recording back in the browser, or --check it against a re-run
 
 Run ``herding COMMAND --help`` for each command's options.
 """
@@ -258,6 +260,114 @@ def _cmd_presets(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------------- serve
+def _partner_tools() -> tuple[Any, Any, list[str]]:
+    """check(name), make(name) and the offered names, for the server's partners."""
+    from policies import registry
+
+    def check(name: str) -> None:
+        if name == "human":
+            return
+        if registry.is_model_path(name):
+            if not Path(name).is_file():
+                raise ValueError(f"no model file {name}")
+            return
+        if name not in registry.REGISTRY:
+            raise ValueError(f"unknown partner {name!r}; choose one of human, "
+                             f"{', '.join(registry.names())}, or a path to a model .zip")
+
+    def make(name: str) -> Any:
+        controller = registry.make(name)
+        if "torch" in sys.modules:
+            import torch
+
+            torch.set_num_threads(1)  # decisions are tiny; extra threads only add jitter
+        return controller
+
+    offered = ["ts", "ad", "dpmp", "dpmp-coc", "human", "still"]
+    return check, make, offered
+
+
+def _serve_logging() -> None:
+    import logging
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s",
+                        datefmt="%H:%M:%S")
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    from server.app import ServerOptions, create_app
+    from server.protocol import ProtocolError, load_protocol
+    from server.run import serve
+
+    check, make, offered = _partner_tools()
+    check(args.partner)
+    if args.partner == "human":
+        raise ValueError("--partner is quick play's agent; human–human play is chosen on the "
+                         "start page or in a protocol")
+    preset(args.preset)
+    protocols = []
+    for path in args.protocol or []:
+        try:
+            protocols.append(load_protocol(path, check))
+        except ProtocolError as err:
+            raise ValueError(str(err)) from None
+    names = [p.name for p in protocols]
+    if len(set(names)) != len(names):
+        raise ValueError(f"two protocols share a name: {names}")
+    print(f"loading the {args.partner} partner ...", flush=True)
+    make(args.partner)  # fail now, not when the first participant arrives
+    for p in protocols:
+        for name in p.partners:
+            if name != "human":
+                make(name)
+    _serve_logging()
+    options = ServerOptions(
+        recordings=Path(args.recordings), check_partner=check, make_partner=make,
+        partner=args.partner, trials=args.trials, preset=args.preset, protocols=protocols,
+        countdown_s=args.countdown, partners=offered)
+    app = create_app(options)
+    serve(app, args.host, args.port,
+          banner=f"herding co-play: quick play with {args.partner} ({args.trials} trials, "
+          f"{args.preset}); {len(protocols)} protocol(s); recordings in {args.recordings}/")
+    return 0
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from herding.record import read_trial
+
+    trial = read_trial(args.file)
+    if args.check:
+        from server.replay import compare_frames, rerun
+
+        _, make, _ = _partner_tools()
+        result = compare_frames(trial, rerun(trial, make))
+        print(json.dumps(result, indent=1))
+        if result["identical"]:
+            print(f"{args.file}: the headless re-run gives the same {trial.frames} frames, bit "
+                  "for bit")
+            return 0
+        print(f"{args.file}: the re-run differs from frame {result['first_difference']} "
+              f"(largest gap {result['max_difference_m']:.3g} m)", file=sys.stderr)
+        return 1
+    from server.app import ServerOptions, create_app
+    from server.replay import ReplaySession
+    from server.run import serve
+
+    check, make, offered = _partner_tools()
+    _serve_logging()
+    with tempfile.TemporaryDirectory() as scratch:
+        app = create_app(ServerOptions(recordings=Path(scratch), check_partner=check,
+                                       make_partner=make, partners=offered))
+        coplay = app.state.coplay
+        session = ReplaySession(trial, Path(args.file).name)
+        coplay.sessions[session.id] = session
+        coplay.front = session.id
+        serve(app, args.host, args.port, banner=f"herding replay: {args.file} "
+              f"({trial.frames} frames, outcome {trial.outcome.get('ended', trial.outcome)})")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``herding`` command."""
     parser = argparse.ArgumentParser(
@@ -379,6 +489,45 @@ def build_parser() -> argparse.ArgumentParser:
                     help="override a hyperparameter of every run (repeatable)")
     rp.add_argument("--out", required=True, help="output folder (created if missing)")
     rp.set_defaults(func=_cmd_reproduce)
+
+    se = sub.add_parser(
+        "serve", help="the co-play server: herd in the browser with an agent or a person",
+        description="Start the co-play server (pages, input websocket, viser scene, recordings) "
+        "on one port and print its URL. On the start page a participant enters an id and plays "
+        "quick-play trials with a partner, or runs an experiment protocol (--protocol). Every "
+        "trial is recorded to RECORDINGS/PARTICIPANT/. The experimenter view is at "
+        "/experimenter.",
+    )
+    se.add_argument("--host", default="127.0.0.1",
+                    help="interface to listen on (default 127.0.0.1: this machine only)")
+    se.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    se.add_argument("--partner", default="ts",
+                    help="quick play's default partner: ts, ad, dpmp, dpmp-coc, still or a model "
+                    ".zip (default ts)")
+    se.add_argument("--trials", type=int, default=3, help="quick play's trials (default 3)")
+    se.add_argument("--preset", default="paper", help="quick play's task preset (default paper)")
+    se.add_argument("--protocol", action="append", metavar="FILE",
+                    help="an experiment protocol (TOML) to offer; repeatable. See "
+                    "server/protocols/example.toml")
+    se.add_argument("--recordings", default="runs/recordings",
+                    help="folder for the recordings (default runs/recordings)")
+    se.add_argument("--countdown", type=float, default=3.0,
+                    help="seconds the start layout is shown before a trial runs (default 3)")
+    se.set_defaults(func=_cmd_serve)
+
+    rl = sub.add_parser(
+        "replay", help="play a recording back in the browser, or check it against a re-run",
+        description="Serve a page that plays the recorded trial in real time (Space plays and "
+        "pauses). With --check, run the trial again headless from its config and seed with the "
+        "recorded human inputs and agent, and say whether every frame is the same, bit for bit "
+        "(exit status 1 if not).",
+    )
+    rl.add_argument("file", help="a recording (.jsonl or .jsonl.gz)")
+    rl.add_argument("--check", action="store_true", help="compare with a headless re-run; no "
+                    "server")
+    rl.add_argument("--host", default="127.0.0.1", help="interface (default 127.0.0.1)")
+    rl.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    rl.set_defaults(func=_cmd_replay)
 
     pr = sub.add_parser("presets", help="list the task presets and their values")
     pr.add_argument("name", nargs="?", choices=sorted(PRESETS), help="one preset only")

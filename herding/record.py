@@ -9,7 +9,12 @@ File format, version 1: UTF-8 JSON Lines, gzip-compressed when the file name end
   "seed": int | null, "drivers": [{...}, {...}], "meta": {...}}``;
 - lines 2 .. F + 1, one per frame k = 0 .. F − 1: ``{"k": k, "t": time_s, "h": [[x, y], [x, y]],
   "ta": [[x, y], ...]}``, plus ``"hv"`` and ``"tv"`` (herder and target velocities) in every
-  frame or in none;
+  frame or in none, and, for live trials, ``"c"`` (the commands (2, 2), m/s, that produced this
+  frame; zero at frame 0) and ``"ts"`` (``[scheduled, actual]``, s on the trial's clock, of the
+  tick that produced it; ``[0, 0]`` at frame 0, the clock's origin) in every frame or in none;
+- interleaved with the frames, live trials' input events: ``{"in": {"k": k, "kind": ..., ...}}``,
+  each written before the frame its tick produced (event k was applied by the tick that turned
+  frame k into frame k + 1; see ``policies.human`` for the kinds);
 - last line: ``{"end": {"success": bool, "completion_time_s": float | null, "frames": F, ...},
   "frames": F}``.
 
@@ -32,7 +37,7 @@ from contextlib import closing
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from types import TracebackType
-from typing import Any, NoReturn
+from typing import Any, NamedTuple, NoReturn
 
 import numpy as np
 
@@ -58,7 +63,10 @@ FORMAT_VERSION = 1
 _HEADER_KEYS = ("format", "version", "config", "seed", "drivers", "meta")
 _FRAME_KEYS = frozenset({"k", "t", "h", "ta"})
 _VELOCITY_KEYS = frozenset({"hv", "tv"})
-_ARRAY_FIELDS = ("time_s", "herder_pos", "target_pos", "herder_vel", "target_vel")
+_LIVE_KEYS = frozenset({"c", "ts"})
+_ARRAY_FIELDS = (
+    "time_s", "herder_pos", "target_pos", "herder_vel", "target_vel", "commands", "tick_s"
+)
 
 
 class RecordingError(ValueError):
@@ -110,6 +118,21 @@ def _check_outcome(outcome: Any, frames: int) -> None:
         raise ValueError(f"outcome frames={outcome['frames']!r} but the trial has {frames} frames")
 
 
+def _check_inputs(inputs: Any, frames: int) -> None:
+    """Raise ValueError unless inputs is a list of events with "kind" and "k" in 0 .. F − 1."""
+    if not isinstance(inputs, list):
+        raise ValueError(f"inputs must be a list, got {type(inputs).__name__}")
+    last = 0
+    for event in inputs:
+        if not (isinstance(event, dict) and isinstance(event.get("kind"), str)):
+            raise ValueError(f"an input event must be a dict with a 'kind', got {event!r}")
+        k = event.get("k")
+        if not isinstance(k, int) or isinstance(k, bool) or not last <= k < frames:
+            raise ValueError(f"input event {event!r}: 'k' must be a frame in order, "
+                             f"{last} .. {frames - 1}")
+        last = k
+
+
 def _array(value: Any, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
     """``value`` as a read-only float64 copy of ``shape`` (None: any size), all finite."""
     try:
@@ -139,6 +162,11 @@ class Trial:
     time_s: (F,) strictly increasing times, s (0 at the first frame for new recordings).
     herder_pos: (F, 2, 2) and target_pos: (F, T, 2) positions, m, world frame.
     herder_vel: (F, 2, 2) and target_vel: (F, T, 2) velocities, m/s, or None (not recorded).
+    commands: (F, 2, 2) the commanded herder velocities that produced each frame, m/s (zero at
+    frame 0), or None. tick_s: (F, 2) [scheduled, actual] time of the tick that produced each
+    frame, s on the trial's clock ([0, 0] at frame 0), or None. Both come from live trials.
+    inputs: the human input events, each a JSON-native dict with "k" (the frame whose tick
+    applied it, 0 .. F − 1) and "kind"; in the order they were applied.
     outcome: at least "success" (bool), "completion_time_s" (s, or None) and "frames" (F).
     meta: free-form JSON-native details (source, creation time, ...).
 
@@ -153,6 +181,9 @@ class Trial:
     target_pos: np.ndarray
     herder_vel: np.ndarray | None = None
     target_vel: np.ndarray | None = None
+    commands: np.ndarray | None = None
+    tick_s: np.ndarray | None = None
+    inputs: list[dict[str, Any]] = field(default_factory=list)
     outcome: dict[str, Any]
     meta: dict[str, Any] = field(default_factory=dict)
 
@@ -181,6 +212,12 @@ class Trial:
             arrays["herder_vel"] = _array(self.herder_vel, "herder_vel", (f, 2, 2))
         if self.target_vel is not None:
             arrays["target_vel"] = _array(self.target_vel, "target_vel", (f, t, 2))
+        if (self.commands is None) != (self.tick_s is None):
+            raise ValueError("give both commands and tick_s or neither")
+        if self.commands is not None:
+            arrays["commands"] = _array(self.commands, "commands", (f, 2, 2))
+            arrays["tick_s"] = _array(self.tick_s, "tick_s", (f, 2))
+        _check_inputs(self.inputs, f)
         for name, arr in arrays.items():
             object.__setattr__(self, name, arr)
         _check_outcome(self.outcome, f)
@@ -300,6 +337,8 @@ class RecordingWriter:
         """Frames appended so far."""
         self._n_targets = None if config is None else config.n_targets
         self._velocities: bool | None = None
+        self._live: bool | None = None
+        self._last_k = 0
         self._last_t = -math.inf
         self._open = True
         self._raw = open(self.partial_path, "xb")  # closed by close() or __exit__
@@ -319,10 +358,13 @@ class RecordingWriter:
         target_pos: np.ndarray,
         herder_vel: np.ndarray | None = None,
         target_vel: np.ndarray | None = None,
+        command: np.ndarray | None = None,
+        tick: tuple[float, float] | None = None,
     ) -> None:
-        """Write the next frame: time (s), positions (2, 2) and (T, 2) in m, velocities in m/s.
+        """Write the next frame: time (s), positions (2, 2) and (T, 2) in m, velocities in m/s,
+        and for live trials the command (2, 2), m/s, and the tick's [scheduled, actual] time, s.
 
-        The first frame fixes T and whether velocities are recorded; later frames must match.
+        The first frame fixes T and which optional parts are recorded; later frames must match.
         """
         if not self._open:
             raise RuntimeError(f"{self.path}: the writer is closed")
@@ -334,17 +376,39 @@ class RecordingWriter:
             raise ValueError("give both herder_vel and target_vel or neither")
         if self._velocities is not None and vel != self._velocities:
             raise ValueError("velocities must be recorded in every frame or in none")
+        live = command is not None
+        if live != (tick is not None):
+            raise ValueError("give both command and tick or neither")
+        if self._live is not None and live != self._live:
+            raise ValueError("commands and ticks must be recorded in every frame or in none")
         h = _array(herder_pos, "herder_pos", (2, 2))
         ta = _array(target_pos, "target_pos", (self._n_targets, 2))
         line: dict[str, Any] = {"k": self.frames, "t": t, "h": h.tolist(), "ta": ta.tolist()}
         if vel:
             line["hv"] = _array(herder_vel, "herder_vel", (2, 2)).tolist()
             line["tv"] = _array(target_vel, "target_vel", ta.shape).tolist()
+        if live:
+            line["c"] = _array(command, "command", (2, 2)).tolist()
+            line["ts"] = _array(tick, "tick", (2,)).tolist()
         self._write(_dumps(line))
         self._n_targets = ta.shape[0]
         self._velocities = vel
+        self._live = live
         self._last_t = t
         self.frames += 1
+
+    def add_input(self, event: dict[str, Any]) -> None:
+        """Write one applied input event; its "k" must be the last frame written (its tick
+        turns that frame into the next) and not before an earlier event's."""
+        if not self._open:
+            raise RuntimeError(f"{self.path}: the writer is closed")
+        k = event.get("k")
+        if self.frames == 0 or k != self.frames - 1 or k < self._last_k:
+            raise ValueError(f"input event {event!r}: 'k' must be the last frame written "
+                             f"({self.frames - 1})")
+        _check_inputs([event], self.frames)
+        self._write(_dumps({"in": event}))
+        self._last_k = k
 
     def _release(self) -> None:
         """Finish the stream, flush and fsync it and close the partial file."""
@@ -406,6 +470,9 @@ def write_trial(path: str | os.PathLike[str], trial: Trial) -> Path:
     writer = RecordingWriter(path, trial.config, trial.seed, trial.drivers, trial.meta)
     try:
         vel = trial.herder_vel is not None and trial.target_vel is not None
+        live = trial.commands is not None and trial.tick_s is not None
+        inputs = iter(trial.inputs)
+        event = next(inputs, None)
         for k in range(trial.frames):
             writer.append(
                 trial.time_s[k],
@@ -413,7 +480,12 @@ def write_trial(path: str | os.PathLike[str], trial: Trial) -> Path:
                 trial.target_pos[k],
                 trial.herder_vel[k] if vel else None,
                 trial.target_vel[k] if vel else None,
+                trial.commands[k] if live else None,
+                tuple(trial.tick_s[k]) if live else None,
             )
+            while event is not None and event["k"] == k:
+                writer.add_input(event)
+                event = next(inputs, None)
         return writer.close(trial.outcome)
     except BaseException:
         writer._discard()
@@ -511,31 +583,76 @@ def _end_line(obj: dict[str, Any], frames: int) -> dict[str, Any]:
     return obj["end"]
 
 
-def _frame_line(
-    obj: dict[str, Any], k: int, last_t: float, n_targets: int | None, velocities: bool | None
-) -> tuple[float, list[Any], list[Any], list[Any] | None, list[Any] | None]:
-    """(t, h, ta, hv, tv) of frame line ``k``, checked against what the frames before fixed."""
+class _Row(NamedTuple):
+    """One frame line's values, as read."""
+
+    t: float
+    h: list[Any]
+    ta: list[Any]
+    hv: list[Any] | None
+    tv: list[Any] | None
+    c: list[Any] | None
+    ts: list[Any] | None
+
+
+def _optional_pair(obj: dict[str, Any], keys: frozenset[str], before: bool | None,
+                   what: str) -> bool:
+    """Whether the optional keys (both or neither) are in the line, as the frames before."""
+    has = bool(set(obj) & keys)
+    names = " and ".join(f'"{k}"' for k in sorted(keys))
+    if has and not keys <= set(obj):
+        raise _Fault(f"a frame with {what} must hold both {names}")
+    if before is not None and has != before:
+        raise _Fault(f"{what} must be recorded in every frame or in none")
+    return has
+
+
+def _frame_line(obj: dict[str, Any], k: int, last: _Row | None, n_targets: int | None) -> _Row:
+    """Frame line ``k``, checked against what the frames before fixed."""
     keys = set(obj)
-    if not _FRAME_KEYS <= keys or not keys <= _FRAME_KEYS | _VELOCITY_KEYS:
-        raise _Fault(f"a frame line holds k, t, h, ta (and optionally hv, tv), got "
+    if not _FRAME_KEYS <= keys or not keys <= _FRAME_KEYS | _VELOCITY_KEYS | _LIVE_KEYS:
+        raise _Fault(f"a frame line holds k, t, h, ta (and optionally hv, tv, c, ts), got "
                      f"{', '.join(sorted(keys))}")
     if obj["k"] != k or isinstance(obj["k"], bool):
         raise _Fault(f"frame {obj['k']!r} out of order (expected frame {k})")
     t = obj["t"]
     if not (_is_number(t) and _finite(t)):
         raise _Fault(f'"t" must be a finite number, got {t!r}')
-    if t <= last_t:
-        raise _Fault(f"time {t!r} s is not after the previous frame's {last_t!r} s")
-    has_vel = bool(keys & _VELOCITY_KEYS)
-    if has_vel and not _VELOCITY_KEYS <= keys:
-        raise _Fault('a frame with velocities must hold both "hv" and "tv"')
-    if velocities is not None and has_vel != velocities:
-        raise _Fault("velocities must be recorded in every frame or in none")
-    h = _points(obj, "h", 2)
-    ta = _points(obj, "ta", n_targets)
-    if not has_vel:
-        return t, h, ta, None, None
-    return t, h, ta, _points(obj, "hv", 2), _points(obj, "tv", len(ta))
+    if last is not None and t <= last.t:
+        raise _Fault(f"time {t!r} s is not after the previous frame's {last.t!r} s")
+    has_vel = _optional_pair(obj, _VELOCITY_KEYS, None if last is None else last.hv is not None,
+                             "velocities")
+    live = _optional_pair(obj, _LIVE_KEYS, None if last is None else last.c is not None,
+                          "commands and ticks")
+    ta = _points(obj, "ta", n_targets if last is None else len(last.ta))
+    ts = None
+    if live:
+        ts = obj["ts"]
+        if not (isinstance(ts, list) and len(ts) == 2
+                and all(_is_number(v) and _finite(v) for v in ts)):
+            raise _Fault(f'"ts" must be [scheduled, actual], two finite numbers, got {ts!r}')
+    return _Row(
+        t,
+        _points(obj, "h", 2),
+        ta,
+        _points(obj, "hv", 2) if has_vel else None,
+        _points(obj, "tv", len(ta)) if has_vel else None,
+        _points(obj, "c", 2) if live else None,
+        ts,
+    )
+
+
+def _input_line(obj: dict[str, Any], frames: int) -> dict[str, Any]:
+    """The event of an input line, which must follow the frame its "k" names."""
+    if set(obj) != {"in"}:
+        raise _Fault('an input line must hold exactly "in"')
+    try:
+        _check_inputs([obj["in"]], frames)
+    except ValueError as e:
+        raise _Fault(str(e)) from None
+    if obj["in"]["k"] != frames - 1:
+        raise _Fault(f"input event for frame {obj['in']['k']} after frame {frames - 1}")
+    return obj["in"]
 
 
 def read_trial(path: str | os.PathLike[str]) -> Trial:
@@ -546,7 +663,8 @@ def read_trial(path: str | os.PathLike[str]) -> Trial:
     """
     path = Path(path)
     header: tuple[TaskConfig | None, Any, Any, Any] | None = None
-    rows: list[tuple[float, list[Any], list[Any], list[Any] | None, list[Any] | None]] = []
+    rows: list[_Row] = []
+    inputs: list[dict[str, Any]] = []
     end: dict[str, Any] | None = None
     n = 0
     with closing(_lines(path)) as lines:
@@ -559,16 +677,12 @@ def read_trial(path: str | os.PathLike[str]) -> Trial:
                     raise _Fault("data after the end line")
                 elif "end" in obj:
                     end = _end_line(obj, len(rows))
+                elif "in" in obj:
+                    inputs.append(_input_line(obj, len(rows)))
                 else:
-                    last = rows[-1] if rows else None
                     n_targets = header[0].n_targets if header[0] is not None else None
-                    rows.append(_frame_line(
-                        obj,
-                        len(rows),
-                        -math.inf if last is None else last[0],
-                        n_targets if last is None else len(last[2]),
-                        None if last is None else last[3] is not None,
-                    ))
+                    rows.append(_frame_line(obj, len(rows), rows[-1] if rows else None,
+                                            n_targets))
             except _Fault as e:
                 raise RecordingError(f"{path}, line {n}: {e}") from None
     if header is None:
@@ -577,17 +691,21 @@ def read_trial(path: str | os.PathLike[str]) -> Trial:
         raise RecordingError(f"{path}, line {n}: truncated: no end line after "
                              f"{len(rows)} frame(s)")
     config, seed, drivers, meta = header
-    velocities = bool(rows) and rows[0][3] is not None
+    velocities = bool(rows) and rows[0].hv is not None
+    live = bool(rows) and rows[0].c is not None
     try:
         return Trial(
             config=config,
             seed=seed,
             drivers=drivers,
-            time_s=np.array([r[0] for r in rows]),
-            herder_pos=np.array([r[1] for r in rows]),
-            target_pos=np.array([r[2] for r in rows]),
-            herder_vel=np.array([r[3] for r in rows]) if velocities else None,
-            target_vel=np.array([r[4] for r in rows]) if velocities else None,
+            time_s=np.array([r.t for r in rows]),
+            herder_pos=np.array([r.h for r in rows]),
+            target_pos=np.array([r.ta for r in rows]),
+            herder_vel=np.array([r.hv for r in rows]) if velocities else None,
+            target_vel=np.array([r.tv for r in rows]) if velocities else None,
+            commands=np.array([r.c for r in rows]) if live else None,
+            tick_s=np.array([r.ts for r in rows]) if live else None,
+            inputs=inputs,
             outcome=end,
             meta=meta,
         )

@@ -1,0 +1,483 @@
+"""The co-play server: one FastAPI app on one port, with viser running beside it.
+
+Routes (participants):
+
+- ``GET /``: the start page (participant id; a partner or an experiment protocol; join by code).
+- ``POST /api/sessions`` → ``{"id", "code", "play_url"}``; ``POST /api/join`` (by code).
+- ``GET /play/{session}?seat=0|1``: the play page, viser's own client with our input script
+  and heads-up display added; ``GET /end``: the end page.
+- ``WS /ws/play/{session}?seat=N``: input in, status out (``server.messages``).
+- ``WS /viser/{session}/{seat}``: viser's websocket, proxied to the viser server that listens
+  on 127.0.0.1 only, so that a user opens one port.
+
+Routes (experimenter): ``GET /experimenter`` (live sessions with their tick health, and the
+recordings), ``GET /api/sessions``, ``GET /api/recordings`` (JSON, or ``?format=csv``),
+``GET /api/recordings/{path}`` (download), ``GET /api/options`` (partners, presets,
+protocols).
+
+Bad websocket input (not JSON, unknown ``type``, wrong types, NaN, out of range, larger than
+``MAX_MESSAGE_BYTES``, binary, or more than ``RATE_LIMIT`` messages/s) is answered with an
+``{"type": "error"}`` message, logged, and dropped; the loop and the other sessions never wait
+on it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import io
+import logging
+import time
+import urllib.parse
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import viser
+import websockets
+from fastapi import FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
+from fastapi.responses import FileResponse, HTMLResponse, PlainTextResponse, RedirectResponse
+from fastapi.staticfiles import StaticFiles
+from pydantic import ValidationError
+
+from herding.config import PRESETS
+from herding.drivers import Controller
+from server.messages import JoinRequest, SessionRequest, parse_client_message
+from server.protocol import Protocol, ProtocolError, quick_protocol
+from server.session import Session, SessionSettings, Stage
+from server.store import Participants, list_recordings, recording_path, recordings_csv
+
+__all__ = ["MAX_MESSAGE_BYTES", "RATE_LIMIT", "CoPlay", "ServerOptions", "create_app"]
+
+log = logging.getLogger("herding.server")
+
+WEB = Path(__file__).resolve().parent.parent / "web"
+"""The pages (``web/``)."""
+VISER_CLIENT = Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
+"""viser's built client, one HTML file."""
+VISER_SUBPROTOCOL = f"viser-v{viser.__version__}"
+MAX_MESSAGE_BYTES = 1024
+"""Largest play-socket message accepted, bytes; the largest valid one is under 150."""
+RATE_LIMIT = 240.0
+"""Play-socket messages per second a page may send (a burst of as many is allowed); a page
+sends at most 60 pointer or stick updates a second plus its key events."""
+ERROR_REPLIES = 10.0
+"""Error replies per second a connection may get (a flood of bad messages gets this many,
+and the rest are only counted and logged)."""
+
+
+@dataclass
+class ServerOptions:
+    """How ``herding serve`` was started."""
+
+    recordings: Path
+    check_partner: Callable[[str], None]
+    """Raises ValueError for a partner name the registry does not know."""
+    make_partner: Callable[[str], Controller]
+    partner: str = "ts"
+    """Quick play's default partner."""
+    trials: int = 3
+    """Quick play's default trial count."""
+    preset: str = "paper"
+    protocols: list[Protocol] = field(default_factory=list)
+    countdown_s: float = 3.0
+    partners: list[str] = field(default_factory=list)
+    """Partner names offered on the start page."""
+
+
+class CoPlay:
+    """The server's state: its sessions, the viser server, where recordings go."""
+
+    def __init__(self, options: ServerOptions) -> None:
+        self.options = options
+        options.recordings.mkdir(parents=True, exist_ok=True)
+        self.participants = Participants(options.recordings)
+        self.settings = SessionSettings(options.recordings, options.make_partner,
+                                        options.countdown_s)
+        self.sessions: dict[str, Stage] = {}
+        logging.getLogger("websockets").setLevel(logging.WARNING)
+        with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own (internal) URL
+            self.viser = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+        self.viser.gui.configure_theme(show_logo=False, show_share_button=False)
+        self.viser.gui.main_panel.float(x=-10, y=-10)  # viser's own panel: a small bar in
+        self.viser.gui.main_panel.minimize()           # the corner, the field fills the page
+        self._connect_lock: asyncio.Lock | None = None
+        # viser numbers its connections 0, 1, 2, ... in order, and every connection comes
+        # through the proxy (viser listens on 127.0.0.1 only), one at a time: so the proxy
+        # knows each tab's viser client id before viser reports the client, which viser does
+        # once the tab has sent its first camera state.
+        self._next_client_id = 0
+        self._pending_views: dict[int, tuple[Stage, int | None]] = {}
+        self._client_session: dict[int, Stage] = {}
+        self.viser.on_client_connect(self._on_viser_connect)
+        self.viser.on_client_disconnect(self._on_viser_disconnect)
+        self.front: str | None = None
+        """A session the start page hands straight to (``herding replay``), or None."""
+
+    def _on_viser_connect(self, client: viser.ClientHandle) -> None:
+        """viser reports a tab (in its thread pool): draw its session's scene in it."""
+        entry = self._pending_views.pop(client.client_id, None)
+        if entry is None:
+            log.warning("viser client %d came in by no known proxy; it gets no scene",
+                        client.client_id)
+            return
+        session, seat = entry
+        self._client_session[client.client_id] = session
+        session.attach_view(client, seat)
+
+    def _on_viser_disconnect(self, client: viser.ClientHandle) -> None:
+        session = self._client_session.pop(client.client_id, None)
+        if session is not None:
+            session.detach_view(client.client_id)
+
+    def start(self) -> None:
+        """Set up what needs the app's event loop (at startup)."""
+        self._connect_lock = asyncio.Lock()
+
+    def close(self) -> None:
+        """End every session (running trials are kept as aborted) and stop viser."""
+        for s in list(self.sessions.values()):
+            s.close()
+        self.viser.stop()
+
+    def protocol(self, name: str) -> Protocol:
+        for p in self.options.protocols:
+            if p.name == name:
+                return p
+        known = ", ".join(p.name for p in self.options.protocols) or "none"
+        raise HTTPException(404, f"no protocol {name!r} on this server (known: {known})")
+
+    def session(self, sid: str) -> Stage:
+        try:
+            return self.sessions[sid]
+        except KeyError:
+            raise HTTPException(404, "no such session (it may have ended with a restart)")\
+                from None
+
+    def new_session(self, req: SessionRequest) -> Session:
+        if req.protocol and req.partner:
+            raise HTTPException(422, "give a protocol or a partner, not both")
+        if req.protocol:
+            protocol = self.protocol(req.protocol)
+        else:
+            partner = req.partner or self.options.partner
+            if req.preset not in PRESETS:
+                raise HTTPException(422, f"unknown preset {req.preset!r}; choose one of "
+                                    f"{', '.join(sorted(PRESETS))}")
+            try:
+                protocol = quick_protocol(partner, req.trials, req.preset, int(time.time()),
+                                          self.options.check_partner)
+            except ProtocolError as err:
+                raise HTTPException(422, str(err).removeprefix("quick play: ")) from None
+        number = self.participants.number(protocol.name, req.participant)
+        session = Session(protocol, req.participant, number, self.settings)
+        self.sessions[session.id] = session
+        log.info("session %s: participant %s, protocol %s (participant #%d)",
+                 session.id[:6], req.participant, protocol.name, number)
+        return session
+
+
+def _play_html(extra_head: str) -> str:
+    """viser's client page with our tags at the top of <head> (before viser's scripts, so our
+    capture-phase listeners run first)."""
+    html = VISER_CLIENT.read_text(encoding="utf-8")
+    return html.replace("<head>", "<head>\n" + extra_head, 1)
+
+
+def _ws_base(request: Request) -> str:
+    scheme = "wss" if request.url.scheme == "https" else "ws"
+    return f"{scheme}://{request.headers.get('host', request.url.netloc)}"
+
+
+def create_app(options: ServerOptions) -> FastAPI:
+    """The co-play app (its CoPlay state is ``app.state.coplay``)."""
+    coplay = CoPlay(options)
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        coplay.start()
+        yield
+        await asyncio.to_thread(coplay.close)
+
+    app = FastAPI(title="Herding co-play", lifespan=lifespan,
+                  description="Human–AI herding in the browser: sessions, input, recordings.")
+    app.state.coplay = coplay
+    app.mount("/web", StaticFiles(directory=WEB), name="web")
+
+    # ------------------------------------------------------------------ pages
+    @app.get("/", response_model=None, include_in_schema=False)
+    def start_page() -> FileResponse | RedirectResponse:
+        if coplay.front is not None:
+            return RedirectResponse(f"/play/{coplay.front}?seat=0", status_code=307)
+        return FileResponse(WEB / "index.html")
+
+    @app.get("/end", response_class=FileResponse, include_in_schema=False)
+    def end_page() -> FileResponse:
+        return FileResponse(WEB / "end.html")
+
+    @app.get("/experimenter", response_class=FileResponse, include_in_schema=False)
+    def experimenter_page() -> FileResponse:
+        return FileResponse(WEB / "experimenter.html")
+
+    @app.get("/play/{sid}", response_class=HTMLResponse, include_in_schema=False)
+    def play_page(request: Request, sid: str, seat: int = 0) -> Any:
+        session = coplay.session(sid)
+        if seat not in session.people_seats():
+            raise HTTPException(404, f"this session has no seat {seat}")
+        if "websocket" not in request.query_params:
+            target = f"{_ws_base(request)}/viser/{sid}/{seat}"
+            query = urllib.parse.urlencode({**request.query_params, "seat": seat,
+                                            "websocket": target})
+            return RedirectResponse(f"/play/{sid}?{query}", status_code=307)
+        return HTMLResponse(_play_html(
+            '<link rel="stylesheet" href="/web/play.css">\n'
+            '<script src="/web/play.js"></script>\n'))
+
+    # ------------------------------------------------------------------ REST
+    @app.get("/api/options")
+    def api_options() -> dict[str, Any]:
+        """What the start page offers."""
+        return {
+            "partners": options.partners,
+            "default_partner": options.partner,
+            "trials": options.trials,
+            "presets": sorted(PRESETS),
+            "default_preset": options.preset,
+            "protocols": [{"name": p.name, "description": p.description,
+                           "trials": len(p.plan(0)), "partners": list(p.partners)}
+                          for p in options.protocols],
+        }
+
+    @app.post("/api/sessions", status_code=201)
+    def api_new_session(req: SessionRequest) -> dict[str, Any]:
+        """Start a participant's run."""
+        session = coplay.new_session(req)
+        return {"id": session.id, "code": session.code if session.two_people else None,
+                "play_url": f"/play/{session.id}?seat=0"}
+
+    @app.post("/api/join")
+    def api_join(req: JoinRequest) -> dict[str, Any]:
+        """A second person joins a human–human session by its code."""
+        code = req.code.upper()
+        for session in coplay.sessions.values():
+            if session.code == code and session.two_people:
+                session.seats[1].participant = req.participant
+                return {"id": session.id, "play_url": f"/play/{session.id}?seat=1"}
+        raise HTTPException(404, f"no session waiting for a partner with code {code}")
+
+    @app.get("/api/sessions")
+    def api_sessions() -> list[dict[str, Any]]:
+        """Live sessions with their state and tick health."""
+        return [s.describe() for s in coplay.sessions.values()]
+
+    @app.get("/api/sessions/{sid}")
+    def api_session(sid: str) -> dict[str, Any]:
+        return coplay.session(sid).describe()
+
+    @app.get("/api/recordings", response_model=None)
+    def api_recordings(format: str = "json") -> Any:
+        """Every recording with its outcome: JSON (default) or ``?format=csv``."""
+        rows = list_recordings(options.recordings)
+        if format == "csv":
+            return PlainTextResponse(recordings_csv(rows), media_type="text/csv")
+        if format != "json":
+            raise HTTPException(422, "format must be json or csv")
+        return rows
+
+    @app.get("/api/recordings/{name:path}", response_class=FileResponse)
+    def api_recording(name: str) -> FileResponse:
+        """Download one recording (its path as listed)."""
+        try:
+            path = recording_path(options.recordings, name)
+        except ValueError as err:
+            raise HTTPException(400, str(err)) from None
+        except FileNotFoundError:
+            raise HTTPException(404, f"no recording {name!r}") from None
+        return FileResponse(path, media_type="application/gzip", filename=path.name)
+
+    # ------------------------------------------------------------------ websockets
+    @app.websocket("/ws/play/{sid}")
+    async def play_socket(ws: WebSocket, sid: str, seat: int = 0) -> None:
+        session = coplay.sessions.get(sid)
+        if session is None or seat not in session.people_seats():
+            await ws.close(code=4404, reason="no such session or seat")
+            return
+        await ws.accept()
+        await _play(ws, session, seat)
+
+    @app.websocket("/viser/{sid}/{seat}")
+    async def viser_proxy(ws: WebSocket, sid: str, seat: str) -> None:
+        session = coplay.sessions.get(sid)
+        if session is None or seat not in ("0", "1", "view"):
+            await ws.close(code=4404, reason="no such session")
+            return
+        await ws.accept(subprotocol=VISER_SUBPROTOCOL)
+        await _proxy(coplay, ws, session, None if seat == "view" else int(seat))
+
+    return app
+
+
+class _Limiter:
+    """A token bucket of ``RATE_LIMIT`` messages/s, and the pacing of error replies."""
+
+    def __init__(self) -> None:
+        self.tokens = RATE_LIMIT
+        self.last = time.monotonic()
+        self.last_error = self.last
+        self.error_tokens = ERROR_REPLIES
+        self.dropped = 0
+        self.rejected = 0
+
+    def allow(self) -> bool:
+        now = time.monotonic()
+        self.tokens = min(RATE_LIMIT, self.tokens + (now - self.last) * RATE_LIMIT)
+        self.last = now
+        if self.tokens >= 1.0:
+            self.tokens -= 1.0
+            return True
+        self.dropped += 1
+        return False
+
+    def may_report(self) -> bool:
+        """Whether an error reply may go out (at most ``ERROR_REPLIES`` a second)."""
+        now = time.monotonic()
+        self.error_tokens = min(ERROR_REPLIES, self.error_tokens
+                                + (now - self.last_error) * ERROR_REPLIES)
+        self.last_error = now
+        if self.error_tokens >= 1.0:
+            self.error_tokens -= 1.0
+            return True
+        return False
+
+
+def _describe_error(err: ValidationError) -> str:
+    parts = []
+    for e in err.errors()[:3]:
+        where = ".".join(str(x) for x in e.get("loc", ())) or "message"
+        parts.append(f"{where}: {e.get('msg')}")
+    return "; ".join(parts)
+
+
+async def _play(ws: WebSocket, session: Stage, seat: int) -> None:
+    """One page's play socket: status out (queued, never blocking the loop), input in."""
+    loop = asyncio.get_running_loop()
+    outbox: asyncio.Queue[dict[str, Any]] = asyncio.Queue(maxsize=256)
+
+    def put(msg: dict[str, Any]) -> None:
+        if outbox.full():  # a page that does not read: drop its oldest status
+            outbox.get_nowait()
+        outbox.put_nowait(msg)
+
+    def send(msg: dict[str, Any]) -> None:
+        loop.call_soon_threadsafe(put, msg)
+
+    async def sender() -> None:
+        while True:
+            await ws.send_json(await outbox.get())
+
+    limiter = _Limiter()
+    tag = f"session {session.id[:6]} seat {seat}"
+
+    def reject(reason: str) -> None:
+        limiter.rejected += 1
+        if limiter.may_report():  # a flood is logged and answered at a bounded rate
+            log.warning("%s: bad input (%d so far): %s", tag, limiter.rejected, reason)
+            put({"type": "error", "message": reason})
+
+    sending = asyncio.create_task(sender())
+    session.connect(seat, send)
+    human = session.seats[seat].human
+    try:
+        while True:
+            raw = await ws.receive()
+            if raw["type"] == "websocket.disconnect":
+                break
+            text = raw.get("text")
+            if text is None:
+                reject("binary messages are not accepted; send JSON text")
+                continue
+            if len(text) > MAX_MESSAGE_BYTES:
+                reject(f"message of {len(text)} characters refused (limit "
+                       f"{MAX_MESSAGE_BYTES})")
+                continue
+            if not limiter.allow():
+                reject(f"too many messages: over {RATE_LIMIT:.0f}/s, "
+                       f"{limiter.dropped} dropped so far")
+                continue
+            try:
+                msg = parse_client_message(text)
+            except ValidationError as err:
+                reject(f"invalid message: {_describe_error(err)}")
+                continue
+            kind = msg.type
+            if kind == "key":
+                human.push({"kind": "key", "key": msg.key, "down": msg.down, "t_page": msg.t})
+            elif kind == "pointer":
+                if (msg.x is None) != (msg.y is None):
+                    reject("invalid message: pointer x and y must both be numbers or both null")
+                    continue
+                human.push({"kind": "pointer", "x": msg.x, "y": msg.y, "t_page": msg.t})
+            elif kind == "gamepad":
+                human.push({"kind": "gamepad", "x": msg.x, "y": msg.y, "t_page": msg.t})
+            elif kind == "release":
+                human.push({"kind": "release", "t_page": msg.t})
+            elif kind == "start":
+                session.press_start(seat)
+            elif kind == "hello":
+                session.set_aspect(seat, msg.aspect)
+                put({**session.status(), "seat": seat})
+            elif kind == "ping":
+                put({"type": "pong", "t": msg.t})
+    except WebSocketDisconnect:
+        pass
+    finally:
+        sending.cancel()
+        if session.seats[seat].send is send:
+            session.disconnect(seat)
+
+
+async def _proxy(coplay: CoPlay, ws: WebSocket, session: Stage, seat: int | None) -> None:
+    """Relay one browser tab's viser websocket to the viser server and back."""
+    assert coplay._connect_lock is not None
+    url = f"ws://127.0.0.1:{coplay.viser.get_port()}"
+    async with coplay._connect_lock:
+        try:
+            upstream = await websockets.connect(url, subprotocols=[VISER_SUBPROTOCOL],
+                                                max_size=None, compression=None)
+        except (OSError, TimeoutError, websockets.WebSocketException) as err:
+            log.error("session %s: viser did not take the tab: %s", session.id[:6], err)
+            await ws.close(code=1011, reason="the scene server is not available")
+            return
+        client_id = coplay._next_client_id
+        coplay._next_client_id += 1
+        coplay._pending_views[client_id] = (session, seat)
+
+    async def down() -> None:
+        async for message in upstream:
+            session.bytes_out += len(message)
+            if isinstance(message, bytes):
+                await ws.send_bytes(message)
+            else:
+                await ws.send_text(message)
+
+    async def up() -> None:
+        while True:
+            raw = await ws.receive()
+            if raw["type"] == "websocket.disconnect":
+                return
+            if raw.get("bytes") is not None:
+                await upstream.send(raw["bytes"])
+            elif raw.get("text") is not None:
+                await upstream.send(raw["text"])
+
+    tasks = [asyncio.create_task(down()), asyncio.create_task(up())]
+    try:
+        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for t in tasks:
+            t.cancel()
+        coplay._pending_views.pop(client_id, None)
+        await upstream.close()
+        with contextlib.suppress(Exception):
+            await ws.close()

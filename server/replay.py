@@ -1,0 +1,176 @@
+"""Playing a recording back in the browser, and checking it against a headless re-run.
+
+``ReplaySession`` shows a recorded trial in real time in the same play page (Space pauses and
+resumes; at the end it starts over). ``rerun`` runs the recorded trial again headless, from its
+config and seed, with the recorded human inputs (``policies.human.InputReplayController``) and
+the recorded agent partner, and ``compare_frames`` says whether the frames are the same, bit
+for bit: the recording is a faithful replay when they are.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from herding.config import TaskConfig
+from herding.drivers import Controller
+from herding.measures import inside
+from herding.record import Trial
+from herding.rollout import run
+from herding.world import WorldState
+from policies.human import InputReplayController
+from server.session import Stage, sleep_until
+
+__all__ = ["ReplaySession", "compare_frames", "rerun"]
+
+
+def rerun(trial: Trial, make_partner: Callable[[str], Controller]) -> Trial:
+    """The recorded trial run again headless: same config and seed, the human herders driven
+    by their recorded input events, agents rebuilt by name (``make_partner``)."""
+    if trial.config is None or trial.seed is None:
+        raise ValueError("only a simulated trial (with its config and seed) can be re-run")
+    drivers: list[Controller] = []
+    for h, d in enumerate(trial.drivers):
+        if d.get("name") == "human":
+            drivers.append(InputReplayController(e for e in trial.inputs if e.get("herder") == h))
+        else:
+            drivers.append(make_partner(d.get("path") or d["name"]))
+    out = run(trial.config, [trial.seed], drivers, max_frames=trial.frames - 1)
+    n = min(out.herder_pos.shape[0], trial.frames)
+    return Trial(config=trial.config, seed=trial.seed, drivers=trial.drivers,
+                 time_s=np.arange(n) * trial.config.dt, herder_pos=out.herder_pos[:n, 0],
+                 target_pos=out.target_pos[:n, 0], herder_vel=out.herder_vel[:n, 0],
+                 target_vel=out.target_vel[:n, 0],
+                 outcome={"success": bool(out.success[0]), "completion_time_s": None,
+                          "frames": n})
+
+
+def compare_frames(recorded: Trial, rerun_trial: Trial) -> dict[str, Any]:
+    """Frames compared bit for bit: how many, the first that differs, the largest gap (m)."""
+    n = min(recorded.frames, rerun_trial.frames)
+    a = np.concatenate([recorded.herder_pos[:n], recorded.target_pos[:n]], 1)
+    b = np.concatenate([rerun_trial.herder_pos[:n], rerun_trial.target_pos[:n]], 1)
+    same = np.all(a == b, axis=(1, 2))
+    first = int(np.argmin(same)) if not same.all() else None
+    return {"frames_recorded": recorded.frames, "frames_rerun": rerun_trial.frames,
+            "identical": bool(same.all()) and recorded.frames == rerun_trial.frames,
+            "first_difference": first, "max_difference_m": float(np.max(np.abs(a - b)))}
+
+
+class ReplaySession(Stage):
+    """A recorded trial shown in real time to whoever opens its page."""
+
+    def __init__(self, trial: Trial, name: str) -> None:
+        super().__init__()
+        if trial.config is None:
+            raise ValueError("the recording has no task config to draw")
+        self.trial = trial
+        self.name = name
+        self.code = ""
+        self.state = "ready"
+        self.frame = 0
+        ins = inside(trial.target_pos, trial.config).all(-1)
+        hold = np.zeros(trial.frames, dtype=np.int64)
+        for k in range(1, trial.frames):
+            hold[k] = hold[k - 1] + 1 if ins[k] else 0
+        self._hold = hold
+        self._inside = inside(trial.target_pos, trial.config).sum(-1)
+        self._world = self._state_at(0)
+        self._own = next((h for h, d in enumerate(trial.drivers) if d.get("name") == "human"),
+                         None)
+        self._stop = threading.Event()
+        self._wake = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="replay", daemon=True)
+        self._thread.start()
+
+    @property
+    def config(self) -> TaskConfig:
+        assert self.trial.config is not None
+        return self.trial.config
+
+    def colour_seat(self, seat: int | None) -> int | None:
+        """The recorded human's herder is drawn in the person's colour."""
+        return self._own
+
+    def _state_at(self, k: int) -> WorldState:
+        t = self.trial
+        one = np.ones(1)
+        return WorldState(
+            target_pos=t.target_pos[k][None], target_vel=np.zeros_like(t.target_pos[k][None]),
+            target_force=np.zeros_like(t.target_pos[k][None]), herder_pos=t.herder_pos[k][None],
+            herder_vel=np.zeros((1, 2, 2)), frame=np.array([k]), hold=np.array([self._hold[k]]),
+            success_frame=-one.astype(np.int64), done=np.zeros(1, bool),
+            seed=np.zeros(1, np.uint64))
+
+    def connect(self, seat: int, send: Callable[[dict[str, Any]], None],
+                participant: str | None = None) -> None:
+        self.seats[seat].send = send
+        self.broadcast_status()
+
+    def disconnect(self, seat: int) -> None:
+        self.seats[seat].send = None
+
+    def press_start(self, seat: int) -> None:
+        """Space: play, pause, or (at the end) play again from the start."""
+        with self._lock:
+            if self.state == "running":
+                self.state = "ready"
+            else:
+                if self.frame >= self.trial.frames - 1:
+                    self.frame = 0
+                self.state = "running"
+        self._wake.set()
+        self.broadcast_status()
+
+    def status(self) -> dict[str, Any]:
+        cfg = self.config
+        k = self.frame
+        return {
+            "type": "status", "state": self.state, "replay": self.name, "trial": 1, "of": 1,
+            "practice": False, "block": None, "partner": None, "code": None,
+            "waiting_for": [], "ready": [], "outcome": self.trial.outcome,
+            "time_left_s": round(max(0.0, cfg.trial_length_s - k * cfg.dt), 2),
+            "hold_s": round(int(self._hold[k]) * cfg.dt, 2), "hold_goal_s": cfg.success_hold_s,
+            "inside": int(self._inside[k]), "targets": cfg.n_targets, "frame": k,
+            "frames": self.trial.frames,
+        }
+
+    def describe(self) -> dict[str, Any]:
+        st = self.status()
+        return {"id": self.id, "code": "", "participants": [], "connected": [0],
+                "protocol": f"replay of {self.name}", "state": st["state"], "trial": 1, "of": 1,
+                "block": None, "partner": None, "created": 0.0, "tick": self.stats.summary(),
+                "viser_bytes_out": self.bytes_out, "recordings": []}
+
+    def close(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        self._thread.join(timeout=5)
+
+    def _loop(self) -> None:
+        dt = self.config.dt
+        while not self._stop.is_set():
+            if self.state != "running":
+                self._wake.wait(0.5)
+                self._wake.clear()
+                continue
+            t0 = time.perf_counter() - self.frame * dt
+            while self.state == "running" and not self._stop.is_set():
+                if self.frame >= self.trial.frames - 1:
+                    with self._lock:
+                        self.state = "feedback"
+                    break
+                scheduled = t0 + (self.frame + 1) * dt
+                sleep_until(scheduled)
+                self.stats.add(time.perf_counter() - scheduled, dt)
+                self.frame += 1
+                with self._lock:
+                    self._world = self._state_at(self.frame)
+                self._show(self._world)
+                if self.frame % 5 == 0:
+                    self.broadcast_status()
+            self.broadcast_status()

@@ -1,0 +1,85 @@
+"""Running the app: bind the port, print the URL, serve until interrupted.
+
+``serve`` is what ``herding serve`` and ``herding replay`` call; ``serving`` runs the same in a
+background thread (tests and benchmarks) and yields the base URL.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import socket
+import sys
+import threading
+import time
+from collections.abc import Iterator
+
+import uvicorn
+from fastapi import FastAPI
+
+__all__ = ["bind", "serve", "serving"]
+
+log = logging.getLogger("herding.server")
+
+SWITCH_INTERVAL_S = 0.0005
+"""Python's thread switch interval while serving, s (default 0.005): a session's loop thread
+waiting for the interpreter lock is never held up by more than this."""
+
+
+def bind(host: str, port: int) -> socket.socket:
+    """A listening TCP socket on (host, port); OSError with a readable message if it is taken."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+    except OSError as err:
+        sock.close()
+        raise OSError(f"cannot listen on {host}:{port}: {err.strerror or err} "
+                      "(is another server running there? choose another --port)") from None
+    sock.listen(128)
+    return sock
+
+
+def _server(app: FastAPI) -> uvicorn.Server:
+    config = uvicorn.Config(app, log_level="warning", ws_max_size=1 << 20, lifespan="on",
+                            ws_ping_interval=20.0, ws_ping_timeout=20.0)
+    return uvicorn.Server(config)
+
+
+def _url(sock: socket.socket) -> str:
+    host, port = sock.getsockname()[:2]
+    shown = "127.0.0.1" if host in ("0.0.0.0", "") else f"[{host}]" if ":" in host else host
+    return f"http://{shown}:{port}/"
+
+
+def serve(app: FastAPI, host: str, port: int, banner: str = "") -> None:
+    """Serve ``app`` on host:port in this thread until Ctrl-C; prints the URL first."""
+    sock = bind(host, port)
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"warning: listening on {host}, not only this machine: anyone who can reach "
+              "it can open the pages", file=sys.stderr)
+    print(f"{banner}\nOpen {_url(sock)} in a browser (Ctrl-C stops the server).", flush=True)
+    _server(app).run(sockets=[sock])
+
+
+@contextlib.contextmanager
+def serving(app: FastAPI, host: str = "127.0.0.1", port: int = 0) -> Iterator[str]:
+    """Run ``app`` in a background thread; yields its base URL (``http://host:port``)."""
+    sock = bind(host, port)
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    server = _server(app)
+    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 20
+    while not server.started:
+        if not thread.is_alive() or time.monotonic() > deadline:
+            raise RuntimeError("the server did not start")
+        time.sleep(0.01)
+    try:
+        yield _url(sock).rstrip("/")
+    finally:
+        server.should_exit = True
+        thread.join(timeout=15)
+        sock.close()

@@ -1,0 +1,154 @@
+"""Where the server keeps what it records: trial files, and who came in which order.
+
+Recordings live under one folder, one sub-folder per participant, in the ``herding.record``
+format (``*.jsonl.gz``; a trial still being written, or cut off by a crash, is
+``*.jsonl.gz.partial``). ``list_recordings`` summarises each from its header and end line;
+``recording_path`` resolves a name from a URL without ever leaving the folder.
+``Participants`` numbers participants per protocol in order of first arrival (for
+counterbalancing), kept in ``participants.json`` in the same folder.
+"""
+
+from __future__ import annotations
+
+import csv
+import gzip
+import io
+import json
+import os
+import threading
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "CSV_COLUMNS",
+    "Participants",
+    "list_recordings",
+    "recording_path",
+    "recordings_csv",
+]
+
+CSV_COLUMNS = (
+    "path", "status", "participant", "session", "protocol", "block", "trial", "of", "practice",
+    "partner", "partner_sha256", "seed", "success", "completion_time_s", "ended", "frames",
+    "bytes", "modified_unix",
+)
+"""The columns of the experimenter's recordings table (CSV and JSON)."""
+
+
+class Participants:
+    """Numbers participants 0, 1, 2, ... per protocol, in order of first arrival (persisted)."""
+
+    def __init__(self, folder: Path) -> None:
+        self.path = folder / "participants.json"
+        self._lock = threading.Lock()
+
+    def _load(self) -> dict[str, list[str]]:
+        try:
+            data = json.loads(self.path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            return {}
+        except (OSError, ValueError) as err:
+            raise OSError(f"{self.path}: unreadable participant register: {err}") from None
+        if not isinstance(data, dict):
+            raise OSError(f"{self.path}: the participant register is not a JSON object")
+        return data
+
+    def number(self, protocol: str, participant: str) -> int:
+        """The participant's number within the protocol (a returning participant keeps it)."""
+        with self._lock:
+            data = self._load()
+            seen = data.setdefault(protocol, [])
+            if participant not in seen:
+                seen.append(participant)
+                tmp = self.path.with_suffix(".json.tmp")
+                tmp.write_text(json.dumps(data, indent=1), encoding="utf-8")
+                os.replace(tmp, self.path)
+            return seen.index(participant)
+
+
+def recording_path(folder: Path, name: str) -> Path:
+    """The file ``name`` (relative, as listed) inside ``folder``; ValueError if it would leave
+    the folder or is not a recording, FileNotFoundError if there is none."""
+    root = folder.resolve()
+    if "\x00" in name or name.startswith(("/", "\\")):
+        raise ValueError(f"not a recording name: {name!r}")
+    path = (root / name).resolve()
+    if root not in path.parents:
+        raise ValueError(f"not a recording name: {name!r}")
+    if not (path.name.endswith(".jsonl.gz") or path.name.endswith(".jsonl.gz.partial")):
+        raise ValueError(f"not a recording name: {name!r}")
+    if not path.is_file():
+        raise FileNotFoundError(name)
+    return path
+
+
+def _ends(path: Path) -> tuple[dict[str, Any] | None, dict[str, Any] | None]:
+    """The header and, if the file is complete, the end line of a recording."""
+    first = last = None
+    try:
+        with gzip.open(path, "rt", encoding="utf-8") as f:
+            for line in f:
+                if first is None:
+                    first = line
+                last = line
+    except (OSError, EOFError, UnicodeDecodeError):
+        pass  # a partial file ends mid-stream; what was read is what there is
+    header = end = None
+    try:
+        header = json.loads(first) if first else None
+        tail = json.loads(last) if last and last is not first else None
+        end = tail if isinstance(tail, dict) and "end" in tail else None
+    except ValueError:
+        pass
+    return header, end
+
+
+def _summary(folder: Path, path: Path) -> dict[str, Any]:
+    header, end = _ends(path)
+    meta = header.get("meta", {}) if isinstance(header, dict) else {}
+    drivers = header.get("drivers", []) if isinstance(header, dict) else []
+    position = meta.get("position", {}) if isinstance(meta, dict) else {}
+    partner = next((d for d in drivers if isinstance(d, dict) and d.get("name") != "human"),
+                   {"name": "human"} if drivers else {})
+    outcome = end["end"] if end else {}
+    stat = path.stat()
+    return {
+        "path": path.relative_to(folder).as_posix(),
+        "status": "complete" if end else "incomplete",
+        "participant": meta.get("participant"),
+        "session": meta.get("session"),
+        "protocol": meta.get("protocol"),
+        "block": position.get("block"),
+        "trial": position["trial"] + 1 if "trial" in position else None,
+        "of": position.get("of"),
+        "practice": position.get("practice"),
+        "partner": meta.get("partner", partner.get("name")),
+        "partner_sha256": partner.get("sha256"),
+        "seed": header.get("seed") if isinstance(header, dict) else None,
+        "success": outcome.get("success"),
+        "completion_time_s": outcome.get("completion_time_s"),
+        "ended": outcome.get("ended"),
+        "frames": outcome.get("frames"),
+        "bytes": stat.st_size,
+        "modified_unix": stat.st_mtime,
+    }
+
+
+def list_recordings(folder: Path) -> list[dict[str, Any]]:
+    """One summary per recording under ``folder`` (columns ``CSV_COLUMNS``), oldest first."""
+    if not folder.is_dir():
+        return []
+    paths = [p for p in folder.rglob("*") if p.is_file() and (
+        p.name.endswith(".jsonl.gz") or p.name.endswith(".jsonl.gz.partial"))]
+    rows = [_summary(folder, p) for p in paths]
+    return sorted(rows, key=lambda r: (r["modified_unix"], r["path"]))
+
+
+def recordings_csv(rows: list[dict[str, Any]]) -> str:
+    """The recordings table as CSV text."""
+    out = io.StringIO()
+    writer = csv.DictWriter(out, fieldnames=CSV_COLUMNS, extrasaction="ignore")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow(row)
+    return out.getvalue()

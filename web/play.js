@@ -1,0 +1,229 @@
+// The play page's own script, loaded before viser's client (see server/app.py).
+// It steers the person's herder over our websocket (/ws/play/...): held keys (W A S D and the
+// arrows), a pressed pointer on the field (the herder follows it), or a gamepad's left stick.
+// It swallows those keys and the canvas's pointer and wheel events in the capture phase, so
+// viser's camera never moves, and draws the heads-up display from the server's status.
+(function () {
+  "use strict";
+  const params = new URLSearchParams(location.search);
+  const sid = location.pathname.split("/").filter(Boolean).pop();
+  const seat = Number(params.get("seat") || 0);
+  const DIRECTION = {
+    KeyW: "up", ArrowUp: "up", KeyS: "down", ArrowDown: "down",
+    KeyA: "left", ArrowLeft: "left", KeyD: "right", ArrowRight: "right",
+  };
+  // Keys viser's camera listens to, swallowed so the view stays put.
+  const CAMERA_KEYS = new Set(["KeyQ", "KeyE", "KeyR", "KeyF", "PageUp", "PageDown", "ShiftLeft",
+    "ShiftRight", "ControlLeft", "ControlRight"]);
+  const GAMEPAD_EPS = 0.01;
+
+  const state = {
+    seat, status: null, view: null, connected: false, sent: 0, errors: [],
+    heldCodes: new Set(), heldDirections: new Set(),
+    pointerDown: false, stick: [0, 0], lastPong: null,
+  };
+  window.herding = state;  // for the experimenter's console and the browser tests
+
+  let ws = null;
+  const stamp = () => performance.timeOrigin + performance.now();
+  function send(obj) {
+    if (ws && ws.readyState === WebSocket.OPEN) {
+      ws.send(JSON.stringify(obj));
+      state.sent += 1;
+    }
+  }
+
+  // ---------------------------------------------------------------- keyboard
+  function directionsFrom(codes) {
+    const out = new Set();
+    codes.forEach((c) => out.add(DIRECTION[c]));
+    return out;
+  }
+  function updateKeys() {
+    const now = directionsFrom(state.heldCodes);
+    const t = stamp();
+    now.forEach((d) => { if (!state.heldDirections.has(d)) send({ type: "key", key: d, down: true, t }); });
+    state.heldDirections.forEach((d) => { if (!now.has(d)) send({ type: "key", key: d, down: false, t }); });
+    state.heldDirections = now;
+  }
+  function swallow(e) { e.preventDefault(); e.stopImmediatePropagation(); }
+  window.addEventListener("keydown", (e) => {
+    if (e.target && (e.target.tagName === "INPUT" || e.target.tagName === "TEXTAREA")) return;
+    if (e.code in DIRECTION) {
+      swallow(e);
+      if (!e.repeat) { state.heldCodes.add(e.code); updateKeys(); }
+    } else if (e.code === "Space" || e.code === "Enter") {
+      swallow(e);
+      if (!e.repeat) send({ type: "start" });
+    } else if (CAMERA_KEYS.has(e.code)) {
+      swallow(e);
+    }
+  }, true);
+  window.addEventListener("keyup", (e) => {
+    if (e.code in DIRECTION) { swallow(e); state.heldCodes.delete(e.code); updateKeys(); }
+    else if (CAMERA_KEYS.has(e.code) || e.code === "Space" || e.code === "Enter") swallow(e);
+  }, true);
+  function releaseAll() {
+    state.heldCodes.clear();
+    state.heldDirections.clear();
+    state.pointerDown = false;
+    send({ type: "release", t: stamp() });
+  }
+  window.addEventListener("blur", releaseAll);
+  document.addEventListener("visibilitychange", () => { if (document.hidden) releaseAll(); });
+
+  // ---------------------------------------------------------------- pointer
+  function onCanvas(e) { return e.target && e.target.tagName === "CANVAS"; }
+  function toWorld(e) {
+    const r = e.target.getBoundingClientRect();
+    const v = state.view;
+    if (!v || !v.height || r.width <= 0 || r.height <= 0) return null;
+    const nx = ((e.clientX - r.left) / r.width) * 2 - 1;
+    const ny = 1 - ((e.clientY - r.top) / r.height) * 2;
+    const halfH = v.height * Math.tan(v.fov / 2);
+    const clamp = (x) => Math.max(-10, Math.min(10, x));
+    return [clamp(nx * halfH * (r.width / r.height)), clamp(ny * halfH)];
+  }
+  let pendingPointer = null;
+  function sendPointer() {
+    if (pendingPointer) { send(pendingPointer); pendingPointer = null; }
+  }
+  function pointerTo(e) {
+    const p = toWorld(e);
+    if (p) pendingPointer = { type: "pointer", x: p[0], y: p[1], t: stamp() };
+  }
+  window.addEventListener("pointerdown", (e) => {
+    if (!onCanvas(e)) return;
+    swallow(e);
+    state.pointerDown = true;
+    pointerTo(e);
+    sendPointer();
+  }, true);
+  window.addEventListener("pointermove", (e) => {
+    if (!onCanvas(e) && !state.pointerDown) return;
+    if (onCanvas(e)) swallow(e);
+    if (state.pointerDown && onCanvas(e)) pointerTo(e);
+  }, true);
+  function pointerUp(e) {
+    if (onCanvas(e)) swallow(e);
+    if (state.pointerDown) {
+      state.pointerDown = false;
+      pendingPointer = null;
+      send({ type: "pointer", x: null, y: null, t: stamp() });
+    }
+  }
+  window.addEventListener("pointerup", pointerUp, true);
+  window.addEventListener("pointercancel", pointerUp, true);
+  for (const kind of ["wheel", "contextmenu", "dblclick", "mousedown", "touchstart", "touchmove"]) {
+    window.addEventListener(kind, (e) => { if (onCanvas(e)) swallow(e); }, { capture: true, passive: false });
+  }
+
+  // ---------------------------------------------------------------- gamepad, and the 60 Hz pump
+  function pollGamepad() {
+    const pads = navigator.getGamepads ? navigator.getGamepads() : [];
+    const pad = Array.from(pads || []).find((p) => p && p.connected);
+    if (!pad || pad.axes.length < 2) return;
+    const x = Math.max(-1, Math.min(1, pad.axes[0]));
+    const y = Math.max(-1, Math.min(1, -pad.axes[1]));
+    if (Math.abs(x - state.stick[0]) > GAMEPAD_EPS || Math.abs(y - state.stick[1]) > GAMEPAD_EPS) {
+      state.stick = [x, y];
+      send({ type: "gamepad", x, y, t: stamp() });
+    }
+    if (pad.buttons[0] && pad.buttons[0].pressed && !state.padStart) send({ type: "start" });
+    state.padStart = Boolean(pad.buttons[0] && pad.buttons[0].pressed);
+  }
+  setInterval(() => { sendPointer(); pollGamepad(); }, 1000 / 60);
+
+  // ---------------------------------------------------------------- heads-up display
+  const hud = document.createElement("div");
+  hud.id = "herding-hud";
+  const panel = document.createElement("div");
+  panel.id = "herding-panel";
+  const panelText = document.createElement("div");
+  const button = document.createElement("button");
+  button.id = "herding-start";
+  button.addEventListener("click", () => send({ type: "start" }));
+  panel.append(panelText, button);
+  function mount() { document.body.append(hud, panel); render(); }
+  if (document.body) mount(); else document.addEventListener("DOMContentLoaded", mount);
+
+  function fmt(x, digits = 1) { return (typeof x === "number") ? x.toFixed(digits) : "–"; }
+  function render() {
+    const s = state.status;
+    const conn = state.connected ? "● connected" : "○ connecting…";
+    if (!s) { hud.textContent = conn; panelText.textContent = "Connecting…"; button.hidden = true; return; }
+    const parts = [`Trial ${s.trial} of ${s.of}${s.practice ? " (practice)" : ""}`];
+    if (s.time_left_s !== undefined) {
+      parts.push(`Time left ${fmt(s.time_left_s)} s`);
+      parts.push(`Inside ${s.inside}/${s.targets}`);
+      parts.push(`Held ${fmt(s.hold_s)} / ${fmt(s.hold_goal_s, 0)} s`);
+    }
+    parts.push(conn);
+    hud.textContent = parts.join("  ·  ");
+    let text = "";
+    let label = "";
+    if (s.replay) {
+      hud.textContent = `Replay of ${s.replay}  ·  frame ${s.frame + 1} of ${s.frames}  ·  ` + parts.slice(1).join("  ·  ");
+      text = s.state === "feedback" ? "End of the recording. Space plays it again." :
+        `Replay of ${s.replay}. Space plays and pauses.`;
+      label = s.state === "feedback" ? "Play again (Space)" : "Play (Space)";
+    } else if (s.state === "waiting") {
+      text = s.code ? `Waiting for your partner. They join with code ${s.code} on the start page.`
+        : "Waiting for the connection…";
+    } else if (s.state === "ready") {
+      const other = s.ready && s.ready.length && !s.ready.includes(state.seat) ? " Your partner is ready." : "";
+      const mine = s.ready && s.ready.includes(state.seat);
+      text = mine ? "Waiting for your partner to start…" : `Trial ${s.trial} of ${s.of}${s.practice ? " (practice)" : ""}. ` +
+        `Your herder is blue. Move it with W A S D or the arrow keys, by holding the mouse on the field, ` +
+        `or with a gamepad. Bring all targets into the green circle and keep them there.${other}`;
+      label = mine ? "" : "Start (Space)";
+    } else if (s.state === "countdown") {
+      text = "Get ready…";
+    } else if (s.state === "feedback") {
+      const o = s.outcome || {};
+      text = o.error ? `Something went wrong: ${o.error}` :
+        o.success ? `Well done: all targets held in ${fmt(o.completion_time_s)} s.` :
+        o.ended === "aborted" ? "The trial was stopped." : "Time is up: the targets were not held long enough.";
+      label = "Next trial (Space)";
+    } else if (s.state === "done") {
+      text = "That was the last trial. Thank you!";
+      if (!state.leaving) { state.leaving = true; setTimeout(() => { location.href = "/end"; }, 1500); }
+    }
+    panel.hidden = (s.state === "running");
+    panelText.textContent = text;
+    button.hidden = !label;
+    button.textContent = label;
+  }
+
+  // ---------------------------------------------------------------- the socket
+  function aspect() {
+    const c = document.querySelector("canvas");
+    const r = c ? c.getBoundingClientRect() : { width: innerWidth, height: innerHeight };
+    return Math.max(0.1, Math.min(19, r.width / Math.max(1, r.height)));
+  }
+  let lastAspect = 0;
+  function reportView() {
+    const a = aspect();
+    if (Math.abs(a - lastAspect) > 0.01 * a) { lastAspect = a; send({ type: "hello", aspect: a }); }
+  }
+  function connect() {
+    const scheme = location.protocol === "https:" ? "wss" : "ws";
+    ws = new WebSocket(`${scheme}://${location.host}/ws/play/${sid}?seat=${seat}`);
+    ws.onopen = () => { state.connected = true; lastAspect = 0; reportView(); render(); };
+    ws.onmessage = (ev) => {
+      const msg = JSON.parse(ev.data);
+      if (msg.type === "status") { state.status = msg; render(); }
+      else if (msg.type === "view") state.view = msg;
+      else if (msg.type === "pong") state.lastPong = msg;
+      else if (msg.type === "error") { state.errors.push(msg.message); console.warn("herding:", msg.message); }
+    };
+    ws.onclose = () => {
+      state.connected = false;
+      render();
+      if (!(state.status && state.status.state === "done")) setTimeout(connect, 1000);
+    };
+  }
+  addEventListener("resize", reportView);
+  setInterval(reportView, 500);  // the canvas appears, and docked panels change its size
+  connect();
+})();
