@@ -62,7 +62,7 @@ MAX_MESSAGE_BYTES = 1024
 RATE_LIMIT = 240.0
 """Play-socket messages per second a page may send (a burst of as many is allowed); a page
 sends at most 60 pointer or stick updates a second plus its key events."""
-ERROR_REPLIES = 10.0
+ERROR_REPLIES = 20.0
 """Error replies per second a connection may get (a flood of bad messages gets this many,
 and the rest are only counted and logged)."""
 

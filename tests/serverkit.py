@@ -1,0 +1,118 @@
+"""Running the co-play server in tests: a short-trial protocol, a started server, and a
+scripted participant over the play websocket."""
+
+from __future__ import annotations
+
+import json
+import time
+import urllib.error
+import urllib.request
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from websockets.sync.client import ClientConnection, connect
+
+from policies import registry
+from server.app import ServerOptions, create_app
+from server.protocol import load_protocol
+from server.run import serving
+
+PROTOCOL = """
+name = "short"
+[[block]]
+name = "agent"
+partner = "{partner}"
+trials = {trials}
+seed = 11
+set = {{ trial_length_s = {length} }}
+"""
+HUMAN_PROTOCOL = """
+name = "pair"
+[[block]]
+name = "people"
+partner = "human"
+trials = 1
+seed = 21
+set = { trial_length_s = 1.0 }
+"""
+
+
+def check_partner(name: str) -> None:
+    if name != "human" and name not in registry.REGISTRY:
+        raise ValueError(f"unknown partner {name!r}")
+
+
+def options(tmp_path: Path, protocols: list[str], **kw: Any) -> ServerOptions:
+    """Server options with the given protocol texts, recordings in tmp_path/recordings."""
+    loaded = []
+    for i, text in enumerate(protocols):
+        path = tmp_path / f"protocol{i}.toml"
+        path.write_text(text, encoding="utf-8")
+        loaded.append(load_protocol(path, check_partner))
+    return ServerOptions(recordings=tmp_path / "recordings", check_partner=check_partner,
+                         make_partner=registry.make, partner="dpmp", protocols=loaded,
+                         countdown_s=0.0, partners=["dpmp", "human"], **kw)
+
+
+@contextmanager
+def server(opts: ServerOptions) -> Iterator[str]:
+    """A running server; yields its base URL."""
+    with serving(create_app(opts)) as base:
+        yield base
+
+
+def request(base: str, path: str, body: Any = None) -> tuple[int, Any]:
+    """(status, parsed JSON or text) of a GET, or a POST with a JSON body."""
+    data = None if body is None else json.dumps(body).encode()
+    req = urllib.request.Request(base + path, data=data,
+                                 headers={"Content-Type": "application/json"})
+    try:
+        with urllib.request.urlopen(req, timeout=10) as r:
+            status, raw, kind = r.status, r.read(), r.headers.get("content-type", "")
+    except urllib.error.HTTPError as err:
+        status, raw, kind = err.code, err.read(), err.headers.get("content-type", "")
+    return status, json.loads(raw) if "json" in kind else raw
+
+
+class Player:
+    """A scripted participant on the play websocket."""
+
+    def __init__(self, base: str, session: str, seat: int = 0) -> None:
+        url = base.replace("http://", "ws://") + f"/ws/play/{session}?seat={seat}"
+        self.ws: ClientConnection = connect(url, max_size=None)
+        self.messages: list[dict[str, Any]] = []
+        self.send({"type": "hello", "aspect": 1.8})
+
+    def send(self, msg: dict[str, Any] | str | bytes) -> None:
+        self.ws.send(msg if isinstance(msg, (str, bytes)) else json.dumps(msg))
+
+    def key(self, key: str, down: bool) -> None:
+        self.send({"type": "key", "key": key, "down": down, "t": time.time() * 1e3})
+
+    def wait(self, pred: Callable[[dict[str, Any]], bool], timeout: float = 20) -> dict:
+        """The first message (from now on) for which pred holds."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                msg = json.loads(self.ws.recv(timeout=max(0.01, deadline - time.monotonic())))
+            except TimeoutError:
+                break
+            self.messages.append(msg)
+            if pred(msg):
+                return msg
+        raise AssertionError(f"no such message within {timeout} s; last: {self.messages[-3:]}")
+
+    def state(self, state: str, timeout: float = 20) -> dict:
+        return self.wait(lambda m: m.get("type") == "status" and m.get("state") == state,
+                         timeout)
+
+    def close(self) -> None:
+        self.ws.close()
+
+
+def start_session(base: str, **body: Any) -> dict[str, Any]:
+    status, data = request(base, "/api/sessions", {"participant": "P1", **body})
+    assert status == 201, data
+    return data

@@ -1,0 +1,222 @@
+"""The co-play server over its real sockets: sessions, input, recordings, replay, bad input."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+from websockets.exceptions import InvalidStatus
+from websockets.sync.client import connect
+
+from herding import cli
+from herding.record import read_trial
+from policies import registry
+from server.app import MAX_MESSAGE_BYTES, RATE_LIMIT, VISER_SUBPROTOCOL
+from server.replay import compare_frames, rerun
+from tests.serverkit import (
+    HUMAN_PROTOCOL,
+    PROTOCOL,
+    Player,
+    options,
+    request,
+    server,
+    start_session,
+)
+
+
+@pytest.fixture
+def short(tmp_path):
+    """A server whose 'short' protocol is one 1.5 s trial with a DPMP partner."""
+    opts = options(tmp_path, [PROTOCOL.format(partner="dpmp", trials=1, length=1.5)])
+    with server(opts) as base:
+        yield base, opts
+
+
+def recordings(opts):
+    return sorted(opts.recordings.rglob("*.jsonl.gz"))
+
+
+def test_start_page_options_and_session_errors(short):
+    base, _ = short
+    status, page = request(base, "/")
+    assert status == 200 and b"Participant id" in page
+    status, opts = request(base, "/api/options")
+    assert status == 200 and opts["protocols"][0]["name"] == "short"
+    assert request(base, "/api/sessions", {"participant": "a b"})[0] == 422
+    status, err = request(base, "/api/sessions", {"participant": "P1", "partner": "robot"})
+    assert status == 422 and "robot" in err["detail"]
+    status, err = request(base, "/api/sessions", {"participant": "P1", "protocol": "nope"})
+    assert status == 404 and "short" in err["detail"]
+    assert request(base, "/play/not-a-session")[0] == 404
+
+
+def test_a_keyboard_trial_is_recorded_and_replays_bit_for_bit(short, tmp_path):
+    base, opts = short
+    s = start_session(base, protocol="short")
+    p = Player(base, s["id"])
+    p.state("ready")
+    p.key("right", True)  # held before the start: the herder moves from the first frame
+    p.send({"type": "start"})
+    p.state("running")
+    time.sleep(0.4)
+    p.key("up", True)
+    time.sleep(0.3)
+    p.key("right", False)
+    p.key("up", False)
+    done = p.state("done")
+    assert done["outcome"]["ended"] in ("time limit", "success")
+    p.close()
+
+    (path,) = recordings(opts)
+    trial = read_trial(path)
+    assert trial.frames == 76 and trial.outcome["ended"] == "time limit"
+    assert trial.drivers[0]["name"] == "human" and trial.drivers[1]["name"] == "dpmp"
+    assert trial.meta["participant"] == "P1" and trial.meta["position"]["trial"] == 0
+    assert trial.inputs[0] == {"kind": "state", "keys": ["right"], "pointer": None,
+                               "stick": [0.0, 0.0], "device": "keyboard", "k": 0, "herder": 0}
+    keys = [(e["key"], e["down"]) for e in trial.inputs if e["kind"] == "key"]
+    assert keys == [("up", True), ("right", False), ("up", False)]
+    for e in trial.inputs[1:]:
+        assert e["arrive_s"] <= trial.tick_s[e["k"] + 1, 1]  # applied by a tick after arrival
+        assert e["t_page"] > 0
+    # the herder went right at 1 m/s, then also up, then stopped
+    h = trial.herder_pos[:, 0]
+    assert h[1, 0] - h[0, 0] == pytest.approx(0.02)
+    assert h[-1, 0] > 0.3 and h[-1, 1] > -0.25 + 0.1
+    assert np.all(h[-5:] == h[-1])
+    assert np.all(trial.commands[1:, 0] == np.clip(trial.commands[1:, 0], -1, 1))
+    # tick timing: scheduled every 0.02 s from 0
+    assert np.allclose(trial.tick_s[1:, 0], np.arange(75) * 0.02)
+    assert np.all(trial.tick_s[1:, 1] >= trial.tick_s[1:, 0])
+
+    again = rerun(trial, registry.make)
+    assert compare_frames(trial, again)["identical"]
+    assert cli.main(["replay", str(path), "--check"]) == 0
+
+
+def test_recordings_list_csv_download_and_no_escape(short):
+    base, opts = short
+    s = start_session(base, protocol="short")
+    p = Player(base, s["id"])
+    p.send({"type": "start"})
+    p.state("done")
+    p.close()
+    status, rows = request(base, "/api/recordings")
+    assert status == 200 and len(rows) == 1
+    row = rows[0]
+    assert row["status"] == "complete" and row["participant"] == "P1"
+    assert row["partner"] == "dpmp" and row["seed"] == 11 and row["frames"] == 76
+    status, text = request(base, "/api/recordings?format=csv")
+    lines = text.decode().strip().splitlines()
+    assert status == 200 and lines[0].startswith("path,status,participant") and len(lines) == 2
+    status, body = request(base, "/api/recordings/" + row["path"])
+    assert status == 200 and body == (opts.recordings / row["path"]).read_bytes()
+    for bad in ("../participants.json", "..%2F..%2Fetc%2Fpasswd", "P1/../../x.jsonl.gz",
+                "participants.json", "nothing.jsonl.gz"):
+        assert request(base, "/api/recordings/" + bad)[0] in (400, 404), bad
+    status, live = request(base, "/api/sessions")
+    assert live[0]["state"] == "done" and live[0]["tick"]["ticks"] == 75
+
+
+def test_bad_input_is_answered_and_never_stalls_a_session(short):
+    base, opts = short
+    quiet = Player(base, start_session(base, protocol="short")["id"])
+    noisy = Player(base, start_session(base, protocol="short")["id"])
+    quiet.send({"type": "start"})
+    noisy.send({"type": "start"})
+    noisy.state("running")
+    bad = [
+        {"type": "jump"},                                       # unknown kind
+        {"type": "key", "key": "up", "down": "yes", "t": 1.0},  # wrong type
+        {"type": "key", "key": "space", "down": True, "t": 1.0},
+        '{"type": "pointer", "x": NaN, "y": 0, "t": 1}',        # NaN
+        {"type": "pointer", "x": 1e9, "y": 0, "t": 1.0},        # out of range
+        {"type": "pointer", "x": 0.1, "y": None, "t": 1.0},     # half a pointer
+        {"type": "gamepad", "x": 0, "t": 1.0},                  # missing field
+        "not json",
+        "[1, 2]",
+        b"\x00\x01binary",
+        json.dumps({"type": "ping", "t": 1, "pad": "x" * MAX_MESSAGE_BYTES}),  # oversized
+    ]
+    for msg in bad:
+        noisy.send(msg)
+    errors = [noisy.wait(lambda m: m["type"] == "error")["message"] for _ in bad]
+    for word in ("jump", "down", "key", "finite", "less than or equal", "both",
+                 "required", "JSON", "binary", "refused"):
+        assert any(word in e for e in errors), (word, errors)
+    for _ in range(int(RATE_LIMIT) * 3):  # a flood
+        noisy.send({"type": "ping", "t": 1})
+    noisy.wait(lambda m: m["type"] == "error" and "too many" in m["message"])
+    for p in (quiet, noisy):
+        p.state("done")
+        p.close()
+    for path in recordings(opts):  # both trials ran every frame
+        trial = read_trial(path)
+        assert trial.frames == 76 and trial.outcome["ended"] == "time limit"
+
+
+def test_a_tab_closed_mid_trial_keeps_its_frames_and_the_participant_goes_on(tmp_path):
+    opts = options(tmp_path, [PROTOCOL.format(partner="dpmp", trials=2, length=30.0)])
+    with server(opts) as base:
+        s = start_session(base, protocol="short")
+        p = Player(base, s["id"])
+        p.send({"type": "start"})
+        p.state("running")
+        time.sleep(0.5)
+        p.close()
+        deadline = time.monotonic() + 10
+        while not list(opts.recordings.rglob("*.jsonl.gz")) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        (path,) = recordings(opts)
+        trial = read_trial(path)
+        assert trial.outcome["ended"] == "aborted" and "disconnected" in trial.outcome["abort_reason"]
+        assert 10 < trial.frames < 100
+        back = Player(base, s["id"])  # the same link again
+        status = back.state("ready")
+        assert status["trial"] == 2 and status["of"] == 2
+        back.close()
+
+
+def test_two_people_play_together_by_code(tmp_path):
+    opts = options(tmp_path, [HUMAN_PROTOCOL])
+    with server(opts) as base:
+        s = start_session(base, protocol="pair")
+        assert s["code"]
+        first = Player(base, s["id"], seat=0)
+        assert first.state("waiting")["code"] == s["code"]
+        assert request(base, "/api/join", {"code": "000000", "participant": "P2"})[0] == 404
+        status, joined = request(base, "/api/join", {"code": s["code"].lower(),
+                                                     "participant": "P2"})
+        assert status == 200 and joined["id"] == s["id"]
+        second = Player(base, s["id"], seat=1)
+        first.state("ready")
+        first.send({"type": "start"})
+        first.wait(lambda m: m.get("type") == "status" and m.get("ready") == [0])
+        first.key("right", True)
+        second.key("left", True)
+        second.send({"type": "start"})
+        first.state("done")
+        for p in (first, second):
+            p.close()
+        (path,) = recordings(opts)
+        trial = read_trial(path)
+        assert [d["name"] for d in trial.drivers] == ["human", "human"]
+        assert trial.meta["participants"] == ["P1", "P2"]
+        moved = trial.herder_pos[-1] - trial.herder_pos[0]
+        assert moved[0, 0] == pytest.approx(0.885)   # right at 1 m/s, to the wall
+        assert moved[1, 0] == pytest.approx(-0.885)  # the other one left
+        assert compare_frames(trial, rerun(trial, registry.make))["identical"]
+
+
+def test_the_viser_proxy_streams_only_for_known_sessions(short):
+    base, _ = short
+    s = start_session(base, protocol="short")
+    url = base.replace("http://", "ws://")
+    with connect(f"{url}/viser/{s['id']}/0", subprotocols=[VISER_SUBPROTOCOL]) as ws:
+        assert ws.subprotocol == VISER_SUBPROTOCOL
+        first = ws.recv(timeout=10)
+        assert isinstance(first, bytes) and len(first) > 0
+    with pytest.raises(InvalidStatus):
+        connect(f"{url}/viser/nope/0", subprotocols=[VISER_SUBPROTOCOL])
