@@ -50,18 +50,21 @@ def test_latin_square_balances_positions_and_carry_over(n):
     assert len(set(follows.values())) == 1 and len(follows) == n * (n - 1)
 
 
+B = '[[block]]\nname="a"\npartner="dpmp"\n'  # a block's first lines
+
+
 @pytest.mark.parametrize("text, words", [
     ('name = "x"\n', ["block", "at least one"]),
-    ('name = "bad name"\n[[block]]\nname="a"\npartner="dpmp"\ntrials=1\n', ["name"]),
-    ('name = "x"\ncolour = 1\n[[block]]\nname="a"\npartner="dpmp"\ntrials=1\n', ["colour"]),
+    ('name = "bad name"\n' + B + 'trials=1\n', ["name"]),
+    ('name = "x"\ncolour = 1\n' + B + 'trials=1\n', ["colour"]),
     ('name = "x"\n[[block]]\nname="a"\npartner="robot"\ntrials=1\n', ["partner", "robot"]),
-    ('name = "x"\n[[block]]\nname="a"\npartner="dpmp"\ntrials=0\n', ["trials"]),
-    ('name = "x"\n[[block]]\nname="a"\npartner="dpmp"\ntrials=3\nseeds=[1,2]\n', ["trials", "2 seeds"]),
-    ('name = "x"\n[[block]]\nname="a"\npartner="dpmp"\ntrials=1\npreset="moon"\n', ["preset", "moon"]),
-    ('name = "x"\n[[block]]\nname="a"\npartner="dpmp"\ntrials=1\nset={gravity=1}\n', ["set", "gravity"]),
-    ('name = "x"\n[[block]]\nname="a"\npartner="dpmp"\ntrials=1\nseat=2\n', ["seat"]),
-    ('name = "x"\norder="random"\n[[block]]\nname="a"\npartner="dpmp"\ntrials=1\n', ["order"]),
-    ('name = "x"\n[[block]]\nname="a"\npartner="dpmp"\ntrials=1\n[[block]]\nname="a"\npartner="ts"\ntrials=1\n', ["differ"]),
+    ('name = "x"\n' + B + 'trials=0\n', ["trials"]),
+    ('name = "x"\n' + B + 'trials=3\nseeds=[1,2]\n', ["trials", "2 seeds"]),
+    ('name = "x"\n' + B + 'trials=1\npreset="moon"\n', ["preset", "moon"]),
+    ('name = "x"\n' + B + 'trials=1\nset={gravity=1}\n', ["set", "gravity"]),
+    ('name = "x"\n' + B + 'trials=1\nseat=2\n', ["seat"]),
+    ('name = "x"\norder="random"\n' + B + 'trials=1\n', ["order"]),
+    ('name = "x"\n' + B + 'trials=1\n[[block]]\nname="a"\npartner="ts"\ntrials=1\n', ["differ"]),
     ('name = "x\n', ["TOML"]),
 ])
 def test_invalid_protocols_are_refused_naming_file_and_field(tmp_path, text, words):

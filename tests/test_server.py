@@ -171,7 +171,8 @@ def test_a_tab_closed_mid_trial_keeps_its_frames_and_the_participant_goes_on(tmp
             time.sleep(0.05)
         (path,) = recordings(opts)
         trial = read_trial(path)
-        assert trial.outcome["ended"] == "aborted" and "disconnected" in trial.outcome["abort_reason"]
+        assert trial.outcome["ended"] == "aborted"
+        assert "disconnected" in trial.outcome["abort_reason"]
         assert 10 < trial.frames < 100
         back = Player(base, s["id"])  # the same link again
         status = back.state("ready")
