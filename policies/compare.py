@@ -184,10 +184,11 @@ def _agreement(humans: Sequence[Trial]) -> dict[str, Any]:
 
 def _summary(values: np.ndarray) -> dict[str, Any]:
     if values.size == 0:
-        return {"n": 0, "median": None, "q1": None, "q3": None, "mean": None}
+        return {"n": 0, "median": None, "q1": None, "q3": None, "mean": None, "sd": None}
     q1, med, q3 = np.percentile(values, [25, 50, 75])
     return {"n": int(values.size), "median": float(med), "q1": float(q1), "q3": float(q3),
-            "mean": float(values.mean())}
+            "mean": float(values.mean()),
+            "sd": float(values.std(ddof=1)) if values.size > 1 else None}
 
 
 def _finite(value: float) -> float | None:
@@ -331,8 +332,9 @@ def _table(head: list[str], rows: list[list[str]]) -> list[str]:
 
 
 def format_report(report: dict[str, Any]) -> str:
-    """The report as text: the groups, each measure's medians, the distances from the experts
-    with their intervals, and which agent of each pair is closer."""
+    """The report as text: the groups, each measure's median and mean ± sd (sample sd of the
+    pooled samples), the distances from the experts with their intervals, and which agent
+    of each pair is closer."""
     groups = report["groups"]
     others = [g["name"] for g in groups[1:]]
     labels = {m["name"]: f"{m['label']} ({m['unit']})" for m in report["measures"]}
@@ -350,9 +352,12 @@ def format_report(report: dict[str, Any]) -> str:
     lines += ["", *_table(["group", "trials", "success"],
                           [[g["name"], str(g["n_trials"]), f"{100 * g['success_rate']:.1f}%"]
                            for g in groups])]
-    lines += ["", "median of each measure", *_table(
-        ["measure", *[g["name"] for g in groups]],
-        [[labels[m], *[_num(g["summary"][m]["median"]) for g in groups]] for m in labels])]
+    for title, cell in (("median", lambda d: _num(d["median"])),
+                        ("mean ± sd", lambda d: "—" if d["mean"] is None
+                         else f"{_num(d['mean'])} ± {_num(d['sd'])}")):
+        lines += ["", f"{title} of each measure", *_table(
+            ["measure", *[g["name"] for g in groups]],
+            [[labels[m], *[cell(g["summary"][m]) for g in groups]] for m in labels])]
     yard = "novices" in others
     head = ["measure", *[f"{n} (yardstick)" if n == "novices" and yard else n for n in others]]
     lines += ["", f"distance from the experts: Wasserstein-1 [95% bootstrap interval over "

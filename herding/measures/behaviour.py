@@ -121,8 +121,8 @@ def behind_distance(
     out = tgt - np.array([config.region_x, config.region_y])
     norm = np.linalg.norm(out, axis=-1)
     u = out / np.where(norm > 0, norm, 1.0)[..., None]
-    ahead = np.sum((np.asarray(herder_pos, dtype=np.float64) - tgt) * u, -1)
-    return np.where(pursued >= 0, ahead, np.nan)
+    behind = np.sum((np.asarray(herder_pos, dtype=np.float64) - tgt) * u, -1)
+    return np.where(pursued >= 0, behind, np.nan)
 
 
 def switch_rate(pursued: np.ndarray, gathering: np.ndarray, time_s: np.ndarray) -> np.ndarray:
