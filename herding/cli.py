@@ -426,9 +426,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Read human trials (lab files or recordings; expert and novice pairs by "
         "the drivers' type), run each agent as a pair on the experts' layout (trial i starts "
         "where expert trial i mod n started, with seed SEED+i), compute the same behaviour "
-        "measures for all (completion time, %%OSC, herder speed, distance behind the pursued "
+        "measures for all (completion time, %OSC, herder speed, distance behind the pursued "
         "target, target switches, angular sweep, herder separation) and report, per measure "
-        "and group, the Wasserstein-1 distance from the experts with a 95%% bootstrap interval "
+        "and group, the Wasserstein-1 distance from the experts with a 95% bootstrap interval "
         "over trials; the novice-expert distance is the yardstick. Prints the tables and "
         "writes OUT/compare.json, OUT/compare.txt and OUT/distributions.png (distribution "
         "functions overlaid). See the README, 'Agents against humans'.",
