@@ -51,9 +51,9 @@ def options(tmp_path: Path, protocols: list[str], **kw: Any) -> ServerOptions:
         path = tmp_path / f"protocol{i}.toml"
         path.write_text(text, encoding="utf-8")
         loaded.append(load_protocol(path, check_partner))
+    settings = {"countdown_s": 0.0, "partner": "dpmp", "partners": ["dpmp", "human"], **kw}
     return ServerOptions(recordings=tmp_path / "recordings", check_partner=check_partner,
-                         make_partner=registry.make, partner="dpmp", protocols=loaded,
-                         countdown_s=0.0, partners=["dpmp", "human"], **kw)
+                         make_partner=registry.make, protocols=loaded, **settings)
 
 
 @contextmanager
