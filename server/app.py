@@ -6,9 +6,11 @@ Routes (participants):
 - ``POST /api/sessions`` → ``{"id", "code", "play_url"}``; ``POST /api/join`` (by code).
 - ``GET /play/{session}?seat=0|1``: the play page, viser's own client with our input script
   and heads-up display added; ``GET /end``: the end page.
+- ``GET /watch/{session}``: the same view without input, for the experimenter.
 - ``WS /ws/play/{session}?seat=N``: input in, status out (``server.messages``).
-- ``WS /viser/{session}/{seat}``: viser's websocket, proxied to the viser server that listens
-  on 127.0.0.1 only, so that a user opens one port.
+- ``WS /ws/watch/{session}``: status out, for the watch page.
+- ``WS /viser/{session}/{seat}`` (seat 0, 1 or ``view``): viser's websocket, proxied to the
+  viser server that listens on 127.0.0.1 only, so that a user opens one port.
 
 Routes (experimenter): ``GET /experimenter`` (live sessions with their tick health, and the
 recordings), ``GET /api/sessions``, ``GET /api/recordings`` (JSON, or ``?format=csv``),
@@ -297,6 +299,27 @@ def create_app(options: ServerOptions) -> FastAPI:
         return FileResponse(path, media_type="application/gzip", filename=path.name)
 
     # ------------------------------------------------------------------ websockets
+    @app.get("/watch/{sid}", response_class=HTMLResponse, include_in_schema=False)
+    def watch_page(request: Request, sid: str) -> Any:
+        """The experimenter watches a live session (no input)."""
+        coplay.session(sid)
+        if "websocket" not in request.query_params:
+            target = f"{_ws_base(request)}/viser/{sid}/view"
+            query = urllib.parse.urlencode({**request.query_params, "websocket": target})
+            return RedirectResponse(f"/watch/{sid}?{query}", status_code=307)
+        return HTMLResponse(_play_html(
+            '<link rel="stylesheet" href="/web/play.css">\n'
+            '<script src="/web/play.js"></script>\n'))
+
+    @app.websocket("/ws/watch/{sid}")
+    async def watch_socket(ws: WebSocket, sid: str) -> None:
+        session = coplay.sessions.get(sid)
+        if session is None:
+            await ws.close(code=4404, reason="no such session")
+            return
+        await ws.accept()
+        await _watch(ws, session)
+
     @app.websocket("/ws/play/{sid}")
     async def play_socket(ws: WebSocket, sid: str, seat: int = 0) -> None:
         session = coplay.sessions.get(sid)
@@ -359,23 +382,49 @@ def _describe_error(err: ValidationError) -> str:
     return "; ".join(parts)
 
 
+class _Outbox:
+    """Messages to one page, queued so that the session's loop never waits on the network."""
+
+    def __init__(self, ws: WebSocket) -> None:
+        self.ws = ws
+        self.loop = asyncio.get_running_loop()
+        self.queue: asyncio.Queue[dict[str, Any]] = asyncio.Queue(maxsize=256)
+        self.task = asyncio.create_task(self._run())
+
+    def put(self, msg: dict[str, Any]) -> None:
+        """Queue a message (in the event loop's thread)."""
+        if self.queue.full():  # a page that does not read: drop its oldest status
+            self.queue.get_nowait()
+        self.queue.put_nowait(msg)
+
+    def send(self, msg: dict[str, Any]) -> None:
+        """Queue a message from any thread."""
+        self.loop.call_soon_threadsafe(self.put, msg)
+
+    async def _run(self) -> None:
+        while True:
+            await self.ws.send_json(await self.queue.get())
+
+
+async def _watch(ws: WebSocket, session: Stage) -> None:
+    """A watch page's socket: the session's status out; nothing it sends is acted on."""
+    outbox = _Outbox(ws)
+    session.watchers.add(outbox.send)
+    outbox.put({**session.status(), "seat": None})
+    try:
+        while (await ws.receive())["type"] != "websocket.disconnect":
+            pass
+    except WebSocketDisconnect:
+        pass
+    finally:
+        session.watchers.discard(outbox.send)
+        outbox.task.cancel()
+
+
 async def _play(ws: WebSocket, session: Stage, seat: int) -> None:
     """One page's play socket: status out (queued, never blocking the loop), input in."""
-    loop = asyncio.get_running_loop()
-    outbox: asyncio.Queue[dict[str, Any]] = asyncio.Queue(maxsize=256)
-
-    def put(msg: dict[str, Any]) -> None:
-        if outbox.full():  # a page that does not read: drop its oldest status
-            outbox.get_nowait()
-        outbox.put_nowait(msg)
-
-    def send(msg: dict[str, Any]) -> None:
-        loop.call_soon_threadsafe(put, msg)
-
-    async def sender() -> None:
-        while True:
-            await ws.send_json(await outbox.get())
-
+    outbox = _Outbox(ws)
+    put, send = outbox.put, outbox.send
     limiter = _Limiter()
     tag = f"session {session.id[:6]} seat {seat}"
 
@@ -385,7 +434,6 @@ async def _play(ws: WebSocket, session: Stage, seat: int) -> None:
             log.warning("%s: bad input (%d so far): %s", tag, limiter.rejected, reason)
             put({"type": "error", "message": reason})
 
-    sending = asyncio.create_task(sender())
     session.connect(seat, send)
     human = session.seats[seat].human
     try:
@@ -432,7 +480,7 @@ async def _play(ws: WebSocket, session: Stage, seat: int) -> None:
     except WebSocketDisconnect:
         pass
     finally:
-        sending.cancel()
+        outbox.task.cancel()
         if session.seats[seat].send is send:
             session.disconnect(seat)
 

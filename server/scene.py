@@ -1,10 +1,10 @@
 """The top-down field as one browser tab sees it, drawn with viser.
 
 Each tab (a viser client) gets its own scene: the field, the containment ring, the two herders
-and the targets as flat discs (cylinders 1 cm high seen from above), and a fixed camera looking
-straight down. ``FieldView.update`` moves the discs to a world state's positions; the caller
-wraps the updates of one tick in ``client.atomic()`` and then ``client.flush()`` so the tick
-goes out at once, as one message batch.
+and the targets as flat discs (instances of one batched mesh, so that one message moves them
+all), and a fixed camera looking straight down. ``FieldView.update`` moves the discs to a world
+state's positions; the caller wraps the updates of one tick in ``client.atomic()`` and then
+``client.flush()`` so the tick goes out at once, as one message batch.
 
 World axes are viser's x and y (z is up, towards the camera); positions in m.
 """
@@ -35,7 +35,8 @@ COLOURS = {
 }
 """RGB colours: the person's own herder is blue, the partner orange, targets grey (green
 while inside the region)."""
-_DISC_HEIGHT = 0.01
+_DISC_Z = 0.004
+"""Height of the discs above the field, m (the field's surface is at 0)."""
 
 
 def camera_height(config: TaskConfig, aspect: float) -> float:
@@ -45,6 +46,16 @@ def camera_height(config: TaskConfig, aspect: float) -> float:
     need_h = config.field_height * MARGIN / (2 * half_tan)
     need_w = config.field_width * MARGIN / (2 * half_tan * max(aspect, 0.1))
     return max(need_h, need_w)
+
+
+def _disc(segments: int) -> tuple[np.ndarray, np.ndarray]:
+    """A flat disc of radius 1 facing +z: (V, 3) vertices and (F, 3) triangles."""
+    a = np.linspace(0.0, 2 * np.pi, segments, endpoint=False)
+    rim = np.stack([np.cos(a), np.sin(a), np.zeros(segments)], -1)
+    vertices = np.concatenate([np.zeros((1, 3)), rim], 0).astype(np.float32)
+    i = np.arange(segments)
+    faces = np.stack([np.zeros(segments, int), 1 + i, 1 + (i + 1) % segments], -1)
+    return vertices, faces.astype(np.uint32)
 
 
 def _ring(radius: float, cx: float, cy: float, n: int = 96) -> np.ndarray:
@@ -76,20 +87,22 @@ class FieldView:
         scene.add_line_segments(
             "/region", _ring(config.region_radius, config.region_x, config.region_y),
             colors=COLOURS["region"], thickness=0.004)
-        self.herders = [
-            scene.add_cylinder(
-                f"/herder{i}", radius=config.herder_diameter / 2, height=_DISC_HEIGHT,
-                color=COLOURS["you" if i == seat else "partner"], cast_shadow=False,
-                receive_shadow=False)
-            for i in range(2)
-        ]
-        self.targets = [
-            scene.add_cylinder(
-                f"/target{i}", radius=config.target_diameter / 2, height=_DISC_HEIGHT,
-                color=COLOURS["target"], cast_shadow=False, receive_shadow=False)
-            for i in range(config.n_targets)
-        ]
-        self._inside = [False] * config.n_targets
+        # All discs are instances of one flat mesh: one message moves them all each tick.
+        n = 2 + config.n_targets
+        radii = np.array([config.herder_diameter / 2] * 2
+                         + [config.target_diameter / 2] * config.n_targets)
+        self._colours = np.array(
+            [COLOURS["you" if i == seat else "partner"] for i in range(2)]
+            + [COLOURS["target"]] * config.n_targets, dtype=np.uint8)
+        self._inside = np.zeros(config.n_targets, dtype=bool)
+        vertices, faces = _disc(48)
+        self.discs = scene.add_batched_meshes_simple(
+            "/discs", vertices, faces,
+            batched_wxyzs=np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)),
+            batched_positions=np.zeros((n, 3)),
+            batched_scales=np.stack([radii, radii, np.ones(n)], -1),
+            batched_colors=self._colours, lod="off", material="toon3", cast_shadow=False,
+            receive_shadow=False)
         self.aim_camera(aspect)
 
     def aim_camera(self, aspect: float) -> float:
@@ -106,11 +119,11 @@ class FieldView:
                inside: np.ndarray) -> None:
         """Move the discs to herder_pos (2, 2) and target_pos (T, 2), m; colour by ``inside``
         (T,) bool. Call inside ``client.atomic()``."""
-        z = _DISC_HEIGHT / 2
-        for handle, (x, y) in zip(self.herders, herder_pos, strict=True):
-            handle.position = (float(x), float(y), z)
-        for i, (handle, (x, y)) in enumerate(zip(self.targets, target_pos, strict=True)):
-            handle.position = (float(x), float(y), z)
-            if bool(inside[i]) != self._inside[i]:
-                self._inside[i] = bool(inside[i])
-                handle.color = COLOURS["target_inside" if inside[i] else "target"]
+        xy = np.concatenate([herder_pos, target_pos], 0)
+        self.discs.batched_positions = np.concatenate(
+            [xy, np.full((xy.shape[0], 1), _DISC_Z)], -1).astype(np.float32)
+        if not np.array_equal(inside, self._inside):
+            self._inside = np.array(inside, dtype=bool)
+            self._colours[2:] = np.where(self._inside[:, None], COLOURS["target_inside"],
+                                         COLOURS["target"])
+            self.discs.batched_colors = self._colours

@@ -53,9 +53,11 @@ PLAYING = ("countdown", "running")
 """States in which the world is on screen and the trial is about to run or running."""
 _STATUS_EVERY = 5
 """Send the heads-up display's status every this many ticks (10 Hz at 50 Hz)."""
-_SPIN_S = 0.0003
-"""The last stretch before a tick's deadline is waited out by polling the clock, s: sleep
-alone overshoots by up to a few hundred µs on Linux."""
+SPIN_S = 0.002
+"""The last stretch before a tick's deadline is waited out by polling the clock, s. On these
+virtual machines ``time.sleep`` alone wakes up to 3 ms late (p99 3.2 ms for 20 ms sleeps, a
+halted virtual CPU is slow to wake); polling the last 2 ms brings the p99 to 0.01 ms, at the
+cost of 2 ms of one core per 20 ms tick (measured by ``benchmarks/coplay.py``)."""
 
 
 @dataclass
@@ -110,8 +112,8 @@ class Seat:
 def sleep_until(deadline: float) -> None:
     """Wait until ``time.perf_counter()`` reaches ``deadline`` (sleep, then a short spin)."""
     remaining = deadline - time.perf_counter()
-    if remaining > _SPIN_S:
-        time.sleep(remaining - _SPIN_S)
+    if remaining > SPIN_S:
+        time.sleep(remaining - SPIN_S)
     while time.perf_counter() < deadline:
         pass
 
@@ -130,6 +132,8 @@ class Stage(ABC):
         self.bytes_out = 0
         """Bytes sent to this session's viser tabs so far (counted by the proxy)."""
         self.recordings: list[str] = []
+        self.watchers: set[Callable[[dict[str, Any]], None]] = set()
+        """Senders to the experimenter's watch pages (status only, no input)."""
         self._world: WorldState | None = None
         self._views: dict[int, tuple[Any, int | None, FieldView | None]] = {}
         self._lock = threading.RLock()
@@ -208,12 +212,14 @@ class Stage(ABC):
                 log.debug("session %s: a tab update failed", self.id[:6], exc_info=True)
 
     def broadcast_status(self, status: dict[str, Any] | None = None) -> None:
-        """Send the status to every connected person."""
+        """Send the status to every connected person and every watcher."""
         status = status or self.status()
         for s in self.seats:
             send = s.send
             if send is not None:
                 send({**status, "seat": s.index})
+        for watcher in list(self.watchers):
+            watcher({**status, "seat": None})
 
     @abstractmethod
     def status(self) -> dict[str, Any]:

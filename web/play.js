@@ -7,7 +7,8 @@
   "use strict";
   const params = new URLSearchParams(location.search);
   const sid = location.pathname.split("/").filter(Boolean).pop();
-  const seat = Number(params.get("seat") || 0);
+  const watching = location.pathname.startsWith("/watch/");  // the experimenter: no input
+  const seat = watching ? null : Number(params.get("seat") || 0);
   const DIRECTION = {
     KeyW: "up", ArrowUp: "up", KeyS: "down", ArrowDown: "down",
     KeyA: "left", ArrowLeft: "left", KeyD: "right", ArrowRight: "right",
@@ -27,6 +28,7 @@
   let ws = null;
   const stamp = () => performance.timeOrigin + performance.now();
   function send(obj) {
+    if (watching && obj.type !== "hello") return;
     if (ws && ws.readyState === WebSocket.OPEN) {
       ws.send(JSON.stringify(obj));
       state.sent += 1;
@@ -162,6 +164,11 @@
     hud.textContent = parts.join("  ·  ");
     let text = "";
     let label = "";
+    if (watching) {
+      hud.textContent = `Watching: ${s.state}  ·  ` + parts.join("  ·  ");
+      panel.hidden = true;
+      return;
+    }
     if (s.replay) {
       hud.textContent = `Replay of ${s.replay}  ·  frame ${s.frame + 1} of ${s.frames}  ·  ` + parts.slice(1).join("  ·  ");
       text = s.state === "feedback" ? "End of the recording. Space plays it again." :
@@ -208,7 +215,8 @@
   }
   function connect() {
     const scheme = location.protocol === "https:" ? "wss" : "ws";
-    ws = new WebSocket(`${scheme}://${location.host}/ws/play/${sid}?seat=${seat}`);
+    ws = new WebSocket(watching ? `${scheme}://${location.host}/ws/watch/${sid}`
+      : `${scheme}://${location.host}/ws/play/${sid}?seat=${seat}`);
     ws.onopen = () => { state.connected = true; lastAspect = 0; reportView(); render(); };
     ws.onmessage = (ev) => {
       const msg = JSON.parse(ev.data);
