@@ -221,3 +221,65 @@ def test_the_viser_proxy_streams_only_for_known_sessions(short):
         assert isinstance(first, bytes) and len(first) > 0
     with pytest.raises(InvalidStatus):
         connect(f"{url}/viser/nope/0", subprotocols=[VISER_SUBPROTOCOL])
+
+
+def test_a_watch_page_gets_the_status_and_its_input_is_ignored(short):
+    base, _ = short
+    s = start_session(base, protocol="short")
+    url = base.replace("http://", "ws://")
+    with connect(f"{url}/ws/watch/{s['id']}") as watch:
+        first = json.loads(watch.recv(timeout=10))
+        assert first["type"] == "status" and first["seat"] is None
+        watch.send(json.dumps({"type": "start"}))  # a watcher cannot start the trial
+        p = Player(base, s["id"])
+        assert p.state("ready")["ready"] == []
+        p.send({"type": "start"})
+        seen = set()
+        while "done" not in seen:
+            seen.add(json.loads(watch.recv(timeout=10)).get("state"))
+        assert "running" in seen
+        p.close()
+    assert request(base, "/watch/nope")[0] == 404
+
+
+def test_replay_plays_a_recording_in_the_page(short):
+    from server.replay import ReplaySession
+
+    base, opts = short
+    p = Player(base, start_session(base, protocol="short")["id"])
+    p.send({"type": "start"})
+    p.state("done")
+    p.close()
+    (path,) = recordings(opts)
+    trial = read_trial(path)
+    # a second server that shows the recording, as `herding replay FILE` does
+    from server.app import create_app
+    from server.run import serving
+
+    app = create_app(options(opts.recordings.parent / "r2", []))
+    session = ReplaySession(trial, path.name)
+    app.state.coplay.sessions[session.id] = session
+    app.state.coplay.front = session.id
+    with serving(app) as base2:
+        status, _ = request(base2, "/")
+        assert status == 200  # the start page hands over to the replay
+        viewer = Player(base2, session.id)
+        first = viewer.state("ready")
+        assert first["replay"] == path.name and first["frames"] == 76
+        viewer.send({"type": "start"})
+        end = viewer.state("feedback")
+        assert end["frame"] == 75 and end["inside"] == int(
+            (np.hypot(*trial.target_pos[-1].T) <= 0.096 + 0.0125).sum())
+        viewer.close()
+    session.close()
+
+
+def test_serve_refuses_bad_protocols_and_partners(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "x"\n[[block]]\nname = "a"\npartner = "robot"\ntrials = 1\n')
+    assert cli.main(["serve", "--protocol", str(bad), "--recordings", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and "robot" in err
+    assert cli.main(["serve", "--partner", "robot", "--recordings", str(tmp_path)]) == 2
+    assert "robot" in capsys.readouterr().err
+    assert cli.main(["replay", str(tmp_path / "none.jsonl.gz")]) == 2
