@@ -264,7 +264,10 @@ def create_app(options: ServerOptions) -> FastAPI:
         code = req.code.upper()
         for session in coplay.sessions.values():
             if session.code == code and session.two_people:
-                session.seats[1].participant = req.participant
+                seat = session.seats[1]
+                if seat.send is not None and seat.participant != req.participant:
+                    raise HTTPException(409, "this session already has its second person")
+                seat.participant = req.participant
                 return {"id": session.id, "play_url": f"/play/{session.id}?seat=1"}
         raise HTTPException(404, f"no session waiting for a partner with code {code}")
 

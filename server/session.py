@@ -468,29 +468,35 @@ class Session(Stage):
         lateness: list[float] = []
         t0 = time.perf_counter()
         k = 0
-        while not bool(world.done[0]) and self._abort is None:
-            scheduled = t0 + k * dt
-            sleep_until(scheduled)
-            actual = time.perf_counter()
-            for h in humans:
-                for event in drivers[h].drain(k):
-                    event["herder"] = h
-                    event["arrive_s"] = event.pop("arrival") - t0
-                    writer.add_input(event)
-            cmd = command(world, config, drivers)
-            world = step(world, cmd, config)
-            k += 1
-            writer.append(k * dt, world.herder_pos[0], world.target_pos[0],
-                          world.herder_vel[0], world.target_vel[0], cmd[0],
-                          (scheduled - t0, actual - t0))
-            with self._lock:
-                self._world = world
-            self._show(world)
-            late = actual - scheduled
-            lateness.append(late)
-            self.stats.add(late, dt)
-            if k % _STATUS_EVERY == 0:
-                self.broadcast_status()
+        failed = False
+        try:
+            while not bool(world.done[0]) and self._abort is None:
+                scheduled = t0 + k * dt
+                sleep_until(scheduled)
+                actual = time.perf_counter()
+                for h in humans:
+                    for event in drivers[h].drain(k):
+                        event["herder"] = h
+                        event["arrive_s"] = event.pop("arrival") - t0
+                        writer.add_input(event)
+                cmd = command(world, config, drivers)
+                world = step(world, cmd, config)
+                k += 1
+                writer.append(k * dt, world.herder_pos[0], world.target_pos[0],
+                              world.herder_vel[0], world.target_vel[0], cmd[0],
+                              (scheduled - t0, actual - t0))
+                with self._lock:
+                    self._world = world
+                self._show(world)
+                late = actual - scheduled
+                lateness.append(late)
+                self.stats.add(late, dt)
+                if k % _STATUS_EVERY == 0:
+                    self.broadcast_status()
+        except Exception as err:  # keep every frame so far; the trial ends as aborted
+            log.exception("session %s: trial %d failed", self.id[:6], plan.index + 1)
+            failed = True
+            self._abort = f"server error: {type(err).__name__}: {err}"
 
         success_frame = int(world.success_frame[0])
         lat = np.array(lateness) * 1e3 if lateness else np.zeros(1)
@@ -510,7 +516,10 @@ class Session(Stage):
             self.recordings.append(str(path))
             self.last_outcome = {k: outcome[k] for k in ("success", "completion_time_s", "ended")}
             self.trial_index += 1
-            if self._abort:
+            if failed:
+                self.last_outcome["error"] = self._abort
+                self.state = "feedback" if self.trial_index < len(self.plan) else "done"
+            elif self._abort:
                 self.state = ("waiting" if any(self.seats[i].send is None
                                                for i in self.people_seats()) else "ready")
                 if self.trial_index >= len(self.plan):

@@ -283,3 +283,32 @@ def test_serve_refuses_bad_protocols_and_partners(tmp_path, capsys):
     assert cli.main(["serve", "--partner", "robot", "--recordings", str(tmp_path)]) == 2
     assert "robot" in capsys.readouterr().err
     assert cli.main(["replay", str(tmp_path / "none.jsonl.gz")]) == 2
+
+
+class _Exploding:
+    """A partner that fails at frame 10."""
+
+    name = "exploding"
+
+    def reset(self, state, config, herder, mask=None):
+        pass
+
+    def act(self, state, config, herder):
+        if state.frame[0] >= 10:
+            raise RuntimeError("the partner broke")
+        return np.zeros((state.batch, 2))
+
+
+def test_a_failing_partner_ends_the_trial_as_aborted_and_keeps_its_frames(tmp_path):
+    opts = options(tmp_path, [PROTOCOL.format(partner="still", trials=2, length=5.0)])
+    opts.make_partner = lambda name: _Exploding() if name == "still" else registry.make(name)
+    with server(opts) as base:
+        p = Player(base, start_session(base, protocol="short")["id"])
+        p.send({"type": "start"})
+        status = p.state("feedback")
+        assert "the partner broke" in status["outcome"]["error"]
+        (path,) = recordings(opts)
+        trial = read_trial(path)
+        assert trial.outcome["ended"] == "aborted" and trial.frames == 11
+        assert "RuntimeError" in trial.outcome["abort_reason"]
+        p.close()
