@@ -180,16 +180,22 @@ class CoPlay:
         return session
 
 
-def _play_html(extra_head: str) -> str:
-    """viser's client page with our tags at the top of <head> (before viser's scripts, so our
-    capture-phase listeners run first)."""
+def _viser_page(request: Request, path: str, viser_path: str,
+                **params: Any) -> HTMLResponse | RedirectResponse:
+    """viser's client page with our script and style at the top of <head> (before viser's
+    scripts, so our capture-phase listeners run first). Without a ``websocket`` parameter it
+    redirects to itself with one pointing at ``viser_path`` on this host, keeping the other
+    parameters (viser reads ``?websocket=`` to know where to connect)."""
+    if "websocket" not in request.query_params:
+        scheme = "wss" if request.url.scheme == "https" else "ws"
+        host = request.headers.get("host", request.url.netloc)
+        query = urllib.parse.urlencode({**request.query_params, **params,
+                                        "websocket": f"{scheme}://{host}{viser_path}"})
+        return RedirectResponse(f"{path}?{query}", status_code=307)
     html = VISER_CLIENT.read_text(encoding="utf-8")
-    return html.replace("<head>", "<head>\n" + extra_head, 1)
-
-
-def _ws_base(request: Request) -> str:
-    scheme = "wss" if request.url.scheme == "https" else "ws"
-    return f"{scheme}://{request.headers.get('host', request.url.netloc)}"
+    return HTMLResponse(html.replace("<head>", "<head>\n"
+                                     '<link rel="stylesheet" href="/web/play.css">\n'
+                                     '<script src="/web/play.js"></script>\n', 1))
 
 
 def create_app(options: ServerOptions) -> FastAPI:
@@ -227,14 +233,7 @@ def create_app(options: ServerOptions) -> FastAPI:
         session = coplay.session(sid)
         if seat not in session.people_seats():
             raise HTTPException(404, f"this session has no seat {seat}")
-        if "websocket" not in request.query_params:
-            target = f"{_ws_base(request)}/viser/{sid}/{seat}"
-            query = urllib.parse.urlencode({**request.query_params, "seat": seat,
-                                            "websocket": target})
-            return RedirectResponse(f"/play/{sid}?{query}", status_code=307)
-        return HTMLResponse(_play_html(
-            '<link rel="stylesheet" href="/web/play.css">\n'
-            '<script src="/web/play.js"></script>\n'))
+        return _viser_page(request, f"/play/{sid}", f"/viser/{sid}/{seat}", seat=seat)
 
     # ------------------------------------------------------------------ REST
     @app.get("/api/options")
@@ -306,13 +305,7 @@ def create_app(options: ServerOptions) -> FastAPI:
     def watch_page(request: Request, sid: str) -> Any:
         """The experimenter watches a live session (no input)."""
         coplay.session(sid)
-        if "websocket" not in request.query_params:
-            target = f"{_ws_base(request)}/viser/{sid}/view"
-            query = urllib.parse.urlencode({**request.query_params, "websocket": target})
-            return RedirectResponse(f"/watch/{sid}?{query}", status_code=307)
-        return HTMLResponse(_play_html(
-            '<link rel="stylesheet" href="/web/play.css">\n'
-            '<script src="/web/play.js"></script>\n'))
+        return _viser_page(request, f"/watch/{sid}", f"/viser/{sid}/view")
 
     @app.websocket("/ws/watch/{sid}")
     async def watch_socket(ws: WebSocket, sid: str) -> None:

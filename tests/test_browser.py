@@ -56,6 +56,16 @@ def wait_state(page: Page, state: str, timeout_s: float = 30) -> None:
                            f"window.herding.status.state === '{state}'", timeout=timeout_s * 1e3)
 
 
+def wait_running(app, timeout_s: float = 30) -> None:
+    """Until the server's (only) session runs its trial: the pages learn it later, since
+    software WebGL keeps their event loops busy."""
+    (session,) = app.state.coplay.sessions.values()
+    deadline = time.monotonic() + timeout_s
+    while session.state != "running":
+        assert time.monotonic() < deadline, f"the trial did not start ({session.state})"
+        time.sleep(0.01)
+
+
 def hold(page: Page, key: str, seconds: float) -> None:
     page.keyboard.down(key)
     time.sleep(seconds)
@@ -68,7 +78,7 @@ def cameras(app) -> dict[int, np.ndarray]:
 
 
 def test_a_person_plays_with_an_agent_and_the_trial_is_recorded(browser, tmp_path):
-    opts = options(tmp_path, [PROTOCOL.format(partner="ts", trials=1, length=4.0)],
+    opts = options(tmp_path, [PROTOCOL.format(partner="ts", trials=1, length=8.0)],
                    countdown_s=0.5)
     app = create_app(opts)
     with serving(app) as base:
@@ -86,7 +96,7 @@ def test_a_person_plays_with_an_agent_and_the_trial_is_recorded(browser, tmp_pat
         assert cam[:2] == pytest.approx([0, 0], abs=1e-6) and cam[2] > 1
 
         page.keyboard.press("Space")
-        wait_state(page, "running")
+        wait_running(app)
         hold(page, "KeyD", 0.6)        # right
         hold(page, "ArrowUp", 0.4)     # up
         for k in ("KeyQ", "KeyE", "KeyW", "ArrowLeft"):  # keys viser's camera would take
@@ -103,7 +113,7 @@ def test_a_person_plays_with_an_agent_and_the_trial_is_recorded(browser, tmp_pat
 
     (path,) = sorted(opts.recordings.rglob("*.jsonl.gz"))
     trial = read_trial(path)
-    assert trial.frames == 201 and trial.outcome["ended"] in ("time limit", "success")
+    assert trial.frames == 401 and trial.outcome["ended"] in ("time limit", "success")
     assert trial.drivers[1]["name"] == "ts" and trial.drivers[1]["sha256"]
     keys = [(e["key"], e["down"]) for e in trial.inputs if e["kind"] == "key"]
     assert keys[:4] == [("right", True), ("right", False), ("up", True), ("up", False)]
@@ -122,7 +132,9 @@ def test_a_person_plays_with_an_agent_and_the_trial_is_recorded(browser, tmp_pat
 
 
 def test_two_people_play_together_in_two_pages(browser, tmp_path):
-    opts = options(tmp_path, [HUMAN_PROTOCOL.replace("1.0", "3.0")], countdown_s=0.5)
+    # two pages drawing WebGL in software share 2 cores: each page reacts slowly, so the
+    # trial is long enough for the keys to arrive while it runs
+    opts = options(tmp_path, [HUMAN_PROTOCOL.replace("1.0", "12.0")], countdown_s=0.5)
     app = create_app(opts)
     with serving(app) as base:
         first = browser.new_page(viewport=VIEWPORT)
@@ -142,8 +154,7 @@ def test_two_people_play_together_in_two_pages(browser, tmp_path):
         first.keyboard.press("Space")
         first.wait_for_function("window.herding.status.ready.includes(0)")
         second.keyboard.press("Space")
-        for page in (first, second):
-            wait_state(page, "running")
+        wait_running(app)
         first.keyboard.down("KeyS")     # herder 0 (bottom) goes down to its wall...
         second.keyboard.down("KeyW")    # ...and herder 1 (top) up to its own
         time.sleep(0.8)
@@ -161,5 +172,5 @@ def test_two_people_play_together_in_two_pages(browser, tmp_path):
                      if e["kind"] == "key" and e["herder"] == h] for h in (0, 1)}
     assert by_herder == {0: [("down", True), ("down", False)], 1: [("up", True), ("up", False)]}
     moved = trial.herder_pos[-1] - trial.herder_pos[0]
-    assert moved[0, 1] < -0.2 and moved[1, 1] > 0.2
+    assert moved[0, 1] < -0.2 and moved[1, 1] > 0.2  # (each to its wall: 0.235 m)
     assert moved[0, 0] == 0.0 and moved[1, 0] == 0.0
