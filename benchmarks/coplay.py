@@ -109,7 +109,8 @@ def _participant(base: str, sid: str, rate: float, stop: threading.Event,
             time.sleep(max(0.0, t0 + n * period - time.perf_counter()))
 
 
-def _scripted_tab(base: str, sid: str, stop: threading.Event, counts: dict[str, int]) -> None:
+def _scripted_tab(base: str, sid: str, token: str, stop: threading.Event,
+                  counts: dict[str, int]) -> None:
     """A stand-in for a browser tab on the viser proxy: it reports a camera once (in viser
     1.1.1's own wire format, so that viser takes it as a client) and then only receives."""
     import msgspec
@@ -119,7 +120,7 @@ def _scripted_tab(base: str, sid: str, stop: threading.Event, counts: dict[str, 
         "position": [0.0, 0.0, 7.7], "fov": 0.14, "near": 0.01, "far": 100.0,
         "image_height": 520, "image_width": 900, "look_at": [0.0, 0.0, 0.0],
         "up_direction": [0.0, 1.0, 0.0]})
-    url = base.replace("http://", "ws://") + f"/viser/{sid}/view"
+    url = base.replace("http://", "ws://") + f"/viser/{sid}/view?token={token}"
     with connect(url, subprotocols=[VISER_SUBPROTOCOL], max_size=None) as ws:
         ws.send(camera)
         while not stop.is_set():
@@ -167,7 +168,7 @@ def main() -> int:
                 pw = sync_playwright().start()
                 browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=FLAGS)
                 page = browser.new_page(viewport={"width": 900, "height": 520})
-                page.goto(f"{base}/watch/{sid}?fixedDpr=0.25")
+                page.goto(f"{base}/watch/{sid}?fixedDpr=0.25&token={opts.token}")
                 page.wait_for_function("window.herding && window.herding.status",
                                        timeout=30e3)
                 # The tab stands in for a participant's own machine: lowest priority here.
@@ -177,8 +178,8 @@ def main() -> int:
                                check=False)
                 print("a Chromium tab watches the session", flush=True)
             else:
-                tab = threading.Thread(target=_scripted_tab, args=(base, sid, stop, counts),
-                                       daemon=True)
+                tab = threading.Thread(target=_scripted_tab, daemon=True,
+                                       args=(base, sid, opts.token, stop, counts))
                 tab.start()
                 print("a scripted tab receives the viser scene", flush=True)
             player = threading.Thread(target=_participant,

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import secrets
 import sys
 import tempfile
 from pathlib import Path
@@ -322,14 +323,16 @@ def _cmd_serve(args: argparse.Namespace) -> int:
             if name != "human":
                 make(name)
     _serve_logging()
+    token = args.token or os.environ.get("HERDING_TOKEN") or secrets.token_urlsafe(18)
     options = ServerOptions(
         recordings=Path(args.recordings), check_partner=check, make_partner=make,
         partner=args.partner, trials=args.trials, preset=args.preset, protocols=protocols,
-        countdown_s=args.countdown, partners=offered)
+        countdown_s=args.countdown, partners=offered, token=token)
     app = create_app(options)
     serve(app, args.host, args.port,
           banner=f"herding co-play: quick play with {args.partner} ({args.trials} trials, "
-          f"{args.preset}); {len(protocols)} protocol(s); recordings in {args.recordings}/")
+          f"{args.preset}); {len(protocols)} protocol(s); recordings in {args.recordings}/",
+          experimenter=f"experimenter?token={token}")
     return 0
 
 
@@ -359,6 +362,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory() as scratch:
         app = create_app(ServerOptions(recordings=Path(scratch), check_partner=check,
                                        make_partner=make, partners=offered))
+        if args.host not in ("127.0.0.1", "localhost", "::1"):
+            print("note: the replay page is open to anyone who can reach the server",
+                  file=sys.stderr)
         coplay = app.state.coplay
         session = ReplaySession(trial, Path(args.file).name)
         coplay.sessions[session.id] = session
@@ -513,6 +519,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="folder for the recordings (default runs/recordings)")
     se.add_argument("--countdown", type=float, default=3.0,
                     help="seconds the start layout is shown before a trial runs (default 3)")
+    se.add_argument("--token",
+                    help="the experimenter's token for the live sessions, recordings and "
+                    "protocols (default: $HERDING_TOKEN, else a new random one, printed)")
     se.set_defaults(func=_cmd_serve)
 
     rl = sub.add_parser(

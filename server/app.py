@@ -12,10 +12,12 @@ Routes (participants):
 - ``WS /viser/{session}/{seat}`` (seat 0, 1 or ``view``): viser's websocket, proxied to the
   viser server that listens on 127.0.0.1 only, so that a user opens one port.
 
-Routes (experimenter): ``GET /experimenter`` (live sessions with their tick health, and the
-recordings), ``GET /api/sessions``, ``GET /api/recordings`` (JSON, or ``?format=csv``),
-``GET /api/recordings/{path}`` (download), ``GET /api/options`` (partners, presets,
-protocols).
+Routes (experimenter, with the token as ``?token=`` or ``Authorization: Bearer``):
+``GET /experimenter`` (live sessions with their tick health, and the recordings),
+``GET /api/sessions``, ``GET /api/recordings`` (JSON, or ``?format=csv``),
+``GET /api/recordings/{path}`` (download), ``GET /api/protocols``, ``GET /watch/{session}``.
+``GET /api/options`` (partners, presets, protocol names) is the start page's, and public.
+No CORS headers are sent: other sites' pages cannot read any of it.
 
 Bad websocket input (not JSON, unknown ``type``, wrong types, NaN, out of range, larger than
 ``MAX_MESSAGE_BYTES``, binary, or more than ``RATE_LIMIT`` messages/s) is answered with an
@@ -29,6 +31,7 @@ import asyncio
 import contextlib
 import io
 import logging
+import secrets
 import time
 import urllib.parse
 from collections.abc import AsyncIterator, Callable
@@ -38,7 +41,7 @@ from typing import Any
 
 import viser
 import websockets
-from fastapi import FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
+from fastapi import Depends, FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse, HTMLResponse, PlainTextResponse, RedirectResponse
 from fastapi.staticfiles import StaticFiles
 from pydantic import ValidationError
@@ -86,6 +89,9 @@ class ServerOptions:
     countdown_s: float = 3.0
     partners: list[str] = field(default_factory=list)
     """Partner names offered on the start page."""
+    token: str = field(default_factory=lambda: secrets.token_urlsafe(18))
+    """The experimenter's token: the live sessions, the recordings, the protocols and the
+    watch pages need it (``Authorization: Bearer TOKEN`` or ``?token=TOKEN``)."""
 
 
 class CoPlay:
@@ -180,6 +186,15 @@ class CoPlay:
         return session
 
 
+def _token_ok(expected: str, headers: Any, query: Any) -> bool:
+    """Whether a request carries the experimenter's token (header or query parameter)."""
+    given = query.get("token") or ""
+    auth = headers.get("authorization", "")
+    if auth.lower().startswith("bearer "):
+        given = auth[7:].strip()
+    return secrets.compare_digest(given.encode(), expected.encode())
+
+
 def _viser_page(request: Request, path: str, viser_path: str,
                 **params: Any) -> HTMLResponse | RedirectResponse:
     """viser's client page with our script and style at the top of <head> (before viser's
@@ -213,6 +228,15 @@ def create_app(options: ServerOptions) -> FastAPI:
     app.state.coplay = coplay
     app.mount("/web", StaticFiles(directory=WEB), name="web")
 
+    def experimenter(request: Request) -> None:
+        """Refuse a request without the experimenter's token (401)."""
+        if not _token_ok(options.token, request.headers, request.query_params):
+            raise HTTPException(401, "this needs the experimenter's token (printed when the "
+                                "server started): ?token=... or Authorization: Bearer ...",
+                                headers={"WWW-Authenticate": "Bearer"})
+
+    staff = [Depends(experimenter)]
+
     # ------------------------------------------------------------------ pages
     @app.get("/", response_model=None, include_in_schema=False)
     def start_page() -> FileResponse | RedirectResponse:
@@ -224,7 +248,8 @@ def create_app(options: ServerOptions) -> FastAPI:
     def end_page() -> FileResponse:
         return FileResponse(WEB / "end.html")
 
-    @app.get("/experimenter", response_class=FileResponse, include_in_schema=False)
+    @app.get("/experimenter", response_class=FileResponse, include_in_schema=False,
+             dependencies=staff)
     def experimenter_page() -> FileResponse:
         return FileResponse(WEB / "experimenter.html")
 
@@ -250,6 +275,16 @@ def create_app(options: ServerOptions) -> FastAPI:
                           for p in options.protocols],
         }
 
+    @app.get("/api/protocols", dependencies=staff)
+    def api_protocols() -> list[dict[str, Any]]:
+        """The protocols this server runs, each block with its partner, task and seeds."""
+        return [{"name": p.name, "description": p.description, "order": p.order,
+                 "source": p.source,
+                 "blocks": [{"name": b.name, "partner": b.partner, "trials": b.trials,
+                             "seeds": list(b.seeds), "practice": b.practice, "seat": b.seat,
+                             "config": b.config.to_dict()} for b in p.blocks]}
+                for p in options.protocols]
+
     @app.post("/api/sessions", status_code=201)
     def api_new_session(req: SessionRequest) -> dict[str, Any]:
         """Start a participant's run."""
@@ -270,16 +305,16 @@ def create_app(options: ServerOptions) -> FastAPI:
                 return {"id": session.id, "play_url": f"/play/{session.id}?seat=1"}
         raise HTTPException(404, f"no session waiting for a partner with code {code}")
 
-    @app.get("/api/sessions")
+    @app.get("/api/sessions", dependencies=staff)
     def api_sessions() -> list[dict[str, Any]]:
         """Live sessions with their state and tick health."""
         return [s.describe() for s in coplay.sessions.values()]
 
-    @app.get("/api/sessions/{sid}")
+    @app.get("/api/sessions/{sid}", dependencies=staff)
     def api_session(sid: str) -> dict[str, Any]:
         return coplay.session(sid).describe()
 
-    @app.get("/api/recordings", response_model=None)
+    @app.get("/api/recordings", response_model=None, dependencies=staff)
     def api_recordings(format: str = "json") -> Any:
         """Every recording with its outcome: JSON (default) or ``?format=csv``."""
         rows = list_recordings(options.recordings)
@@ -289,7 +324,7 @@ def create_app(options: ServerOptions) -> FastAPI:
             raise HTTPException(422, "format must be json or csv")
         return rows
 
-    @app.get("/api/recordings/{name:path}", response_class=FileResponse)
+    @app.get("/api/recordings/{name:path}", response_class=FileResponse, dependencies=staff)
     def api_recording(name: str) -> FileResponse:
         """Download one recording (its path as listed)."""
         try:
@@ -301,15 +336,20 @@ def create_app(options: ServerOptions) -> FastAPI:
         return FileResponse(path, media_type="application/gzip", filename=path.name)
 
     # ------------------------------------------------------------------ websockets
-    @app.get("/watch/{sid}", response_class=HTMLResponse, include_in_schema=False)
+    @app.get("/watch/{sid}", response_class=HTMLResponse, include_in_schema=False,
+             dependencies=staff)
     def watch_page(request: Request, sid: str) -> Any:
         """The experimenter watches a live session (no input)."""
         coplay.session(sid)
-        return _viser_page(request, f"/watch/{sid}", f"/viser/{sid}/view")
+        token = urllib.parse.quote(options.token)
+        return _viser_page(request, f"/watch/{sid}", f"/viser/{sid}/view?token={token}")
 
     @app.websocket("/ws/watch/{sid}")
     async def watch_socket(ws: WebSocket, sid: str) -> None:
         session = coplay.sessions.get(sid)
+        if not _token_ok(options.token, ws.headers, ws.query_params):
+            await ws.close(code=4401, reason="this needs the experimenter's token")
+            return
         if session is None:
             await ws.close(code=4404, reason="no such session")
             return
@@ -330,6 +370,9 @@ def create_app(options: ServerOptions) -> FastAPI:
         session = coplay.sessions.get(sid)
         if session is None or seat not in ("0", "1", "view"):
             await ws.close(code=4404, reason="no such session")
+            return
+        if seat == "view" and not _token_ok(options.token, ws.headers, ws.query_params):
+            await ws.close(code=4401, reason="this needs the experimenter's token")
             return
         await ws.accept(subprotocol=VISER_SUBPROTOCOL)
         await _proxy(coplay, ws, session, None if seat == "view" else int(seat))

@@ -53,14 +53,20 @@ def _url(sock: socket.socket) -> str:
     return f"http://{shown}:{port}/"
 
 
-def serve(app: FastAPI, host: str, port: int, banner: str = "") -> None:
-    """Serve ``app`` on host:port in this thread until Ctrl-C; prints the URL first."""
+def serve(app: FastAPI, host: str, port: int, banner: str = "",
+          experimenter: str | None = None) -> None:
+    """Serve ``app`` on host:port in this thread until Ctrl-C; prints the URL first (and the
+    experimenter's page, ``experimenter`` relative to it, if given)."""
     sock = bind(host, port)
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     if host not in ("127.0.0.1", "localhost", "::1"):
         print(f"warning: listening on {host}, not only this machine: anyone who can reach "
-              "it can open the pages", file=sys.stderr)
-    print(f"{banner}\nOpen {_url(sock)} in a browser (Ctrl-C stops the server).", flush=True)
+              "it can open the start page and play", file=sys.stderr)
+    url = _url(sock)
+    print(banner, flush=True)
+    if experimenter:
+        print(f"Experimenter view: {url}{experimenter}", flush=True)
+    print(f"Open {url} in a browser (Ctrl-C stops the server).", flush=True)
     _server(app).run(sockets=[sock])
 
 

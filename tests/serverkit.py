@@ -39,6 +39,10 @@ set = { trial_length_s = 1.0 }
 """
 
 
+TOKEN = "experimenter-secret"
+"""The experimenter's token of the test servers."""
+
+
 def check_partner(name: str) -> None:
     if name != "human" and name not in registry.REGISTRY:
         raise ValueError(f"unknown partner {name!r}")
@@ -51,7 +55,8 @@ def options(tmp_path: Path, protocols: list[str], **kw: Any) -> ServerOptions:
         path = tmp_path / f"protocol{i}.toml"
         path.write_text(text, encoding="utf-8")
         loaded.append(load_protocol(path, check_partner))
-    settings = {"countdown_s": 0.0, "partner": "dpmp", "partners": ["dpmp", "human"], **kw}
+    settings = {"countdown_s": 0.0, "partner": "dpmp", "partners": ["dpmp", "human"],
+                "token": TOKEN, **kw}
     return ServerOptions(recordings=tmp_path / "recordings", check_partner=check_partner,
                          make_partner=registry.make, protocols=loaded, **settings)
 
@@ -63,17 +68,31 @@ def server(opts: ServerOptions) -> Iterator[str]:
         yield base
 
 
-def request(base: str, path: str, body: Any = None) -> tuple[int, Any]:
-    """(status, parsed JSON or text) of a GET, or a POST with a JSON body."""
+def request(base: str, path: str, body: Any = None, token: str | None = None,
+            headers: dict[str, str] | None = None) -> tuple[int, Any]:
+    """(status, parsed JSON or bytes) of a GET, or a POST with a JSON body; with ``token``,
+    as the experimenter."""
     data = None if body is None else json.dumps(body).encode()
-    req = urllib.request.Request(base + path, data=data,
-                                 headers={"Content-Type": "application/json"})
+    head = {"Content-Type": "application/json", **(headers or {})}
+    if token:
+        head["Authorization"] = f"Bearer {token}"
+    req = urllib.request.Request(base + path, data=data, headers=head)
     try:
         with urllib.request.urlopen(req, timeout=10) as r:
             status, raw, kind = r.status, r.read(), r.headers.get("content-type", "")
     except urllib.error.HTTPError as err:
         status, raw, kind = err.code, err.read(), err.headers.get("content-type", "")
     return status, json.loads(raw) if "json" in kind else raw
+
+
+def response_headers(base: str, path: str, headers: dict[str, str]) -> dict[str, str]:
+    """The response headers of a GET (whatever its status)."""
+    req = urllib.request.Request(base + path, headers=headers)
+    try:
+        with urllib.request.urlopen(req, timeout=10) as r:
+            return dict(r.headers)
+    except urllib.error.HTTPError as err:
+        return dict(err.headers)
 
 
 class Player:

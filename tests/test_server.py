@@ -18,9 +18,11 @@ from server.replay import compare_frames, rerun
 from tests.serverkit import (
     HUMAN_PROTOCOL,
     PROTOCOL,
+    TOKEN,
     Player,
     options,
     request,
+    response_headers,
     server,
     start_session,
 )
@@ -103,20 +105,20 @@ def test_recordings_list_csv_download_and_no_escape(short):
     p.send({"type": "start"})
     p.state("done")
     p.close()
-    status, rows = request(base, "/api/recordings")
+    status, rows = request(base, "/api/recordings", token=TOKEN)
     assert status == 200 and len(rows) == 1
     row = rows[0]
     assert row["status"] == "complete" and row["participant"] == "P1"
     assert row["partner"] == "dpmp" and row["seed"] == 11 and row["frames"] == 76
-    status, text = request(base, "/api/recordings?format=csv")
+    status, text = request(base, f"/api/recordings?format=csv&token={TOKEN}")
     lines = text.decode().strip().splitlines()
     assert status == 200 and lines[0].startswith("path,status,participant") and len(lines) == 2
-    status, body = request(base, "/api/recordings/" + row["path"])
+    status, body = request(base, "/api/recordings/" + row["path"], token=TOKEN)
     assert status == 200 and body == (opts.recordings / row["path"]).read_bytes()
     for bad in ("../participants.json", "..%2F..%2Fetc%2Fpasswd", "P1/../../x.jsonl.gz",
                 "participants.json", "nothing.jsonl.gz"):
-        assert request(base, "/api/recordings/" + bad)[0] in (400, 404), bad
-    status, live = request(base, "/api/sessions")
+        assert request(base, "/api/recordings/" + bad, token=TOKEN)[0] in (400, 404), bad
+    status, live = request(base, "/api/sessions", token=TOKEN)
     assert live[0]["state"] == "done" and live[0]["tick"]["ticks"] == 75
 
 
@@ -227,7 +229,7 @@ def test_a_watch_page_gets_the_status_and_its_input_is_ignored(short):
     base, _ = short
     s = start_session(base, protocol="short")
     url = base.replace("http://", "ws://")
-    with connect(f"{url}/ws/watch/{s['id']}") as watch:
+    with connect(f"{url}/ws/watch/{s['id']}?token={TOKEN}") as watch:
         first = json.loads(watch.recv(timeout=10))
         assert first["type"] == "status" and first["seat"] is None
         watch.send(json.dumps({"type": "start"}))  # a watcher cannot start the trial
@@ -239,7 +241,7 @@ def test_a_watch_page_gets_the_status_and_its_input_is_ignored(short):
             seen.add(json.loads(watch.recv(timeout=10)).get("state"))
         assert "running" in seen
         p.close()
-    assert request(base, "/watch/nope")[0] == 404
+    assert request(base, "/watch/nope", token=TOKEN)[0] == 404
 
 
 def test_replay_plays_a_recording_in_the_page(short):
@@ -312,3 +314,28 @@ def test_a_failing_partner_ends_the_trial_as_aborted_and_keeps_its_frames(tmp_pa
         assert trial.outcome["ended"] == "aborted" and trial.frames == 11
         assert "RuntimeError" in trial.outcome["abort_reason"]
         p.close()
+
+
+def test_experimenter_endpoints_need_the_token_and_no_cors(short):
+    base, _ = short
+    s = start_session(base, protocol="short")
+    staff = ["/experimenter", "/api/sessions", f"/api/sessions/{s['id']}", "/api/recordings",
+             "/api/recordings?format=csv", "/api/protocols", f"/watch/{s['id']}",
+             "/api/recordings/P1/x.jsonl.gz"]
+    for path in staff:
+        assert request(base, path)[0] == 401, path
+        assert request(base, path, token="wrong")[0] == 401, path
+        assert request(base, path, token=TOKEN)[0] in (200, 307, 404), path
+    _, protocols = request(base, "/api/protocols", token=TOKEN)
+    assert protocols[0]["blocks"][0]["seeds"] == [11]
+    url = base.replace("http://", "ws://")
+    for path in (f"/ws/watch/{s['id']}", f"/viser/{s['id']}/view"):
+        with pytest.raises(Exception) as err:  # refused before or at the handshake
+            with connect(url + path, subprotocols=[VISER_SUBPROTOCOL]) as ws:
+                ws.recv(timeout=5)
+        assert "4401" in str(err.value) or "403" in str(err.value), err.value
+    # participants' routes stay open, and no page of another origin may read anything
+    assert request(base, "/api/options")[0] == 200
+    for path in ("/api/options", "/api/sessions", "/"):
+        headers = response_headers(base, path, {"Origin": "http://evil.example"})
+        assert not any(h.lower().startswith("access-control") for h in headers), headers

@@ -215,7 +215,7 @@
   }
   function connect() {
     const scheme = location.protocol === "https:" ? "wss" : "ws";
-    ws = new WebSocket(watching ? `${scheme}://${location.host}/ws/watch/${sid}`
+    ws = new WebSocket(watching ? `${scheme}://${location.host}/ws/watch/${sid}?token=${encodeURIComponent(params.get("token") || "")}`
       : `${scheme}://${location.host}/ws/play/${sid}?seat=${seat}`);
     ws.onopen = () => { state.connected = true; lastAspect = 0; reportView(); render(); };
     ws.onmessage = (ev) => {
