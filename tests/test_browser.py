@@ -122,10 +122,13 @@ def test_a_person_plays_with_an_agent_and_the_trial_is_recorded(browser, tmp_pat
     up = events[3]["k"] - events[2]["k"]
     h = trial.herder_pos[:, 0]
     start_k = events[0]["k"]
-    # the herder went right at 1 m/s while D was held, then up while the arrow was held
-    assert h[events[1]["k"] + 1, 0] - h[start_k, 0] == pytest.approx(0.02 * right, abs=1e-9)
-    assert h[events[3]["k"] + 1, 1] - h[events[2]["k"], 1] == pytest.approx(0.02 * up,
-                                                                               abs=1e-9)
+    # the herder went right at 1 m/s while D was held (up to the wall), then up while the
+    # arrow was held
+    wall = 0.9 - 0.015
+    x0, y0 = h[start_k, 0], h[events[2]["k"], 1]
+    assert h[events[1]["k"] + 1, 0] == pytest.approx(min(x0 + 0.02 * right, wall), abs=1e-9)
+    assert h[events[3]["k"] + 1, 1] == pytest.approx(min(y0 + 0.02 * up, 0.5 - 0.015),
+                                                     abs=1e-9)
     assert right >= 20 and up >= 10
     assert np.all(h[events[3]["k"] + 1:events[4]["k"] + 1 if len(events) > 4 else None, 1]
                   == h[events[3]["k"] + 1, 1])  # it stopped when the key was released
