@@ -1,9 +1,10 @@
 """Trial recordings: one trial's frames, who drove it and how it ended, and its file format.
 
 A ``Trial`` holds one trial as arrays; the same type serves simulated trials (evaluation), the
-lab's human trials (``herding.humans``) and, later, browser co-play sessions.
+lab's human trials (``herding.humans``) and browser co-play sessions (``server``).
 
-File format, version 1: UTF-8 JSON Lines, gzip-compressed when the file name ends in ``.gz``.
+File format, version 1: UTF-8 JSON Lines, gzip-compressed when the file name ends in ``.gz``
+(or has ``.gz`` before a last suffix, as ``x.jsonl.gz.partial`` has while it is written).
 
 - line 1: the header ``{"format": "herding-trial", "version": 1, "config": {...} | null,
   "seed": int | null, "drivers": [{...}, {...}], "meta": {...}}``;
@@ -50,6 +51,7 @@ __all__ = [
     "RecordingError",
     "RecordingWriter",
     "Trial",
+    "read_partial_trial",
     "read_trial",
     "trial_from_rollout",
     "write_trial",
@@ -504,7 +506,7 @@ def _reject_constant(name: str) -> NoReturn:
 
 def _lines(path: Path) -> Iterator[tuple[int, str]]:
     """(line number, text) of each line; unreadable or broken gzip data → RecordingError."""
-    gz = path.name.endswith(".gz")
+    gz = ".gz" in path.suffixes  # x.jsonl.gz, and its x.jsonl.gz.partial while written
     n = 0
     with gzip.open(path, "rt", encoding="utf-8") if gz else open(path, encoding="utf-8") as f:
         try:
@@ -661,35 +663,62 @@ def read_trial(path: str | os.PathLike[str]) -> Trial:
     Any fault raises RecordingError naming the file, the line and what is wrong; a file that
     ends before its end line is reported as truncated. A half-read trial is never returned.
     """
-    path = Path(path)
+    return _read(Path(path), partial=False)
+
+
+def read_partial_trial(path: str | os.PathLike[str]) -> Trial:
+    """Read what a cut-off recording holds (a ``.partial`` file left by a crash): every
+    complete frame up to the first broken or missing line, outcome ``"ended": "incomplete"``
+    (never a success). A broken header still raises RecordingError; so does a file with no
+    frame."""
+    return _read(Path(path), partial=True)
+
+
+def _read(path: Path, partial: bool) -> Trial:
     header: tuple[TaskConfig | None, Any, Any, Any] | None = None
     rows: list[_Row] = []
     inputs: list[dict[str, Any]] = []
     end: dict[str, Any] | None = None
     n = 0
+    cut: str | None = None
     with closing(_lines(path)) as lines:
-        for n, text in lines:
-            try:
-                obj = _parse(text)
-                if header is None:
-                    header = _header(obj)
-                elif end is not None:
-                    raise _Fault("data after the end line")
-                elif "end" in obj:
-                    end = _end_line(obj, len(rows))
-                elif "in" in obj:
-                    inputs.append(_input_line(obj, len(rows)))
-                else:
-                    n_targets = header[0].n_targets if header[0] is not None else None
-                    rows.append(_frame_line(obj, len(rows), rows[-1] if rows else None,
-                                            n_targets))
-            except _Fault as e:
-                raise RecordingError(f"{path}, line {n}: {e}") from None
+        try:
+            for n, text in lines:
+                try:
+                    obj = _parse(text)
+                    if header is None:
+                        header = _header(obj)
+                    elif end is not None:
+                        raise _Fault("data after the end line")
+                    elif "end" in obj:
+                        end = _end_line(obj, len(rows))
+                    elif "in" in obj:
+                        inputs.append(_input_line(obj, len(rows)))
+                    else:
+                        n_targets = header[0].n_targets if header[0] is not None else None
+                        rows.append(_frame_line(obj, len(rows), rows[-1] if rows else None,
+                                                n_targets))
+                except _Fault as e:
+                    if not partial or header is None:
+                        raise RecordingError(f"{path}, line {n}: {e}") from None
+                    cut = f"line {n}: {e}"
+                    break
+        except RecordingError as e:  # unreadable data (e.g. a gzip stream cut mid-block)
+            if not partial or header is None:
+                raise
+            cut = str(e)
     if header is None:
         raise RecordingError(f"{path}, line 1: empty file (no header)")
-    if end is None:
+    if end is None and not partial:
         raise RecordingError(f"{path}, line {n}: truncated: no end line after "
                              f"{len(rows)} frame(s)")
+    if partial:
+        if not rows:
+            raise RecordingError(f"{path}: no complete frame to recover")
+        why = cut or "it ends without its end line"
+        end = {"success": False, "completion_time_s": None, "frames": len(rows),
+               "ended": "incomplete", "abort_reason": f"the recording was cut off ({why})"}
+        inputs = [e for e in inputs if e["k"] < len(rows)]
     config, seed, drivers, meta = header
     velocities = bool(rows) and rows[0].hv is not None
     live = bool(rows) and rows[0].c is not None

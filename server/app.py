@@ -51,7 +51,14 @@ from herding.drivers import Controller
 from server.messages import JoinRequest, SessionRequest, parse_client_message
 from server.protocol import Protocol, ProtocolError, quick_protocol
 from server.session import Session, SessionSettings, Stage
-from server.store import Participants, list_recordings, recording_path, recordings_csv
+from server.store import (
+    Participants,
+    check_writable,
+    list_recordings,
+    recording_path,
+    recordings_csv,
+    recover_partials,
+)
 
 __all__ = ["MAX_MESSAGE_BYTES", "RATE_LIMIT", "CoPlay", "ServerOptions", "create_app"]
 
@@ -99,7 +106,9 @@ class CoPlay:
 
     def __init__(self, options: ServerOptions) -> None:
         self.options = options
-        options.recordings.mkdir(parents=True, exist_ok=True)
+        check_writable(options.recordings)
+        for path, what in recover_partials(options.recordings):
+            log.warning("%s: %s", path, what)
         self.participants = Participants(options.recordings)
         self.settings = SessionSettings(options.recordings, options.make_partner,
                                         options.countdown_s)

@@ -41,9 +41,17 @@ def bind(host: str, port: int) -> socket.socket:
     return sock
 
 
+PING_INTERVAL_S = 2.0
+"""Every websocket is pinged this often, s; browsers answer pings in their network stack,
+however busy the page's script is."""
+PING_TIMEOUT_S = 3.0
+"""A websocket whose pong is this late, s, is closed: a dropped network ends its trial within
+about PING_INTERVAL_S + PING_TIMEOUT_S (the trial is kept, marked aborted)."""
+
+
 def _server(app: FastAPI) -> uvicorn.Server:
     config = uvicorn.Config(app, log_level="warning", ws_max_size=1 << 20, lifespan="on",
-                            ws_ping_interval=20.0, ws_ping_timeout=20.0)
+                            ws_ping_interval=PING_INTERVAL_S, ws_ping_timeout=PING_TIMEOUT_S)
     return uvicorn.Server(config)
 
 

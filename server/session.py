@@ -44,6 +44,7 @@ from herding.world import WorldState, reset
 from policies.human import HumanController
 from server.protocol import Protocol, TrialPlan
 from server.scene import CAMERA_FOV, FieldView, camera_height
+from server.store import check_writable
 
 __all__ = ["PLAYING", "Seat", "Session", "SessionSettings", "Stage", "TickStats", "sleep_until"]
 
@@ -244,6 +245,8 @@ class Session(Stage):
         self.trial_index = 0
         self.created = time.time()
         self.last_outcome: dict[str, Any] | None = None
+        self.notice: str | None = None
+        """A problem the participant must hear of (e.g. a trial that cannot be recorded)."""
         self._world = reset(self.config, [self.plan[0].seed])
         self._partners: dict[str, Controller] = {}
         self._abort: str | None = None
@@ -297,7 +300,15 @@ class Session(Stage):
             if self.state == "ready":
                 self.seats[seat].ready = True
                 if all(self.seats[i].ready for i in self.people_seats()):
-                    self.state = "countdown"
+                    try:  # refuse a trial that could not be saved, and say why
+                        check_writable(self._folder())
+                        self.notice = None
+                        self.state = "countdown"
+                    except OSError as err:
+                        log.error("session %s: trial refused: %s", self.id[:6], err)
+                        self.notice = f"The trial cannot start: {err}. Tell the experimenter."
+                        for s in self.seats:
+                            s.ready = False
         self._wake.set()
         self.broadcast_status()
 
@@ -319,6 +330,7 @@ class Session(Stage):
                 "ready": [i for i in self.people_seats() if self.seats[i].ready],
                 "code": self.code if self.two_people else None,
                 "outcome": self.last_outcome,
+                "notice": self.notice,
             }
             if plan is not None and world is not None and self.state in PLAYING:
                 cfg = plan.block.config
@@ -373,12 +385,14 @@ class Session(Stage):
                 continue
             try:
                 self._run_trial(plan)
-            except Exception as err:  # never leave a person hanging on a dead loop
-                log.exception("session %s: trial %d failed", self.id[:6], plan.index + 1)
+            except Exception as err:  # it could not start (a partner, the disk): try again
+                log.exception("session %s: trial %d could not start", self.id[:6],
+                              plan.index + 1)
                 with self._lock:
-                    self.state = "feedback"
-                    self.last_outcome = {"error": f"the trial failed: {err}"}
-                    self.trial_index += 1
+                    self.state = "ready"
+                    self.notice = f"The trial could not start: {err}. Tell the experimenter."
+                    for s in self.seats:
+                        s.ready = False
                 self.broadcast_status()
 
     def _partner(self, name: str) -> Controller:
@@ -414,8 +428,12 @@ class Session(Stage):
                 described.append(describe() if describe else {"name": block.partner})
         return drivers, described
 
+    def _folder(self) -> Path:
+        """The participant's recordings folder."""
+        return self.settings.recordings / (self.seats[0].participant or "anonymous")
+
     def _recording_path(self, plan: TrialPlan) -> Path:
-        folder = self.settings.recordings / (self.seats[0].participant or "anonymous")
+        folder = self._folder()
         folder.mkdir(parents=True, exist_ok=True)
         partner = Path(plan.block.partner).stem.replace(".", "-")
         stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -511,6 +529,11 @@ class Session(Stage):
                                  "max": float(lat.max())},
             "ticks_behind": int(np.sum(lat > dt * 1e3)),
         }
+        outcome["fell_behind"] = outcome["ticks_behind"] > 0
+        if outcome["fell_behind"]:
+            log.warning("session %s: trial %d fell behind: %d tick(s) more than %d ms late, "
+                        "max %.1f ms (caught up; no frame lost)", self.id[:6], plan.index + 1,
+                        outcome["ticks_behind"], round(dt * 1e3), lat.max())
         writer.close(outcome)
         with self._lock:
             self.recordings.append(str(path))

@@ -4,6 +4,7 @@ Recordings live under one folder, one sub-folder per participant, in the ``herdi
 format (``*.jsonl.gz``; a trial still being written, or cut off by a crash, is
 ``*.jsonl.gz.partial``). ``list_recordings`` summarises each from its header and end line;
 ``recording_path`` resolves a name from a URL without ever leaving the folder.
+``recover_partials`` finishes, at start, the recordings a crash cut off.
 ``Participants`` numbers participants per protocol in order of first arrival (for
 counterbalancing), kept in ``participants.json`` in the same folder.
 """
@@ -15,16 +16,22 @@ import gzip
 import io
 import json
 import os
+import shutil
 import threading
 from pathlib import Path
 from typing import Any
 
+from herding.record import RecordingError, read_partial_trial, write_trial
+
 __all__ = [
     "CSV_COLUMNS",
+    "MIN_FREE_BYTES",
     "Participants",
+    "check_writable",
     "list_recordings",
     "recording_path",
     "recordings_csv",
+    "recover_partials",
 ]
 
 CSV_COLUMNS = (
@@ -64,6 +71,55 @@ class Participants:
                 tmp.write_text(json.dumps(data, indent=1), encoding="utf-8")
                 os.replace(tmp, self.path)
             return seen.index(participant)
+
+
+MIN_FREE_BYTES = 200 * 1024 * 1024
+"""A trial is started only with this much free space in the recordings folder, bytes (a
+90 s trial takes about 0.3 MB; the margin keeps the disk from filling mid-session)."""
+
+
+def check_writable(folder: Path) -> None:
+    """Raise OSError, saying why, unless trials can be recorded in ``folder``: it can be
+    created, a file can be written in it, and at least ``MIN_FREE_BYTES`` are free."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".write-test-{os.getpid()}-{threading.get_ident()}"
+        probe.write_bytes(b"ok")
+        probe.unlink()
+    except OSError as err:
+        raise OSError(f"cannot record in {folder}: {err.strerror or err}") from None
+    free = shutil.disk_usage(folder).free
+    if free < MIN_FREE_BYTES:
+        raise OSError(f"cannot record in {folder}: only {free / 2**20:.0f} MB free (a trial "
+                      f"starts with at least {MIN_FREE_BYTES / 2**20:.0f} MB)")
+
+
+def recover_partials(folder: Path) -> list[tuple[Path, str]]:
+    """Finish the recordings a crash left half-written (``*.jsonl.gz.partial``).
+
+    Each is read up to its last complete frame (``herding.record.read_partial_trial``) and
+    published under its final name with the outcome ``"ended": "incomplete"``; the original is
+    kept beside it as ``*.jsonl.gz.crashed``. Returns (file, what happened) for each; a file
+    that cannot be recovered is left as it is and reported.
+    """
+    done: list[tuple[Path, str]] = []
+    if not folder.is_dir():
+        return done
+    for partial in sorted(folder.rglob("*.jsonl.gz.partial")):
+        final = partial.with_name(partial.name.removesuffix(".partial"))
+        crashed = final.with_name(final.name + ".crashed")
+        try:
+            if final.exists() or crashed.exists():
+                raise RecordingError(f"{final} or {crashed.name} already exists")
+            os.replace(partial, crashed)  # the writer's own partial name must be free
+            trial = read_partial_trial(crashed)
+            write_trial(final, trial)
+            done.append((final, f"recovered {trial.frames} frames, marked incomplete"))
+        except (RecordingError, OSError) as err:
+            if crashed.exists() and not partial.exists():
+                os.replace(crashed, partial)  # left as it was, listed as incomplete
+            done.append((partial, f"not recovered: {err}"))
+    return done
 
 
 def recording_path(folder: Path, name: str) -> Path:

@@ -338,3 +338,29 @@ def test_trial_from_rollout_success() -> None:
     trial = trial_from_rollout(roll, 0, DRIVERS)
     assert trial.outcome["success"] is True
     assert trial.frames == 26 and trial.outcome["completion_time_s"] == 25 * config.dt
+
+
+def test_a_cut_off_recording_is_read_up_to_its_last_whole_frame(tmp_path, paper):
+    from herding.record import read_partial_trial
+
+    path = tmp_path / "cut.jsonl.gz"
+    with pytest.raises(KeyboardInterrupt), RecordingWriter(path, paper, 3, [{"name": "a"},
+                                                                            {"name": "b"}],
+                                                            {}) as w:
+        for k in range(50):
+            w.append(0.02 * k, np.zeros((2, 2)) + k, np.zeros((4, 2)))
+        raise KeyboardInterrupt  # a crash: the partial file stays, without its end line
+    partial = path.with_name(path.name + ".partial")
+    whole = read_partial_trial(partial)
+    assert whole.frames == 50 and whole.outcome["ended"] == "incomplete"
+    assert not whole.outcome["success"]
+    data = partial.read_bytes()
+    partial.write_bytes(data[: len(data) * 2 // 3])  # and the last block half written
+    cut = read_partial_trial(partial)
+    assert 0 < cut.frames < 50
+    assert np.array_equal(cut.herder_pos, whole.herder_pos[: cut.frames])
+    with pytest.raises(RecordingError, match=r"truncated|gzip"):
+        read_trial(partial)
+    partial.write_bytes(data[:5])
+    with pytest.raises(RecordingError):
+        read_partial_trial(partial)

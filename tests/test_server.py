@@ -339,3 +339,41 @@ def test_experimenter_endpoints_need_the_token_and_no_cors(short):
     for path in ("/api/options", "/api/sessions", "/"):
         headers = response_headers(base, path, {"Origin": "http://evil.example"})
         assert not any(h.lower().startswith("access-control") for h in headers), headers
+
+
+def test_a_dropped_network_ends_the_trial_within_seconds(tmp_path):
+    """A page that vanishes without closing its socket (no FIN, no pong) is noticed by the
+    websocket keep-alive; its trial is kept, marked aborted."""
+    import socket
+
+    from server.run import PING_INTERVAL_S, PING_TIMEOUT_S
+
+    opts = options(tmp_path, [PROTOCOL.format(partner="dpmp", trials=2, length=30.0)])
+    with server(opts) as base:
+        s = start_session(base, protocol="short")
+        host, port = base.removeprefix("http://").split(":")
+        raw = socket.create_connection((host, int(port)))
+        raw.sendall((f"GET /ws/play/{s['id']}?seat=0 HTTP/1.1\r\nHost: {host}\r\n"
+                     "Upgrade: websocket\r\nConnection: Upgrade\r\n"
+                     "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
+                     "Sec-WebSocket-Version: 13\r\n\r\n").encode())
+        assert b"101" in raw.recv(4096).split(b"\r\n")[0]
+        # a masked text frame: {"type":"start"}; then silence, as if the network went away
+        payload = b'{"type":"start"}'
+        mask = b"\x01\x02\x03\x04"
+        raw.sendall(bytes([0x81, 0x80 | len(payload)]) + mask
+                    + bytes(b ^ mask[i % 4] for i, b in enumerate(payload)))
+        t0 = time.monotonic()
+        deadline = t0 + PING_INTERVAL_S + PING_TIMEOUT_S + 10
+        while not recordings(opts) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        took = time.monotonic() - t0
+        (path,) = recordings(opts)
+        trial = read_trial(path)
+        assert trial.outcome["ended"] == "aborted" and "disconnected" in trial.outcome[
+            "abort_reason"]
+        assert took < PING_INTERVAL_S + PING_TIMEOUT_S + 3
+        raw.close()
+        back = Player(base, s["id"])
+        assert back.state("ready")["trial"] == 2
+        back.close()

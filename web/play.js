@@ -196,6 +196,7 @@
       text = "That was the last trial. Thank you!";
       if (!state.leaving) { state.leaving = true; setTimeout(() => { location.href = "/end"; }, 1500); }
     }
+    if (s.notice && (s.state === "ready" || s.state === "waiting")) text = s.notice + " " + text;
     panel.hidden = (s.state === "running");
     panelText.textContent = text;
     button.hidden = !label;
