@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 import platform
 import sys
 import time
@@ -28,7 +29,8 @@ import numpy as np
 import stable_baselines3
 import torch
 from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
 from herding.config import TaskConfig, preset
@@ -190,7 +192,9 @@ def evaluate_policy_success(policy: Any, method: str, seeds: list[int],
 
 
 class Curriculum(BaseCallback):
-    """Switches the task at the stage boundaries of CURRICULA[method] (fractions of ``total``)."""
+    """Switches the task at the stage boundaries of CURRICULA[method] (fractions of ``total``).
+    The env must be built with the stage of the step training starts from (0, or a resumed
+    step)."""
 
     def __init__(self, method: str, total: int, log: Callable[[str], None]) -> None:
         super().__init__()
@@ -199,10 +203,10 @@ class Curriculum(BaseCallback):
     def _apply(self) -> None:
         i = stage_index(self.method, self.num_timesteps / self.total)
         if i != self.stage:
-            self.stage = i
-            if self.num_timesteps:  # stage 0 is the task the env was built with
+            if self.stage >= 0:  # the first stage is the task the env was built with
                 cfg = curriculum_config(self.method, self.num_timesteps / self.total)
                 self.training_env.set_config(cfg)
+            self.stage = i
             self.log(f"curriculum stage {i} at step {self.num_timesteps:,}: "
                      f"{CURRICULA[self.method][i][1]}")
             self.logger.record("curriculum/stage", i)
@@ -242,6 +246,37 @@ class Evaluate(BaseCallback):
             self.log(f"eval at step {self.num_timesteps:,}: success "
                      f"{100 * r['success_rate']:.0f}% ({self.hp.eval_trials} held-out trials), "
                      f"wall {r['wall_s']} s")
+        return True
+
+
+def _save_atomically(save: Callable[[str], None], path: Path) -> None:
+    """``save(name)`` to ``path`` + ``.part``, then rename that to ``path``: a run killed while
+    writing leaves the ``.part`` file, never a truncated ``path``."""
+    part = path.with_name(path.name + ".part")
+    save(str(part))
+    os.replace(part, path)
+
+
+class Checkpoints(BaseCallback):
+    """Every ``every`` calls (× the VecEnv's rows in steps): the reward statistics
+    ``METHOD_vecnormalize_N_steps.pkl``, then the model ``METHOD_N_steps.zip`` (N: steps so far),
+    each written atomically, so that every checkpoint zip on disk is complete and has its
+    statistics beside it."""
+
+    def __init__(self, every: int, folder: Path, method: str) -> None:
+        super().__init__()
+        self.every, self.folder, self.method = every, folder, method
+
+    def _init_callback(self) -> None:
+        self.folder.mkdir(parents=True, exist_ok=True)
+
+    def _on_step(self) -> bool:
+        if self.n_calls % self.every == 0:
+            n, stats = self.num_timesteps, self.model.get_vec_normalize_env()
+            if stats is not None:
+                _save_atomically(stats.save,
+                                 self.folder / f"{self.method}_vecnormalize_{n}_steps.pkl")
+            _save_atomically(self.model.save, self.folder / f"{self.method}_{n}_steps.zip")
         return True
 
 
@@ -291,9 +326,13 @@ def train(
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     out = Path(out)
     ckpt_dir = out / "checkpoints"
-    latest = _latest_checkpoint(ckpt_dir, method)
-    if resume and latest is None:
-        raise FileNotFoundError(f"--resume: no checkpoint of {method!r} in {ckpt_dir}")
+    latest, done_before = None, 0
+    if resume:
+        found = _latest_checkpoint(ckpt_dir, method, log)
+        if found is None:
+            raise FileNotFoundError(f"--resume: no checkpoint of {method!r} in {ckpt_dir} "
+                                    "that can be read")
+        latest, done_before = found
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(hp.torch_threads)
     torch.manual_seed(seed)
@@ -302,13 +341,13 @@ def train(
     log("curriculum (fraction of the run: task fields): "
         + "; ".join(f"{start:.3f}: {stage}" for start, stage in CURRICULA[method]))
 
-    core = BatchedHerding(curriculum_config(method, 0.0),
+    core = BatchedHerding(curriculum_config(method, done_before / steps),
                           lambda cfg: make_decision_model(method, cfg), hp.worlds, seed)
     # Returns of −25 would swamp the shared gradient-norm clip: PPO learns from rewards
     # scaled by a running estimate of the return's spread (training only; play is unchanged).
     env = VecNormalize(LengthMonitor(HerdingVecEnv(core)), norm_obs=False, norm_reward=True,
                        gamma=hp.gamma)
-    if resume:
+    if latest is not None:
         # The optimisation settings may change on resume (e.g. a lower learning rate to fine-tune).
         tuned = {"learning_rate": hp.learning_rate, "n_epochs": hp.n_epochs,
                  "batch_size": hp.batch_size, "ent_coef": hp.ent_coef,
@@ -317,9 +356,11 @@ def train(
         log(f"resuming from {latest} at step {model.num_timesteps:,}")
         stats = latest.with_name(latest.name.replace(f"{method}_", f"{method}_vecnormalize_")
                                  ).with_suffix(".pkl")
-        if stats.exists():
+        try:
             env.ret_rms = VecNormalize.load(str(stats), env.venv).ret_rms
-        else:  # an older checkpoint without reward statistics: measure them afresh
+        except (OSError, EOFError, pickle.UnpicklingError) as e:
+            # Older versions could leave a checkpoint without (whole) statistics: measure afresh.
+            log(f"reward statistics {stats.name} cannot be read ({e}); measuring them afresh")
             obs = env.reset()
             for _ in range(hp.n_steps):
                 obs, *_ = env.step(model.predict(obs)[0])
@@ -346,14 +387,12 @@ def train(
     every = max(1, int(steps * hp.checkpoint_every) // env.num_envs)
     callbacks = [Curriculum(method, steps, log),
                  Evaluate(method, steps, hp, eval_config, log, history, t0),
-                 CheckpointCallback(every, str(ckpt_dir), name_prefix=method,
-                                    save_vecnormalize=True)]
-    done_before = model.num_timesteps if resume else 0
+                 Checkpoints(every, ckpt_dir, method)]
     model.learn(total_timesteps=max(steps - done_before, 1), callback=callbacks,
                 progress_bar=progress_bar, tb_log_name=method, reset_num_timesteps=not resume)
     wall = time.perf_counter() - t0
     path = out / f"{method}.zip"
-    model.save(path)
+    _save_atomically(model.save, path)
     eval_seeds = final_eval_seeds or FINAL_EVAL_SEEDS
     final = evaluate_policy_success(model.policy, method, eval_seeds, eval_config)
     first95 = next((h for h in history if h["success_rate"] >= 0.95), None)
@@ -377,6 +416,8 @@ def train(
     }
     if resume and card_path(path).exists():  # one card for the whole run, across resumes
         card = merge_resumed_card(json.loads(card_path(path).read_text()), card)
+    elif resume:  # the earlier part was killed before it wrote a card
+        card["resumed_at_steps"] = [done_before]
     tmp = card_path(path).with_suffix(".tmp")
     tmp.write_text(json.dumps(card, indent=2) + "\n")
     os.replace(tmp, card_path(path))
@@ -402,10 +443,24 @@ def merge_resumed_card(before: dict[str, Any], after: dict[str, Any]) -> dict[st
     return merged
 
 
-def _latest_checkpoint(folder: Path, method: str) -> Path | None:
+def _latest_checkpoint(folder: Path, method: str,
+                       log: Callable[[str], None]) -> tuple[Path, int] | None:
+    """The newest checkpoint of ``method`` in ``folder`` that can be read, and its step count.
+    Unreadable ones (e.g. half-written by a run killed under an older version that wrote in
+    place) are skipped with a note."""
     found = sorted(folder.glob(f"{method}_*_steps.zip"),
                    key=lambda p: int(p.stem.split("_")[-2]))
-    return found[-1] if found else None
+    for path in reversed(found):
+        try:
+            data, params, _ = load_from_zip_file(path, device="cpu")
+            # A truncated zip can read as the network file stored inside it: no model data.
+            if data is None or "num_timesteps" not in data or "policy" not in params:
+                raise ValueError("no model data in it")
+        except (OSError, ValueError, RuntimeError, EOFError, pickle.UnpicklingError) as e:
+            log(f"skipping checkpoint {path}: cannot be read ({e})")
+            continue
+        return path, int(data["num_timesteps"])
+    return None
 
 
 def override(hp: Hyperparameters, **changes: Any) -> Hyperparameters:
