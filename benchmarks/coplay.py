@@ -210,7 +210,7 @@ def main() -> int:
     dt = 0.02
     expected = round(args.seconds / dt) + 1
     sched, actual = trial.tick_s[1:, 0], trial.tick_s[1:, 1]
-    contiguous = bool(np.allclose(sched, np.arange(trial.frames - 1) * dt, atol=1e-9))
+    on_schedule = bool(np.allclose(sched, np.arange(trial.frames - 1) * dt, atol=1e-9))
     late_ms = (actual - sched) * 1e3
     events = [e for e in trial.inputs if "arrive_s" in e]
     latency_ms = np.array([(trial.tick_s[e["k"] + 1, 1] - e["arrive_s"]) * 1e3
@@ -218,14 +218,16 @@ def main() -> int:
     out = {
         "partner": args.partner, "seconds": args.seconds, "browser": browser is not None,
         "frames": trial.frames, "frames_expected": expected,
-        "no_frame_skipped": contiguous and trial.frames == expected,
+        "no_frame_skipped": trial.frames == expected,
+        "schedule_kept": on_schedule,
         "tick_lateness_ms": _percentiles(late_ms),
         "ticks_over_20ms_late": int(np.sum(late_ms > dt * 1e3)),
         "input_events": len(events), "messages_sent": counts["sent"],
         "input_latency_ms": _percentiles(latency_ms),
         "viser_bytes_per_s": viser_rate, "status_bytes_per_s": status_rate,
     }
-    print(f"frames {trial.frames} of {expected}; no frame skipped: {out['no_frame_skipped']}")
+    print(f"frames {trial.frames} of {expected}; no frame skipped: {out['no_frame_skipped']}; "
+          f"every tick scheduled at k × 20 ms: {on_schedule}")
     lat = out["tick_lateness_ms"]
     print(f"tick lateness ms: p50 {lat['p50']:.3f}  p99 {lat['p99']:.3f}  max {lat['max']:.3f}"
           f"  (ticks > 20 ms late: {out['ticks_over_20ms_late']})")

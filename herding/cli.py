@@ -327,7 +327,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     options = ServerOptions(
         recordings=Path(args.recordings), check_partner=check, make_partner=make,
         partner=args.partner, trials=args.trials, preset=args.preset, protocols=protocols,
-        countdown_s=args.countdown, partners=offered, token=token)
+        countdown_s=args.countdown, partners=offered, token=token, max_trials=args.max_trials)
     app = create_app(options)
     serve(app, args.host, args.port,
           banner=f"herding co-play: quick play with {args.partner} ({args.trials} trials, "
@@ -519,6 +519,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="folder for the recordings (default runs/recordings)")
     se.add_argument("--countdown", type=float, default=3.0,
                     help="seconds the start layout is shown before a trial runs (default 3)")
+    se.add_argument("--max-trials", type=int, default=4,
+                    help="trials that may run at once (default 4, what one process keeps at "
+                    "50 Hz on 2 cores; 0: no limit); participants beyond wait, told so")
     se.add_argument("--token",
                     help="the experimenter's token for the live sessions, recordings and "
                     "protocols (default: $HERDING_TOKEN, else a new random one, printed)")

@@ -310,8 +310,9 @@ class RecordingWriter:
     """Stream a trial to ``path`` frame by frame (see the module docstring for the format).
 
     Frames go to ``path + ".partial"`` (gzip-compressed like the final file), flushed after every
-    frame, so a crash loses at most the frame being written. ``close(outcome)`` adds the end
-    line, fsyncs and renames the partial file to ``path`` atomically. As a context manager:
+    ``flush_every`` frames, so a crash loses at most the frames since the last flush.
+    ``close(outcome)`` adds the end line, fsyncs and renames the partial file to ``path``
+    atomically. As a context manager:
     if the block raises, or ends without ``close``, the partial file is left for recovery and
     no final file is created. An existing partial file is never overwritten (FileExistsError).
     """
@@ -323,8 +324,14 @@ class RecordingWriter:
         seed: int | None,
         drivers: list[dict[str, Any]],
         meta: dict[str, Any],
+        flush_every: int = 1,
     ) -> None:
+        """flush_every: frames between flushes to the file (1: every frame). A crash loses
+        at most the frames since the last flush."""
         _check_header_fields(config, seed, drivers, meta)
+        if not isinstance(flush_every, int) or flush_every < 1:
+            raise ValueError(f"flush_every must be an integer >= 1, got {flush_every!r}")
+        self.flush_every = flush_every
         header = _dumps({
             "format": FORMAT,
             "version": FORMAT_VERSION,
@@ -349,9 +356,10 @@ class RecordingWriter:
             self._stream = gzip.GzipFile(filename="", mode="wb", fileobj=self._raw, mtime=0)
         self._write(header)
 
-    def _write(self, line: str) -> None:
+    def _write(self, line: str, flush: bool = True) -> None:
         self._stream.write((line + "\n").encode("utf-8"))
-        self._stream.flush()
+        if flush:
+            self._stream.flush()
 
     def append(
         self,
@@ -392,7 +400,7 @@ class RecordingWriter:
         if live:
             line["c"] = _array(command, "command", (2, 2)).tolist()
             line["ts"] = _array(tick, "tick", (2,)).tolist()
-        self._write(_dumps(line))
+        self._write(_dumps(line), flush=(self.frames + 1) % self.flush_every == 0)
         self._n_targets = ta.shape[0]
         self._velocities = vel
         self._live = live
@@ -409,7 +417,7 @@ class RecordingWriter:
             raise ValueError(f"input event {event!r}: 'k' must be the last frame written "
                              f"({self.frames - 1})")
         _check_inputs([event], self.frames)
-        self._write(_dumps({"in": event}))
+        self._write(_dumps({"in": event}), flush=False)  # goes out with its frame
         self._last_k = k
 
     def _release(self) -> None:

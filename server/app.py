@@ -60,7 +60,10 @@ from server.store import (
     recover_partials,
 )
 
-__all__ = ["MAX_MESSAGE_BYTES", "RATE_LIMIT", "CoPlay", "ServerOptions", "create_app"]
+__all__ = [
+    "IDLE_S", "MAX_MESSAGE_BYTES", "MAX_SESSIONS", "RATE_LIMIT", "CoPlay", "ServerOptions",
+    "create_app",
+]
 
 log = logging.getLogger("herding.server")
 
@@ -74,6 +77,10 @@ MAX_MESSAGE_BYTES = 1024
 RATE_LIMIT = 240.0
 """Play-socket messages per second a page may send (a burst of as many is allowed); a page
 sends at most 60 pointer or stick updates a second plus its key events."""
+MAX_SESSIONS = 64
+"""Live sessions a server holds at once; a new participant beyond that gets 503."""
+IDLE_S = 3600.0
+"""A session nobody has been connected to for this long, s, is closed when room is needed."""
 ERROR_REPLIES = 20.0
 """Error replies per second a connection may get (a flood of bad messages gets this many,
 and the rest are only counted and logged)."""
@@ -94,6 +101,8 @@ class ServerOptions:
     preset: str = "paper"
     protocols: list[Protocol] = field(default_factory=list)
     countdown_s: float = 3.0
+    max_trials: int = 4
+    """Trials that run at once (0: no limit); participants beyond it wait their turn."""
     partners: list[str] = field(default_factory=list)
     """Partner names offered on the start page."""
     token: str = field(default_factory=lambda: secrets.token_urlsafe(18))
@@ -111,7 +120,7 @@ class CoPlay:
             log.warning("%s: %s", path, what)
         self.participants = Participants(options.recordings)
         self.settings = SessionSettings(options.recordings, options.make_partner,
-                                        options.countdown_s)
+                                        options.countdown_s, options.max_trials)
         self.sessions: dict[str, Stage] = {}
         logging.getLogger("websockets").setLevel(logging.WARNING)
         with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own (internal) URL
@@ -172,6 +181,17 @@ class CoPlay:
             raise HTTPException(404, "no such session (it may have ended with a restart)")\
                 from None
 
+    def _evict(self) -> None:
+        """Close the sessions nobody will come back to: over, or unattended for
+        ``IDLE_S``, with nobody connected (their recordings are all kept)."""
+        now = time.time()
+        for sid, s in list(self.sessions.items()):
+            if not isinstance(s, Session) or any(x.send for x in s.seats) or s.watchers:
+                continue
+            if s.state == "done" or now - s.last_activity > IDLE_S:
+                self.sessions.pop(sid, None)
+                s.close()
+
     def new_session(self, req: SessionRequest) -> Session:
         if req.protocol and req.partner:
             raise HTTPException(422, "give a protocol or a partner, not both")
@@ -187,6 +207,10 @@ class CoPlay:
                                           self.options.check_partner)
             except ProtocolError as err:
                 raise HTTPException(422, str(err).removeprefix("quick play: ")) from None
+        self._evict()
+        if len(self.sessions) >= MAX_SESSIONS:
+            raise HTTPException(503, f"the server is full ({MAX_SESSIONS} sessions); try "
+                                "again when a session has ended")
         number = self.participants.number(protocol.name, req.participant)
         session = Session(protocol, req.participant, number, self.settings)
         self.sessions[session.id] = session

@@ -46,7 +46,10 @@ from server.protocol import Protocol, TrialPlan
 from server.scene import CAMERA_FOV, FieldView, camera_height
 from server.store import check_writable
 
-__all__ = ["PLAYING", "Seat", "Session", "SessionSettings", "Stage", "TickStats", "sleep_until"]
+__all__ = [
+    "FLUSH_EVERY", "MAX_BEHIND_S", "PLAYING", "SPIN_S", "Seat", "Session", "SessionSettings",
+    "Stage", "TickStats", "sleep_until",
+]
 
 log = logging.getLogger("herding.server")
 
@@ -71,6 +74,16 @@ class SessionSettings:
     """Builds an agent partner by name (``policies.registry.make``)."""
     countdown_s: float = 3.0
     """Seconds the start layout is shown before a trial runs."""
+    max_trials: int = 0
+    """Trials that may run at once on this server (0: no limit). A participant beyond it
+    waits, told so, until a trial ends: one process keeps its 50 Hz for about 4 (README)."""
+    slots: threading.BoundedSemaphore | None = field(init=False, default=None)
+
+    def __post_init__(self) -> None:
+        if self.max_trials < 0:
+            raise ValueError(f"max_trials must be >= 0, got {self.max_trials}")
+        if self.max_trials:
+            self.slots = threading.BoundedSemaphore(self.max_trials)
 
 
 class TickStats:
@@ -110,11 +123,38 @@ class Seat:
     aspect: float = 16 / 9
 
 
-def sleep_until(deadline: float) -> None:
-    """Wait until ``time.perf_counter()`` reaches ``deadline`` (sleep, then a short spin)."""
+MAX_BEHIND_S = 0.2
+"""A tick this late, s, does not start a catch-up: the trial's schedule moves on from now
+(no frame is dropped; the trial runs that much longer in real time, and its recording says
+how much in ``schedule_lost_s``). Catching up a long backlog on an overloaded server only
+makes every session later."""
+FLUSH_EVERY = 5
+"""A live recording is flushed to its file every this many frames (0.1 s): a crash loses at
+most that much."""
+_running = 0
+_running_lock = threading.Lock()
+
+
+def _spin_s() -> float:
+    """How long a running trial polls the clock before its deadline now, s: ``SPIN_S`` while
+    it is the only one. With several, polling holds the interpreter lock that the others need
+    (measured: 4 sessions' p99 lateness 7.7 ms with polling, 3.0 ms without), and the other
+    sessions keep the processor from idling anyway."""
+    return SPIN_S if _running <= 1 else 0.0
+
+
+def _count_running(change: int) -> None:
+    global _running
+    with _running_lock:
+        _running += change
+
+
+def sleep_until(deadline: float, spin_s: float = SPIN_S) -> None:
+    """Wait until ``time.perf_counter()`` reaches ``deadline``: sleep, then poll the clock for
+    the last ``spin_s`` seconds."""
     remaining = deadline - time.perf_counter()
-    if remaining > SPIN_S:
-        time.sleep(remaining - SPIN_S)
+    if remaining > spin_s:
+        time.sleep(remaining - spin_s)
     while time.perf_counter() < deadline:
         pass
 
@@ -245,6 +285,8 @@ class Session(Stage):
         self.trial_index = 0
         self.created = time.time()
         self.last_outcome: dict[str, Any] | None = None
+        self.last_activity = time.time()
+        """When a person last connected or left, s since the epoch (for closing idle ones)."""
         self.notice: str | None = None
         """A problem the participant must hear of (e.g. a trial that cannot be recorded)."""
         self._world = reset(self.config, [self.plan[0].seed])
@@ -266,6 +308,7 @@ class Session(Stage):
                 participant: str | None = None) -> None:
         """A person's page connected to ``seat``."""
         with self._lock:
+            self.last_activity = time.time()
             s = self.seats[seat]
             s.send = send
             if participant:
@@ -279,13 +322,14 @@ class Session(Stage):
     def disconnect(self, seat: int) -> None:
         """A person's page went away; a running trial is aborted and kept."""
         with self._lock:
+            self.last_activity = time.time()
             s = self.seats[seat]
             s.send = None
             s.ready = False
             s.human.push({"kind": "release"})
             if self.state in PLAYING:
                 self._abort = f"seat {seat} ({s.participant}) disconnected"
-            elif self.state in ("ready", "feedback"):
+            elif self.state in ("ready", "feedback", "queued"):
                 self.state = "waiting"
         self._wake.set()
         self.broadcast_status()
@@ -441,8 +485,8 @@ class Session(Stage):
                          f"{partner}.jsonl.gz")
 
     def _run_trial(self, plan: TrialPlan) -> None:
+        """Set up the trial's world, drivers and recording metadata; wait for a place; play."""
         config = plan.block.config
-        dt = config.dt
         world = reset(config, [plan.seed])
         drivers, described = self._controllers(plan)
         for h, c in enumerate(drivers):
@@ -461,6 +505,43 @@ class Session(Stage):
             "partner": plan.block.partner,
             "created_unix": time.time(),
         }
+        if not self._take_slot():
+            return
+        try:
+            self._play_trial(plan, world, drivers, described, path, meta)
+        finally:
+            if self.settings.slots is not None:
+                self.settings.slots.release()
+
+    def _take_slot(self) -> bool:
+        """Wait (state "queued") for a place among the server's running trials; False if
+        the participant left or the server stops meanwhile."""
+        slots = self.settings.slots
+        if slots is None or slots.acquire(blocking=False):
+            return True
+        with self._lock:
+            self.state = "queued"
+            self.notice = (f"Waiting for a free place: this server runs "
+                           f"{self.settings.max_trials} trials at once.")
+        self.broadcast_status()
+        while not self._stop.is_set():
+            if slots.acquire(timeout=0.2):
+                with self._lock:
+                    if self.state == "queued":
+                        self.state, self.notice = "countdown", None
+                        return True
+                slots.release()
+                return False
+            if self.state != "queued":
+                return False
+        return False
+
+    def _play_trial(self, plan: TrialPlan, world: WorldState, drivers: list[Controller],
+                    described: list[dict[str, Any]], path: Path, meta: dict[str, Any]) -> None:
+        """The countdown, the ticks, and the recording's end."""
+        config = plan.block.config
+        dt = config.dt
+        humans = [h for h, c in enumerate(drivers) if isinstance(c, HumanController)]
         with self._lock:
             self._abort = None
             self._world = world
@@ -476,7 +557,8 @@ class Session(Stage):
                 self.state = "running"
         self.broadcast_status()
 
-        writer = RecordingWriter(path, config, plan.seed, described, meta)
+        writer = RecordingWriter(path, config, plan.seed, described, meta,
+                                 flush_every=FLUSH_EVERY)
         zero = np.zeros((2, 2))
         writer.append(0.0, world.herder_pos[0], world.target_pos[0], world.herder_vel[0],
                       world.target_vel[0], zero, (0.0, 0.0))
@@ -484,25 +566,32 @@ class Session(Stage):
             drivers[h].drain(-1)  # inputs from before the start only set the held state
             writer.add_input({**drivers[h].input.snapshot(), "k": 0, "herder": h})
         lateness: list[float] = []
-        t0 = time.perf_counter()
+        t0 = origin = time.perf_counter()
+        lost = 0.0
         k = 0
         failed = False
+        _count_running(+1)
         try:
             while not bool(world.done[0]) and self._abort is None:
                 scheduled = t0 + k * dt
-                sleep_until(scheduled)
+                sleep_until(scheduled, _spin_s())
                 actual = time.perf_counter()
+                if actual - scheduled > MAX_BEHIND_S:  # give up the backlog, not frames
+                    lost += actual - scheduled
+                    t0 += actual - scheduled
+                    log.warning("session %s: %.0f ms behind; the trial's clock moves on from "
+                                "now", self.id[:6], (actual - scheduled) * 1e3)
                 for h in humans:
                     for event in drivers[h].drain(k):
                         event["herder"] = h
-                        event["arrive_s"] = event.pop("arrival") - t0
+                        event["arrive_s"] = event.pop("arrival") - origin
                         writer.add_input(event)
                 cmd = command(world, config, drivers)
                 world = step(world, cmd, config)
                 k += 1
                 writer.append(k * dt, world.herder_pos[0], world.target_pos[0],
                               world.herder_vel[0], world.target_vel[0], cmd[0],
-                              (scheduled - t0, actual - t0))
+                              (scheduled - origin, actual - origin))
                 with self._lock:
                     self._world = world
                 self._show(world)
@@ -515,6 +604,8 @@ class Session(Stage):
             log.exception("session %s: trial %d failed", self.id[:6], plan.index + 1)
             failed = True
             self._abort = f"server error: {type(err).__name__}: {err}"
+        finally:
+            _count_running(-1)
 
         success_frame = int(world.success_frame[0])
         lat = np.array(lateness) * 1e3 if lateness else np.zeros(1)
@@ -529,7 +620,8 @@ class Session(Stage):
                                  "max": float(lat.max())},
             "ticks_behind": int(np.sum(lat > dt * 1e3)),
         }
-        outcome["fell_behind"] = outcome["ticks_behind"] > 0
+        outcome["schedule_lost_s"] = lost
+        outcome["fell_behind"] = outcome["ticks_behind"] > 0 or lost > 0
         if outcome["fell_behind"]:
             log.warning("session %s: trial %d fell behind: %d tick(s) more than %d ms late, "
                         "max %.1f ms (caught up; no frame lost)", self.id[:6], plan.index + 1,

@@ -377,3 +377,21 @@ def test_a_dropped_network_ends_the_trial_within_seconds(tmp_path):
         back = Player(base, s["id"])
         assert back.state("ready")["trial"] == 2
         back.close()
+
+
+def test_participants_beyond_the_trial_limit_wait_their_turn(tmp_path):
+    opts = options(tmp_path, [PROTOCOL.format(partner="dpmp", trials=1, length=1.0)],
+                   max_trials=1)
+    with server(opts) as base:
+        first = Player(base, start_session(base, protocol="short")["id"])
+        second = Player(base, start_session(base, protocol="short")["id"])
+        first.send({"type": "start"})
+        first.state("running")
+        second.send({"type": "start"})
+        queued = second.state("queued")
+        assert "1 trials at once" in queued["notice"]
+        first.state("done")
+        assert second.state("done")["outcome"]["ended"] == "time limit"
+        for p in (first, second):
+            p.close()
+        assert len(recordings(opts)) == 2

@@ -184,6 +184,8 @@
         `Your herder is blue. Move it with W A S D or the arrow keys, by holding the mouse on the field, ` +
         `or with a gamepad. Bring all targets into the green circle and keep them there.${other}`;
       label = mine ? "" : "Start (Space)";
+    } else if (s.state === "queued") {
+      text = s.notice || "Waiting for a free place on the server…";
     } else if (s.state === "countdown") {
       text = "Get ready…";
     } else if (s.state === "feedback") {

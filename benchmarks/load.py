@@ -1,0 +1,240 @@
+"""Load: N co-play sessions at once on one server, each a scripted participant with an agent.
+
+For each N in --sessions (default 1 4 8 16), starts a fresh ``herding serve`` process
+(127.0.0.1, a free port), creates N sessions whose one trial lasts --seconds with the --partner
+agent (the trial does not end on success), and connects, per session, a scripted participant
+that sends 60 messages/s over the play websocket (held keys and pointer steering, as
+``benchmarks/coplay.py``) and a scripted tab that receives the viser scene. All trials start
+together. Then it reads every trial's recording and prints one row per N:
+
+- tick lateness (actual − scheduled start of a tick), ms: the median over sessions of each
+  session's p50 and p99, and the worst session's p99 and max;
+- ticks more than one 20 ms period late (caught up, never dropped), summed over sessions, how
+  many sessions fell behind (their recordings are flagged ``fell_behind``), and the most real
+  time a session's schedule gave up (more than 0.2 s behind, a trial moves its clock on rather
+  than catch up; it then lasts that much longer);
+- skipped frames: frames missing from the recordings (expected − recorded), summed;
+- CPU: the server process's CPU time over the trials' wall time (100 % = one core), and the
+  whole machine's busy share of its 2 cores (the scripted clients run on the same machine).
+
+Everything listens on 127.0.0.1 and every run is bounded by --seconds plus a timeout.
+
+    .venv/bin/python benchmarks/load.py                      # the README's table (30 s runs)
+    .venv/bin/python benchmarks/load.py --sessions 8 --seconds 60 --json out.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import urllib.request
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from websockets.sync.client import connect
+
+from herding.record import read_trial
+from server.app import VISER_SUBPROTOCOL
+
+TOKEN = "load-benchmark"
+KEYS = [("right",), ("right", "up"), ("up",), ("left", "up"), ("left",), ("left", "down"),
+        ("down",), ("right", "down")]
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process, s."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _machine_busy() -> tuple[int, int]:
+    """(busy, total) jiffies of all CPUs."""
+    v = [int(x) for x in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
+    idle = v[3] + v[4]
+    return sum(v) - idle, sum(v)
+
+
+def _post(base: str, path: str, body: dict[str, Any]) -> dict[str, Any]:
+    req = urllib.request.Request(base + path, data=json.dumps(body).encode(),
+                                 headers={"Content-Type": "application/json"})
+    with urllib.request.urlopen(req, timeout=30) as r:
+        return json.loads(r.read())
+
+
+def _participant(ws_base: str, sid: str, go: threading.Event, stop: threading.Event) -> None:
+    """Seat 0 of one session: start when ``go`` is set, then 60 messages/s until ``stop``."""
+    with connect(f"{ws_base}/ws/play/{sid}?seat=0", max_size=None) as ws:
+        ws.send(json.dumps({"type": "hello", "aspect": 16 / 9}))
+
+        def drain() -> None:
+            try:
+                while True:
+                    ws.recv()
+            except Exception:  # closed
+                return
+
+        threading.Thread(target=drain, daemon=True).start()
+        go.wait()
+        ws.send(json.dumps({"type": "start"}))
+        held: set[str] = set()
+        t0 = time.perf_counter()
+        n = 0
+        while not stop.is_set():
+            t = time.perf_counter() - t0
+            phase = int(t / 0.25)
+            stamp = time.time() * 1e3
+            want = set(KEYS[(phase // 2) % len(KEYS)]) if phase % 2 == 0 else set()
+            if want != held:
+                for k in sorted(held - want):
+                    ws.send(json.dumps({"type": "key", "key": k, "down": False, "t": stamp}))
+                for k in sorted(want - held):
+                    ws.send(json.dumps({"type": "key", "key": k, "down": True, "t": stamp}))
+                held = want
+            elif phase % 2:
+                ws.send(json.dumps({"type": "pointer", "x": 0.3 * math.cos(t),
+                                    "y": 0.2 * math.sin(t), "t": stamp}))
+            else:
+                ws.send(json.dumps({"type": "ping", "t": stamp}))
+            n += 1
+            time.sleep(max(0.0, t0 + n / 60.0 - time.perf_counter()))
+
+
+def _tab(ws_base: str, sid: str, stop: threading.Event) -> None:
+    """A scripted viser tab (see benchmarks/coplay.py): one camera report, then receive."""
+    import msgspec
+
+    camera = msgspec.msgpack.encode({
+        "type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0],
+        "position": [0.0, 0.0, 7.7], "fov": 0.14, "near": 0.01, "far": 100.0,
+        "image_height": 520, "image_width": 900, "look_at": [0.0, 0.0, 0.0],
+        "up_direction": [0.0, 1.0, 0.0]})
+    with connect(f"{ws_base}/viser/{sid}/view?token={TOKEN}",
+                 subprotocols=[VISER_SUBPROTOCOL], max_size=None) as ws:
+        ws.send(camera)
+        while not stop.is_set():
+            try:
+                ws.recv(timeout=0.2)
+            except TimeoutError:
+                continue
+
+
+def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int) -> dict[str, Any]:
+    """One load level: n sessions for ``seconds``; returns its figures."""
+    proto = tmp / f"load{n}.toml"
+    proto.write_text(f'name = "load"\n[[block]]\nname = "load"\npartner = "{partner}"\n'
+                     f"trials = 1\nseed = 7000\n"
+                     f"set = {{ trial_length_s = {seconds}, end_on_success = false }}\n")
+    rec = tmp / f"rec{n}"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "herding.cli", "serve", "--port", "0", "--partner", partner,
+         "--protocol", str(proto), "--recordings", str(rec), "--countdown", "1",
+         "--token", TOKEN, "--max-trials", str(max_trials)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        base = None
+        while base is None:
+            line = proc.stdout.readline()
+            if not line and proc.poll() is not None:
+                raise RuntimeError("the server did not start")
+            m = re.search(r"Open (http://[\d.]+:\d+)/", line)
+            base = m.group(1) if m else None
+        threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
+        ws_base = base.replace("http://", "ws://")
+        sids = [_post(base, "/api/sessions", {"participant": f"L{i:02d}", "protocol": "load"})
+                ["id"] for i in range(n)]
+        go, stop = threading.Event(), threading.Event()
+        threads = [threading.Thread(target=f, args=a, daemon=True) for sid in sids
+                   for f, a in ((_participant, (ws_base, sid, go, stop)),
+                                (_tab, (ws_base, sid, stop)))]
+        for t in threads:
+            t.start()
+        time.sleep(2.0)  # every socket and tab connected
+        cpu0, busy0, wall0 = _cpu_seconds(proc.pid), _machine_busy(), time.perf_counter()
+        go.set()
+        deadline = time.monotonic() + seconds + 30
+        while len(list(rec.rglob("*.jsonl.gz"))) < n and time.monotonic() < deadline:
+            time.sleep(0.25)
+        wall = time.perf_counter() - wall0
+        cpu, busy = _cpu_seconds(proc.pid) - cpu0, _machine_busy()
+        stop.set()
+        for t in threads:
+            t.join(timeout=5)
+    finally:
+        proc.terminate()
+        proc.wait(30)
+    expected = round(seconds / 0.02) + 1
+    p50s, p99s, maxes, behind, fell, skipped, lost, wall_s = [], [], [], 0, 0, 0, 0.0, []
+    paths = sorted(rec.rglob("*.jsonl.gz"))
+    for path in paths:
+        trial = read_trial(path)
+        late = (trial.tick_s[1:, 1] - trial.tick_s[1:, 0]) * 1e3
+        p50s.append(np.percentile(late, 50))
+        p99s.append(np.percentile(late, 99))
+        maxes.append(late.max())
+        behind += int(np.sum(late > 20.0))
+        fell += bool(trial.outcome.get("fell_behind"))
+        lost = max(lost, trial.outcome.get("schedule_lost_s", 0.0))
+        wall_s.append(trial.tick_s[-1, 1])
+        skipped += expected - trial.frames
+    skipped += (n - len(paths)) * expected
+    return {
+        "sessions": n, "seconds": seconds, "partner": partner, "recordings": len(paths),
+        "lateness_ms": {"median_p50": float(np.median(p50s)),
+                        "median_p99": float(np.median(p99s)),
+                        "worst_p99": float(np.max(p99s)), "worst_max": float(np.max(maxes))},
+        "ticks_over_20ms": behind, "sessions_fell_behind": fell, "skipped_frames": skipped,
+        "worst_schedule_lost_s": lost, "longest_trial_wall_s": float(max(wall_s)),
+        "server_cpu_percent_of_a_core": 100 * cpu / wall,
+        "machine_busy_percent": 100 * (busy[0] - busy0[0]) / max(1, busy[1] - busy0[1]),
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sessions", type=int, nargs="+", default=[1, 4, 8, 16],
+                    help="load levels: concurrent sessions (default 1 4 8 16; at most 32)")
+    ap.add_argument("--seconds", type=float, default=30.0, help="trial length, s (default 30)")
+    ap.add_argument("--partner", default="ts", help="every session's agent (default ts)")
+    ap.add_argument("--max-trials", type=int, default=0,
+                    help="the server's --max-trials (default 0: no limit, every session runs "
+                    "at once)")
+    ap.add_argument("--json", help="also write the rows to this JSON file")
+    args = ap.parse_args()
+    if any(not 1 <= n <= 32 for n in args.sessions) or not 1 <= args.seconds <= 300:
+        ap.error("sessions must be 1..32 and seconds 1..300")
+    rows = []
+    print(f"{'N':>3}  {'p50':>6} {'p99':>6} {'worst p99':>9} {'max':>7}  {'>20ms':>6} "
+          f"{'fell':>4} {'lost s':>6} {'skipped':>7}  {'server CPU':>10} {'machine':>7}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in args.sessions:
+            print(f"  running {n} session(s) for {args.seconds:.0f} s ...", file=sys.stderr,
+                  flush=True)
+            r = run(n, args.seconds, args.partner, Path(tmp), args.max_trials)
+            rows.append(r)
+            lat = r["lateness_ms"]
+            print(f"{n:>3}  {lat['median_p50']:6.3f} {lat['median_p99']:6.2f} "
+                  f"{lat['worst_p99']:9.2f} {lat['worst_max']:7.1f}  {r['ticks_over_20ms']:>6} "
+                  f"{r['sessions_fell_behind']:>4} {r['worst_schedule_lost_s']:6.1f} "
+                  f"{r['skipped_frames']:>7}  "
+                  f"{r['server_cpu_percent_of_a_core']:9.0f}% {r['machine_busy_percent']:6.0f}%",
+                  flush=True)
+    print("lateness in ms: medians over sessions of each session's p50 and p99; the worst "
+          "session's p99 and max. >20ms: ticks a period late (caught up); fell: sessions "
+          "flagged fell_behind; lost s: the most real time a session's schedule gave up "
+          "(it ran that much longer); skipped: frames missing.")
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
