@@ -160,7 +160,8 @@ def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int) -> dic
         time.sleep(2.0)  # every socket and tab connected
         cpu0, busy0, wall0 = _cpu_seconds(proc.pid), _machine_busy(), time.perf_counter()
         go.set()
-        deadline = time.monotonic() + seconds + 30
+        rounds = math.ceil(n / max_trials) if max_trials else 1  # queued sessions run later
+        deadline = time.monotonic() + rounds * (seconds + 5) + 30
         while len(list(rec.rglob("*.jsonl.gz"))) < n and time.monotonic() < deadline:
             time.sleep(0.25)
         wall = time.perf_counter() - wall0

@@ -296,7 +296,7 @@ class Session(Stage):
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name=f"session-{self.id[:6]}",
                                         daemon=True)
-        self._thread.start()
+        """Started when the first person connects: a session nobody opens costs no thread."""
 
     # ------------------------------------------------------------------ people
     @property
@@ -308,6 +308,8 @@ class Session(Stage):
                 participant: str | None = None) -> None:
         """A person's page connected to ``seat``."""
         with self._lock:
+            if not self._thread.is_alive() and not self._stop.is_set():
+                self._thread.start()
             self.last_activity = time.time()
             s = self.seats[seat]
             s.send = send
@@ -415,7 +417,8 @@ class Session(Stage):
                 self._abort = "the server shut down"
         self._stop.set()
         self._wake.set()
-        self._thread.join(timeout=5)
+        if self._thread.is_alive():
+            self._thread.join(timeout=5)
 
     def _loop(self) -> None:
         while not self._stop.is_set():

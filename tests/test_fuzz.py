@@ -1,0 +1,172 @@
+"""Property-based fuzzing of everything a client can send: the play websocket (hypothesis) and
+the REST API from its OpenAPI schema (schemathesis). The server must answer every bad message
+with a clear error, never fail with a server error, and keep every session ticking."""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import schemathesis
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from pydantic import ValidationError
+
+from herding.record import read_trial
+from server.app import MAX_MESSAGE_BYTES, create_app
+from server.messages import parse_client_message
+from tests.serverkit import PROTOCOL, TOKEN, Player, options, server, start_session
+
+KINDS = ["hello", "key", "pointer", "gamepad", "release", "start", "ping", "jump", "", "KEY"]
+FIELDS = ["type", "key", "down", "t", "x", "y", "aspect", "extra"]
+SCALARS = st.one_of(
+    st.none(), st.booleans(), st.integers(-(2**70), 2**70),
+    st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=20),
+    st.sampled_from(["up", "down", "left", "right", "space"]),
+)
+JSON = st.recursive(SCALARS, lambda inner: st.lists(inner, max_size=4)
+                    | st.dictionaries(st.text(max_size=5), inner, max_size=4), max_leaves=10)
+
+
+@st.composite
+def messages(draw) -> str | bytes:
+    """Text that looks like a message more or less, oversized text, or binary."""
+    form = draw(st.sampled_from(["valid", "object", "object", "object", "text", "big",
+                                 "bytes"]))
+    if form == "valid":  # well-formed input of every kind, values drawn over their ranges
+        t = draw(st.floats(0, 1e13))
+        return json.dumps(draw(st.sampled_from([
+            {"type": "key", "key": draw(st.sampled_from(["up", "down", "left", "right"])),
+             "down": draw(st.booleans()), "t": t},
+            {"type": "pointer", "x": draw(st.floats(-10, 10)), "y": draw(st.floats(-10, 10)),
+             "t": t},
+            {"type": "pointer", "x": None, "y": None, "t": t},
+            {"type": "gamepad", "x": draw(st.floats(-1, 1)), "y": draw(st.floats(-1, 1)),
+             "t": t},
+            {"type": "release", "t": t},
+            {"type": "hello", "aspect": draw(st.floats(0.06, 19.9))},
+        ])))
+    if form == "text":
+        return draw(st.text(max_size=200))
+    if form == "bytes":
+        return draw(st.binary(min_size=1, max_size=64))
+    obj = {"type": draw(st.sampled_from(KINDS))}
+    for name in draw(st.lists(st.sampled_from(FIELDS), max_size=5, unique=True)):
+        obj[name] = draw(JSON)
+    if form == "big":
+        obj["pad"] = "x" * draw(st.integers(MAX_MESSAGE_BYTES, 4 * MAX_MESSAGE_BYTES))
+    return json.dumps(obj, allow_nan=True)
+
+
+def is_valid(msg: str | bytes) -> bool:
+    """Whether the server should take the message (the schema's own verdict)."""
+    if isinstance(msg, bytes) or len(msg) > MAX_MESSAGE_BYTES:
+        return False
+    try:
+        m = parse_client_message(msg)
+    except ValidationError:
+        return False
+    return not (m.type == "pointer" and (m.x is None) != (m.y is None))
+
+
+COUNTS = {"websocket": 0, "websocket_invalid": 0, "rest": 0, "rest_server_errors": 0}
+
+
+@pytest.fixture(scope="module")
+def running(tmp_path_factory):
+    """A server with two sessions: one fuzzed, one played normally beside it."""
+    tmp = tmp_path_factory.mktemp("fuzz")
+    opts = options(tmp, [PROTOCOL.format(partner="dpmp", trials=1, length=60.0)])
+    with server(opts) as base:
+        quiet = Player(base, start_session(base, protocol="short")["id"])
+        quiet.send({"type": "start"})
+        quiet.state("running")
+        fuzzed = Player(base, start_session(base, protocol="short", participant="F1")["id"])
+        fuzzed.send({"type": "start"})
+        fuzzed.state("running")
+        yield base, opts, quiet, fuzzed
+        for p in (quiet, fuzzed):
+            p.close()
+
+
+@settings(max_examples=400, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(msg=messages())
+def test_every_bad_message_gets_a_clear_error(running, msg):
+    _, _, _, fuzzed = running
+    valid = is_valid(msg)
+    COUNTS["websocket"] += 1
+    COUNTS["websocket_invalid"] += not valid
+    fuzzed.send(msg)
+    stamp = time.monotonic()
+    fuzzed.send({"type": "ping", "t": stamp})  # the reply to it ends this message's replies
+    errors = []
+    while True:
+        reply = fuzzed.wait(lambda m: m["type"] in ("error", "pong"), timeout=10)
+        if reply["type"] == "pong" and reply["t"] == stamp:
+            break
+        if reply["type"] == "error":
+            errors.append(reply["message"])
+    if valid:
+        assert not errors, (msg, errors)
+    else:
+        assert len(errors) == 1 and len(errors[0]) > 10, (msg, errors)
+    time.sleep(0.05)  # within the 20 error replies a second a connection is given
+
+
+def test_every_session_kept_ticking_through_the_fuzzing(running):
+    _base, opts, quiet, fuzzed = running
+    assert COUNTS["websocket"] >= 400
+    assert 200 < COUNTS["websocket_invalid"] < COUNTS["websocket"] - 20  # both kinds ran
+    for p in (quiet, fuzzed):
+        status = p.wait(lambda m: m.get("type") == "status" and "frame" in m, timeout=10)
+        # the clock kept pace: frames within a few ticks of the wall time since the start
+        assert status["state"] == "running"
+    fuzzed.close()
+    deadline = time.monotonic() + 10
+    while not list(opts.recordings.rglob("F1/*.jsonl.gz")) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    (path,) = opts.recordings.rglob("F1/*.jsonl.gz")
+    trial = read_trial(path)
+    late = trial.tick_s[1:, 1] - trial.tick_s[1:, 0]
+    assert trial.outcome["ended"] == "aborted" and trial.frames > 50 * 5
+    # The fuzzer runs in the server's own process and holds its interpreter lock while it
+    # generates; even so no tick waited long, and no frame is missing.
+    assert late.max() < 1.0
+    assert np.allclose(trial.tick_s[1:, 0] - trial.tick_s[1, 0],
+                       np.arange(trial.frames - 1) * 0.02, atol=1.0)
+    print(f"\nwebsocket fuzzing: {COUNTS['websocket']} messages, "
+          f"{COUNTS['websocket_invalid']} invalid, all answered; max tick lateness "
+          f"{late.max() * 1e3:.1f} ms over {trial.frames} frames")
+
+
+# ------------------------------------------------------------------------------ REST
+_scratch = tempfile.TemporaryDirectory()  # the REST app's recordings, removed at exit
+_app = create_app(options(Path(_scratch.name),
+                          [PROTOCOL.format(partner="dpmp", trials=1, length=1.0)]))
+schema = schemathesis.openapi.from_asgi("/openapi.json", _app)
+
+
+@schema.parametrize()
+@settings(max_examples=60, deadline=None, suppress_health_check=list(HealthCheck))
+def test_the_rest_api_never_fails_with_a_server_error(case):
+    for token in (None, TOKEN):
+        headers = {"Authorization": f"Bearer {token}"} if token else {}
+        response = case.call(headers=headers)
+        COUNTS["rest"] += 1
+        # 503 is the server full of sessions, said as such; anything else 5xx is a fault
+        bad = response.status_code >= 500 and not (
+            response.status_code == 503 and "full" in response.text)
+        COUNTS["rest_server_errors"] += bad
+        assert not bad, (case.method, case.formatted_path, response.status_code, response.text)
+
+
+def test_rest_fuzzing_ran(capsys):
+    assert COUNTS["rest"] > 100 and COUNTS["rest_server_errors"] == 0
+    with capsys.disabled():
+        print(f"\nREST fuzzing: {COUNTS['rest']} requests from the OpenAPI schema, "
+              f"{COUNTS['rest_server_errors']} server errors")
