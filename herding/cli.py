@@ -520,8 +520,9 @@ def build_parser() -> argparse.ArgumentParser:
     se.add_argument("--countdown", type=float, default=3.0,
                     help="seconds the start layout is shown before a trial runs (default 3)")
     se.add_argument("--max-trials", type=int, default=4,
-                    help="trials that may run at once (default 4, what one process keeps at "
-                    "50 Hz on 2 cores; 0: no limit); participants beyond wait, told so")
+                    help="trials that may run at once (default 4; 0: no limit); participants "
+                    "beyond wait, told so. The README's load table shows what one process "
+                    "keeps up with")
     se.add_argument("--token",
                     help="the experimenter's token for the live sessions, recordings and "
                     "protocols (default: $HERDING_TOKEN, else a new random one, printed)")

@@ -76,7 +76,8 @@ class SessionSettings:
     """Seconds the start layout is shown before a trial runs."""
     max_trials: int = 0
     """Trials that may run at once on this server (0: no limit). A participant beyond it
-    waits, told so, until a trial ends: one process keeps its 50 Hz for about 4 (README)."""
+    waits, told so, until a trial ends (the README's load table shows what one process
+    keeps up with)."""
     slots: threading.BoundedSemaphore | None = field(init=False, default=None)
 
     def __post_init__(self) -> None:
