@@ -556,19 +556,19 @@ class Session(Stage):
             if self._abort:
                 break
             time.sleep(0.01)
-        with self._lock:
-            if self._abort is None:
-                self.state = "running"
-        self.broadcast_status()
 
         writer = RecordingWriter(path, config, plan.seed, described, meta,
                                  flush_every=FLUSH_EVERY)
         zero = np.zeros((2, 2))
         writer.append(0.0, world.herder_pos[0], world.target_pos[0], world.herder_vel[0],
                       world.target_vel[0], zero, (0.0, 0.0))
-        for h in humans:
-            drivers[h].drain(-1)  # inputs from before the start only set the held state
-            writer.add_input({**drivers[h].input.snapshot(), "k": 0, "herder": h})
+        with self._lock:  # from here on, every input is an event of the recording
+            for h in humans:
+                drivers[h].drain(-1)  # inputs from before the start only set the held state
+                writer.add_input({**drivers[h].input.snapshot(), "k": 0, "herder": h})
+            if self._abort is None:
+                self.state = "running"
+        self.broadcast_status()
         lateness: list[float] = []
         t0 = origin = time.perf_counter()
         lost = 0.0
