@@ -38,7 +38,13 @@ def rerun(trial: Trial, make_partner: Callable[[str], Controller]) -> Trial:
         if d.get("name") == "human":
             drivers.append(InputReplayController(e for e in trial.inputs if e.get("herder") == h))
         else:
-            drivers.append(make_partner(d.get("path") or d["name"]))
+            partner = make_partner(d.get("path") or d["name"])
+            now = getattr(partner, "describe", dict)().get("sha256")
+            if d.get("sha256") and now != d["sha256"]:
+                raise ValueError(f"herder {h} was {d['name']} with model sha256 "
+                                 f"{d['sha256'][:12]}…, but {d.get('path') or d['name']} is "
+                                 f"now {str(now)[:12]}…: the re-run would not be the same agent")
+            drivers.append(partner)
     out = run(trial.config, [trial.seed], drivers, max_frames=trial.frames - 1)
     n = min(out.herder_pos.shape[0], trial.frames)
     return Trial(config=trial.config, seed=trial.seed, drivers=trial.drivers,

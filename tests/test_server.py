@@ -395,3 +395,19 @@ def test_participants_beyond_the_trial_limit_wait_their_turn(tmp_path):
         for p in (first, second):
             p.close()
         assert len(recordings(opts)) == 2
+
+
+def test_a_rerun_refuses_a_different_model_than_the_recorded_one(short):
+    from dataclasses import replace
+
+    base, opts = short
+    p = Player(base, start_session(base, protocol="short")["id"])
+    p.send({"type": "start"})
+    p.state("done")
+    p.close()
+    (path,) = recordings(opts)
+    trial = read_trial(path)
+    forged = replace(trial, drivers=[trial.drivers[0],
+                                     {"name": "ts", "path": "ts", "sha256": "0" * 64}])
+    with pytest.raises(ValueError, match="would not be the same agent"):
+        rerun(forged, registry.make)
