@@ -351,6 +351,10 @@ def create_app(options: ServerOptions) -> FastAPI:
     def api_recordings(format: str = "json") -> Any:
         """Every recording with its outcome: JSON (default) or ``?format=csv``."""
         rows = list_recordings(options.recordings)
+        live = {s.writing.resolve() for s in coplay.sessions.values() if s.writing}
+        for row in rows:  # a trial still being written is not a cut-off one
+            if (options.recordings / row["path"]).resolve() in live:
+                row["status"] = "recording"
         if format == "csv":
             return PlainTextResponse(recordings_csv(rows), media_type="text/csv")
         if format != "json":

@@ -174,6 +174,8 @@ class Stage(ABC):
         self.bytes_out = 0
         """Bytes sent to this session's viser tabs so far (counted by the proxy)."""
         self.recordings: list[str] = []
+        self.writing: Path | None = None
+        """The partial file of the trial being recorded now, if one is."""
         self.watchers: set[Callable[[dict[str, Any]], None]] = set()
         """Senders to the experimenter's watch pages (status only, no input)."""
         self._world: WorldState | None = None
@@ -559,6 +561,7 @@ class Session(Stage):
 
         writer = RecordingWriter(path, config, plan.seed, described, meta,
                                  flush_every=FLUSH_EVERY)
+        self.writing = writer.partial_path
         zero = np.zeros((2, 2))
         writer.append(0.0, world.herder_pos[0], world.target_pos[0], world.herder_vel[0],
                       world.target_vel[0], zero, (0.0, 0.0))
@@ -631,6 +634,7 @@ class Session(Stage):
                         "max %.1f ms (caught up; no frame lost)", self.id[:6], plan.index + 1,
                         outcome["ticks_behind"], round(dt * 1e3), lat.max())
         writer.close(outcome)
+        self.writing = None
         with self._lock:
             self.recordings.append(str(path))
             self.last_outcome = {k: outcome[k] for k in ("success", "completion_time_s", "ended")}

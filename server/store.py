@@ -2,7 +2,9 @@
 
 Recordings live under one folder, one sub-folder per participant, in the ``herding.record``
 format (``*.jsonl.gz``; a trial still being written, or cut off by a crash, is
-``*.jsonl.gz.partial``). ``list_recordings`` summarises each from its header and end line;
+``*.jsonl.gz.partial``). ``list_recordings`` summarises each from its header and end line
+(status "complete", or "incomplete" without one; the server shows a trial it is writing now as
+"recording");
 ``recording_path`` resolves a name from a URL without ever leaving the folder.
 ``recover_partials`` finishes, at start, the recordings a crash cut off.
 ``Participants`` numbers participants per protocol in order of first arrival (for

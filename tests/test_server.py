@@ -411,3 +411,17 @@ def test_a_rerun_refuses_a_different_model_than_the_recorded_one(short):
                                      {"name": "ts", "path": "ts", "sha256": "0" * 64}])
     with pytest.raises(ValueError, match="would not be the same agent"):
         rerun(forged, registry.make)
+
+
+def test_the_trial_being_recorded_is_listed_as_recording(tmp_path):
+    opts = options(tmp_path, [PROTOCOL.format(partner="dpmp", trials=1, length=3.0)])
+    with server(opts) as base:
+        p = Player(base, start_session(base, protocol="short")["id"])
+        p.send({"type": "start"})
+        p.state("running")
+        _, rows = request(base, "/api/recordings", token=TOKEN)
+        assert [r["status"] for r in rows] == ["recording"]
+        p.state("done")
+        _, rows = request(base, "/api/recordings", token=TOKEN)
+        assert [r["status"] for r in rows] == ["complete"]
+        p.close()
