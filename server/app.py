@@ -77,6 +77,8 @@ MAX_MESSAGE_BYTES = 1024
 RATE_LIMIT = 240.0
 """Play-socket messages per second a page may send (a burst of as many is allowed); a page
 sends at most 60 pointer or stick updates a second plus its key events."""
+POSTS_PER_MINUTE = 30
+"""New-session and join requests a client (by address) may make per minute."""
 MAX_SESSIONS = 64
 """Live sessions a server holds at once; a new participant beyond that gets 503."""
 IDLE_S = 3600.0
@@ -269,6 +271,15 @@ def create_app(options: ServerOptions) -> FastAPI:
                                 headers={"WWW-Authenticate": "Bearer"})
 
     staff = [Depends(experimenter)]
+    buckets: dict[str, _Limiter] = {}
+
+    def paced(request: Request) -> None:
+        """At most ``POSTS_PER_MINUTE`` session or join requests a minute per client (429):
+        a flood can neither fill the server nor guess join codes."""
+        host = request.client.host if request.client else "?"
+        bucket = buckets.setdefault(host, _Limiter(POSTS_PER_MINUTE / 60.0, POSTS_PER_MINUTE))
+        if not bucket.allow():
+            raise HTTPException(429, f"too many requests: at most {POSTS_PER_MINUTE} a minute")
 
     # ------------------------------------------------------------------ pages
     @app.get("/", response_model=None, include_in_schema=False)
@@ -318,14 +329,14 @@ def create_app(options: ServerOptions) -> FastAPI:
                              "config": b.config.to_dict()} for b in p.blocks]}
                 for p in options.protocols]
 
-    @app.post("/api/sessions", status_code=201)
+    @app.post("/api/sessions", status_code=201, dependencies=[Depends(paced)])
     def api_new_session(req: SessionRequest) -> dict[str, Any]:
         """Start a participant's run."""
         session = coplay.new_session(req)
         return {"id": session.id, "code": session.code if session.two_people else None,
                 "play_url": f"/play/{session.id}?seat=0"}
 
-    @app.post("/api/join")
+    @app.post("/api/join", dependencies=[Depends(paced)])
     def api_join(req: JoinRequest) -> dict[str, Any]:
         """A second person joins a human–human session by its code."""
         code = req.code.upper()
@@ -418,10 +429,12 @@ def create_app(options: ServerOptions) -> FastAPI:
 
 
 class _Limiter:
-    """A token bucket of ``RATE_LIMIT`` messages/s, and the pacing of error replies."""
+    """A token bucket (``rate`` per second, bursts of ``burst``), and the pacing of error
+    replies."""
 
-    def __init__(self) -> None:
-        self.tokens = RATE_LIMIT
+    def __init__(self, rate: float = RATE_LIMIT, burst: float = RATE_LIMIT) -> None:
+        self.rate, self.burst = rate, burst
+        self.tokens = burst
         self.last = time.monotonic()
         self.last_error = self.last
         self.error_tokens = ERROR_REPLIES
@@ -430,7 +443,7 @@ class _Limiter:
 
     def allow(self) -> bool:
         now = time.monotonic()
-        self.tokens = min(RATE_LIMIT, self.tokens + (now - self.last) * RATE_LIMIT)
+        self.tokens = min(self.burst, self.tokens + (now - self.last) * self.rate)
         self.last = now
         if self.tokens >= 1.0:
             self.tokens -= 1.0

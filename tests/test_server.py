@@ -425,3 +425,14 @@ def test_the_trial_being_recorded_is_listed_as_recording(tmp_path):
         _, rows = request(base, "/api/recordings", token=TOKEN)
         assert [r["status"] for r in rows] == ["complete"]
         p.close()
+
+
+def test_session_and_join_requests_are_paced_per_client(short):
+    from server.app import POSTS_PER_MINUTE
+
+    base, _ = short
+    statuses = [request(base, "/api/join", {"code": "ABCDEF", "participant": "P9"})[0]
+                for _ in range(POSTS_PER_MINUTE + 1)]
+    assert statuses[:POSTS_PER_MINUTE] == [404] * POSTS_PER_MINUTE
+    status, err = request(base, "/api/sessions", {"participant": "P9", "protocol": "short"})
+    assert statuses[-1] == 429 and status == 429 and "a minute" in err["detail"]
