@@ -7,8 +7,9 @@ limit as every other driver (the world clips it again).
 
 - keyboard: W A S D or the arrow keys; each held direction drives its axis at the full speed
   limit, so two keys move diagonally; releasing every key stops the herder.
-- pointer: the herder moves towards the pointer's position on the field (a first-order
-  follow with time constant ``POINTER_LAG_S``); the pointer leaving the field stops it.
+- pointer: while the page's pointer button is held on the field, the herder moves towards
+  the pointer's position (a first-order follow with time constant ``POINTER_LAG_S``); letting
+  go (a pointer event with no position) stops it.
 - gamepad: the left stick's deflection (−1 .. 1 per axis, a dead zone removed) times the limit.
 
 The most recent event's device is the one that steers. An event is a dict (validated by the
@@ -16,7 +17,7 @@ server before it gets here):
 
 - ``{"kind": "key", "key": "up" | "down" | "left" | "right", "down": bool}``
 - ``{"kind": "pointer", "x": m, "y": m}`` (world frame) or ``{"kind": "pointer", "x": None,
-  "y": None}`` (left the field)
+  "y": None}`` (let go)
 - ``{"kind": "gamepad", "x": -1..1, "y": -1..1}`` (stick right and up are positive)
 - ``{"kind": "release"}``: everything let go (the page lost focus)
 - ``{"kind": "state", ...}``: a whole ``InputState.snapshot()``, used to start a recording.

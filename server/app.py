@@ -201,6 +201,10 @@ class CoPlay:
             protocol = self.protocol(req.protocol)
         else:
             partner = req.partner or self.options.partner
+            offered = {*self.options.partners, self.options.partner}
+            if partner not in offered:  # a participant never names a file to load
+                raise HTTPException(422, f"partner {partner!r} is not offered here; choose "
+                                    f"one of {', '.join(sorted(offered))}")
             if req.preset not in PRESETS:
                 raise HTTPException(422, f"unknown preset {req.preset!r}; choose one of "
                                     f"{', '.join(sorted(PRESETS))}")
@@ -340,7 +344,7 @@ def create_app(options: ServerOptions) -> FastAPI:
     def api_join(req: JoinRequest) -> dict[str, Any]:
         """A second person joins a human–human session by its code."""
         code = req.code.upper()
-        for session in coplay.sessions.values():
+        for session in list(coplay.sessions.values()):
             if session.code == code and session.two_people:
                 seat = session.seats[1]
                 if seat.send is not None and seat.participant != req.participant:
@@ -352,7 +356,7 @@ def create_app(options: ServerOptions) -> FastAPI:
     @app.get("/api/sessions", dependencies=staff)
     def api_sessions() -> list[dict[str, Any]]:
         """Live sessions with their state and tick health."""
-        return [s.describe() for s in coplay.sessions.values()]
+        return [s.describe() for s in list(coplay.sessions.values())]
 
     @app.get("/api/sessions/{sid}", dependencies=staff)
     def api_session(sid: str) -> dict[str, Any]:
@@ -362,7 +366,8 @@ def create_app(options: ServerOptions) -> FastAPI:
     def api_recordings(format: str = "json") -> Any:
         """Every recording with its outcome: JSON (default) or ``?format=csv``."""
         rows = list_recordings(options.recordings)
-        live = {s.writing.resolve() for s in coplay.sessions.values() if s.writing}
+        live = {w.resolve() for w in (s.writing for s in list(coplay.sessions.values()))
+                if w is not None}
         for row in rows:  # a trial still being written is not a cut-off one
             if (options.recordings / row["path"]).resolve() in live:
                 row["status"] = "recording"
@@ -525,6 +530,7 @@ async def _play(ws: WebSocket, session: Stage, seat: int) -> None:
 
     session.connect(seat, send)
     human = session.seats[seat].human
+    takes_input = isinstance(session, Session)  # a replay has no one to steer
     try:
         while True:
             raw = await ws.receive()
@@ -534,9 +540,9 @@ async def _play(ws: WebSocket, session: Stage, seat: int) -> None:
             if text is None:
                 reject("binary messages are not accepted; send JSON text")
                 continue
-            if len(text) > MAX_MESSAGE_BYTES:
-                reject(f"message of {len(text)} characters refused (limit "
-                       f"{MAX_MESSAGE_BYTES})")
+            size = len(text.encode("utf-8", "surrogatepass"))
+            if size > MAX_MESSAGE_BYTES:
+                reject(f"message of {size} bytes refused (limit {MAX_MESSAGE_BYTES})")
                 continue
             if not limiter.allow():
                 reject(f"too many messages: over {RATE_LIMIT:.0f}/s, "
@@ -548,6 +554,8 @@ async def _play(ws: WebSocket, session: Stage, seat: int) -> None:
                 reject(f"invalid message: {_describe_error(err)}")
                 continue
             kind = msg.type
+            if kind in ("key", "pointer", "gamepad", "release") and not takes_input:
+                continue
             if kind == "key":
                 human.push({"kind": "key", "key": msg.key, "down": msg.down, "t_page": msg.t})
             elif kind == "pointer":
@@ -559,8 +567,8 @@ async def _play(ws: WebSocket, session: Stage, seat: int) -> None:
                 human.push({"kind": "gamepad", "x": msg.x, "y": msg.y, "t_page": msg.t})
             elif kind == "release":
                 human.push({"kind": "release", "t_page": msg.t})
-            elif kind == "start":
-                session.press_start(seat)
+            elif kind == "start":  # may check the disk: off the event loop
+                await asyncio.to_thread(session.press_start, seat)
             elif kind == "hello":
                 session.set_aspect(seat, msg.aspect)
                 put({**session.status(), "seat": seat})

@@ -24,8 +24,9 @@ A protocol is a TOML file (example: ``server/protocols/example.toml``)::
 
 ``order = "counterbalanced"`` rotates the non-practice blocks by a balanced Latin square over
 participants: the n-th participant (counted from 0, in order of first arrival) gets row
-n mod (number of blocks), so each block appears in each position equally often and, for an even
-number of blocks, each block follows each other block equally often.
+n mod m, with m the number of blocks when it is even and twice it when it is odd (the square
+and its mirror), so each block appears in each position equally often and each block follows
+each other block equally often.
 
 ``load_protocol`` validates everything (unknown keys, types, presets, task fields, partner
 names, seed counts) and raises ``ProtocolError`` naming the file and the field.

@@ -1,10 +1,11 @@
 """Playing a recording back in the browser, and checking it against a headless re-run.
 
-``ReplaySession`` shows a recorded trial in real time in the same play page (Space pauses and
-resumes; at the end it starts over). ``rerun`` runs the recorded trial again headless, from its
-config and seed, with the recorded human inputs (``policies.human.InputReplayController``) and
-the recorded agent partner, and ``compare_frames`` says whether the frames are the same, bit
-for bit: the recording is a faithful replay when they are.
+``ReplaySession`` shows a recorded trial in real time in the same play page (Space plays and
+pauses; at the end, Space plays it again from the start). ``rerun`` runs the recorded trial
+again headless, from its config and seed, with the recorded human inputs
+(``policies.human.InputReplayController``) and the recorded agent partner, and
+``compare_frames`` says whether the frames are the same, bit for bit: the recording is a
+faithful replay when they are.
 """
 
 from __future__ import annotations

@@ -332,10 +332,11 @@ class Session(Stage):
             s.send = None
             s.ready = False
             s.human.push({"kind": "release"})
-            if self.state in PLAYING:
+            if self.state == "running":
                 self._abort = f"seat {seat} ({s.participant}) disconnected"
-            elif self.state in ("ready", "feedback", "queued"):
-                self.state = "waiting"
+            elif self.state in ("ready", "feedback", "queued", "countdown"):
+                self.state = "waiting"  # a trial not yet started stays to be played
+                self.notice = None
         self._wake.set()
         self.broadcast_status()
 
@@ -352,6 +353,7 @@ class Session(Stage):
                     try:  # refuse a trial that could not be saved, and say why
                         check_writable(self._folder())
                         self.notice = None
+                        self._abort = None
                         self.state = "countdown"
                     except OSError as err:
                         log.error("session %s: trial refused: %s", self.id[:6], err)
@@ -416,7 +418,7 @@ class Session(Stage):
     def close(self) -> None:
         """Stop the loop (a running trial is aborted and kept); waits for the thread."""
         with self._lock:
-            if self.state in PLAYING:
+            if self.state == "running":
                 self._abort = "the server shut down"
         self._stop.set()
         self._wake.set()
@@ -430,6 +432,8 @@ class Session(Stage):
                 if go:
                     plan = self.plan[self.trial_index]
             if not go:
+                for seat in self.seats:  # input between trials only sets the held state
+                    seat.human.drain(-1)
                 self._wake.wait(0.5)
                 self._wake.clear()
                 continue
@@ -497,13 +501,12 @@ class Session(Stage):
         drivers, described = self._controllers(plan)
         for h, c in enumerate(drivers):
             c.reset(world, config, h)
-        humans = [h for h, c in enumerate(drivers) if isinstance(c, HumanController)]
         path = self._recording_path(plan)
         meta = {
             "source": "herding serve",
             "session": self.id,
             "participant": self.seats[0].participant,
-            "participants": [self.seats[h].participant for h in humans],
+            "participants": [d["participant"] for d in described if d["name"] == "human"],
             "participant_number": self.participant_number,
             "protocol": self.protocol.name,
             "protocol_source": self.protocol.source,
@@ -539,6 +542,8 @@ class Session(Stage):
                 slots.release()
                 return False
             if self.state != "queued":
+                with self._lock:
+                    self.notice = None
                 return False
         return False
 
@@ -549,28 +554,32 @@ class Session(Stage):
         dt = config.dt
         humans = [h for h, c in enumerate(drivers) if isinstance(c, HumanController)]
         with self._lock:
-            self._abort = None
             self._world = world
         self._redraw()
         self.broadcast_status()
         deadline = time.monotonic() + self.settings.countdown_s
-        while time.monotonic() < deadline and not self._stop.is_set():
-            if self._abort:
-                break
+        while time.monotonic() < deadline and self.state == "countdown":
+            if self._stop.is_set():
+                return
             time.sleep(0.01)
 
-        writer = RecordingWriter(path, config, plan.seed, described, meta,
-                                 flush_every=FLUSH_EVERY)
-        self.writing = writer.partial_path
-        zero = np.zeros((2, 2))
-        writer.append(0.0, world.herder_pos[0], world.target_pos[0], world.herder_vel[0],
-                      world.target_vel[0], zero, (0.0, 0.0))
+        writer = None
         with self._lock:  # from here on, every input is an event of the recording
+            missing = [i for i in self.people_seats() if self.seats[i].send is None]
+            if self.state != "countdown" or missing or self._stop.is_set():
+                if self.state == "countdown":  # someone left at the last moment
+                    self.state = "waiting"
+                return  # nothing was recorded; the same trial is played next
+            writer = RecordingWriter(path, config, plan.seed, described, meta,
+                                     flush_every=FLUSH_EVERY)
+            self.writing = writer.partial_path
+            writer.append(0.0, world.herder_pos[0], world.target_pos[0], world.herder_vel[0],
+                          world.target_vel[0], np.zeros((2, 2)), (0.0, 0.0))
             for h in humans:
                 drivers[h].drain(-1)  # inputs from before the start only set the held state
                 writer.add_input({**drivers[h].input.snapshot(), "k": 0, "herder": h})
-            if self._abort is None:
-                self.state = "running"
+            self._abort = None
+            self.state = "running"
         self.broadcast_status()
         lateness: list[float] = []
         t0 = origin = time.perf_counter()
@@ -579,7 +588,7 @@ class Session(Stage):
         failed = False
         _count_running(+1)
         try:
-            while not bool(world.done[0]) and self._abort is None:
+            while not bool(world.done[0]) and self._abort is None and not self._stop.is_set():
                 scheduled = t0 + k * dt
                 sleep_until(scheduled, _spin_s())
                 actual = time.perf_counter()
@@ -633,8 +642,16 @@ class Session(Stage):
             log.warning("session %s: trial %d fell behind: %d tick(s) more than %d ms late, "
                         "max %.1f ms (caught up; no frame lost)", self.id[:6], plan.index + 1,
                         outcome["ticks_behind"], round(dt * 1e3), lat.max())
-        writer.close(outcome)
-        self.writing = None
+        try:
+            writer.close(outcome)
+        except OSError as err:  # e.g. the disk filled: the partial file stays for recovery
+            log.exception("session %s: trial %d could not be finalised", self.id[:6],
+                          plan.index + 1)
+            writer.abandon()
+            failed = True
+            self._abort = outcome["abort_reason"] = f"the recording could not be closed: {err}"
+        finally:
+            self.writing = None
         with self._lock:
             self.recordings.append(str(path))
             self.last_outcome = {k: outcome[k] for k in ("success", "completion_time_s", "ended")}

@@ -198,7 +198,12 @@ def list_recordings(folder: Path) -> list[dict[str, Any]]:
         return []
     paths = [p for p in folder.rglob("*") if p.is_file() and (
         p.name.endswith(".jsonl.gz") or p.name.endswith(".jsonl.gz.partial"))]
-    rows = [_summary(folder, p) for p in paths]
+    rows = []
+    for p in paths:
+        try:
+            rows.append(_summary(folder, p))
+        except FileNotFoundError:  # published or recovered while we listed
+            continue
     return sorted(rows, key=lambda r: (r["modified_unix"], r["path"]))
 
 

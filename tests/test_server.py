@@ -49,6 +49,10 @@ def test_start_page_options_and_session_errors(short):
     assert request(base, "/api/sessions", {"participant": "a b"})[0] == 422
     status, err = request(base, "/api/sessions", {"participant": "P1", "partner": "robot"})
     assert status == 422 and "robot" in err["detail"]
+    # a participant never makes the server load a file of their choosing
+    status, err = request(base, "/api/sessions", {"participant": "P1",
+                                                  "partner": "/tmp/evil.zip"})
+    assert status == 422 and "not offered" in err["detail"]
     status, err = request(base, "/api/sessions", {"participant": "P1", "protocol": "nope"})
     assert status == 404 and "short" in err["detail"]
     assert request(base, "/play/not-a-session")[0] == 404
@@ -436,3 +440,24 @@ def test_session_and_join_requests_are_paced_per_client(short):
     assert statuses[:POSTS_PER_MINUTE] == [404] * POSTS_PER_MINUTE
     status, err = request(base, "/api/sessions", {"participant": "P9", "protocol": "short"})
     assert statuses[-1] == 429 and status == 429 and "a minute" in err["detail"]
+
+
+def test_leaving_during_the_countdown_records_nothing_and_keeps_the_trial(tmp_path):
+    opts = options(tmp_path, [PROTOCOL.format(partner="dpmp", trials=2, length=1.0)],
+                   countdown_s=1.0)
+    with server(opts) as base:
+        s = start_session(base, protocol="short")
+        p = Player(base, s["id"])
+        p.send({"type": "start"})
+        p.state("countdown")
+        p.close()
+        time.sleep(1.5)  # the countdown would have ended
+        assert not list(opts.recordings.rglob("*.jsonl.gz*"))
+        back = Player(base, s["id"])
+        status = back.state("ready")
+        assert status["trial"] == 1  # the same trial, still to be played
+        back.send({"type": "start"})
+        assert back.state("feedback")["outcome"]["ended"] == "time limit"
+        back.close()
+        (path,) = recordings(opts)
+        assert read_trial(path).seed == 11
