@@ -67,10 +67,10 @@ def _percentiles(x: np.ndarray) -> dict[str, float]:
             "max": float(np.max(x))}
 
 
-def _participant(base: str, sid: str, rate: float, stop: threading.Event,
+def _participant(base: str, sid: str, key: str, rate: float, stop: threading.Event,
                  counts: dict[str, int]) -> None:
     """Seat 0: hello, start, then input at ``rate`` Hz until ``stop``; counts bytes received."""
-    url = base.replace("http://", "ws://") + f"/ws/play/{sid}?seat=0"
+    url = base.replace("http://", "ws://") + f"/ws/play/{sid}?seat=0&key={key}"
     with connect(url, max_size=None) as ws:
         ws.send(json.dumps({"type": "hello", "aspect": 16 / 9}))
         ws.send(json.dumps({"type": "start"}))
@@ -183,7 +183,8 @@ def main() -> int:
                 tab.start()
                 print("a scripted tab receives the viser scene", flush=True)
             player = threading.Thread(target=_participant,
-                                      args=(base, sid, args.rate, stop, counts))
+                                      args=(base, sid, session.seats[0].key, args.rate, stop,
+                                            counts))
             player.start()
             while session.state != "running":
                 time.sleep(0.01)

@@ -70,9 +70,10 @@ def _post(base: str, path: str, body: dict[str, Any]) -> dict[str, Any]:
         return json.loads(r.read())
 
 
-def _participant(ws_base: str, sid: str, go: threading.Event, stop: threading.Event) -> None:
+def _participant(ws_base: str, sid: str, key: str, go: threading.Event,
+                 stop: threading.Event) -> None:
     """Seat 0 of one session: start when ``go`` is set, then 60 messages/s until ``stop``."""
-    with connect(f"{ws_base}/ws/play/{sid}?seat=0", max_size=None) as ws:
+    with connect(f"{ws_base}/ws/play/{sid}?seat=0&key={key}", max_size=None) as ws:
         ws.send(json.dumps({"type": "hello", "aspect": 16 / 9}))
 
         def drain() -> None:
@@ -149,12 +150,12 @@ def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int) -> dic
             base = m.group(1) if m else None
         threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
         ws_base = base.replace("http://", "ws://")
-        sids = [_post(base, "/api/sessions", {"participant": f"L{i:02d}", "protocol": "load"})
-                ["id"] for i in range(n)]
+        made = [_post(base, "/api/sessions", {"participant": f"L{i:02d}", "protocol": "load"})
+                for i in range(n)]
         go, stop = threading.Event(), threading.Event()
-        threads = [threading.Thread(target=f, args=a, daemon=True) for sid in sids
-                   for f, a in ((_participant, (ws_base, sid, go, stop)),
-                                (_tab, (ws_base, sid, stop)))]
+        threads = [threading.Thread(target=f, args=a, daemon=True) for m in made
+                   for f, a in ((_participant, (ws_base, m["id"], m["key"], go, stop)),
+                                (_tab, (ws_base, m["id"], stop)))]
         for t in threads:
             t.start()
         time.sleep(2.0)  # every socket and tab connected

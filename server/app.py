@@ -3,11 +3,12 @@
 Routes (participants):
 
 - ``GET /``: the start page (participant id; a partner or an experiment protocol; join by code).
-- ``POST /api/sessions`` → ``{"id", "code", "play_url"}``; ``POST /api/join`` (by code).
-- ``GET /play/{session}?seat=0|1``: the play page, viser's own client with our input script
-  and heads-up display added; ``GET /end``: the end page.
+- ``POST /api/sessions`` → ``{"id", "key", "code", "play_url"}``; ``POST /api/join`` (by
+  code) → seat 1's ``{"id", "key", "play_url"}``.
+- ``GET /play/{session}?seat=0|1&key=K``: the play page (each seat has its own key): viser's
+  own client with our input script and heads-up display added; ``GET /end``: the end page.
 - ``GET /watch/{session}``: the same view without input, for the experimenter.
-- ``WS /ws/play/{session}?seat=N``: input in, status out (``server.messages``).
+- ``WS /ws/play/{session}?seat=N&key=K``: input in, status out (``server.messages``).
 - ``WS /ws/watch/{session}``: status out, for the watch page.
 - ``WS /viser/{session}/{seat}`` (seat 0, 1 or ``view``): viser's websocket, proxied to the
   viser server that listens on 127.0.0.1 only, so that a user opens one port.
@@ -234,6 +235,11 @@ def _token_ok(expected: str, headers: Any, query: Any) -> bool:
     return secrets.compare_digest(given.encode(), expected.encode())
 
 
+def _key_ok(session: Stage, seat: int, key: str) -> bool:
+    """Whether ``key`` is the seat's own key."""
+    return secrets.compare_digest(key.encode(), session.seats[seat].key.encode())
+
+
 def _viser_page(request: Request, path: str, viser_path: str,
                 **params: Any) -> HTMLResponse | RedirectResponse:
     """viser's client page with our script and style at the top of <head> (before viser's
@@ -289,7 +295,9 @@ def create_app(options: ServerOptions) -> FastAPI:
     @app.get("/", response_model=None, include_in_schema=False)
     def start_page() -> FileResponse | RedirectResponse:
         if coplay.front is not None:
-            return RedirectResponse(f"/play/{coplay.front}?seat=0", status_code=307)
+            front = coplay.sessions[coplay.front]
+            return RedirectResponse(f"/play/{coplay.front}?seat=0&key={front.seats[0].key}",
+                                    status_code=307)
         return FileResponse(WEB / "index.html")
 
     @app.get("/end", response_class=FileResponse, include_in_schema=False)
@@ -302,11 +310,15 @@ def create_app(options: ServerOptions) -> FastAPI:
         return FileResponse(WEB / "experimenter.html")
 
     @app.get("/play/{sid}", response_class=HTMLResponse, include_in_schema=False)
-    def play_page(request: Request, sid: str, seat: int = 0) -> Any:
+    def play_page(request: Request, sid: str, seat: int = 0, key: str = "") -> Any:
         session = coplay.session(sid)
         if seat not in session.people_seats():
             raise HTTPException(404, f"this session has no seat {seat}")
-        return _viser_page(request, f"/play/{sid}", f"/viser/{sid}/{seat}", seat=seat)
+        if not _key_ok(session, seat, key):
+            raise HTTPException(403, "this link lacks its seat's key; use the link you were "
+                                "given")
+        return _viser_page(request, f"/play/{sid}", f"/viser/{sid}/{seat}?key={key}",
+                           seat=seat)
 
     # ------------------------------------------------------------------ REST
     @app.get("/api/options")
@@ -337,8 +349,10 @@ def create_app(options: ServerOptions) -> FastAPI:
     def api_new_session(req: SessionRequest) -> dict[str, Any]:
         """Start a participant's run."""
         session = coplay.new_session(req)
-        return {"id": session.id, "code": session.code if session.two_people else None,
-                "play_url": f"/play/{session.id}?seat=0"}
+        key = session.seats[0].key
+        return {"id": session.id, "key": key,
+                "code": session.code if session.two_people else None,
+                "play_url": f"/play/{session.id}?seat=0&key={key}"}
 
     @app.post("/api/join", dependencies=[Depends(paced)])
     def api_join(req: JoinRequest) -> dict[str, Any]:
@@ -350,7 +364,8 @@ def create_app(options: ServerOptions) -> FastAPI:
                 if seat.send is not None and seat.participant != req.participant:
                     raise HTTPException(409, "this session already has its second person")
                 seat.participant = req.participant
-                return {"id": session.id, "play_url": f"/play/{session.id}?seat=1"}
+                return {"id": session.id, "key": seat.key,
+                        "play_url": f"/play/{session.id}?seat=1&key={seat.key}"}
         raise HTTPException(404, f"no session waiting for a partner with code {code}")
 
     @app.get("/api/sessions", dependencies=staff)
@@ -410,10 +425,13 @@ def create_app(options: ServerOptions) -> FastAPI:
         await _watch(ws, session)
 
     @app.websocket("/ws/play/{sid}")
-    async def play_socket(ws: WebSocket, sid: str, seat: int = 0) -> None:
+    async def play_socket(ws: WebSocket, sid: str, seat: int = 0, key: str = "") -> None:
         session = coplay.sessions.get(sid)
         if session is None or seat not in session.people_seats():
             await ws.close(code=4404, reason="no such session or seat")
+            return
+        if not _key_ok(session, seat, key):
+            await ws.close(code=4403, reason="this seat's key is missing or wrong")
             return
         await ws.accept()
         await _play(ws, session, seat)
@@ -426,6 +444,9 @@ def create_app(options: ServerOptions) -> FastAPI:
             return
         if seat == "view" and not _token_ok(options.token, ws.headers, ws.query_params):
             await ws.close(code=4401, reason="this needs the experimenter's token")
+            return
+        if seat != "view" and not _key_ok(session, int(seat), ws.query_params.get("key", "")):
+            await ws.close(code=4403, reason="this seat's key is missing or wrong")
             return
         await ws.accept(subprotocol=VISER_SUBPROTOCOL)
         await _proxy(coplay, ws, session, None if seat == "view" else int(seat))

@@ -122,6 +122,9 @@ class Seat:
     """Sends a message to the person's page (thread-safe), or None while disconnected."""
     ready: bool = False
     aspect: float = 16 / 9
+    key: str = field(default_factory=lambda: secrets.token_urlsafe(12))
+    """The seat's own key, in its person's links: the session id alone opens no seat (a
+    person who joined by code learns the id, but only seat 1's key)."""
 
 
 MAX_BEHIND_S = 0.2

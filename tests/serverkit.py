@@ -98,8 +98,10 @@ def response_headers(base: str, path: str, headers: dict[str, str]) -> dict[str,
 class Player:
     """A scripted participant on the play websocket."""
 
-    def __init__(self, base: str, session: str, seat: int = 0) -> None:
-        url = base.replace("http://", "ws://") + f"/ws/play/{session}?seat={seat}"
+    def __init__(self, base: str, session: dict[str, Any], seat: int = 0) -> None:
+        """session: the server's answer to creating or joining it (its id and seat key)."""
+        url = (base.replace("http://", "ws://")
+               + f"/ws/play/{session['id']}?seat={seat}&key={session['key']}")
         self.ws: ClientConnection = connect(url, max_size=None)
         self.messages: list[dict[str, Any]] = []
         self.send({"type": "hello", "aspect": 1.8})

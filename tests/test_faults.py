@@ -63,7 +63,7 @@ def test_sigkill_mid_trial_loses_nothing_finished_and_recovers_the_rest(tmp_path
     proc, base, _ = start_server(tmp_path, rec)
     try:
         s = start_session(base, protocol="two")
-        p = Player(base, s["id"])
+        p = Player(base, s)
         p.send({"type": "start"})
         p.state("feedback")                 # trial 1 finished
         p.send({"type": "start"})
@@ -100,7 +100,7 @@ def test_a_full_disk_refuses_the_trial_and_says_why(tmp_path, monkeypatch):
     with server(opts) as base:
         Usage = namedtuple("Usage", "total used free")
         monkeypatch.setattr(store.shutil, "disk_usage", lambda p: Usage(10**9, 10**9, 10**6))
-        p = Player(base, start_session(base, protocol="short")["id"])
+        p = Player(base, start_session(base, protocol="short"))
         p.send({"type": "start"})
         refused = p.wait(lambda m: m.get("type") == "status" and m.get("notice"))
         assert refused["state"] == "ready" and "MB free" in refused["notice"]
@@ -115,7 +115,7 @@ def test_an_unwritable_folder_refuses_the_trial(tmp_path):
     opts = options(tmp_path, [PROTOCOL.format(partner="dpmp", trials=1, length=1.0)])
     with server(opts) as base:
         (opts.recordings / "P1").write_text("a file where the participant's folder goes")
-        p = Player(base, start_session(base, protocol="short")["id"])
+        p = Player(base, start_session(base, protocol="short"))
         p.send({"type": "start"})
         refused = p.wait(lambda m: m.get("type") == "status" and m.get("notice"))
         assert "cannot record" in refused["notice"] and refused["state"] == "ready"

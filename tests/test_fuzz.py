@@ -82,10 +82,10 @@ def running(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("fuzz")
     opts = options(tmp, [PROTOCOL.format(partner="dpmp", trials=1, length=60.0)])
     with server(opts) as base:
-        quiet = Player(base, start_session(base, protocol="short")["id"])
+        quiet = Player(base, start_session(base, protocol="short"))
         quiet.send({"type": "start"})
         quiet.state("running")
-        fuzzed = Player(base, start_session(base, protocol="short", participant="F1")["id"])
+        fuzzed = Player(base, start_session(base, protocol="short", participant="F1"))
         fuzzed.send({"type": "start"})
         fuzzed.state("running")
         yield base, opts, quiet, fuzzed

@@ -61,7 +61,7 @@ def test_start_page_options_and_session_errors(short):
 def test_a_keyboard_trial_is_recorded_and_replays_bit_for_bit(short, tmp_path):
     base, opts = short
     s = start_session(base, protocol="short")
-    p = Player(base, s["id"])
+    p = Player(base, s)
     p.state("ready")
     p.key("right", True)  # held before the start: the herder moves from the first frame
     p.send({"type": "start"})
@@ -105,7 +105,7 @@ def test_a_keyboard_trial_is_recorded_and_replays_bit_for_bit(short, tmp_path):
 def test_recordings_list_csv_download_and_no_escape(short):
     base, opts = short
     s = start_session(base, protocol="short")
-    p = Player(base, s["id"])
+    p = Player(base, s)
     p.send({"type": "start"})
     p.state("done")
     p.close()
@@ -128,8 +128,8 @@ def test_recordings_list_csv_download_and_no_escape(short):
 
 def test_bad_input_is_answered_and_never_stalls_a_session(short):
     base, opts = short
-    quiet = Player(base, start_session(base, protocol="short")["id"])
-    noisy = Player(base, start_session(base, protocol="short")["id"])
+    quiet = Player(base, start_session(base, protocol="short"))
+    noisy = Player(base, start_session(base, protocol="short"))
     quiet.send({"type": "start"})
     noisy.send({"type": "start"})
     noisy.state("running")
@@ -167,7 +167,7 @@ def test_a_tab_closed_mid_trial_keeps_its_frames_and_the_participant_goes_on(tmp
     opts = options(tmp_path, [PROTOCOL.format(partner="dpmp", trials=2, length=30.0)])
     with server(opts) as base:
         s = start_session(base, protocol="short")
-        p = Player(base, s["id"])
+        p = Player(base, s)
         p.send({"type": "start"})
         p.state("running")
         time.sleep(0.5)
@@ -180,7 +180,7 @@ def test_a_tab_closed_mid_trial_keeps_its_frames_and_the_participant_goes_on(tmp
         assert trial.outcome["ended"] == "aborted"
         assert "disconnected" in trial.outcome["abort_reason"]
         assert 10 < trial.frames < 100
-        back = Player(base, s["id"])  # the same link again
+        back = Player(base, s)  # the same link again
         status = back.state("ready")
         assert status["trial"] == 2 and status["of"] == 2
         back.close()
@@ -191,13 +191,13 @@ def test_two_people_play_together_by_code(tmp_path):
     with server(opts) as base:
         s = start_session(base, protocol="pair")
         assert s["code"]
-        first = Player(base, s["id"], seat=0)
+        first = Player(base, s, seat=0)
         assert first.state("waiting")["code"] == s["code"]
         assert request(base, "/api/join", {"code": "000000", "participant": "P2"})[0] == 404
         status, joined = request(base, "/api/join", {"code": s["code"].lower(),
                                                      "participant": "P2"})
         assert status == 200 and joined["id"] == s["id"]
-        second = Player(base, s["id"], seat=1)
+        second = Player(base, joined, seat=1)
         first.state("ready")
         first.send({"type": "start"})
         first.wait(lambda m: m.get("type") == "status" and m.get("ready") == [0])
@@ -221,7 +221,8 @@ def test_the_viser_proxy_streams_only_for_known_sessions(short):
     base, _ = short
     s = start_session(base, protocol="short")
     url = base.replace("http://", "ws://")
-    with connect(f"{url}/viser/{s['id']}/0", subprotocols=[VISER_SUBPROTOCOL]) as ws:
+    with connect(f"{url}/viser/{s['id']}/0?key={s['key']}",
+                 subprotocols=[VISER_SUBPROTOCOL]) as ws:
         assert ws.subprotocol == VISER_SUBPROTOCOL
         first = ws.recv(timeout=10)
         assert isinstance(first, bytes) and len(first) > 0
@@ -237,7 +238,7 @@ def test_a_watch_page_gets_the_status_and_its_input_is_ignored(short):
         first = json.loads(watch.recv(timeout=10))
         assert first["type"] == "status" and first["seat"] is None
         watch.send(json.dumps({"type": "start"}))  # a watcher cannot start the trial
-        p = Player(base, s["id"])
+        p = Player(base, s)
         assert p.state("ready")["ready"] == []
         p.send({"type": "start"})
         seen = set()
@@ -252,7 +253,7 @@ def test_replay_plays_a_recording_in_the_page(short):
     from server.replay import ReplaySession
 
     base, opts = short
-    p = Player(base, start_session(base, protocol="short")["id"])
+    p = Player(base, start_session(base, protocol="short"))
     p.send({"type": "start"})
     p.state("done")
     p.close()
@@ -269,7 +270,7 @@ def test_replay_plays_a_recording_in_the_page(short):
     with serving(app) as base2:
         status, _ = request(base2, "/")
         assert status == 200  # the start page hands over to the replay
-        viewer = Player(base2, session.id)
+        viewer = Player(base2, {"id": session.id, "key": session.seats[0].key})
         first = viewer.state("ready")
         assert first["replay"] == path.name and first["frames"] == 76
         viewer.send({"type": "start"})
@@ -309,7 +310,7 @@ def test_a_failing_partner_ends_the_trial_as_aborted_and_keeps_its_frames(tmp_pa
     opts = options(tmp_path, [PROTOCOL.format(partner="still", trials=2, length=5.0)])
     opts.make_partner = lambda name: _Exploding() if name == "still" else registry.make(name)
     with server(opts) as base:
-        p = Player(base, start_session(base, protocol="short")["id"])
+        p = Player(base, start_session(base, protocol="short"))
         p.send({"type": "start"})
         status = p.state("feedback")
         assert "the partner broke" in status["outcome"]["error"]
@@ -357,7 +358,8 @@ def test_a_dropped_network_ends_the_trial_within_seconds(tmp_path):
         s = start_session(base, protocol="short")
         host, port = base.removeprefix("http://").split(":")
         raw = socket.create_connection((host, int(port)))
-        raw.sendall((f"GET /ws/play/{s['id']}?seat=0 HTTP/1.1\r\nHost: {host}\r\n"
+        raw.sendall((f"GET /ws/play/{s['id']}?seat=0&key={s['key']} HTTP/1.1\r\n"
+                     f"Host: {host}\r\n"
                      "Upgrade: websocket\r\nConnection: Upgrade\r\n"
                      "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
                      "Sec-WebSocket-Version: 13\r\n\r\n").encode())
@@ -378,7 +380,7 @@ def test_a_dropped_network_ends_the_trial_within_seconds(tmp_path):
             "abort_reason"]
         assert took < PING_INTERVAL_S + PING_TIMEOUT_S + 3
         raw.close()
-        back = Player(base, s["id"])
+        back = Player(base, s)
         assert back.state("ready")["trial"] == 2
         back.close()
 
@@ -387,8 +389,8 @@ def test_participants_beyond_the_trial_limit_wait_their_turn(tmp_path):
     opts = options(tmp_path, [PROTOCOL.format(partner="dpmp", trials=1, length=1.0)],
                    max_trials=1)
     with server(opts) as base:
-        first = Player(base, start_session(base, protocol="short")["id"])
-        second = Player(base, start_session(base, protocol="short")["id"])
+        first = Player(base, start_session(base, protocol="short"))
+        second = Player(base, start_session(base, protocol="short"))
         first.send({"type": "start"})
         first.state("running")
         second.send({"type": "start"})
@@ -405,7 +407,7 @@ def test_a_rerun_refuses_a_different_model_than_the_recorded_one(short):
     from dataclasses import replace
 
     base, opts = short
-    p = Player(base, start_session(base, protocol="short")["id"])
+    p = Player(base, start_session(base, protocol="short"))
     p.send({"type": "start"})
     p.state("done")
     p.close()
@@ -420,7 +422,7 @@ def test_a_rerun_refuses_a_different_model_than_the_recorded_one(short):
 def test_the_trial_being_recorded_is_listed_as_recording(tmp_path):
     opts = options(tmp_path, [PROTOCOL.format(partner="dpmp", trials=1, length=3.0)])
     with server(opts) as base:
-        p = Player(base, start_session(base, protocol="short")["id"])
+        p = Player(base, start_session(base, protocol="short"))
         p.send({"type": "start"})
         p.state("running")
         _, rows = request(base, "/api/recordings", token=TOKEN)
@@ -447,13 +449,13 @@ def test_leaving_during_the_countdown_records_nothing_and_keeps_the_trial(tmp_pa
                    countdown_s=1.0)
     with server(opts) as base:
         s = start_session(base, protocol="short")
-        p = Player(base, s["id"])
+        p = Player(base, s)
         p.send({"type": "start"})
         p.state("countdown")
         p.close()
         time.sleep(1.5)  # the countdown would have ended
         assert not list(opts.recordings.rglob("*.jsonl.gz*"))
-        back = Player(base, s["id"])
+        back = Player(base, s)
         status = back.state("ready")
         assert status["trial"] == 1  # the same trial, still to be played
         back.send({"type": "start"})
@@ -461,3 +463,26 @@ def test_leaving_during_the_countdown_records_nothing_and_keeps_the_trial(tmp_pa
         back.close()
         (path,) = recordings(opts)
         assert read_trial(path).seed == 11
+
+
+def test_a_seat_opens_only_with_its_own_key(tmp_path):
+    """The session id alone opens nothing: the person who joins by code gets seat 1's key and
+    cannot take seat 0."""
+    opts = options(tmp_path, [HUMAN_PROTOCOL])
+    with server(opts) as base:
+        s = start_session(base, protocol="pair")
+        _, joined = request(base, "/api/join", {"code": s["code"], "participant": "P2"})
+        url = base.replace("http://", "ws://")
+        assert request(base, f"/play/{s['id']}?seat=0")[0] == 403
+        assert request(base, f"/play/{s['id']}?seat=0&key={joined['key']}")[0] == 403
+        assert request(base, s["play_url"])[0] == 200
+        for path in (f"/ws/play/{s['id']}?seat=0", f"/ws/play/{s['id']}?seat=0&key=x",
+                     f"/ws/play/{s['id']}?seat=0&key={joined['key']}",
+                     f"/viser/{s['id']}/0?key={joined['key']}"):
+            with pytest.raises(Exception) as err:
+                with connect(url + path, subprotocols=[VISER_SUBPROTOCOL]) as ws:
+                    ws.recv(timeout=5)
+            assert "4403" in str(err.value) or "403" in str(err.value), (path, err.value)
+        p = Player(base, joined, seat=1)  # its own seat opens
+        assert p.state("waiting")["seat"] == 1
+        p.close()

@@ -219,7 +219,7 @@
   function connect() {
     const scheme = location.protocol === "https:" ? "wss" : "ws";
     ws = new WebSocket(watching ? `${scheme}://${location.host}/ws/watch/${sid}?token=${encodeURIComponent(params.get("token") || "")}`
-      : `${scheme}://${location.host}/ws/play/${sid}?seat=${seat}`);
+      : `${scheme}://${location.host}/ws/play/${sid}?seat=${seat}&key=${encodeURIComponent(params.get("key") || "")}`);
     ws.onopen = () => { state.connected = true; lastAspect = 0; reportView(); render(); };
     ws.onmessage = (ev) => {
       const msg = JSON.parse(ev.data);
