@@ -102,7 +102,9 @@ class Player:
         """session: the server's answer to creating or joining it (its id and seat key)."""
         url = (base.replace("http://", "ws://")
                + f"/ws/play/{session['id']}?seat={seat}&key={session['key']}")
-        self.ws: ClientConnection = connect(url, max_size=None)
+        # an unbounded queue keeps the client reading (and answering keep-alive pings) while
+        # a test does not look at its messages, as a browser would
+        self.ws: ClientConnection = connect(url, max_size=None, max_queue=None)
         self.messages: list[dict[str, Any]] = []
         self.send({"type": "hello", "aspect": 1.8})
 

@@ -89,8 +89,6 @@ def running(tmp_path_factory):
         fuzzed.send({"type": "start"})
         fuzzed.state("running")
         yield base, opts, quiet, fuzzed
-        for p in (quiet, fuzzed):
-            p.close()
 
 
 @settings(max_examples=400, deadline=None,
@@ -124,24 +122,25 @@ def test_every_session_kept_ticking_through_the_fuzzing(running):
     assert 200 < COUNTS["websocket_invalid"] < COUNTS["websocket"] - 20  # both kinds ran
     for p in (quiet, fuzzed):
         status = p.wait(lambda m: m.get("type") == "status" and "frame" in m, timeout=10)
-        # the clock kept pace: frames within a few ticks of the wall time since the start
         assert status["state"] == "running"
-    fuzzed.close()
+    for p in (quiet, fuzzed):
+        p.close()
     deadline = time.monotonic() + 10
-    while not list(opts.recordings.rglob("F1/*.jsonl.gz")) and time.monotonic() < deadline:
+    while len(list(opts.recordings.rglob("*.jsonl.gz"))) < 2 and time.monotonic() < deadline:
         time.sleep(0.1)
-    (path,) = opts.recordings.rglob("F1/*.jsonl.gz")
-    trial = read_trial(path)
-    late = trial.tick_s[1:, 1] - trial.tick_s[1:, 0]
-    assert trial.outcome["ended"] == "aborted" and trial.frames > 50 * 5
-    # The fuzzer runs in the server's own process and holds its interpreter lock while it
-    # generates; even so no tick waited long, and no frame is missing.
-    assert late.max() < 1.0
-    assert np.allclose(trial.tick_s[1:, 0] - trial.tick_s[1, 0],
-                       np.arange(trial.frames - 1) * 0.02, atol=1.0)
+    worst = 0.0
+    for path in opts.recordings.rglob("*.jsonl.gz"):  # the fuzzed session and its neighbour
+        trial = read_trial(path)
+        late = trial.tick_s[1:, 1] - trial.tick_s[1:, 0]
+        assert trial.outcome["ended"] == "aborted" and trial.frames > 50 * 5
+        # The fuzzer runs in the server's own process and holds its interpreter lock while
+        # it generates; even so no tick waited a second, and no frame is missing.
+        assert late.max() < 1.0 and trial.outcome["schedule_lost_s"] < 1.0
+        assert np.array_equal(trial.time_s, np.arange(trial.frames) * 0.02)  # every frame
+        worst = max(worst, late.max())
     print(f"\nwebsocket fuzzing: {COUNTS['websocket']} messages, "
-          f"{COUNTS['websocket_invalid']} invalid, all answered; max tick lateness "
-          f"{late.max() * 1e3:.1f} ms over {trial.frames} frames")
+          f"{COUNTS['websocket_invalid']} invalid, all answered; both sessions ran every "
+          f"frame, worst tick lateness {worst * 1e3:.1f} ms")
 
 
 # ------------------------------------------------------------------------------ REST

@@ -158,9 +158,10 @@ def test_bad_input_is_answered_and_never_stalls_a_session(short):
     for p in (quiet, noisy):
         p.state("done")
         p.close()
-    for path in recordings(opts):  # both trials ran every frame
+    for path in recordings(opts):  # both trials ran every frame, on their schedule
         trial = read_trial(path)
         assert trial.frames == 76 and trial.outcome["ended"] == "time limit"
+        assert trial.outcome["schedule_lost_s"] == 0.0  # no tick was ever 0.2 s late
 
 
 def test_a_tab_closed_mid_trial_keeps_its_frames_and_the_participant_goes_on(tmp_path):
@@ -237,10 +238,15 @@ def test_a_watch_page_gets_the_status_and_its_input_is_ignored(short):
     with connect(f"{url}/ws/watch/{s['id']}?token={TOKEN}") as watch:
         first = json.loads(watch.recv(timeout=10))
         assert first["type"] == "status" and first["seat"] is None
-        watch.send(json.dumps({"type": "start"}))  # a watcher cannot start the trial
         p = Player(base, s)
-        assert p.state("ready")["ready"] == []
-        p.send({"type": "start"})
+        p.state("ready")
+        watch.send(json.dumps({"type": "start"}))  # a watcher cannot start the trial...
+        watch.send(json.dumps({"type": "key", "key": "up", "down": True, "t": 1.0}))
+        time.sleep(0.5)
+        p.send({"type": "ping", "t": 7})
+        p.wait(lambda m: m["type"] == "pong")
+        assert [m["state"] for m in p.messages if m.get("type") == "status"][-1] == "ready"
+        p.send({"type": "start"})  # ...the participant can
         seen = set()
         while "done" not in seen:
             seen.add(json.loads(watch.recv(timeout=10)).get("state"))
