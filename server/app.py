@@ -131,12 +131,9 @@ class CoPlay:
         self.viser.gui.configure_theme(show_logo=False, show_share_button=False)
         self.viser.gui.main_panel.float(x=-10, y=-10)  # viser's own panel: a small bar in
         self.viser.gui.main_panel.minimize()           # the corner, the field fills the page
-        self._connect_lock: asyncio.Lock | None = None
-        # viser numbers its connections 0, 1, 2, ... in order, and every connection comes
-        # through the proxy (viser listens on 127.0.0.1 only), one at a time: so the proxy
-        # knows each tab's viser client id before viser reports the client, which viser does
-        # once the tab has sent its first camera state.
-        self._next_client_id = 0
+        # viser reports a tab only once the tab has sent its first camera state, and says
+        # nothing of how it came in. The relay notes the local port of each connection it
+        # opens to viser; viser's record of the connection has that port as its remote end.
         self._pending_views: dict[int, tuple[Stage, int | None]] = {}
         self._client_session: dict[int, Stage] = {}
         self.viser.on_client_connect(self._on_viser_connect)
@@ -146,9 +143,9 @@ class CoPlay:
 
     def _on_viser_connect(self, client: viser.ClientHandle) -> None:
         """viser reports a tab (in its thread pool): draw its session's scene in it."""
-        entry = self._pending_views.pop(client.client_id, None)
+        entry = self._pending_views.pop(_viser_peer_port(self.viser, client.client_id), None)
         if entry is None:
-            log.warning("viser client %d came in by no known proxy; it gets no scene",
+            log.warning("viser client %d came in by no known relay; it gets no scene",
                         client.client_id)
             return
         session, seat = entry
@@ -160,9 +157,6 @@ class CoPlay:
         if session is not None:
             session.detach_view(client.client_id)
 
-    def start(self) -> None:
-        """Set up what needs the app's event loop (at startup)."""
-        self._connect_lock = asyncio.Lock()
 
     def close(self) -> None:
         """End every session (running trials are kept as aborted) and stop viser."""
@@ -235,6 +229,15 @@ def _token_ok(expected: str, headers: Any, query: Any) -> bool:
     return secrets.compare_digest(given.encode(), expected.encode())
 
 
+def _viser_peer_port(server: viser.ViserServer, client_id: int) -> int | None:
+    """The remote port of viser's connection for ``client_id`` (viser 1.1's own record of
+    its live connections; ``pyproject.toml`` pins viser to 1.1.x for it)."""
+    try:
+        return int(server._websock_server._live_connections[client_id].remote_address[1])
+    except (AttributeError, KeyError, TypeError, IndexError):
+        return None
+
+
 def _key_ok(session: Stage, seat: int, key: str) -> bool:
     """Whether ``key`` is the seat's own key."""
     return secrets.compare_digest(key.encode(), session.seats[seat].key.encode())
@@ -264,7 +267,6 @@ def create_app(options: ServerOptions) -> FastAPI:
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        coplay.start()
         yield
         await asyncio.to_thread(coplay.close)
 
@@ -605,19 +607,16 @@ async def _play(ws: WebSocket, session: Stage, seat: int) -> None:
 
 async def _proxy(coplay: CoPlay, ws: WebSocket, session: Stage, seat: int | None) -> None:
     """Relay one browser tab's viser websocket to the viser server and back."""
-    assert coplay._connect_lock is not None
     url = f"ws://127.0.0.1:{coplay.viser.get_port()}"
-    async with coplay._connect_lock:
-        try:
-            upstream = await websockets.connect(url, subprotocols=[VISER_SUBPROTOCOL],
-                                                max_size=None, compression=None)
-        except (OSError, TimeoutError, websockets.WebSocketException) as err:
-            log.error("session %s: viser did not take the tab: %s", session.id[:6], err)
-            await ws.close(code=1011, reason="the scene server is not available")
-            return
-        client_id = coplay._next_client_id
-        coplay._next_client_id += 1
-        coplay._pending_views[client_id] = (session, seat)
+    try:
+        upstream = await websockets.connect(url, subprotocols=[VISER_SUBPROTOCOL],
+                                            max_size=None, compression=None)
+    except (OSError, TimeoutError, websockets.WebSocketException) as err:
+        log.error("session %s: viser did not take the tab: %s", session.id[:6], err)
+        await ws.close(code=1011, reason="the scene server is not available")
+        return
+    port = upstream.local_address[1]
+    coplay._pending_views[port] = (session, seat)  # before viser can report the tab
 
     async def down() -> None:
         async for message in upstream:
@@ -643,7 +642,7 @@ async def _proxy(coplay: CoPlay, ws: WebSocket, session: Stage, seat: int | None
     finally:
         for t in tasks:
             t.cancel()
-        coplay._pending_views.pop(client_id, None)
+        coplay._pending_views.pop(port, None)
         await upstream.close()
         with contextlib.suppress(Exception):
             await ws.close()
