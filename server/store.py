@@ -161,15 +161,27 @@ def _ends(path: Path) -> tuple[dict[str, Any] | None, dict[str, Any] | None]:
     return header, end
 
 
+_ENDS: dict[tuple[str, int, int], tuple[Any, Any]] = {}
+"""Header and end line of each recording read so far, by (path, size, mtime in ns): a listing
+re-reads only the files that changed since the last one."""
+
+
+def _cached_ends(path: Path, stat: os.stat_result) -> tuple[Any, Any]:
+    key = (str(path), stat.st_size, stat.st_mtime_ns)
+    if key not in _ENDS:
+        _ENDS[key] = _ends(path)
+    return _ENDS[key]
+
+
 def _summary(folder: Path, path: Path) -> dict[str, Any]:
-    header, end = _ends(path)
+    stat = path.stat()
+    header, end = _cached_ends(path, stat)
     meta = header.get("meta", {}) if isinstance(header, dict) else {}
     drivers = header.get("drivers", []) if isinstance(header, dict) else []
     position = meta.get("position", {}) if isinstance(meta, dict) else {}
     partner = next((d for d in drivers if isinstance(d, dict) and d.get("name") != "human"),
                    {"name": "human"} if drivers else {})
     outcome = end["end"] if end else {}
-    stat = path.stat()
     return {
         "path": path.relative_to(folder).as_posix(),
         "status": "complete" if end else "incomplete",
