@@ -4,6 +4,10 @@ scripted participant over the play websocket."""
 from __future__ import annotations
 
 import json
+import re
+import subprocess
+import sys
+import threading
 import time
 import urllib.error
 import urllib.request
@@ -66,6 +70,31 @@ def server(opts: ServerOptions) -> Iterator[str]:
     """A running server; yields its base URL."""
     with serving(create_app(opts)) as base:
         yield base
+
+
+def serve_in_subprocess(protocol: Path, recordings: Path,
+                        ) -> tuple[subprocess.Popen[str], str, list[str]]:
+    """`herding serve` (dpmp partner, no countdown, the test token) in its own process:
+    (process, base URL, its output so far). Its output keeps being read, so that its logging
+    never blocks on a full pipe; ``lines`` keeps growing."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "herding.cli", "serve", "--port", "0", "--partner", "dpmp",
+         "--protocol", str(protocol), "--recordings", str(recordings), "--countdown", "0",
+         "--token", TOKEN],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines: list[str] = []
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        lines.append(line)
+        m = re.search(r"Open (http://[\d.]+:\d+)/", line)
+        if m:
+            threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True).start()
+            return proc, m.group(1), lines
+        if proc.poll() is not None:
+            break
+    proc.kill()
+    raise AssertionError("the server did not start: " + "".join(lines))
 
 
 def request(base: str, path: str, body: Any = None, token: str | None = None,

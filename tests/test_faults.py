@@ -4,10 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import re
 import signal
-import subprocess
-import sys
 import time
 from collections import namedtuple
 
@@ -16,7 +13,16 @@ import pytest
 from herding.record import read_trial
 from server import store
 from server.app import create_app
-from tests.serverkit import PROTOCOL, TOKEN, Player, options, request, server, start_session
+from tests.serverkit import (
+    PROTOCOL,
+    TOKEN,
+    Player,
+    options,
+    request,
+    serve_in_subprocess,
+    server,
+    start_session,
+)
 
 TWO_BLOCKS = """
 name = "two"
@@ -36,26 +42,10 @@ set = { trial_length_s = 60.0 }
 
 
 def start_server(tmp_path, recordings):
-    """`herding serve` in a subprocess; returns (process, base URL)."""
+    """`herding serve` with the two-block protocol in a subprocess: (process, URL, lines)."""
     proto = tmp_path / "two.toml"
     proto.write_text(TWO_BLOCKS)
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "herding.cli", "serve", "--port", "0", "--partner", "dpmp",
-         "--protocol", str(proto), "--recordings", str(recordings), "--countdown", "0",
-         "--token", TOKEN],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    lines = []
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        lines.append(line)
-        m = re.search(r"Open (http://[\d.]+:\d+)/", line)
-        if m:
-            return proc, m.group(1), lines
-        if proc.poll() is not None:
-            break
-    proc.kill()
-    raise AssertionError("the server did not start: " + "".join(lines))
+    return serve_in_subprocess(proto, recordings)
 
 
 def test_sigkill_mid_trial_loses_nothing_finished_and_recovers_the_rest(tmp_path):

@@ -8,6 +8,7 @@ import json
 import tempfile
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -19,7 +20,7 @@ from pydantic import ValidationError
 from herding.record import read_trial
 from server.app import MAX_MESSAGE_BYTES, create_app
 from server.messages import parse_client_message
-from tests.serverkit import PROTOCOL, TOKEN, Player, options, server, start_session
+from tests.serverkit import PROTOCOL, TOKEN, Player, options, serve_in_subprocess, start_session
 
 KINDS = ["hello", "key", "pointer", "gamepad", "release", "start", "ping", "jump", "", "KEY"]
 FIELDS = ["type", "key", "down", "t", "x", "y", "aspect", "extra"]
@@ -78,10 +79,14 @@ COUNTS = {"websocket": 0, "websocket_invalid": 0, "rest": 0, "rest_server_errors
 
 @pytest.fixture(scope="module")
 def running(tmp_path_factory):
-    """A server with two sessions: one fuzzed, one played normally beside it."""
+    """A server in its own process (the fuzzer's work must not share its interpreter lock)
+    with two sessions: one fuzzed, one played normally beside it."""
     tmp = tmp_path_factory.mktemp("fuzz")
-    opts = options(tmp, [PROTOCOL.format(partner="dpmp", trials=1, length=60.0)])
-    with server(opts) as base:
+    proto = tmp / "short.toml"
+    proto.write_text(PROTOCOL.format(partner="dpmp", trials=1, length=60.0))
+    proc, base, _ = serve_in_subprocess(proto, tmp / "recordings")
+    opts = SimpleNamespace(recordings=tmp / "recordings")
+    try:
         quiet = Player(base, start_session(base, protocol="short"))
         quiet.send({"type": "start"})
         quiet.state("running")
@@ -89,6 +94,9 @@ def running(tmp_path_factory):
         fuzzed.send({"type": "start"})
         fuzzed.state("running")
         yield base, opts, quiet, fuzzed
+    finally:
+        proc.terminate()
+        proc.wait(30)
 
 
 @settings(max_examples=400, deadline=None,
@@ -133,9 +141,8 @@ def test_every_session_kept_ticking_through_the_fuzzing(running):
         trial = read_trial(path)
         late = trial.tick_s[1:, 1] - trial.tick_s[1:, 0]
         assert trial.outcome["ended"] == "aborted" and trial.frames > 50 * 5
-        # The fuzzer runs in the server's own process and holds its interpreter lock while
-        # it generates; even so no tick waited a second, and no frame is missing.
-        assert late.max() < 1.0 and trial.outcome["schedule_lost_s"] < 1.0
+        # no tick was late enough (0.2 s) for the schedule to move on, and no frame is missing
+        assert trial.outcome["schedule_lost_s"] == 0.0 and late.max() < 0.2
         assert np.array_equal(trial.time_s, np.arange(trial.frames) * 0.02)  # every frame
         worst = max(worst, late.max())
     print(f"\nwebsocket fuzzing: {COUNTS['websocket']} messages, "
