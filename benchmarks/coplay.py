@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import subprocess
 import sys
 import tempfile
@@ -32,11 +31,11 @@ import time
 from pathlib import Path
 
 import numpy as np
-from websockets.sync.client import connect
+import scripted
 
 from herding.record import read_trial
 from policies import registry
-from server.app import VISER_SUBPROTOCOL, ServerOptions, create_app
+from server.app import ServerOptions, create_app
 from server.messages import SessionRequest
 from server.protocol import load_protocol
 from server.run import serving
@@ -45,9 +44,6 @@ CHROMIUM = Path("/usr/bin/chromium")
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
          "--disable-background-networking", "--no-first-run", "--disable-component-update",
          "--disable-sync"]
-KEY_PATTERN = [("right",), ("right", "up"), ("up",), ("left", "up"), ("left",),
-               ("left", "down"), ("down",), ("right", "down")]
-
 
 def _check(name: str) -> None:
     if name != "human" and name not in registry.REGISTRY:
@@ -65,69 +61,6 @@ def _make(name: str):
 def _percentiles(x: np.ndarray) -> dict[str, float]:
     return {"p50": float(np.percentile(x, 50)), "p99": float(np.percentile(x, 99)),
             "max": float(np.max(x))}
-
-
-def _participant(base: str, sid: str, key: str, rate: float, stop: threading.Event,
-                 counts: dict[str, int]) -> None:
-    """Seat 0: hello, start, then input at ``rate`` Hz until ``stop``; counts bytes received."""
-    url = base.replace("http://", "ws://") + f"/ws/play/{sid}?seat=0&key={key}"
-    with connect(url, max_size=None) as ws:
-        ws.send(json.dumps({"type": "hello", "aspect": 16 / 9}))
-        ws.send(json.dumps({"type": "start"}))
-
-        def reader() -> None:
-            try:
-                while True:
-                    counts["status_bytes"] += len(ws.recv())
-            except Exception:  # the socket closed
-                return
-
-        threading.Thread(target=reader, daemon=True).start()
-        held: set[str] = set()
-        period = 1.0 / rate
-        t0 = time.perf_counter()
-        n = 0
-        while not stop.is_set():
-            t = time.perf_counter() - t0
-            phase = int(t / 0.25)
-            stamp = time.time() * 1e3
-            # even quarter-seconds: held keys; odd ones: the pointer, moving on an ellipse
-            want = set(KEY_PATTERN[(phase // 2) % len(KEY_PATTERN)]) if phase % 2 == 0 else set()
-            if want != held:
-                for k in sorted(held - want):
-                    ws.send(json.dumps({"type": "key", "key": k, "down": False, "t": stamp}))
-                for k in sorted(want - held):
-                    ws.send(json.dumps({"type": "key", "key": k, "down": True, "t": stamp}))
-                held = want
-            elif phase % 2:
-                ws.send(json.dumps({"type": "pointer", "x": 0.3 * math.cos(t),
-                                    "y": 0.2 * math.sin(t), "t": stamp}))
-            else:
-                ws.send(json.dumps({"type": "ping", "t": stamp}))
-            counts["sent"] += 1
-            n += 1
-            time.sleep(max(0.0, t0 + n * period - time.perf_counter()))
-
-
-def _scripted_tab(base: str, sid: str, token: str, stop: threading.Event,
-                  counts: dict[str, int]) -> None:
-    """A stand-in for a browser tab on the viser proxy: it reports a camera once (in viser
-    1.1.1's own wire format, so that viser takes it as a client) and then only receives."""
-    import msgspec
-
-    camera = msgspec.msgpack.encode({
-        "type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0],
-        "position": [0.0, 0.0, 7.7], "fov": 0.14, "near": 0.01, "far": 100.0,
-        "image_height": 520, "image_width": 900, "look_at": [0.0, 0.0, 0.0],
-        "up_direction": [0.0, 1.0, 0.0]})
-    url = base.replace("http://", "ws://") + f"/viser/{sid}/view?token={token}"
-    with connect(url, subprotocols=[VISER_SUBPROTOCOL], max_size=None) as ws:
-        ws.send(camera)
-        while not stop.is_set():
-            try:
-                counts["tab_bytes"] += len(ws.recv(timeout=0.2))
-            except TimeoutError:
-                continue
 
 
 def main() -> int:
@@ -157,7 +90,7 @@ def main() -> int:
                 SessionRequest(participant="bench", protocol="bench"))
             sid = session.id
             browser = None
-            counts = {"sent": 0, "status_bytes": 0, "tab_bytes": 0}
+            counts = {"sent": 0, "status_bytes": 0}
             stop = threading.Event()
             if args.browser:
                 if not CHROMIUM.exists():
@@ -178,13 +111,17 @@ def main() -> int:
                                check=False)
                 print("a Chromium tab watches the session", flush=True)
             else:
-                tab = threading.Thread(target=_scripted_tab, daemon=True,
-                                       args=(base, sid, opts.token, stop, counts))
-                tab.start()
+                threading.Thread(target=scripted.tab, daemon=True,
+                                 args=(base, sid, opts.token, stop)).start()
                 print("a scripted tab receives the viser scene", flush=True)
-            player = threading.Thread(target=_participant,
-                                      args=(base, sid, session.seats[0].key, args.rate, stop,
-                                            counts))
+            def status_bytes(n: int) -> None:
+                counts["status_bytes"] += n
+
+            def play() -> None:
+                counts["sent"] = scripted.participant(base, sid, session.seats[0].key, stop,
+                                                      args.rate, received=status_bytes)
+
+            player = threading.Thread(target=play)
             player.start()
             while session.state != "running":
                 time.sleep(0.01)

@@ -40,15 +40,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from websockets.sync.client import connect
+import scripted
 
 from herding.record import read_trial
-from server.app import VISER_SUBPROTOCOL
 
 TOKEN = "load-benchmark"
-KEYS = [("right",), ("right", "up"), ("up",), ("left", "up"), ("left",), ("left", "down"),
-        ("down",), ("right", "down")]
-
 
 def _cpu_seconds(pid: int) -> float:
     """User + system CPU time of a process, s."""
@@ -68,64 +64,6 @@ def _post(base: str, path: str, body: dict[str, Any]) -> dict[str, Any]:
                                  headers={"Content-Type": "application/json"})
     with urllib.request.urlopen(req, timeout=30) as r:
         return json.loads(r.read())
-
-
-def _participant(ws_base: str, sid: str, key: str, go: threading.Event,
-                 stop: threading.Event) -> None:
-    """Seat 0 of one session: start when ``go`` is set, then 60 messages/s until ``stop``."""
-    with connect(f"{ws_base}/ws/play/{sid}?seat=0&key={key}", max_size=None) as ws:
-        ws.send(json.dumps({"type": "hello", "aspect": 16 / 9}))
-
-        def drain() -> None:
-            try:
-                while True:
-                    ws.recv()
-            except Exception:  # closed
-                return
-
-        threading.Thread(target=drain, daemon=True).start()
-        go.wait()
-        ws.send(json.dumps({"type": "start"}))
-        held: set[str] = set()
-        t0 = time.perf_counter()
-        n = 0
-        while not stop.is_set():
-            t = time.perf_counter() - t0
-            phase = int(t / 0.25)
-            stamp = time.time() * 1e3
-            want = set(KEYS[(phase // 2) % len(KEYS)]) if phase % 2 == 0 else set()
-            if want != held:
-                for k in sorted(held - want):
-                    ws.send(json.dumps({"type": "key", "key": k, "down": False, "t": stamp}))
-                for k in sorted(want - held):
-                    ws.send(json.dumps({"type": "key", "key": k, "down": True, "t": stamp}))
-                held = want
-            elif phase % 2:
-                ws.send(json.dumps({"type": "pointer", "x": 0.3 * math.cos(t),
-                                    "y": 0.2 * math.sin(t), "t": stamp}))
-            else:
-                ws.send(json.dumps({"type": "ping", "t": stamp}))
-            n += 1
-            time.sleep(max(0.0, t0 + n / 60.0 - time.perf_counter()))
-
-
-def _tab(ws_base: str, sid: str, stop: threading.Event) -> None:
-    """A scripted viser tab (see benchmarks/coplay.py): one camera report, then receive."""
-    import msgspec
-
-    camera = msgspec.msgpack.encode({
-        "type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0],
-        "position": [0.0, 0.0, 7.7], "fov": 0.14, "near": 0.01, "far": 100.0,
-        "image_height": 520, "image_width": 900, "look_at": [0.0, 0.0, 0.0],
-        "up_direction": [0.0, 1.0, 0.0]})
-    with connect(f"{ws_base}/viser/{sid}/view?token={TOKEN}",
-                 subprotocols=[VISER_SUBPROTOCOL], max_size=None) as ws:
-        ws.send(camera)
-        while not stop.is_set():
-            try:
-                ws.recv(timeout=0.2)
-            except TimeoutError:
-                continue
 
 
 def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int) -> dict[str, Any]:
@@ -149,13 +87,13 @@ def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int) -> dic
             m = re.search(r"Open (http://[\d.]+:\d+)/", line)
             base = m.group(1) if m else None
         threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
-        ws_base = base.replace("http://", "ws://")
         made = [_post(base, "/api/sessions", {"participant": f"L{i:02d}", "protocol": "load"})
                 for i in range(n)]
         go, stop = threading.Event(), threading.Event()
         threads = [threading.Thread(target=f, args=a, daemon=True) for m in made
-                   for f, a in ((_participant, (ws_base, m["id"], m["key"], go, stop)),
-                                (_tab, (ws_base, m["id"], stop)))]
+                   for f, a in ((scripted.participant, (base, m["id"], m["key"], stop, 60.0,
+                                                         go)),
+                                (scripted.tab, (base, m["id"], TOKEN, stop)))]
         for t in threads:
             t.start()
         time.sleep(2.0)  # every socket and tab connected
