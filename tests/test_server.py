@@ -40,6 +40,16 @@ def recordings(opts):
     return sorted(opts.recordings.rglob("*.jsonl.gz"))
 
 
+def play_one_trial(base, opts):
+    """Play the 'short' protocol's one trial to its end; (its recording's path, the trial)."""
+    p = Player(base, start_session(base, protocol="short"))
+    p.send({"type": "start"})
+    p.state("done")
+    p.close()
+    (path,) = recordings(opts)
+    return path, read_trial(path)
+
+
 def test_start_page_options_and_session_errors(short):
     base, _ = short
     status, page = request(base, "/")
@@ -259,12 +269,7 @@ def test_replay_plays_a_recording_in_the_page(short):
     from server.replay import ReplaySession
 
     base, opts = short
-    p = Player(base, start_session(base, protocol="short"))
-    p.send({"type": "start"})
-    p.state("done")
-    p.close()
-    (path,) = recordings(opts)
-    trial = read_trial(path)
+    path, trial = play_one_trial(base, opts)
     # a second server that shows the recording, as `herding replay FILE` does
     from server.app import create_app
     from server.run import serving
@@ -413,12 +418,7 @@ def test_a_rerun_refuses_a_different_model_than_the_recorded_one(short):
     from dataclasses import replace
 
     base, opts = short
-    p = Player(base, start_session(base, protocol="short"))
-    p.send({"type": "start"})
-    p.state("done")
-    p.close()
-    (path,) = recordings(opts)
-    trial = read_trial(path)
+    _, trial = play_one_trial(base, opts)
     forged = replace(trial, drivers=[trial.drivers[0],
                                      {"name": "ts", "path": "ts", "sha256": "0" * 64}])
     with pytest.raises(ValueError, match="would not be the same agent"):
