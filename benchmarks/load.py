@@ -74,7 +74,7 @@ def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int) -> dic
                      f"set = {{ trial_length_s = {seconds}, end_on_success = false }}\n")
     rec = tmp / f"rec{n}"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "herding.cli", "serve", "--port", "0", "--partner", partner,
+        [sys.executable, "-m", "server.cli", "serve", "--port", "0", "--partner", partner,
          "--protocol", str(proto), "--recordings", str(rec), "--countdown", "1",
          "--token", TOKEN, "--max-trials", str(max_trials)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

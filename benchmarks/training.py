@@ -42,7 +42,7 @@ def ppo_steps_per_s(method: str, steps: int) -> float:
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from herding.envs.vec import HerdingVecEnv
+    from policies.vec import HerdingVecEnv
 
     hp = default_hyperparameters(method)
     torch.set_num_threads(hp.torch_threads)

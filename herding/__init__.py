@@ -1,8 +1,8 @@
 """The herding world: a batched, pure simulation of two herders and their targets.
 
-numpy only; no I/O clock, no knowledge of who drives the herders. Two modules reach further:
-``herding.cli``, the command line, which wires the world to ``policies`` and ``server``, and
-``herding.envs.vec``, the stable-baselines3 VecEnv shell (torch), imported only for training.
+numpy only; no I/O clock, no knowledge of who drives the herders. Nothing here imports
+``policies``, ``server``, torch or stable-baselines3 (``tests/test_layering.py``): the
+stable-baselines3 VecEnv is ``policies.vec``, the command line ``server.cli``.
 """
 
 from herding.config import PRESETS, ConfigError, TaskConfig, preset

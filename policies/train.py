@@ -35,8 +35,8 @@ from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
 from herding.config import TaskConfig, preset
 from herding.envs.batched import BatchedHerding
-from herding.envs.vec import HerdingVecEnv
 from policies.hybrid import METHODS, HybridController, card_path, file_sha256, make_decision_model
+from policies.vec import HerdingVecEnv
 
 __all__ = [
     "CURRICULA",

@@ -78,7 +78,7 @@ def serve_in_subprocess(protocol: Path, recordings: Path,
     (process, base URL, its output so far). Its output keeps being read, so that its logging
     never blocks on a full pipe; ``lines`` keeps growing."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "herding.cli", "serve", "--port", "0", "--partner", "dpmp",
+        [sys.executable, "-m", "server.cli", "serve", "--port", "0", "--partner", "dpmp",
          "--protocol", str(protocol), "--recordings", str(recordings), "--countdown", "0",
          "--token", TOKEN],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

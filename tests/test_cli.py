@@ -1,4 +1,5 @@
-"""The ``herding`` command line: eval (pairs, mixed pairs, sweep, recordings) and its errors."""
+"""The ``herding`` command line (``server.cli``): eval (pairs, mixed pairs, sweep, recordings),
+its errors, and every command's help."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import json
 
 import pytest
 
-from herding.cli import main
+from server.cli import main
 
 SHORT = ["--set", "trial_length_s=4", "--set", "success_hold_s=1"]
 
@@ -89,6 +90,26 @@ def test_help_explains(capsys):
         main(["eval", "--help"])
     text = capsys.readouterr().out
     assert "--sweep" in text and "--record" in text and "summary.json" in text
+
+
+@pytest.mark.parametrize(
+    "command", [[], *([c] for c in ("eval", "compare", "train", "reproduce", "presets",
+                                    "calibrate", "serve", "replay"))])
+def test_every_command_has_help_without_stray_format_marks(capsys, command):
+    with pytest.raises(SystemExit) as exit_:
+        main([*command, "--help"])
+    assert exit_.value.code == 0
+    text = capsys.readouterr().out
+    assert text.startswith(f"usage: herding {' '.join(command)}".rstrip()) and "%%" not in text
+
+
+def test_the_entry_module_runs_as_a_script():
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "server.cli", "presets", "paper"],
+                         capture_output=True, text=True, check=True)
+    assert out.stdout.startswith("[paper]")
 
 
 def test_eval_record_saves_readable_recordings(tmp_path):

@@ -10,12 +10,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from herding.cli import main
 from herding.config import preset
 from herding.humans import HumanDataError, human_group, lab_labels, read_human_dir
 from herding.measures import MEASURES
 from herding.record import RecordingError, write_trial
 from policies.compare import check_layout, compare, run_agent
+from server.cli import main
 from tests.helpers import assert_read_fails
 from tests.test_humans import lab_dict, write_lab
 

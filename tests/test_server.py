@@ -10,9 +10,9 @@ import pytest
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
-from herding import cli
 from herding.record import read_trial
 from policies import registry
+from server import cli
 from server.app import MAX_MESSAGE_BYTES, RATE_LIMIT, VISER_SUBPROTOCOL
 from server.replay import compare_frames, rerun
 from tests.serverkit import (

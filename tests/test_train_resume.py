@@ -53,7 +53,7 @@ short = preset("paper", trial_length_s=2.0, success_hold_s=1.0)
 evaluate = t.evaluate_policy_success
 t.evaluate_policy_success = lambda policy, method, seeds, config=None: evaluate(
     policy, method, seeds[:1], short)
-from herding.cli import main
+from server.cli import main
 sys.exit(main(sys.argv[1:]))
 """
 STAGE_LINE = re.compile(r"curriculum stage (\d+) at step ([\d,]+)")

@@ -7,7 +7,7 @@ a target index that a DPMP pursues, or a polar displacement); the per-frame rewa
 between decisions. Worlds that end are reset at once with the next training seed, and their
 final observation is kept for the learner (``terminal_obs``).
 
-This module is numpy only; ``herding.envs.vec`` wraps it as a stable-baselines3 ``VecEnv``.
+This module is numpy only; ``policies.vec`` wraps it as a stable-baselines3 ``VecEnv``.
 """
 
 from __future__ import annotations

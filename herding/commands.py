@@ -1,0 +1,141 @@
+"""The world's own ``herding`` subcommands (presets, calibrate) and the helpers every package's
+subcommands share (NAME=VALUE options, the task preset, JSON output, progress).
+
+Each package owns its subcommands: this module, ``policies.commands`` (eval, compare, train,
+reproduce, ship) and ``server.commands`` (serve, replay); ``server.cli`` is the entry point
+that puts them together. Nothing here imports ``policies`` or ``server``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from herding.config import PRESETS, ConfigError, TaskConfig, preset
+
+__all__ = [
+    "assignments",
+    "check_seed",
+    "progress_bar",
+    "register",
+    "task_config",
+    "write_json",
+]
+
+def progress_bar(label: str) -> Callable[[int, int], None]:
+    """A one-line progress printer for long work (stderr, only when it is a terminal)."""
+    tty = sys.stderr.isatty()
+
+    def show(done: int, total: int) -> None:
+        if tty:
+            width = 30
+            fill = int(width * done / max(total, 1))
+            end = "\n" if done >= total else ""
+            print(f"\r{label} [{'#' * fill}{'.' * (width - fill)}] {done}/{total} frames",
+                  end=end, file=sys.stderr, flush=True)
+
+    return show
+
+
+def parse_value(text: str) -> Any:
+    """'0.1' → 0.1, 'true' → True, 'centre' → 'centre' (JSON where it parses, else the text)."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def assignments(items: list[str] | None, what: str, parse: bool = True) -> dict[str, Any]:
+    """``["a=1", "b=x"]`` → ``{"a": 1, "b": "x"}``; ``what`` names the option in errors.
+    parse: read each value with ``parse_value``; False keeps the text as given."""
+    out: dict[str, Any] = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            raise ConfigError(f"{what} {item!r}: expected NAME=VALUE")
+        out[name.strip()] = parse_value(value.strip()) if parse else value.strip()
+    return out
+
+
+def task_config(args: argparse.Namespace) -> TaskConfig:
+    """The task of ``--preset`` with every ``--set FIELD=VALUE`` applied."""
+    return preset(args.preset, **assignments(args.set, "--set"))
+
+
+def check_seed(seed: int) -> None:
+    """Seeds are non-negative integers."""
+    if seed < 0:
+        raise ConfigError(f"--seed={seed}: must be >= 0")
+
+
+def write_json(path: Path, data: Any) -> None:
+    """Write JSON atomically: a finished file or none."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump(data, f, indent=2)
+        f.write("\n")
+    os.replace(tmp, path)
+
+
+# ---------------------------------------------------------------------------------- calibrate
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from herding.calibration import calibrate, format_table
+    from herding.humans import read_lab_dir
+
+    folder = Path(args.humans)
+    if not folder.is_dir():
+        raise ConfigError(f"--humans {folder}: not a folder")
+    trials = read_lab_dir(folder)
+    if not trials:
+        raise ConfigError(f"--humans {folder}: no *.json or *.json.gz trials found")
+    print(f"replaying {len(trials)} human trials × {args.seeds_per_trial} seeds", file=sys.stderr)
+    result = calibrate(trials, seeds_per_trial=args.seeds_per_trial, base_seed=args.seed)
+    print(format_table(result))
+    out = Path(args.out)
+    write_json(out / "calibration.json", result)
+    print(f"wrote {out / 'calibration.json'}", file=sys.stderr)
+    return 0
+
+
+# ---------------------------------------------------------------------------------- presets
+def _cmd_presets(args: argparse.Namespace) -> int:
+    chosen = [args.name] if args.name else sorted(PRESETS)
+    for name in chosen:
+        cfg = preset(name)
+        print(f"[{name}]")
+        for key, value in cfg.to_dict().items():
+            print(f"  {key} = {value}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add ``presets`` and ``calibrate`` to the ``herding`` command's subparsers ``sub``."""
+    pr = sub.add_parser(
+        "presets", help="list the task presets and their values",
+        description="Print every field of each task preset (or of the one named). A run "
+        "changes one with --set FIELD=VALUE.",
+    )
+    pr.add_argument("name", nargs="?", choices=sorted(PRESETS), help="one preset only")
+    pr.set_defaults(func=_cmd_presets)
+
+    ca = sub.add_parser(
+        "calibrate", help="check the target physics against recorded human trials",
+        description="For each human trial, replay the recorded herder paths against simulated "
+        "targets that start where the recorded ones did, and compare target speed statistics "
+        "(free targets after 4 s: p50, p95; the ramp from rest: median in 0–1 s, 1–2 s). "
+        "Writes OUT/calibration.json.",
+    )
+    ca.add_argument("--humans", required=True,
+                    help="folder of lab-format trials (*.json or *.json.gz)")
+    ca.add_argument("--out", required=True, help="output folder (created if missing)")
+    ca.add_argument("--seeds-per-trial", type=int, default=4,
+                    help="simulated repeats of each human trial (default 4)")
+    ca.add_argument("--seed", type=int, default=0, help="first seed of the repeats (default 0)")
+    ca.set_defaults(func=_cmd_calibrate)

@@ -1,0 +1,282 @@
+"""The policies' ``herding`` subcommands: eval, compare, train, reproduce.
+
+Each handler imports what it needs (the registry, torch and stable-baselines3 through the
+hybrid agents) when it runs, so that ``herding --help`` and the other commands stay fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from herding.commands import assignments, check_seed, progress_bar, task_config, write_json
+from herding.config import PRESETS, ConfigError
+
+__all__ = ["register"]
+
+
+def _check_agents(names_given: list[str], flag: str, what: str,
+                  params: dict[str, Any] | None = None) -> None:
+    """Every name is a registered controller or a model zip that loads (with ``params``);
+    ``what`` names a name in the error ("controller", "agent")."""
+    from policies.registry import is_model_path, make, names
+
+    for name in sorted(set(names_given)):
+        if name not in names() and not is_model_path(name):
+            raise ConfigError(f"{flag}: unknown {what} {name!r}; known: {', '.join(names())}"
+                              ", or a path to a model .zip")
+        try:
+            make(name, **(params or {}))  # a missing or mismatched model fails here, not later
+        except TypeError:
+            raise ConfigError(f"--param: controller {name!r} takes no parameters") from None
+
+
+# ---------------------------------------------------------------------------------- eval
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from policies import evaluate
+
+    config = task_config(args)
+    params = assignments(args.param, "--param")
+    pairs = [tuple(p) for p in (args.pair or [["dpmp", "dpmp"]])]
+    # Every name and parameter is checked before any work starts.
+    _check_agents([n for pair in pairs for n in pair], "--pair", "controller", params)
+    if args.trials < 1:
+        raise ConfigError(f"--trials={args.trials}: must be >= 1")
+    check_seed(args.seed)
+    seeds = list(range(args.seed, args.seed + args.trials))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"preset {args.preset}: {args.trials} trials per pair, seeds {seeds[0]}–{seeds[-1]}, "
+          f"{config.n_targets} targets, {config.trial_length_s:g} s limit", file=sys.stderr)
+
+    if args.sweep:
+        if len(pairs) != 1:
+            raise ConfigError("--sweep studies one pair: give a single --pair")
+        rows = evaluate.sweep(
+            pairs[0], config, seeds,
+            progress=lambda what: print(f"  sweep: {what}", file=sys.stderr, flush=True),
+        )
+        print(evaluate.format_sweep(rows))
+        write_json(out / "sweep.json", {
+            "pair": list(pairs[0]), "preset": args.preset, "config": config.to_dict(),
+            "seeds": seeds, "rows": rows,
+        })
+        title = f"{' + '.join(pairs[0])}, {args.preset}, {args.trials} trials per value"
+        evaluate.sweep_plot(rows, str(out / "sweep.png"), title)
+        print(f"wrote {out / 'sweep.json'} and {out / 'sweep.png'}", file=sys.stderr)
+        return 0
+
+    results = []
+    for pair in pairs:
+        label = " + ".join(pair)
+        r = evaluate.evaluate_pair(
+            pair, config, seeds, (params, params), args.osc_window,
+            progress=progress_bar(label), keep_rollout=args.record,
+        )
+        results.append(r)
+        if args.record:
+            _save_recordings(r, out / "recordings")
+    print(evaluate.format_table(results))
+    data = evaluate.summary(results)
+    data.update({"preset": args.preset, "osc_window_s": args.osc_window})
+    write_json(out / "summary.json", data)
+    evaluate.boxplot(results, str(out / "completion_times.png"),
+                     f"{args.preset}: {args.trials} trials per pair")
+    print(f"wrote {out / 'summary.json'} and {out / 'completion_times.png'}", file=sys.stderr)
+    return 0
+
+
+def _save_recordings(result: Any, folder: Path) -> None:
+    from herding.record import trial_from_rollout, write_trial
+
+    folder.mkdir(parents=True, exist_ok=True)
+    for i, seed in enumerate(result.seeds):
+        trial = trial_from_rollout(result.rollout, i, result.drivers, {"source": "herding eval"})
+        label = "_".join(Path(n).stem if n.endswith(".zip") else n for n in result.pair)
+        write_trial(folder / f"{label}_seed{seed}.jsonl.gz", trial)
+    print(f"wrote {len(result.seeds)} recordings to {folder}", file=sys.stderr)
+
+
+# ---------------------------------------------------------------------------------- compare
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from herding.humans import read_human_dir
+    from policies import compare
+
+    config = task_config(args)
+    agents = [a.strip() for a in args.agents.split(",") if a.strip()]
+    if not agents:
+        raise ConfigError("--agents: name at least one agent, e.g. --agents dpmp,ts")
+    for name in agents:
+        if agents.count(name) > 1:
+            raise ConfigError(f"--agents: {name!r} is named twice")
+    _check_agents(agents, "--agents", "agent")
+    for flag, value in (("--trials", args.trials), ("--bootstrap", args.bootstrap)):
+        if value < 1:
+            raise ConfigError(f"{flag}={value}: must be >= 1")
+    check_seed(args.seed)
+    folder = Path(args.humans)
+    if not folder.is_dir():
+        raise ConfigError(f"--humans {folder}: not a folder")
+    humans = read_human_dir(folder)
+    if not humans:
+        raise ConfigError(f"--humans {folder}: no trials found (lab files *.json, *.json.gz or "
+                          "recordings *.jsonl, *.jsonl.gz)")
+    result = compare.compare(
+        humans, agents, config, args.trials, args.seed, args.osc_window, args.bootstrap,
+        preset=args.preset, log=lambda line: print(line, file=sys.stderr, flush=True),
+        bar=progress_bar,
+    )
+    text = compare.format_report(result.report)
+    print(text)
+    out = Path(args.out)
+    write_json(out / "compare.json", dict(result.report, humans_folder=str(folder)))
+    (out / "compare.txt").write_text(text + "\n")
+    compare.plot_distributions(result.groups, str(out / "distributions.png"),
+                               f"{args.preset}: experts against {', '.join(agents)}")
+    print(f"wrote {out / 'compare.json'}, {out / 'compare.txt'} and "
+          f"{out / 'distributions.png'}", file=sys.stderr)
+    return 0
+
+
+# ---------------------------------------------------------------------------------- train
+def _cmd_train(args: argparse.Namespace) -> int:
+    from policies.train import default_hyperparameters, override, train
+
+    if args.steps < 1:
+        raise ConfigError(f"--steps={args.steps}: must be >= 1")
+    check_seed(args.seed)
+    changes = assignments(args.hp, "--hp")
+    if args.envs is not None:
+        changes["worlds"] = args.envs
+    hp = override(default_hyperparameters(args.method), **changes)
+    card = train(args.method, args.steps, args.seed, Path(args.out), hp, resume=args.resume,
+                 progress_bar=sys.stderr.isatty())
+    final = card["final_evaluation"]
+    print(f"{args.method}: {card['steps']:,} steps in {card['wall_time_s']:.0f} s "
+          f"({card['steps_per_s']:,.0f} steps/s); success on {final['trials']} held-out trials "
+          f"{100 * final['success_rate']:.1f}%; model {Path(args.out) / (args.method + '.zip')}")
+    return 0
+
+
+# ---------------------------------------------------------------------------------- reproduce
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from policies.reproduce import format_reproduce, reproduce
+
+    table = reproduce(Path(args.out), seeds=args.seeds, steps=args.steps, keep=args.keep,
+                      trials=args.trials, workers=args.workers,
+                      hp_overrides=assignments(args.hp, "--hp"))
+    print(format_reproduce(table))
+    print(f"wrote {Path(args.out) / 'table.json'} and the Fig. 3 boxplots", file=sys.stderr)
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add eval, compare, train and reproduce to the ``herding`` command's subparsers ``sub``."""
+    ev = sub.add_parser(
+        "eval", help="run bot-vs-bot trials and print the paper's measures",
+        description="Run batched bot-vs-bot trials. Prints success (95% Wilson interval) beside "
+        "the paper's figure, completion time median and quartiles, containment and %OSC; writes "
+        "OUT/summary.json and OUT/completion_times.png. With --sweep, the sensitivity study.",
+    )
+    ev.add_argument("--pair", nargs=2, action="append", metavar=("HERDER0", "HERDER1"),
+                    help="controller names for herder 0 and 1 (repeat for several pairs; "
+                    "default: dpmp dpmp). Known: dpmp, dpmp-coc, ts, ad, still, or a path to "
+                    "a trained model .zip")
+    ev.add_argument("--trials", type=int, default=60, help="trials per pair (default 60)")
+    ev.add_argument("--seed", type=int, default=1000,
+                    help="first seed; trial i uses seed+i (default 1000)")
+    ev.add_argument("--preset", default="paper",
+                    help=f"task preset: {', '.join(sorted(PRESETS))} (default paper)")
+    ev.add_argument("--set", action="append", metavar="FIELD=VALUE",
+                    help="override a task field, e.g. --set target_max_speed=0.1 (repeatable)")
+    ev.add_argument("--param", action="append", metavar="NAME=VALUE",
+                    help="override a controller parameter for both herders, e.g. "
+                    "--param omega_sr=5.652 (repeatable)")
+    ev.add_argument("--osc-window", type=float, default=4.0,
+                    help="%%OSC spectral window, s (default 4)")
+    ev.add_argument("--record", action="store_true",
+                    help="also save every trial as a recording in OUT/recordings/")
+    ev.add_argument("--sweep", action="store_true",
+                    help="sensitivity study: success against target v_max, ω in S&R, b_θ, the "
+                    "inside rule and the contact model; writes OUT/sweep.json and OUT/sweep.png")
+    ev.add_argument("--out", required=True, help="output folder (created if missing)")
+    ev.set_defaults(func=_cmd_eval)
+
+    co = sub.add_parser(
+        "compare", help="measure how human-like each agent is against expert human pairs",
+        description="Read human trials (lab files or recordings; expert and novice pairs by "
+        "the drivers' type), run each agent as a pair on the experts' layout (trial i starts "
+        "where expert trial i mod n started, with seed SEED+i), compute the same behaviour "
+        "measures for all (completion time, %OSC, herder speed, distance behind the pursued "
+        "target, target switches, angular sweep, herder separation) and report, per measure "
+        "and group, the Wasserstein-1 distance from the experts with a 95% bootstrap interval "
+        "over trials; the novice-expert distance is the yardstick. Prints the tables and "
+        "writes OUT/compare.json, OUT/compare.txt and OUT/distributions.png (distribution "
+        "functions overlaid). See the README, 'Agents against humans'.",
+    )
+    co.add_argument("--humans", required=True,
+                    help="folder of human trials: lab files (*.json, *.json.gz) and/or "
+                    "recordings (*.jsonl, *.jsonl.gz)")
+    co.add_argument("--agents", default="dpmp,dpmp-coc,ts,ad",
+                    help="comma-separated agents, each run as a pair with itself (default "
+                    "dpmp,dpmp-coc,ts,ad; also still or a path to a trained model .zip)")
+    co.add_argument("--preset", default="lab-2020",
+                    help="the agents' task; must match the experts' layout apart from the "
+                    "speed limit and the start (default lab-2020)")
+    co.add_argument("--set", action="append", metavar="FIELD=VALUE",
+                    help="override a task field (repeatable)")
+    co.add_argument("--trials", type=int, default=60, help="trials per agent (default 60)")
+    co.add_argument("--seed", type=int, default=1000,
+                    help="agent trial i uses seed+i; also seeds the bootstrap (default 1000)")
+    co.add_argument("--osc-window", type=float, default=4.0,
+                    help="%%OSC and angular sweep window, s (default 4)")
+    co.add_argument("--bootstrap", type=int, default=500,
+                    help="bootstrap replicates per measure (default 500)")
+    co.add_argument("--out", required=True, help="output folder (created if missing)")
+    co.set_defaults(func=_cmd_compare)
+
+    tr = sub.add_parser(
+        "train", help="train a hybrid agent (ts or ad) with PPO",
+        description="Train the DRL target-selection (ts) or action-dynamics (ad) hybrid with PPO "
+        "on the batched world, following the paper's curriculum as fractions of --steps. Writes "
+        "OUT/METHOD.zip and its card OUT/METHOD.card.json, OUT/checkpoints/ (each checkpoint "
+        "zip with its own card) and TensorBoard logs (OUT/tb/). `herding ship OUT` then picks "
+        "the model to ship.",
+    )
+    tr.add_argument("method", choices=["ts", "ad"], help="which hybrid agent")
+    tr.add_argument("--steps", type=int, default=2_000_000,
+                    help="decisions to train for, summed over all rows (default 2,000,000)")
+    tr.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
+    tr.add_argument("--envs", type=int,
+                    help="parallel worlds, 2 rows each (default 128; the same as --hp worlds=N)")
+    tr.add_argument("--hp", action="append", metavar="NAME=VALUE",
+                    help="override a hyperparameter (a field of policies.train.Hyperparameters, "
+                    "read as its declared type), e.g. --hp learning_rate=1e-3 (repeatable)")
+    tr.add_argument("--resume", action="store_true",
+                    help="continue from the newest readable checkpoint in OUT/checkpoints")
+    tr.add_argument("--out", required=True, help="output folder (created if missing)")
+    tr.set_defaults(func=_cmd_train)
+
+    rp = sub.add_parser(
+        "reproduce", help="the paper's protocol: train K agents per method, compare the best",
+        description="Train --seeds agents per method (ts, ad) in parallel processes, keep the "
+        "--keep with the shortest mean episode length over the last 2.5% of training, run "
+        "--trials trials of each on fresh seeds (from 2000) and --keep × --trials DPMP trials; "
+        "prints the paper's table and writes OUT/table.json and Fig. 3's boxplots.",
+    )
+    rp.add_argument("--seeds", type=int, default=3,
+                    help="agents per method (default 3; the paper: 20)")
+    rp.add_argument("--steps", type=int, default=2_000_000,
+                    help="steps per agent (default 2,000,000)")
+    rp.add_argument("--keep", type=int, default=3, help="best agents kept per method (default 3)")
+    rp.add_argument("--trials", type=int, default=20,
+                    help="trials per kept agent (default 20)")
+    rp.add_argument("--workers", type=int,
+                    help="parallel training processes (default: the number of cores)")
+    rp.add_argument("--hp", action="append", metavar="NAME=VALUE",
+                    help="override a hyperparameter of every run, read as its declared type "
+                    "(repeatable)")
+    rp.add_argument("--out", required=True, help="output folder (created if missing)")
+    rp.set_defaults(func=_cmd_reproduce)

@@ -1,0 +1,183 @@
+"""The server's ``herding`` subcommands: serve (the co-play server) and replay.
+
+fastapi, viser, uvicorn and the agents are imported inside the handlers, so that the
+headless commands and ``herding --help`` neither wait for them nor need the serve extras.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import secrets
+import sys
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from herding.config import preset
+
+__all__ = ["register"]
+
+
+def _partner_tools() -> tuple[Callable[[str], None], Callable[[str], Any], list[str]]:
+    """check(name), make(name) and the offered names, for the server's partners."""
+    from policies import registry
+
+    def check(name: str) -> None:
+        if name == "human":
+            return
+        if registry.is_model_path(name):
+            if not Path(name).is_file():
+                raise ValueError(f"no model file {name}")
+            return
+        if name not in registry.REGISTRY:
+            raise ValueError(f"unknown partner {name!r}; choose one of human, "
+                             f"{', '.join(registry.names())}, or a path to a model .zip")
+
+    def make(name: str) -> Any:
+        controller = registry.make(name)
+        if "torch" in sys.modules:
+            import torch
+
+            torch.set_num_threads(1)  # decisions are tiny; extra threads only add jitter
+        return controller
+
+    offered = ["ts", "ad", "dpmp", "dpmp-coc", "human", "still"]
+    return check, make, offered
+
+
+def _serve_logging() -> None:
+    import logging
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s",
+                        datefmt="%H:%M:%S")
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    from server.app import ServerOptions, create_app
+    from server.protocol import ProtocolError, load_protocol
+    from server.run import serve
+
+    check, make, offered = _partner_tools()
+    check(args.partner)
+    if args.partner == "human":
+        raise ValueError("--partner is quick play's agent; human–human play is chosen on the "
+                         "start page or in a protocol")
+    preset(args.preset)
+    protocols = []
+    for path in args.protocol or []:
+        try:
+            protocols.append(load_protocol(path, check))
+        except ProtocolError as err:
+            raise ValueError(str(err)) from None
+    names = [p.name for p in protocols]
+    if len(set(names)) != len(names):
+        raise ValueError(f"two protocols share a name: {names}")
+    print(f"loading the {args.partner} partner ...", flush=True)
+    make(args.partner)  # fail now, not when the first participant arrives
+    for p in protocols:
+        for name in p.partners:
+            if name != "human":
+                make(name)
+    _serve_logging()
+    token = args.token or os.environ.get("HERDING_TOKEN") or secrets.token_urlsafe(18)
+    options = ServerOptions(
+        recordings=Path(args.recordings), check_partner=check, make_partner=make,
+        partner=args.partner, trials=args.trials, preset=args.preset, protocols=protocols,
+        countdown_s=args.countdown, partners=offered, token=token, max_trials=args.max_trials)
+    app = create_app(options)
+    serve(app, args.host, args.port,
+          banner=f"herding co-play: quick play with {args.partner} ({args.trials} trials, "
+          f"{args.preset}); {len(protocols)} protocol(s); recordings in {args.recordings}/",
+          experimenter=f"experimenter?token={token}")
+    return 0
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from herding.record import read_trial
+
+    trial = read_trial(args.file)
+    if args.check:
+        from server.replay import compare_frames, rerun
+
+        _, make, _ = _partner_tools()
+        result = compare_frames(trial, rerun(trial, make))
+        print(json.dumps(result, indent=1))
+        if result["identical"]:
+            print(f"{args.file}: the headless re-run gives the same {trial.frames} frames, bit "
+                  "for bit")
+            return 0
+        print(f"{args.file}: the re-run differs from frame {result['first_difference']} "
+              f"(largest gap {result['max_difference_m']:.3g} m)", file=sys.stderr)
+        return 1
+    from server.app import ServerOptions, create_app
+    from server.replay import ReplaySession
+    from server.run import serve
+
+    check, make, offered = _partner_tools()
+    _serve_logging()
+    with tempfile.TemporaryDirectory() as scratch:
+        app = create_app(ServerOptions(recordings=Path(scratch), check_partner=check,
+                                       make_partner=make, partners=offered))
+        if args.host not in ("127.0.0.1", "localhost", "::1"):
+            print("note: the replay page is open to anyone who can reach the server",
+                  file=sys.stderr)
+        coplay = app.state.coplay
+        session = ReplaySession(trial, Path(args.file).name)
+        coplay.sessions[session.id] = session
+        coplay.front = session.id
+        serve(app, args.host, args.port, banner=f"herding replay: {args.file} "
+              f"({trial.frames} frames, outcome {trial.outcome.get('ended', trial.outcome)})")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add serve and replay to the ``herding`` command's subparsers ``sub``."""
+    se = sub.add_parser(
+        "serve", help="the co-play server: herd in the browser with an agent or a person",
+        description="Start the co-play server (pages, input websocket, viser scene, recordings) "
+        "on one port and print its URL. On the start page a participant enters an id and plays "
+        "quick-play trials with a partner, or runs an experiment protocol (--protocol). Every "
+        "trial is recorded to RECORDINGS/PARTICIPANT/. The experimenter view is at "
+        "/experimenter?token=TOKEN (the URL is printed).",
+    )
+    se.add_argument("--host", default="127.0.0.1",
+                    help="interface to listen on (default 127.0.0.1: this machine only)")
+    se.add_argument("--port", type=int, default=8000,
+                    help="port (default 8000; 0: a free one, printed)")
+    se.add_argument("--partner", default="ts",
+                    help="quick play's default partner: ts, ad, dpmp, dpmp-coc, still or a model "
+                    ".zip (default ts)")
+    se.add_argument("--trials", type=int, default=3, help="quick play's trials (default 3)")
+    se.add_argument("--preset", default="paper", help="quick play's task preset (default paper)")
+    se.add_argument("--protocol", action="append", metavar="FILE",
+                    help="an experiment protocol (TOML) to offer; repeatable. See "
+                    "server/protocols/example.toml")
+    se.add_argument("--recordings", default="runs/recordings",
+                    help="folder for the recordings (default runs/recordings)")
+    se.add_argument("--countdown", type=float, default=3.0,
+                    help="seconds the start layout is shown before a trial runs (default 3)")
+    se.add_argument("--max-trials", type=int, default=4,
+                    help="trials that may run at once (default 4; 0: no limit); participants "
+                    "beyond wait, told so. The README's load table shows what one process "
+                    "keeps up with")
+    se.add_argument("--token",
+                    help="the experimenter's token for the live sessions, recordings and "
+                    "protocols (default: $HERDING_TOKEN, else a new random one, printed)")
+    se.set_defaults(func=_cmd_serve)
+
+    rl = sub.add_parser(
+        "replay", help="play a recording back in the browser, or check it against a re-run",
+        description="Serve a page that plays the recorded trial in real time (Space plays and "
+        "pauses). With --check, run the trial again headless from its config and seed with the "
+        "recorded human inputs and agent, and say whether every frame is the same, bit for bit "
+        "(exit status 1 if not).",
+    )
+    rl.add_argument("file", help="a recording (.jsonl or .jsonl.gz)")
+    rl.add_argument("--check", action="store_true", help="compare with a headless re-run; no "
+                    "server")
+    rl.add_argument("--host", default="127.0.0.1", help="interface (default 127.0.0.1)")
+    rl.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    rl.set_defaults(func=_cmd_replay)
