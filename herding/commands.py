@@ -1,5 +1,5 @@
 """The world's own ``herding`` subcommands (presets, calibrate) and the helpers every package's
-subcommands share (NAME=VALUE options, the task preset, JSON output, progress).
+subcommands share (NAME=VALUE options, the task preset, seeds, progress).
 
 Each package owns its subcommands: this module, ``policies.commands`` (eval, compare, train,
 reproduce, ship) and ``server.commands`` (serve, replay); ``server.cli`` is the entry point
@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from herding.config import PRESETS, ConfigError, TaskConfig, preset
+from herding.files import atomic_write_json
 
 __all__ = [
     "assignments",
@@ -25,20 +24,24 @@ __all__ = [
     "progress_bar",
     "register",
     "task_config",
-    "write_json",
 ]
 
 def progress_bar(label: str) -> Callable[[int, int], None]:
-    """A one-line progress printer for long work (stderr, only when it is a terminal)."""
-    tty = sys.stderr.isatty()
+    """A ``progress(done, total)`` callback (frames) that draws a tqdm bar on stderr. tqdm
+    decides whether to draw (``disable=None``: only when stderr is a terminal); the bar is
+    opened at the first call and closed when ``done`` reaches ``total``."""
+    from tqdm import tqdm
+
+    bar: tqdm | None = None
 
     def show(done: int, total: int) -> None:
-        if tty:
-            width = 30
-            fill = int(width * done / max(total, 1))
-            end = "\n" if done >= total else ""
-            print(f"\r{label} [{'#' * fill}{'.' * (width - fill)}] {done}/{total} frames",
-                  end=end, file=sys.stderr, flush=True)
+        nonlocal bar
+        if bar is None:
+            bar = tqdm(total=total, desc=label, unit="frame", unit_scale=True, file=sys.stderr,
+                       disable=None, leave=True, dynamic_ncols=True)
+        bar.update(done - bar.n)
+        if done >= total:
+            bar.close()
 
     return show
 
@@ -74,16 +77,6 @@ def check_seed(seed: int) -> None:
         raise ConfigError(f"--seed={seed}: must be >= 0")
 
 
-def write_json(path: Path, data: Any) -> None:
-    """Write JSON atomically: a finished file or none."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(data, f, indent=2)
-        f.write("\n")
-    os.replace(tmp, path)
-
-
 # ---------------------------------------------------------------------------------- calibrate
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from herding.calibration import calibrate, format_table
@@ -99,7 +92,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     result = calibrate(trials, seeds_per_trial=args.seeds_per_trial, base_seed=args.seed)
     print(format_table(result))
     out = Path(args.out)
-    write_json(out / "calibration.json", result)
+    atomic_write_json(out / "calibration.json", result)
     print(f"wrote {out / 'calibration.json'}", file=sys.stderr)
     return 0
 

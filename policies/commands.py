@@ -11,8 +11,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from herding.commands import assignments, check_seed, progress_bar, task_config, write_json
+from herding.commands import assignments, check_seed, progress_bar, task_config
 from herding.config import PRESETS, ConfigError
+from herding.files import atomic_write, atomic_write_json
 
 __all__ = ["register"]
 
@@ -59,7 +60,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
             progress=lambda what: print(f"  sweep: {what}", file=sys.stderr, flush=True),
         )
         print(evaluate.format_sweep(rows))
-        write_json(out / "sweep.json", {
+        atomic_write_json(out / "sweep.json", {
             "pair": list(pairs[0]), "preset": args.preset, "config": config.to_dict(),
             "seeds": seeds, "rows": rows,
         })
@@ -81,7 +82,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     print(evaluate.format_table(results))
     data = evaluate.summary(results)
     data.update({"preset": args.preset, "osc_window_s": args.osc_window})
-    write_json(out / "summary.json", data)
+    atomic_write_json(out / "summary.json", data)
     evaluate.boxplot(results, str(out / "completion_times.png"),
                      f"{args.preset}: {args.trials} trials per pair")
     print(f"wrote {out / 'summary.json'} and {out / 'completion_times.png'}", file=sys.stderr)
@@ -131,8 +132,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     text = compare.format_report(result.report)
     print(text)
     out = Path(args.out)
-    write_json(out / "compare.json", dict(result.report, humans_folder=str(folder)))
-    (out / "compare.txt").write_text(text + "\n")
+    atomic_write_json(out / "compare.json", dict(result.report, humans_folder=str(folder)))
+    atomic_write(out / "compare.txt", text + "\n")
     compare.plot_distributions(result.groups, str(out / "distributions.png"),
                                f"{args.preset}: experts against {', '.join(agents)}")
     print(f"wrote {out / 'compare.json'}, {out / 'compare.txt'} and "
@@ -147,7 +148,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if args.steps < 1:
         raise ConfigError(f"--steps={args.steps}: must be >= 1")
     check_seed(args.seed)
-    changes = assignments(args.hp, "--hp")
+    changes: dict[str, Any] = assignments(args.hp, "--hp", parse=False)
     if args.envs is not None:
         changes["worlds"] = args.envs
     hp = override(default_hyperparameters(args.method), **changes)
@@ -166,7 +167,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
     table = reproduce(Path(args.out), seeds=args.seeds, steps=args.steps, keep=args.keep,
                       trials=args.trials, workers=args.workers,
-                      hp_overrides=assignments(args.hp, "--hp"))
+                      hp_overrides=assignments(args.hp, "--hp", parse=False))
     print(format_reproduce(table))
     print(f"wrote {Path(args.out) / 'table.json'} and the Fig. 3 boxplots", file=sys.stderr)
     return 0

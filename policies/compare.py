@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from herding.config import TaskConfig
+from herding.files import atomic_write
 from herding.humans import human_group, lab_labels
 from herding.measures import (
     MEASURES,
@@ -414,5 +415,5 @@ def plot_distributions(groups: Sequence[Group], path: str, title: str = "") -> N
                     fontsize=9, title="group (trials)")
     fig.suptitle(title or "Distributions of the behaviour measures", fontsize=11)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=120))
     plt.close(fig)

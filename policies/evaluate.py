@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from herding.config import PRESETS, TaskConfig
+from herding.files import atomic_write
 from herding.measures import OSC_WINDOW_S, containment_fraction, osc_fraction
 from herding.rollout import Rollout, run
 from policies.registry import make
@@ -231,7 +232,7 @@ def boxplot(results: Sequence[PairResult], path: str, title: str = "") -> None:
     ax.set_ylabel("completion time of successful trials (s)")
     ax.set_title(title or "Completion time by pair")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=120))
     plt.close(fig)
 
 
@@ -328,5 +329,5 @@ def sweep_plot(rows: Sequence[dict[str, Any]], path: str, title: str = "") -> No
     np.atleast_1d(axes)[0].set_ylabel("success (%)")
     fig.suptitle(title or "Sensitivity of success (red: chosen value)", fontsize=11)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=120))
     plt.close(fig)

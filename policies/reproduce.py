@@ -9,7 +9,6 @@ two boxplots, completion time and %OSC (``fig3_completion_time.png``, ``fig3_osc
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from concurrent.futures import ProcessPoolExecutor
@@ -19,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from herding.config import TaskConfig, preset
+from herding.files import atomic_write, atomic_write_json
 from policies.evaluate import PAPER_SUCCESS, PairResult, evaluate_pair, wilson_interval
 
 __all__ = ["REPRODUCE_SEEDS_START", "format_reproduce", "reproduce"]
@@ -75,7 +75,7 @@ def reproduce(out: Path, seeds: int = 3, steps: int = 2_000_000, keep: int = 3,
     rows.insert(0, _row("dpmp", results["dpmp"], []))
     table = {"rows": rows, "trained": trained, "steps": steps, "seeds_per_method": seeds,
              "kept": keep, "trials_per_agent": trials}
-    (out / "table.json").write_text(json.dumps(table, indent=2) + "\n")
+    atomic_write_json(out / "table.json", table)
     _figures(results, out)
     return table
 
@@ -133,5 +133,5 @@ def _figures(results: dict[str, list[PairResult]], out: Path) -> None:
         ax.set_ylabel(ylabel)
         ax.set_title(f"Fig. 3: {ylabel} by method")
         fig.tight_layout()
-        fig.savefig(out / name, dpi=120)
+        atomic_write(out / name, lambda tmp, fig=fig: fig.savefig(tmp, dpi=120))
         plt.close(fig)

@@ -14,7 +14,6 @@ trial was seen in training.
 from __future__ import annotations
 
 import json
-import os
 import pickle
 import platform
 import sys
@@ -22,7 +21,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, get_type_hints
 
 import gymnasium
 import numpy as np
@@ -35,6 +34,7 @@ from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
 from herding.config import TaskConfig, preset
 from herding.envs.batched import BatchedHerding
+from herding.files import atomic_write, atomic_write_json
 from policies.hybrid import METHODS, HybridController, card_path, file_sha256, make_decision_model
 from policies.vec import HerdingVecEnv
 
@@ -250,11 +250,9 @@ class Evaluate(BaseCallback):
 
 
 def _save_atomically(save: Callable[[str], None], path: Path) -> None:
-    """``save(name)`` to ``path`` + ``.part``, then rename that to ``path``: a run killed while
-    writing leaves the ``.part`` file, never a truncated ``path``."""
-    part = path.with_name(path.name + ".part")
-    save(str(part))
-    os.replace(part, path)
+    """``save(name)`` through ``herding.files.atomic_write``: a run killed while writing leaves
+    a hidden temporary file, never a truncated ``path``."""
+    atomic_write(path, lambda tmp: save(str(tmp)))
 
 
 class Checkpoints(BaseCallback):
@@ -418,9 +416,7 @@ def train(
         card = merge_resumed_card(json.loads(card_path(path).read_text()), card)
     elif resume:  # the earlier part was killed before it wrote a card
         card["resumed_at_steps"] = [done_before]
-    tmp = card_path(path).with_suffix(".tmp")
-    tmp.write_text(json.dumps(card, indent=2) + "\n")
-    os.replace(tmp, card_path(path))
+    atomic_write_json(card_path(path), card)
     log(f"final evaluation on seeds {min(eval_seeds)}–{max(eval_seeds)}: "
         f"success {100 * final['success_rate']:.1f}%; wrote {path} and {card_path(path).name}")
     return card
@@ -463,10 +459,31 @@ def _latest_checkpoint(folder: Path, method: str,
     return None
 
 
+def _typed(name: str, kind: type, value: Any) -> int | float:
+    """``value`` (a number, or its text as on the command line) as field ``name``'s declared
+    type ``kind`` (int or float); anything else, e.g. 12.7 for an int, is a ValueError naming
+    the field and the value."""
+    wanted = "an integer" if kind is int else "a number"
+    wrong = ValueError(f"hyperparameter {name}={value}: expected {wanted} "
+                       f"({name} is declared {kind.__name__})")
+    if isinstance(value, str):
+        try:
+            value = int(value.strip()) if kind is int else float(value.strip())
+        except ValueError:
+            raise wrong from None
+    if isinstance(value, bool) or not isinstance(value, int | float) or (
+            kind is int and not isinstance(value, int)):
+        raise wrong
+    return kind(value)
+
+
 def override(hp: Hyperparameters, **changes: Any) -> Hyperparameters:
-    """``hp`` with fields changed; unknown names raise ValueError."""
+    """``hp`` with fields changed, each value read as its field's declared type (int or
+    float; text is parsed, as ``--hp NAME=VALUE`` gives it). Unknown names and values of the
+    wrong type (``worlds=12.7``) raise ValueError naming the field and the value."""
     unknown = sorted(set(changes) - {f.name for f in fields(hp)})
     if unknown:
-        raise ValueError(f"unknown hyperparameter(s): {', '.join(unknown)}")
-    typed = {k: type(getattr(hp, k))(v) for k, v in changes.items()}
-    return replace(hp, **typed)
+        raise ValueError(f"unknown hyperparameter(s): {', '.join(unknown)}; known: "
+                         f"{', '.join(f.name for f in fields(hp))}")
+    types = get_type_hints(Hyperparameters)
+    return replace(hp, **{k: _typed(k, types[k], v) for k, v in changes.items()})

@@ -141,3 +141,36 @@ def test_calibrate_on_a_folder_of_lab_files(tmp_path, capsys):
     empty.mkdir()
     assert main(["calibrate", "--humans", str(empty), "--out", str(tmp_path / "x")]) == 2
     assert "no *.json" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("hp", "needle"), [
+    ("worlds=12.7", "hyperparameter worlds=12.7: expected an integer (worlds is declared int)"),
+    ("learning_rate=fast", "learning_rate=fast: expected a number"),
+    ("wolrds=12", "unknown hyperparameter(s): wolrds"),
+])
+def test_train_reads_hp_values_by_their_declared_type(tmp_path, capsys, hp, needle):
+    out = tmp_path / "run"
+    assert main(["train", "ts", "--steps", "10", "--hp", hp, "--out", str(out)]) == 2
+    assert needle in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_hp_overrides_keep_their_declared_types():
+    from policies.train import default_hyperparameters, override
+
+    hp = override(default_hyperparameters("ts"), worlds="12", learning_rate="1e-3", gamma=0.9)
+    assert (hp.worlds, hp.learning_rate, hp.gamma) == (12, 1e-3, 0.9)
+    assert isinstance(hp.worlds, int) and isinstance(hp.learning_rate, float)
+    with pytest.raises(ValueError, match=r"worlds=12\.7"):
+        override(hp, worlds=12.7)
+    with pytest.raises(ValueError, match="worlds=True"):
+        override(hp, worlds=True)
+
+
+def test_progress_bar_draws_only_on_a_terminal(capsys):
+    from herding.commands import progress_bar
+
+    show = progress_bar("dpmp + dpmp")
+    for done in (0, 50, 100):
+        show(done, 100)
+    assert capsys.readouterr().err == ""  # pytest's captured stderr is not a terminal

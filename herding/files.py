@@ -1,0 +1,68 @@
+"""Writing a file atomically: readers (and a crash) see the old file or the new one, never half.
+
+``atomic_write(path, data)`` writes ``data`` (text or bytes), or lets a callback write the file
+(``atomic_write(path, lambda tmp: model.save(tmp))``), to a temporary file in the same folder,
+flushes it to disk (fsync), renames it over ``path`` (``os.replace``, atomic on POSIX and
+Windows within one file system) and syncs the folder, so the rename survives a power cut too.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import secrets
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+__all__ = ["atomic_write", "atomic_write_json"]
+
+
+def _fsync_file(path: Path) -> None:
+    with open(path, "rb") as f:
+        os.fsync(f.fileno())
+
+
+def _fsync_folder(folder: Path) -> None:
+    """Persist a rename in ``folder`` (where the OS lets a folder be opened; not on Windows)."""
+    with contextlib.suppress(OSError):
+        fd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def atomic_write(path: str | Path, data: str | bytes | Callable[[Path], Any],
+                 encoding: str = "utf-8") -> Path:
+    """Write ``path`` atomically; returns it. ``data``: text (``encoding``), bytes, or a callback
+    that writes the file at the temporary path it is given (which ends in ``path``'s own suffix,
+    so writers that choose a format by the suffix, such as ``savefig`` or SB3's ``save``, keep
+    it). The folder is created if missing. If writing fails, the temporary file is removed and
+    ``path`` is left as it was; a process killed mid-write leaves at most a hidden
+    ``.NAME.*.part`` file beside it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # Not tempfile.mkstemp: its files are private (0600); this one gets the usual umask.
+    tmp = path.with_name(f".{path.stem}.{secrets.token_hex(4)}.part{path.suffix}")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    try:
+        if callable(data):
+            os.close(fd)
+            data(tmp)
+        else:
+            with os.fdopen(fd, "wb") as f:
+                f.write(data.encode(encoding) if isinstance(data, str) else data)
+        _fsync_file(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    _fsync_folder(path.parent)
+    return path
+
+
+def atomic_write_json(path: str | Path, data: Any, indent: int = 2) -> Path:
+    """``data`` as indented JSON with a final newline, written atomically; returns the path."""
+    return atomic_write(path, json.dumps(data, indent=indent) + "\n")
