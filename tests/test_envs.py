@@ -45,6 +45,45 @@ def test_check_env_passes_on_the_raw_env(partner: str) -> None:
     assert all("not having a spec" in w for w in caught), caught
 
 
+@pytest.mark.parametrize("partner", ["still", "dpmp"])
+@pytest.mark.parametrize("herder", [0, 1])
+def test_stable_baselines3_check_env_passes_without_warnings(partner: str, herder: int) -> None:
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sb3_check_env(HerdingEnv(partner=make(partner), herder=herder), warn=True)
+    assert [str(w.message) for w in caught] == []
+
+
+# ---------------------------------------------------------------- PettingZoo conformance
+@pytest.mark.parametrize("config", [None, SHORT], ids=["paper", "short"])
+def test_pettingzoo_parallel_api_test_passes_without_warnings(config) -> None:
+    from pettingzoo import ParallelEnv
+    from pettingzoo.test import parallel_api_test
+
+    env = HerdingParallelEnv(config)
+    assert isinstance(env, ParallelEnv) and env.unwrapped is env
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        parallel_api_test(env, num_cycles=300)  # SHORT: 50-frame episodes, several resets
+    assert [str(w.message) for w in caught] == []
+
+
+@pytest.mark.parametrize("config", [None, SHORT], ids=["paper", "short"])
+def test_pettingzoo_parallel_seed_test_passes(config) -> None:
+    from pettingzoo.test import parallel_seed_test
+
+    parallel_seed_test(lambda: HerdingParallelEnv(config), num_cycles=300)
+
+
+def test_parallel_env_accepts_and_ignores_reset_options() -> None:
+    env = HerdingParallelEnv(SHORT)
+    a, _ = env.reset(seed=3, options={"anything": 1})
+    b, _ = env.reset(seed=3)
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+
+
 def test_registration_is_by_entry_point_string() -> None:
     assert gym.spec(ENV_ID).entry_point == "herding.envs.single:HerdingEnv"
 

@@ -1,8 +1,8 @@
-"""Both herders as learners: a multi-agent environment in PettingZoo's ParallelEnv conventions.
+"""Both herders as learners: a PettingZoo ``ParallelEnv``.
 
-It follows the ParallelEnv API (``possible_agents``, ``agents``, ``observation_space(agent)``,
-``action_space(agent)``, ``reset``, ``step`` with per-agent dicts, ``render_mode``, ``metadata``,
-``close``) without depending on PettingZoo. One world (a batch of 1) runs underneath.
+``HerdingParallelEnv`` subclasses ``pettingzoo.ParallelEnv`` and passes PettingZoo's own
+``parallel_api_test`` and ``parallel_seed_test`` (``tests/test_envs.py``). One world (a batch of
+1) runs underneath.
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ from typing import Any, ClassVar
 import numpy as np
 from gymnasium.spaces import Box
 from gymnasium.utils import seeding
+from pettingzoo import ParallelEnv
 
 from herding.config import TaskConfig, preset
 from herding.dynamics import step
@@ -32,7 +33,7 @@ AGENTS = ("herder_0", "herder_1")
 """Agent names; "herder_h" drives herder slot h (0 = bottom, 1 = top)."""
 
 
-class HerdingParallelEnv:
+class HerdingParallelEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
     """The herding task (MODEL.md §1) with both herders driven by learners, stepped together.
 
     ## Description
@@ -86,7 +87,8 @@ class HerdingParallelEnv:
     rest, placed from the seed by ``config.spawn_layout`` (uniform in ±0.6 m × ±0.3 m in the
     paper); herder 0 at (0, −herder_start_y), herder 1 at (0, +herder_start_y), at rest. A reset
     without a seed draws the trial seed from the environment's generator (seeded by the last
-    seeded reset) and reports it in the infos' "seed".
+    seeded reset) and reports it in the infos' "seed". ``options`` are accepted, as the
+    ParallelEnv API passes them, and ignored: the task is fixed when the environment is made.
 
     ## Episode End
 
@@ -138,12 +140,11 @@ class HerdingParallelEnv:
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
-        """Start the trial of ``seed`` (drawn when None); ``options`` must be empty.
+        """Start the trial of ``seed`` (drawn when None); ``options`` are ignored (the task
+        is the constructor's ``config``).
 
         Returns (observations, infos), one entry per agent.
         """
-        if options:
-            raise ValueError(f"reset takes no options, got {sorted(options)}")
         if seed is not None or self._np_random is None:
             self._np_random, _ = seeding.np_random(seed)
         trial_seed = seed if seed is not None else draw_seed(self._np_random)
@@ -192,6 +193,9 @@ class HerdingParallelEnv:
             dict.fromkeys(acted, truncated),
             infos,
         )
+
+    def render(self) -> None:
+        """Nothing to draw (``render_mode`` is None; the browser shell draws the world)."""
 
     def close(self) -> None:
         """Nothing to release (no renderer, no files)."""
