@@ -24,6 +24,7 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -45,14 +46,24 @@ __all__ = [
     "TargetSelection",
     "card_path",
     "make_decision_model",
+    "trained_dir",
 ]
-
-TRAINED = Path(__file__).resolve().parents[1] / "trained"
-"""Where the shipped agents live: trained/ts.zip, trained/ad.zip and their cards."""
-
 
 class ModelError(ValueError):
     """A model file or its card is missing, corrupt, or does not fit the task."""
+
+
+def trained_dir() -> Path:
+    """The folder of the shipped agents (the ``trained`` package's data: ts.zip, ad.zip and
+    their cards), found through importlib.resources in a checkout or any install."""
+    folder = resources.files("trained")
+    if not isinstance(folder, Path):  # e.g. a zipped install: SB3 loads from a real file
+        raise ModelError(f"the shipped agents are not in a folder on disk ({folder!r})")
+    return folder
+
+
+TRAINED = trained_dir()
+"""Where the shipped agents live: trained/ts.zip, trained/ad.zip and their cards."""
 
 
 def _row_blocks(state: WorldState, config: TaskConfig, herder: int) -> np.ndarray:

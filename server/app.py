@@ -49,6 +49,7 @@ from pydantic import ValidationError
 
 from herding.config import PRESETS
 from herding.drivers import Controller
+from server.assets import web_dir
 from server.messages import JoinRequest, SessionRequest, parse_client_message
 from server.protocol import Protocol, ProtocolError, quick_protocol
 from server.session import Session, SessionSettings, Stage
@@ -68,8 +69,8 @@ __all__ = [
 
 log = logging.getLogger("herding.server")
 
-WEB = Path(__file__).resolve().parent.parent / "web"
-"""The pages (``web/``)."""
+WEB = web_dir()
+"""The pages (``web/``, package data)."""
 VISER_CLIENT = Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
 """viser's built client, one HTML file."""
 VISER_SUBPROTOCOL = f"viser-v{viser.__version__}"
