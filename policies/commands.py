@@ -1,4 +1,4 @@
-"""The policies' ``herding`` subcommands: eval, compare, train, reproduce.
+"""The policies' ``herding`` subcommands: eval, compare, train, reproduce, ship.
 
 Each handler imports what it needs (the registry, torch and stable-baselines3 through the
 hybrid agents) when it runs, so that ``herding --help`` and the other commands stay fast.
@@ -173,8 +173,39 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------------- ship
+def _cmd_ship(args: argparse.Namespace) -> int:
+    from policies.hybrid import trained_dir
+    from policies.ship import parse_rule, parse_seeds, ship
+
+    keys = parse_rule(args.select)
+    validation = parse_seeds(args.validation_seeds, "--validation-seeds")
+    test = parse_seeds(args.test_seeds, "--test-seeds")
+    if set(validation) & set(test):
+        raise ConfigError("--validation-seeds and --test-seeds overlap: a model chosen on its "
+                          "test trials would be tested on what chose it")
+    if args.min_steps < 0:
+        raise ConfigError(f"--min-steps={args.min_steps}: must be >= 0")
+    into = Path(args.into) if args.into else trained_dir()
+    # The card records the command in full, every default spelled out (not --into: a place).
+    command = [args.run, "--name", args.name, "--select", ",".join(keys),
+               "--validation-seeds", f"{validation[0]}-{validation[-1]}",
+               "--test-seeds", f"{test[0]}-{test[-1]}", "--min-steps", str(args.min_steps)]
+    if args.candidates_from:
+        command += ["--candidates-from", args.candidates_from]
+    card = ship(Path(args.run), args.name, into, keys, validation, test, args.min_steps,
+                args.candidates_from, command,
+                log=lambda line: print(line, file=sys.stderr, flush=True))
+    sel, final = card["selection"], card["final_evaluation"]
+    median = "—" if final["median_time_s"] is None else f"{final['median_time_s']:.2f} s"
+    print(f"{args.name}: {sel['chosen']} of {len(sel['candidates'])} candidates "
+          f"({card['steps']:,} steps; {sel['rule']}); test success "
+          f"{100 * final['success_rate']:.2f}% on {final['trials']} trials, median {median}")
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
-    """Add eval, compare, train and reproduce to the ``herding`` command's subparsers ``sub``."""
+    """Add eval, compare, train, reproduce and ship to the ``herding`` command's subparsers."""
     ev = sub.add_parser(
         "eval", help="run bot-vs-bot trials and print the paper's measures",
         description="Run batched bot-vs-bot trials. Prints success (95% Wilson interval) beside "
@@ -281,3 +312,33 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "(repeatable)")
     rp.add_argument("--out", required=True, help="output folder (created if missing)")
     rp.set_defaults(func=_cmd_reproduce)
+
+    sh = sub.add_parser(
+        "ship", help="choose a model of a training run by a recorded rule and ship it",
+        description="Validate every model of the training run RUN that has a card (RUN/METHOD.zip "
+        "and RUN/checkpoints/*.zip) as a pair with itself on the validation seeds, rank them by "
+        "--select, copy the best to INTO/NAME.zip unchanged and write its whole card "
+        "INTO/NAME.card.json: the run's record of it, the rule, every candidate's validation "
+        "figures, the test figures on --test-seeds and the zip's SHA-256.",
+    )
+    sh.add_argument("run", metavar="RUN",
+                    help="the training run's folder (the --out of herding train)")
+    sh.add_argument("--name", required=True, help="the shipped agent's name: INTO/NAME.zip")
+    sh.add_argument("--select", default="success,median_time,latest", metavar="RULE",
+                    help="comma-separated ranking keys, best first: success (highest on the "
+                    "validation seeds), median_time (shortest median completion time), latest "
+                    "(most steps); default success,median_time,latest")
+    sh.add_argument("--validation-seeds", default="600000-600079", metavar="FIRST-LAST",
+                    help="the trials that choose (default 600000-600079: 80 trials no training "
+                    "or test uses)")
+    sh.add_argument("--test-seeds", default="1000-1059", metavar="FIRST-LAST",
+                    help="the trials of the card's final evaluation (default 1000-1059, the "
+                    "paper's 60)")
+    sh.add_argument("--min-steps", type=int, default=0,
+                    help="only models with at least this many training steps (default 0)")
+    sh.add_argument("--candidates-from", metavar="TEXT",
+                    help="how the card describes where the candidates came from (default: the "
+                    "run folder and how many models it held)")
+    sh.add_argument("--into", help="folder of the shipped agents (default: the package's "
+                    "trained/)")
+    sh.set_defaults(func=_cmd_ship)

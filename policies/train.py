@@ -257,13 +257,16 @@ def _save_atomically(save: Callable[[str], None], path: Path) -> None:
 
 class Checkpoints(BaseCallback):
     """Every ``every`` calls (× the VecEnv's rows in steps): the reward statistics
-    ``METHOD_vecnormalize_N_steps.pkl``, then the model ``METHOD_N_steps.zip`` (N: steps so far),
-    each written atomically, so that every checkpoint zip on disk is complete and has its
-    statistics beside it."""
+    ``METHOD_vecnormalize_N_steps.pkl``, the model ``METHOD_N_steps.zip`` (N: steps so far),
+    then its card ``METHOD_N_steps.card.json`` (``write_card(zip)``), each written atomically, so
+    that every checkpoint zip on disk is complete and has its statistics beside it, and a
+    checkpoint with a card loads as a model (``herding eval --pair ZIP ZIP``, ``herding ship``)."""
 
-    def __init__(self, every: int, folder: Path, method: str) -> None:
+    def __init__(self, every: int, folder: Path, method: str,
+                 write_card: Callable[[Path], Any]) -> None:
         super().__init__()
         self.every, self.folder, self.method = every, folder, method
+        self.write_card = write_card
 
     def _init_callback(self) -> None:
         self.folder.mkdir(parents=True, exist_ok=True)
@@ -274,7 +277,9 @@ class Checkpoints(BaseCallback):
             if stats is not None:
                 _save_atomically(stats.save,
                                  self.folder / f"{self.method}_vecnormalize_{n}_steps.pkl")
-            _save_atomically(self.model.save, self.folder / f"{self.method}_{n}_steps.zip")
+            path = self.folder / f"{self.method}_{n}_steps.zip"
+            _save_atomically(self.model.save, path)
+            self.write_card(path)
         return True
 
 
@@ -315,7 +320,11 @@ def train(
 ) -> dict[str, Any]:
     """Train ``method`` ('ts' or 'ad') for ``steps`` decisions (summed over rows); returns the
     card. ``resume`` continues from the newest checkpoint in ``out/checkpoints``.
-    ``eval_config``: the task of the evaluations (default the paper's)."""
+    ``eval_config``: the task of the evaluations (default the paper's).
+
+    Every model written gets a card beside it (``card_path``): the final ``METHOD.zip`` and each
+    checkpoint, with the run's record up to it (``run_card``); a resumed run's cards span its
+    earlier parts (``merge_resumed_card``)."""
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose 'ts' or 'ad'")
     if steps < 1:
@@ -331,6 +340,7 @@ def train(
             raise FileNotFoundError(f"--resume: no checkpoint of {method!r} in {ckpt_dir} "
                                     "that can be read")
         latest, done_before = found
+    before = _earlier_card(out, method, latest) if latest is not None else None
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(hp.torch_threads)
     torch.manual_seed(seed)
@@ -382,44 +392,73 @@ def train(
                                 hp.clone_epochs, hp.gamma, log)
         env.ret_rms.var = np.asarray(scale**2)  # VecNormalize starts at the returns' spread
         env.ret_rms.count = 1e4
+    def write_card(path: Path, final: dict[str, Any] | None = None) -> dict[str, Any]:
+        """Write the card of the model just saved at ``path``: the run so far, and ``final``
+        (the final evaluation) for the final model; a checkpoint's card says "checkpoint"."""
+        wall = time.perf_counter() - t0
+        card = run_card(method, int(model.num_timesteps), seed, hp, history,
+                        _lengths_tail(env.venv, 0.025), wall,
+                        (model.num_timesteps - done_before) / max(wall, 1e-9), path)
+        if final is None:
+            card["checkpoint"] = True
+        else:
+            card["final_evaluation"] = final
+        if before is not None:  # one record for the whole run, across resumes
+            card = merge_resumed_card(before, card)
+        elif resume:  # the earlier part was killed before it wrote a card
+            card["resumed_at_steps"] = [done_before]
+        atomic_write_json(card_path(path), card)
+        return card
+
     every = max(1, int(steps * hp.checkpoint_every) // env.num_envs)
     callbacks = [Curriculum(method, steps, log),
                  Evaluate(method, steps, hp, eval_config, log, history, t0),
-                 Checkpoints(every, ckpt_dir, method)]
+                 Checkpoints(every, ckpt_dir, method, write_card)]
     model.learn(total_timesteps=max(steps - done_before, 1), callback=callbacks,
                 progress_bar=progress_bar, tb_log_name=method, reset_num_timesteps=not resume)
-    wall = time.perf_counter() - t0
     path = out / f"{method}.zip"
     _save_atomically(model.save, path)
     eval_seeds = final_eval_seeds or FINAL_EVAL_SEEDS
     final = evaluate_policy_success(model.policy, method, eval_seeds, eval_config)
-    first95 = next((h for h in history if h["success_rate"] >= 0.95), None)
-    card = {
+    card = write_card(path, {**final, "seeds": [min(eval_seeds), max(eval_seeds)]})
+    log(f"final evaluation on seeds {min(eval_seeds)}–{max(eval_seeds)}: "
+        f"success {100 * final['success_rate']:.1f}%; wrote {path} and {card_path(path).name}")
+    return card
+
+
+def run_card(method: str, steps: int, seed: int, hp: Hyperparameters,
+             history: list[dict[str, Any]], mean_length: float | None, wall_s: float,
+             steps_per_s: float, path: Path) -> dict[str, Any]:
+    """The card of a model a run has written at ``path`` after ``steps`` decisions: the method
+    and task, the curriculum, the hyperparameters, the periodic evaluations so far, the mean
+    episode length (decisions) over the last 2.5 % of episodes, the run's wall time (s) and
+    speed (steps/s), the package versions and the zip's SHA-256."""
+    return {
         "method": method,
-        "steps": int(model.num_timesteps),
+        "steps": steps,
         "seed": seed,
         "n_targets": preset("paper").n_targets,
         "task": "paper",
         "frames_per_decision": make_decision_model(method, preset("paper")).frames_per_decision,
         "curriculum": [{"from_fraction": s, "fields": f} for s, f in CURRICULA[method]],
         "hyperparameters": asdict(hp),
-        "evaluations": history,
-        "first_95_percent": first95,
-        "final_evaluation": {**final, "seeds": [min(eval_seeds), max(eval_seeds)]},
-        "mean_episode_length_last_2.5pct": _lengths_tail(env.venv, 0.025),
-        "wall_time_s": round(wall, 1),
-        "steps_per_s": round((model.num_timesteps - done_before) / max(wall, 1e-9), 1),
+        "evaluations": list(history),
+        "first_95_percent": next((h for h in history if h["success_rate"] >= 0.95), None),
+        "mean_episode_length_last_2.5pct": mean_length,
+        "wall_time_s": round(wall_s, 1),
+        "steps_per_s": round(steps_per_s, 1),
         "versions": _versions(),
         "sha256": file_sha256(path),
     }
-    if resume and card_path(path).exists():  # one card for the whole run, across resumes
-        card = merge_resumed_card(json.loads(card_path(path).read_text()), card)
-    elif resume:  # the earlier part was killed before it wrote a card
-        card["resumed_at_steps"] = [done_before]
-    atomic_write_json(card_path(path), card)
-    log(f"final evaluation on seeds {min(eval_seeds)}–{max(eval_seeds)}: "
-        f"success {100 * final['success_rate']:.1f}%; wrote {path} and {card_path(path).name}")
-    return card
+
+
+def _earlier_card(out: Path, method: str, resumed_from: Path) -> dict[str, Any] | None:
+    """The record of the run before a resume: the card of the checkpoint it resumes from, else
+    (checkpoints written before they had cards) the final model's card, else None."""
+    for path in (card_path(resumed_from), card_path(out / f"{method}.zip")):
+        if path.exists():
+            return json.loads(path.read_text())
+    return None
 
 
 def merge_resumed_card(before: dict[str, Any], after: dict[str, Any]) -> dict[str, Any]:

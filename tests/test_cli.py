@@ -93,7 +93,7 @@ def test_help_explains(capsys):
 
 
 @pytest.mark.parametrize(
-    "command", [[], *([c] for c in ("eval", "compare", "train", "reproduce", "presets",
+    "command", [[], *([c] for c in ("eval", "compare", "train", "reproduce", "ship", "presets",
                                     "calibrate", "serve", "replay"))])
 def test_every_command_has_help_without_stray_format_marks(capsys, command):
     with pytest.raises(SystemExit) as exit_:

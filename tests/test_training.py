@@ -1,4 +1,5 @@
-"""Hybrid agents: the batched training env, curricula, a tiny PPO run, loading and bad models."""
+"""Hybrid agents: the batched training env, curricula, a tiny PPO run, its checkpoints' cards,
+shipping one of its models by a rule (``herding ship``), loading and bad models."""
 
 from __future__ import annotations
 
@@ -125,8 +126,10 @@ def test_resume_continues_and_needs_a_checkpoint(tiny_models, tmp_path):
     card = train("ts", 900, 0, tmp_path / "ts", TINY, resume=True, progress_bar=False,
                  final_eval_seeds=[1000], log=lambda _msg: None, eval_config=SHORT)
     assert card["steps"] >= 900
-    assert card["resumed_at_steps"] == [json.loads(card_path(out / "ts" / "ts.zip").read_text())
-                                        ["steps"]]
+    # Resumed from the newest checkpoint; its card is the record of the run up to there.
+    newest = max((out / "ts" / "checkpoints").glob("ts_*_steps.zip"),
+                 key=lambda p: int(p.stem.split("_")[-2]))
+    assert card["resumed_at_steps"] == [json.loads(card_path(newest).read_text())["steps"]]
     assert card["wall_time_s"] > card["evaluations"][-1]["wall_s"] - 1e-9
 
 
@@ -198,3 +201,100 @@ def test_reproduce_protocol_end_to_end(tmp_path):
     assert (tmp_path / "table.json").exists()
     assert (tmp_path / "fig3_completion_time.png").exists() and (tmp_path / "fig3_osc.png").exists()
     assert "dpmp" in format_reproduce(table)
+
+
+# ---------------------------------------------------------------- checkpoint cards and ship
+def test_every_checkpoint_has_a_card_and_loads_as_a_model(tiny_models):
+    out, _ = tiny_models
+    for method in ("ts", "ad"):
+        zips = sorted((out / method / "checkpoints").glob(f"{method}_*_steps.zip"))
+        assert zips
+        for path in zips:
+            card = json.loads(card_path(path).read_text())
+            assert card["checkpoint"] is True and card["steps"] == int(path.stem.split("_")[-2])
+            assert card["method"] == method and card["wall_time_s"] >= 0
+            assert "final_evaluation" not in card
+            assert HybridController.load(path, expect_method=method).card == card
+
+
+def test_ship_ranks_by_the_rule_then_by_fewer_steps():
+    from policies.ship import parse_rule, rank, rule_text
+
+    def row(steps, success, median):
+        return {"steps": steps, "validation": {"success_rate": success, "median_time_s": median}}
+
+    rows = [row(100, 0.9, 30.0), row(200, 1.0, 40.0), row(300, 1.0, 35.0), row(400, 1.0, 35.0),
+            row(500, 1.0, None)]
+    keys = parse_rule("success,median_time,latest")
+    assert [r["steps"] for r in rank(rows, keys)] == [400, 300, 200, 500, 100]
+    assert [r["steps"] for r in rank(rows, ("success", "median_time"))][:2] == [300, 400]
+    assert rank(rows, ("median_time",))[0]["steps"] == 100
+    assert rule_text(keys).startswith("the highest success on the validation seeds, then the "
+                                      "shortest median completion time")
+    for bad, needle in (("success,fastest", "unknown key 'fastest'"), ("latest,latest", "twice"),
+                        ("", "at least one key")):
+        with pytest.raises(ValueError, match=needle):
+            parse_rule(bad)
+
+
+def test_ship_chooses_by_the_rule_copies_the_zip_and_writes_the_card(tiny_models, tmp_path,
+                                                                      capsys):
+    from policies.ship import rank
+    from server.cli import main
+
+    out, _ = tiny_models
+    run = out / "ts"
+    into = tmp_path / "trained"
+    args = ["ship", str(run), "--name", "tiny", "--into", str(into), "--validation-seeds",
+            "600000-600001", "--test-seeds", "1000-1001"]
+    assert main(args) == 0
+    assert "tiny: " in capsys.readouterr().out
+    card = json.loads((into / "tiny.card.json").read_text())
+    sel = card["selection"]
+    files = sorted(p.relative_to(run).as_posix()
+                   for p in [*run.glob("checkpoints/*.zip"), run / "ts.zip"])
+    assert sorted(c["file"] for c in sel["candidates"]) == files
+    assert sel["chosen"] == rank(sel["candidates"], sel["keys"])[0]["file"]
+    assert sel["keys"] == ["success", "median_time", "latest"]
+    assert sel["validation_seeds"] == [600000, 600001]
+    assert all(c["validation"]["trials"] == 2 for c in sel["candidates"])
+    chosen = run / sel["chosen"]
+    assert (into / "tiny.zip").read_bytes() == chosen.read_bytes()
+    record = json.loads(card_path(chosen).read_text())
+    for key in ("method", "steps", "seed", "curriculum", "hyperparameters", "evaluations",
+                "wall_time_s", "versions"):
+        assert card[key] == record[key], key  # the run's own record of the model
+    assert card["final_evaluation"]["seeds"] == [1000, 1001]
+    assert card["shipped_by"][:3] == ["herding", "ship", str(run)]
+    assert HybridController.load(into / "tiny.zip").card == card  # the sha256 matches
+    # Fewer candidates, the same choice; and the same run and arguments give the same card,
+    # bit for bit.
+    later = [*args, "--min-steps", str(card["steps"])]
+    assert main(later) == 0
+    again = (into / "tiny.card.json").read_bytes()
+    fewer = json.loads(again)
+    assert fewer["selection"]["candidates"] == [
+        c for c in sel["candidates"] if c["steps"] >= card["steps"]]
+    assert fewer["selection"]["chosen"] == sel["chosen"]
+    assert fewer["final_evaluation"] == card["final_evaluation"]
+    assert main(later) == 0
+    assert (into / "tiny.card.json").read_bytes() == again
+
+
+@pytest.mark.parametrize(("extra", "needle"), [
+    (["--select", "best"], "unknown key 'best'"),
+    (["--validation-seeds", "10-5"], "expected FIRST-LAST"),
+    (["--test-seeds", "600010-600020"], "overlap"),
+    (["--min-steps", "999999999"], "no model with a card and at least"),
+    (["--name", "../evil"], "no folders"),
+])
+def test_ship_bad_input_is_a_clear_error_and_writes_nothing(tiny_models, tmp_path, capsys,
+                                                            extra, needle):
+    from server.cli import main
+
+    out, _ = tiny_models
+    into = tmp_path / "trained"
+    assert main(["ship", str(out / "ts"), "--name", "tiny", "--into", str(into), *extra]) == 2
+    assert needle in capsys.readouterr().err
+    assert not into.exists()
+
