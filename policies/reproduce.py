@@ -51,6 +51,10 @@ def reproduce(out: Path, seeds: int = 3, steps: int = 2_000_000, keep: int = 3,
     (default the paper's; training follows the curricula)."""
     if seeds < 1 or keep < 1 or trials < 1 or steps < 1:
         raise ValueError("seeds, keep, trials and steps must all be >= 1")
+    from policies.train import default_hyperparameters, override
+
+    for method in ("ts", "ad"):  # a bad --hp is an error now, not in every worker later
+        override(default_hyperparameters(method), **(hp_overrides or {}))
     keep = min(keep, seeds)
     out.mkdir(parents=True, exist_ok=True)
     cfg = config or preset("paper")

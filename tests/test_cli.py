@@ -174,3 +174,11 @@ def test_progress_bar_draws_only_on_a_terminal(capsys):
     for done in (0, 50, 100):
         show(done, 100)
     assert capsys.readouterr().err == ""  # pytest's captured stderr is not a terminal
+
+
+def test_reproduce_checks_hp_values_before_training(tmp_path, capsys):
+    out = tmp_path / "rep"
+    assert main(["reproduce", "--seeds", "1", "--steps", "10", "--hp", "n_epochs=2.5",
+                 "--out", str(out)]) == 2
+    assert "n_epochs=2.5: expected an integer" in capsys.readouterr().err
+    assert not out.exists()
