@@ -2,9 +2,10 @@
 
 ``train(method, steps, seed, out, ...)`` builds a ``HerdingVecEnv`` (B worlds × 2 herders, one
 shared network), applies the paper's curriculum as fractions of the run (``CURRICULA``), and
-writes to ``out``: TensorBoard logs (``tb/``), checkpoints (``checkpoints/``), the final model
-``METHOD.zip`` and its card ``METHOD.card.json`` (method, steps, seed, curriculum,
-hyperparameters, the held-out evaluations, wall time, package versions).
+writes to ``out``: TensorBoard logs (``tb/``), checkpoints (``checkpoints/``, each zip with its
+card), the final model ``METHOD.zip`` and its card ``METHOD.card.json`` (method, steps, seed,
+curriculum, hyperparameters, the held-out evaluations, wall time, package versions).
+``policies.ship`` then chooses which of them to ship.
 
 Seeds: training trials use seeds ≥ 10⁹ (``TRAINING_SEED_BASE``); the periodic evaluation uses
 ``EVAL_SEEDS`` (from 500 000) and the card's final evaluation seeds 1000–1059, so no evaluation
@@ -392,6 +393,7 @@ def train(
                                 hp.clone_epochs, hp.gamma, log)
         env.ret_rms.var = np.asarray(scale**2)  # VecNormalize starts at the returns' spread
         env.ret_rms.count = 1e4
+
     def write_card(path: Path, final: dict[str, Any] | None = None) -> dict[str, Any]:
         """Write the card of the model just saved at ``path``: the run so far, and ``final``
         (the final evaluation) for the final model; a checkpoint's card says "checkpoint"."""
