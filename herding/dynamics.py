@@ -30,7 +30,7 @@ from herding.measures import inside
 from herding.rng import uniform
 from herding.world import WorldState, where
 
-__all__ = ["clean_command", "step"]
+__all__ = ["clean_command", "containment", "step"]
 
 
 def _clip_norm(vx: np.ndarray, vy: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray]:
@@ -133,6 +133,31 @@ def clean_command(command: np.ndarray, config: TaskConfig) -> np.ndarray:
     return np.maximum(np.minimum(cmd, config.herder_max_speed), -config.herder_max_speed)
 
 
+def containment(
+    target_pos: np.ndarray,
+    frame: np.ndarray,
+    hold: np.ndarray,
+    success_frame: np.ndarray,
+    config: TaskConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The hold counter, the success frame and the end of a trial at a new frame.
+
+    target_pos: (B, T, 2) the targets at ``frame`` (B,), m; hold and success_frame (B,): their
+    values at the frame before. Returns (hold, success_frame, done) at ``frame``: hold counts
+    the consecutive frames with every target inside, success_frame is the frame at which it
+    first reached ``config.success_frames`` (−1 before), done is the time limit reached (or
+    success, with ``end_on_success``). The one definition of containment over time: ``step``
+    uses it, and so does the in-page replay of a recording.
+    """
+    hold = np.where(np.all(inside(target_pos, config), -1), hold + 1, 0)
+    first = (success_frame < 0) & (hold >= config.success_frames)
+    success_frame = np.where(first, frame, success_frame)
+    done = frame >= config.trial_frames
+    if config.end_on_success:
+        done |= success_frame >= 0
+    return hold, success_frame, done
+
+
 def step(state: WorldState, command: np.ndarray, config: TaskConfig) -> WorldState:
     """Advance every world by one frame of ``config.dt`` seconds.
 
@@ -199,13 +224,8 @@ def step(state: WorldState, command: np.ndarray, config: TaskConfig) -> WorldSta
 
     # 5. Containment, success and the time limit.
     tp = np.stack([px, py], -1)
-    hold = np.where(np.all(inside(tp, config), -1), state.hold + 1, 0)
     frame = state.frame + 1
-    first = (state.success_frame < 0) & (hold >= config.success_frames)
-    success_frame = np.where(first, frame, state.success_frame)
-    done = frame >= config.trial_frames
-    if config.end_on_success:
-        done |= success_frame >= 0
+    hold, success_frame, done = containment(tp, frame, state.hold, state.success_frame, config)
 
     walk = np.stack([np.where(near, 0.0, fx_walk), np.where(near, 0.0, fy_walk)], -1)
     new = WorldState(

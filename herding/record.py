@@ -43,6 +43,7 @@ from typing import Any, NamedTuple, NoReturn
 import numpy as np
 
 from herding.config import ConfigError, TaskConfig
+from herding.outcome import Outcome, classify_outcome
 from herding.rollout import Rollout
 
 __all__ = [
@@ -108,7 +109,8 @@ def _check_header_fields(
 
 
 def _check_outcome(outcome: Any, frames: int) -> None:
-    """Raise ValueError unless outcome has a bool success, a completion time and F frames."""
+    """Raise ValueError unless outcome has a bool success, a completion time and F frames,
+    and, where it says how the trial ended, a valid ``herding.outcome.Outcome``."""
     if not isinstance(outcome, dict):
         raise ValueError(f"outcome must be a dict, got {type(outcome).__name__}")
     missing = [k for k in ("success", "completion_time_s", "frames") if k not in outcome]
@@ -119,6 +121,8 @@ def _check_outcome(outcome: Any, frames: int) -> None:
     done = outcome["completion_time_s"]
     if done is not None and not (_is_number(done) and _finite(done) and done >= 0):
         raise ValueError(f"outcome completion_time_s must be a time >= 0 s or None, got {done!r}")
+    if "ended" in outcome:  # our own trials; the lab's human trials only say success
+        Outcome.from_dict(outcome)
     if outcome["frames"] != frames or isinstance(outcome["frames"], bool):
         raise ValueError(f"outcome frames={outcome['frames']!r} but the trial has {frames} frames")
 
@@ -261,8 +265,8 @@ def trial_from_rollout(
 ) -> Trial:
     """World ``index`` of a recorded rollout as a Trial: frames 0 .. its length, time k·dt s.
 
-    The outcome is read from ``rollout.final``: success when the success frame was reached,
-    completion_time_s = success_frame · dt (s) or None.
+    The outcome is ``herding.outcome.classify_outcome`` of ``rollout.final``, with the frame
+    count; a world still running when the rollout stopped (``max_frames``) is "aborted".
     """
     if rollout.herder_pos is None or rollout.target_pos is None:
         raise ValueError("the rollout holds no frames (it was run with record=False)")
@@ -270,7 +274,8 @@ def trial_from_rollout(
         raise IndexError(f"world {index} is out of range for a batch of {rollout.final.batch}")
     dt = rollout.config.dt
     n = int(rollout.length[index]) + 1
-    done = int(rollout.final.success_frame[index])
+    cut = None if rollout.final.done[index] else f"the run stopped at frame {n - 1}"
+    outcome = classify_outcome(rollout.final, rollout.config, cut, index)
     return Trial(
         config=rollout.config,
         seed=int(rollout.final.seed[index]),
@@ -280,11 +285,7 @@ def trial_from_rollout(
         target_pos=rollout.target_pos[:n, index],
         herder_vel=None if rollout.herder_vel is None else rollout.herder_vel[:n, index],
         target_vel=None if rollout.target_vel is None else rollout.target_vel[:n, index],
-        outcome={
-            "success": done >= 0,
-            "completion_time_s": done * dt if done >= 0 else None,
-            "frames": n,
-        },
+        outcome={**outcome.to_dict(), "frames": n},
         meta={} if meta is None else meta,
     )
 
@@ -737,8 +738,8 @@ def _read(path: Path, partial: bool) -> Trial:
         if not rows:
             raise RecordingError(f"{path}: no complete frame to recover")
         why = cut or "it ends without its end line"
-        end = {"success": False, "completion_time_s": None, "frames": len(rows),
-               "ended": "incomplete", "abort_reason": f"the recording was cut off ({why})"}
+        cut_off = Outcome(False, None, "incomplete", f"the recording was cut off ({why})")
+        end = {**cut_off.to_dict(), "frames": len(rows)}
         inputs = [e for e in inputs if e["k"] < len(rows)]
     config, seed, drivers, meta = header
     velocities = bool(rows) and rows[0].hv is not None

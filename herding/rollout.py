@@ -1,7 +1,10 @@
-"""Run a batch of trials to the end with two controllers, as fast as the machine allows.
+"""Trials run frame by frame with two controllers: the one trial runner, and a whole run.
 
-This is the loop every headless use shares (evaluation, calibration, benchmarks): reset, then
-read both controllers and ``step`` until every world is done.
+``TrialRunner`` is a trial's loop, one frame at a time: reset the world and both controllers,
+then each ``tick`` reads both controllers (herder 0's first) and steps the world; ``outcome``
+classifies how it ended (``herding.outcome``). ``run`` drives it as fast as the machine allows
+until every world is done (evaluation, calibration, benchmarks, the headless re-run); the
+co-play server drives it on its real-time clock, one tick every 0.02 s.
 """
 
 from __future__ import annotations
@@ -14,9 +17,10 @@ import numpy as np
 from herding.config import TaskConfig
 from herding.drivers import Controller
 from herding.dynamics import step
+from herding.outcome import Outcome, classify_outcome
 from herding.world import WorldState, reset
 
-__all__ = ["Rollout", "command", "run"]
+__all__ = ["Rollout", "TrialRunner", "command", "run"]
 
 
 @dataclass(frozen=True)
@@ -51,6 +55,60 @@ def command(state: WorldState, config: TaskConfig, controllers: Sequence[Control
     return np.stack([c.act(state, config, h) for h, c in enumerate(controllers)], 1)
 
 
+class TrialRunner:
+    """A batch of trials, one frame per ``tick``, with ``controllers[h]`` driving herder h.
+
+    seeds: the trials (``reset(config, seeds)``), or start: an initial state at frame 0 instead
+    (e.g. targets placed where a recording had them). Construction resets the world and both
+    controllers (herder 0's first); ``state`` is the world now.
+    """
+
+    def __init__(
+        self,
+        config: TaskConfig,
+        controllers: Sequence[Controller],
+        seeds: int | np.ndarray | Sequence[int] | None = None,
+        start: WorldState | None = None,
+    ) -> None:
+        if len(controllers) != 2:
+            raise ValueError(f"need one controller per herder (2), got {len(controllers)}")
+        if (seeds is None) == (start is None):
+            raise ValueError("give the trials' seeds or a start state, not both or neither")
+        if start is not None and np.any(start.frame != 0):
+            raise ValueError("a start state must be at frame 0 (recorded frames count from it)")
+        self.config = config
+        self.controllers = tuple(controllers)
+        self._seeds = seeds
+        self._start = start
+        self.state: WorldState = self.reset()
+
+    def reset(self) -> WorldState:
+        """Start the trials afresh: the start state, and every controller reset to it."""
+        self.state = self._start if self._start is not None else reset(self.config, self._seeds)
+        for h, c in enumerate(self.controllers):
+            c.reset(self.state, self.config, h)
+        return self.state
+
+    @property
+    def done(self) -> bool:
+        """Every trial of the batch has ended."""
+        return bool(self.state.done.all())
+
+    def tick(self) -> tuple[WorldState, np.ndarray]:
+        """One frame: both controllers' commands (B, 2, 2), m/s, then the step. Returns the
+        new state and the commands that produced it."""
+        if self.done:
+            raise RuntimeError("every trial has ended; reset() to run them again")
+        cmd = command(self.state, self.config, self.controllers)
+        self.state = step(self.state, cmd, self.config)
+        return self.state, cmd
+
+    def outcome(self, abort_reason: str | None = None, world: int = 0) -> Outcome:
+        """How trial ``world`` ended (``herding.outcome.classify_outcome``); ``abort_reason``:
+        why it was stopped before its end, if it was."""
+        return classify_outcome(self.state, self.config, abort_reason, world)
+
+
 def run(
     config: TaskConfig,
     seeds: int | np.ndarray | Sequence[int],
@@ -67,18 +125,13 @@ def run(
     where a recording had them). max_frames: stop after this many frames even if not done.
     progress: called as progress(frames_done, frames_total) every 50 frames.
     """
-    if len(controllers) != 2:
-        raise ValueError(f"need one controller per herder (2), got {len(controllers)}")
-    if start is not None and np.any(start.frame != 0):
-        raise ValueError("a start state must be at frame 0 (recorded frames count from it)")
-    state = start if start is not None else reset(config, seeds)
-    for h, c in enumerate(controllers):
-        c.reset(state, config, h)
+    runner = TrialRunner(config, controllers, None if start is not None else seeds, start)
+    state = runner.state
     total = config.trial_frames if max_frames is None else min(max_frames, config.trial_frames)
     frames: list[WorldState] = [state] if record else []
     k = 0
-    while k < total and not state.done.all():
-        state = step(state, command(state, config, controllers), config)
+    while k < total and not runner.done:
+        state, _ = runner.tick()
         k += 1
         if record:
             frames.append(state)

@@ -19,7 +19,9 @@ import numpy as np
 
 from herding.config import TaskConfig
 from herding.drivers import Controller
+from herding.dynamics import containment
 from herding.measures import inside
+from herding.outcome import classify_outcome
 from herding.record import Trial
 from herding.rollout import run
 from herding.world import WorldState
@@ -31,7 +33,9 @@ __all__ = ["ReplaySession", "compare_frames", "rerun"]
 
 def rerun(trial: Trial, make_partner: Callable[[str], Controller]) -> Trial:
     """The recorded trial run again headless: same config and seed, the human herders driven
-    by their recorded input events, agents rebuilt by name (``make_partner``)."""
+    by their recorded input events, agents rebuilt by name (``make_partner``), for as many
+    frames as the recording holds. Its outcome is classified as the live one was (an aborted
+    recording's reason carries over), with the re-run's own completion time."""
     if trial.config is None or trial.seed is None:
         raise ValueError("only a simulated trial (with its config and seed) can be re-run")
     drivers: list[Controller] = []
@@ -47,13 +51,15 @@ def rerun(trial: Trial, make_partner: Callable[[str], Controller]) -> Trial:
                                  f"now {str(now)[:12]}…: the re-run would not be the same agent")
             drivers.append(partner)
     out = run(trial.config, [trial.seed], drivers, max_frames=trial.frames - 1)
-    n = min(out.herder_pos.shape[0], trial.frames)
+    n = out.herder_pos.shape[0]
+    reason = trial.outcome.get("abort_reason")
+    if reason is None and not out.final.done[0]:
+        reason = f"the recording ends at frame {n - 1}, before the trial's end"
+    outcome = classify_outcome(out.final, trial.config, reason)
     return Trial(config=trial.config, seed=trial.seed, drivers=trial.drivers,
-                 time_s=np.arange(n) * trial.config.dt, herder_pos=out.herder_pos[:n, 0],
-                 target_pos=out.target_pos[:n, 0], herder_vel=out.herder_vel[:n, 0],
-                 target_vel=out.target_vel[:n, 0],
-                 outcome={"success": bool(out.success[0]), "completion_time_s": None,
-                          "frames": n})
+                 time_s=np.arange(n) * trial.config.dt, herder_pos=out.herder_pos[:, 0],
+                 target_pos=out.target_pos[:, 0], herder_vel=out.herder_vel[:, 0],
+                 target_vel=out.target_vel[:, 0], outcome={**outcome.to_dict(), "frames": n})
 
 
 def compare_frames(recorded: Trial, rerun_trial: Trial) -> dict[str, Any]:
@@ -68,6 +74,18 @@ def compare_frames(recorded: Trial, rerun_trial: Trial) -> dict[str, Any]:
             "first_difference": first, "max_difference_m": float(np.max(np.abs(a - b)))}
 
 
+def _hold_counts(target_pos: np.ndarray, config: TaskConfig) -> np.ndarray:
+    """(F,) the hold counter at each recorded frame of (F, T, 2) target positions, as the
+    world counted it live (``herding.dynamics.containment``; 0 at frame 0)."""
+    hold = np.zeros(1, dtype=np.int64)
+    success = np.full(1, -1, dtype=np.int64)
+    out = [0]
+    for k in range(1, target_pos.shape[0]):
+        hold, success, _ = containment(target_pos[k][None], np.array([k]), hold, success, config)
+        out.append(int(hold[0]))
+    return np.array(out, dtype=np.int64)
+
+
 class ReplaySession(Stage):
     """A recorded trial shown in real time to whoever opens its page."""
 
@@ -80,11 +98,7 @@ class ReplaySession(Stage):
         self.code = ""
         self.state = "ready"
         self.frame = 0
-        ins = inside(trial.target_pos, trial.config).all(-1)
-        hold = np.zeros(trial.frames, dtype=np.int64)
-        for k in range(1, trial.frames):
-            hold[k] = hold[k - 1] + 1 if ins[k] else 0
-        self._hold = hold
+        self._hold = _hold_counts(trial.target_pos, trial.config)
         self._inside = inside(trial.target_pos, trial.config).sum(-1)
         self._world = self._state_at(0)
         self._own = next((h for h, d in enumerate(trial.drivers) if d.get("name") == "human"),

@@ -36,10 +36,9 @@ import numpy as np
 
 from herding.config import TaskConfig
 from herding.drivers import Controller
-from herding.dynamics import step
 from herding.measures import inside
 from herding.record import RecordingWriter
-from herding.rollout import command
+from herding.rollout import TrialRunner
 from herding.world import WorldState, reset
 from policies.human import HumanController
 from server.protocol import Protocol, TrialPlan
@@ -499,11 +498,8 @@ class Session(Stage):
 
     def _run_trial(self, plan: TrialPlan) -> None:
         """Set up the trial's world, drivers and recording metadata; wait for a place; play."""
-        config = plan.block.config
-        world = reset(config, [plan.seed])
         drivers, described = self._controllers(plan)
-        for h, c in enumerate(drivers):
-            c.reset(world, config, h)
+        runner = TrialRunner(plan.block.config, drivers, seeds=[plan.seed])
         path = self._recording_path(plan)
         meta = {
             "source": "herding serve",
@@ -520,7 +516,7 @@ class Session(Stage):
         if not self._take_slot():
             return
         try:
-            self._play_trial(plan, world, drivers, described, path, meta)
+            self._play_trial(plan, runner, described, path, meta)
         finally:
             if self.settings.slots is not None:
                 self.settings.slots.release()
@@ -550,11 +546,13 @@ class Session(Stage):
                 return False
         return False
 
-    def _play_trial(self, plan: TrialPlan, world: WorldState, drivers: list[Controller],
+    def _play_trial(self, plan: TrialPlan, runner: TrialRunner,
                     described: list[dict[str, Any]], path: Path, meta: dict[str, Any]) -> None:
         """The countdown, the ticks, and the recording's end."""
         config = plan.block.config
         dt = config.dt
+        world = runner.state
+        drivers = runner.controllers
         humans = [h for h, c in enumerate(drivers) if isinstance(c, HumanController)]
         with self._lock:
             self._world = world
@@ -591,7 +589,7 @@ class Session(Stage):
         failed = False
         _count_running(+1)
         try:
-            while not bool(world.done[0]) and self._abort is None and not self._stop.is_set():
+            while not runner.done and self._abort is None and not self._stop.is_set():
                 scheduled = t0 + k * dt
                 sleep_until(scheduled, _spin_s())
                 actual = time.perf_counter()
@@ -605,8 +603,7 @@ class Session(Stage):
                         event["herder"] = h
                         event["arrive_s"] = event.pop("arrival") - origin
                         writer.add_input(event)
-                cmd = command(world, config, drivers)
-                world = step(world, cmd, config)
+                world, cmd = runner.tick()
                 k += 1
                 writer.append(k * dt, world.herder_pos[0], world.target_pos[0],
                               world.herder_vel[0], world.target_vel[0], cmd[0],
@@ -626,14 +623,11 @@ class Session(Stage):
         finally:
             _count_running(-1)
 
-        success_frame = int(world.success_frame[0])
+        if self._abort is None and not runner.done:  # stopped between ticks
+            self._abort = "the server shut down"
         lat = np.array(lateness) * 1e3 if lateness else np.zeros(1)
         outcome: dict[str, Any] = {
-            "success": success_frame >= 0,
-            "completion_time_s": success_frame * dt if success_frame >= 0 else None,
-            "ended": ("aborted" if self._abort else
-                      "success" if success_frame >= 0 else "time limit"),
-            "abort_reason": self._abort,
+            **runner.outcome(self._abort).to_dict(),
             "tick_lateness_ms": {"p50": float(np.percentile(lat, 50)),
                                  "p99": float(np.percentile(lat, 99)),
                                  "max": float(lat.max())},

@@ -124,7 +124,7 @@ def test_streaming_writer(tmp_path: Path, trial: Trial) -> None:
             w.append(trial.time_s[k], trial.herder_pos[k], trial.target_pos[k],
                      trial.herder_vel[k], trial.target_vel[k])
             assert not path.exists()
-        assert w.close({"success": False, "completion_time_s": None}) == path
+        assert w.close(trial.outcome) == path
     assert read_trial(path) == trial
     assert not w.partial_path.exists()
 
@@ -321,7 +321,8 @@ def test_trial_from_rollout_still() -> None:
     assert np.array_equal(trial.time_s, np.arange(51) * config.dt)
     assert np.array_equal(trial.target_pos, roll.target_pos[:, 1])
     assert np.all(trial.herder_pos == roll.herder_pos[0, 1])
-    assert trial.outcome == {"success": False, "completion_time_s": None, "frames": 51}
+    assert trial.outcome == {"success": False, "completion_time_s": None, "ended": "aborted",
+                             "abort_reason": "the run stopped at frame 50", "frames": 51}
     assert trial.meta == {}
     with pytest.raises(IndexError):
         trial_from_rollout(roll, 2, DRIVERS)
@@ -336,7 +337,7 @@ def test_trial_from_rollout_success() -> None:
                     herder_start_y=0.29)
     roll = run(config, [1], [StillController(), StillController()])
     trial = trial_from_rollout(roll, 0, DRIVERS)
-    assert trial.outcome["success"] is True
+    assert trial.outcome["success"] is True and trial.outcome["ended"] == "success"
     assert trial.frames == 26 and trial.outcome["completion_time_s"] == 25 * config.dt
 
 
