@@ -12,15 +12,22 @@ limit as every other driver (the world clips it again).
   go (a pointer event with no position) stops it.
 - gamepad: the left stick's deflection (−1 .. 1 per axis, a dead zone removed) times the limit.
 
-The most recent event's device is the one that steers. An event is a dict (validated by the
-server before it gets here):
+The most recent event's device is the one that steers. An event is a frozen, typed value,
+made once by the server from the validated websocket message (``server.messages``) and carried
+unchanged to the controller and to the recording:
 
-- ``{"kind": "key", "key": "up" | "down" | "left" | "right", "down": bool}``
-- ``{"kind": "pointer", "x": m, "y": m}`` (world frame) or ``{"kind": "pointer", "x": None,
-  "y": None}`` (let go)
-- ``{"kind": "gamepad", "x": -1..1, "y": -1..1}`` (stick right and up are positive)
-- ``{"kind": "release"}``: everything let go (the page lost focus)
-- ``{"kind": "state", ...}``: a whole ``InputState.snapshot()``, used to start a recording.
+- ``KeyEvent(key, down)``: key is "up" | "down" | "left" | "right";
+- ``PointerEvent(x, y)``: m, world frame, or both None (let go);
+- ``GamepadEvent(x, y)``: −1..1, stick right and up positive;
+- ``ReleaseEvent()``: everything let go (the page lost focus, or the person left);
+- ``HeldState(keys, pointer, stick, device)``: a whole held state (``InputState.snapshot()``),
+  recorded at the start of a trial.
+
+Each but ``HeldState`` carries ``t_page`` (the page's clock when it happened, ms; None for the
+server's own release) and ``arrival_s`` (``time.perf_counter()`` when the server got it, s).
+``event.to_record(k, herder, origin_s)`` is the recording's input line (``herding.record``):
+the event's fields, then ``k`` (the frame whose tick applied it), ``herder`` and ``arrive_s``
+(its arrival on the trial's clock, s); ``from_record`` reads one back.
 
 ``HumanController`` is the live driver (events pushed from the network thread, applied by the
 tick); ``InputReplayController`` drives a herder from a recording's events, frame by frame, with
@@ -30,10 +37,9 @@ the same code, so a headless replay reproduces the live trial bit for bit.
 from __future__ import annotations
 
 import threading
-import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar, Literal, TypeAlias
 
 import numpy as np
 
@@ -44,9 +50,16 @@ __all__ = [
     "DIRECTIONS",
     "GAMEPAD_DEAD_ZONE",
     "POINTER_LAG_S",
+    "GamepadEvent",
+    "HeldState",
     "HumanController",
+    "InputEvent",
     "InputReplayController",
     "InputState",
+    "KeyEvent",
+    "PointerEvent",
+    "ReleaseEvent",
+    "from_record",
 ]
 
 DIRECTIONS = ("up", "down", "left", "right")
@@ -59,6 +72,120 @@ GAMEPAD_DEAD_ZONE = 0.15
 
 _KEY_AXES = {"up": (1, 1.0), "down": (1, -1.0), "left": (0, -1.0), "right": (0, 1.0)}
 
+Direction = Literal["up", "down", "left", "right"]
+Device = Literal["keyboard", "pointer", "gamepad"]
+
+
+@dataclass(frozen=True)
+class _PageEvent:
+    """What every event from a page has: its stamps (see the module docstring)."""
+
+    kind: ClassVar[str]
+    t_page: float | None = field(default=None, kw_only=True)
+    """The page's clock when it happened, ms; None for an event the server made itself."""
+    arrival_s: float | None = field(default=None, kw_only=True)
+    """``time.perf_counter()`` when the server received it, s; None for a replayed event."""
+
+    def _fields(self) -> dict[str, Any]:
+        """The kind's own fields, JSON-native, in the recording's order."""
+        return {}
+
+    def to_record(self, k: int, herder: int, origin_s: float | None = None) -> dict[str, Any]:
+        """The recording's input line: kind, the fields, t_page, then ``k`` (the frame whose
+        tick applied it), ``herder`` and ``arrive_s`` (arrival − ``origin_s``, s)."""
+        out: dict[str, Any] = {"kind": self.kind, **self._fields()}
+        if self.t_page is not None:
+            out["t_page"] = self.t_page
+        out["k"] = k
+        out["herder"] = herder
+        if self.arrival_s is not None and origin_s is not None:
+            out["arrive_s"] = self.arrival_s - origin_s
+        return out
+
+
+@dataclass(frozen=True)
+class KeyEvent(_PageEvent):
+    """A game key went down or up."""
+
+    kind: ClassVar[str] = "key"
+    key: Direction
+    down: bool
+
+    def _fields(self) -> dict[str, Any]:
+        return {"key": self.key, "down": self.down}
+
+
+@dataclass(frozen=True)
+class PointerEvent(_PageEvent):
+    """The pointer moved on the field (x, y in m, world frame), or let go (both None)."""
+
+    kind: ClassVar[str] = "pointer"
+    x: float | None
+    y: float | None
+
+    def _fields(self) -> dict[str, Any]:
+        return {"x": self.x, "y": self.y}
+
+
+@dataclass(frozen=True)
+class GamepadEvent(_PageEvent):
+    """The left stick moved: x, y in −1..1, right and up positive."""
+
+    kind: ClassVar[str] = "gamepad"
+    x: float
+    y: float
+
+    def _fields(self) -> dict[str, Any]:
+        return {"x": self.x, "y": self.y}
+
+
+@dataclass(frozen=True)
+class ReleaseEvent(_PageEvent):
+    """Everything let go."""
+
+    kind: ClassVar[str] = "release"
+
+
+@dataclass(frozen=True)
+class HeldState:
+    """A whole held state: the held keys, the pointer (m) or None, the stick, the device."""
+
+    kind: ClassVar[str] = "state"
+    keys: tuple[Direction, ...]
+    pointer: tuple[float, float] | None
+    stick: tuple[float, float]
+    device: Device
+
+    def to_record(self, k: int, herder: int, origin_s: float | None = None) -> dict[str, Any]:
+        """The recording's input line (no stamps: the state is not something that arrived)."""
+        return {"kind": self.kind, "keys": list(self.keys),
+                "pointer": None if self.pointer is None else list(self.pointer),
+                "stick": list(self.stick), "device": self.device, "k": k, "herder": herder}
+
+
+InputEvent: TypeAlias = KeyEvent | PointerEvent | GamepadEvent | ReleaseEvent | HeldState
+"""One input event (see the module docstring)."""
+
+
+def from_record(line: dict[str, Any]) -> InputEvent:
+    """The event of a recording's input line (validated by ``herding.record`` on reading);
+    ValueError for an unknown kind."""
+    kind = line.get("kind")
+    t_page = line.get("t_page")
+    if kind == "key":
+        return KeyEvent(line["key"], line["down"], t_page=t_page)
+    if kind == "pointer":
+        return PointerEvent(line["x"], line["y"], t_page=t_page)
+    if kind == "gamepad":
+        return GamepadEvent(line["x"], line["y"], t_page=t_page)
+    if kind == "release":
+        return ReleaseEvent(t_page=t_page)
+    if kind == "state":
+        pointer = line["pointer"]
+        return HeldState(tuple(line["keys"]), None if pointer is None else tuple(pointer),
+                         tuple(line["stick"]), line["device"])
+    raise ValueError(f"unknown input event kind {kind!r}")
+
 
 @dataclass
 class InputState:
@@ -69,43 +196,36 @@ class InputState:
     stick: tuple[float, float] = (0.0, 0.0)
     device: str = "keyboard"
 
-    def apply(self, event: dict[str, Any]) -> None:
+    def apply(self, event: InputEvent) -> None:
         """Fold one event into the state (see the module docstring for the kinds)."""
-        kind = event["kind"]
-        if kind == "key":
-            if event["down"]:
-                self.keys.add(event["key"])
+        if isinstance(event, KeyEvent):
+            if event.down:
+                self.keys.add(event.key)
             else:
-                self.keys.discard(event["key"])
+                self.keys.discard(event.key)
             self.device = "keyboard"
-        elif kind == "pointer":
-            x, y = event["x"], event["y"]
+        elif isinstance(event, PointerEvent):
+            x, y = event.x, event.y
             self.pointer = None if x is None or y is None else (float(x), float(y))
             self.device = "pointer"
-        elif kind == "gamepad":
-            self.stick = (float(event["x"]), float(event["y"]))
+        elif isinstance(event, GamepadEvent):
+            self.stick = (float(event.x), float(event.y))
             self.device = "gamepad"
-        elif kind == "release":
+        elif isinstance(event, ReleaseEvent):
             self.keys.clear()
             self.pointer = None
             self.stick = (0.0, 0.0)
-        elif kind == "state":
-            self.keys = set(event["keys"])
-            self.pointer = None if event["pointer"] is None else tuple(event["pointer"])
-            self.stick = tuple(event["stick"])
-            self.device = event["device"]
+        elif isinstance(event, HeldState):
+            self.keys = set(event.keys)
+            self.pointer = event.pointer
+            self.stick = event.stick
+            self.device = event.device
         else:
-            raise ValueError(f"unknown input event kind {kind!r}")
+            raise ValueError(f"not an input event: {event!r}")
 
-    def snapshot(self) -> dict[str, Any]:
-        """The whole state as a 'state' event (JSON-native)."""
-        return {
-            "kind": "state",
-            "keys": sorted(self.keys),
-            "pointer": None if self.pointer is None else list(self.pointer),
-            "stick": list(self.stick),
-            "device": self.device,
-        }
+    def snapshot(self) -> HeldState:
+        """The whole state as one event."""
+        return HeldState(tuple(sorted(self.keys)), self.pointer, self.stick, self.device)
 
     def command(self, herder_pos: np.ndarray, config: TaskConfig) -> np.ndarray:
         """Commanded velocity (2,), m/s, world frame, for a herder at ``herder_pos`` (2,), m."""
@@ -126,9 +246,9 @@ class InputState:
 class HumanController:
     """A person in a browser: the latest input, applied by the tick.
 
-    The network thread calls ``push(event)``; the tick calls ``drain(frame)``, which
-    applies every event pushed since, in arrival order, and returns them stamped with the frame
-    that applied them (for the recording); then ``act`` turns the held state into a command.
+    The network thread calls ``push(event)``; the tick calls ``drain()``, which applies
+    every event pushed since, in arrival order, and returns them (the tick records them with
+    its frame); then ``act`` turns the held state into a command.
     Works on a batch of one world (one live session).
     """
 
@@ -136,27 +256,24 @@ class HumanController:
 
     def __init__(self) -> None:
         self.input = InputState()
-        self._pending: list[dict[str, Any]] = []
+        self._pending: list[InputEvent] = []
         self._lock = threading.Lock()
 
     def describe(self) -> dict[str, Any]:
         """For recordings."""
         return {"name": "human"}
 
-    def push(self, event: dict[str, Any]) -> None:
-        """Queue a validated event (thread-safe), stamped ``"arrival"`` with
-        ``time.perf_counter()`` (s); it takes effect at the next ``drain``."""
-        event["arrival"] = time.perf_counter()
+    def push(self, event: InputEvent) -> None:
+        """Queue an event (thread-safe); it takes effect at the next ``drain``."""
         with self._lock:
             self._pending.append(event)
 
-    def drain(self, frame: int) -> list[dict[str, Any]]:
-        """Apply the queued events; return them, each with ``"k": frame`` added."""
+    def drain(self) -> list[InputEvent]:
+        """Apply the queued events, in arrival order; return them (for the recording)."""
         with self._lock:
             events, self._pending = self._pending, []
         for event in events:
             self.input.apply(event)
-            event["k"] = frame
         return events
 
     def reset(
@@ -175,11 +292,12 @@ class InputReplayController(HumanController):
 
     name = "human-replay"
 
-    def __init__(self, events: Iterable[dict[str, Any]]) -> None:
+    def __init__(self, lines: Iterable[dict[str, Any]]) -> None:
+        """lines: the recording's input lines of this herder (``Trial.inputs``)."""
         super().__init__()
-        self._by_frame: dict[int, list[dict[str, Any]]] = {}
-        for event in events:
-            self._by_frame.setdefault(int(event["k"]), []).append(event)
+        self._by_frame: dict[int, list[InputEvent]] = {}
+        for line in lines:
+            self._by_frame.setdefault(int(line["k"]), []).append(from_record(line))
 
     def reset(
         self, state: WorldState, config: TaskConfig, herder: int, mask: np.ndarray | None = None

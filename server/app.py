@@ -49,7 +49,7 @@ from pydantic import ValidationError
 
 from herding.config import PRESETS
 from herding.drivers import Controller
-from server.messages import JoinRequest, SessionRequest, parse_client_message
+from server.messages import INPUT_MESSAGES, JoinRequest, SessionRequest, parse_client_message
 from server.protocol import Protocol, ProtocolError, quick_protocol
 from server.session import Session, SessionSettings, Stage
 from server.store import (
@@ -577,19 +577,9 @@ async def _play(ws: WebSocket, session: Stage, seat: int) -> None:
                 reject(f"invalid message: {_describe_error(err)}")
                 continue
             kind = msg.type
-            if kind in ("key", "pointer", "gamepad", "release") and not takes_input:
-                continue
-            if kind == "key":
-                human.push({"kind": "key", "key": msg.key, "down": msg.down, "t_page": msg.t})
-            elif kind == "pointer":
-                if (msg.x is None) != (msg.y is None):
-                    reject("invalid message: pointer x and y must both be numbers or both null")
-                    continue
-                human.push({"kind": "pointer", "x": msg.x, "y": msg.y, "t_page": msg.t})
-            elif kind == "gamepad":
-                human.push({"kind": "gamepad", "x": msg.x, "y": msg.y, "t_page": msg.t})
-            elif kind == "release":
-                human.push({"kind": "release", "t_page": msg.t})
+            if isinstance(msg, INPUT_MESSAGES):
+                if takes_input:
+                    human.push(msg.to_event(time.perf_counter()))
             elif kind == "start":  # may check the disk: off the event loop
                 await asyncio.to_thread(session.press_start, seat)
             elif kind == "hello":

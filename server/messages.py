@@ -14,17 +14,22 @@ with a ``"type"``:
 | ``ping`` | ``t`` | answered with ``pong`` carrying the same ``t`` |
 
 ``t`` is the page's clock when the event happened, ms (``performance.timeOrigin +
-performance.now()``). The server answers a bad message with ``{"type": "error", "message":
-...}`` and carries on; see ``server.app`` for the size and rate limits.
+performance.now()``). An input message's ``to_event(arrival_s)`` makes its typed event
+(``policies.human``), once, as it arrives. The server answers a bad message with
+``{"type": "error", "message": ...}`` and carries on; see ``server.sockets`` for the size and
+rate limits.
 """
 
 from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, model_validator
+
+from policies.human import GamepadEvent, KeyEvent, PointerEvent, ReleaseEvent
 
 __all__ = [
+    "INPUT_MESSAGES",
     "ClientMessage",
     "JoinRequest",
     "SessionRequest",
@@ -53,12 +58,26 @@ class Key(_Message):
     down: bool
     t: _Stamp
 
+    def to_event(self, arrival_s: float) -> KeyEvent:
+        """The input event, received at ``arrival_s`` (``time.perf_counter()``, s)."""
+        return KeyEvent(self.key, self.down, t_page=self.t, arrival_s=arrival_s)
+
 
 class Pointer(_Message):
     type: Literal["pointer"]
     x: _Coordinate | None
     y: _Coordinate | None
     t: _Stamp
+
+    @model_validator(mode="after")
+    def _both_or_neither(self) -> Pointer:
+        if (self.x is None) != (self.y is None):
+            raise ValueError("pointer x and y must both be numbers or both null")
+        return self
+
+    def to_event(self, arrival_s: float) -> PointerEvent:
+        """The input event, received at ``arrival_s`` (``time.perf_counter()``, s)."""
+        return PointerEvent(self.x, self.y, t_page=self.t, arrival_s=arrival_s)
 
 
 class Gamepad(_Message):
@@ -67,10 +86,18 @@ class Gamepad(_Message):
     y: _Stick
     t: _Stamp
 
+    def to_event(self, arrival_s: float) -> GamepadEvent:
+        """The input event, received at ``arrival_s`` (``time.perf_counter()``, s)."""
+        return GamepadEvent(self.x, self.y, t_page=self.t, arrival_s=arrival_s)
+
 
 class Release(_Message):
     type: Literal["release"]
     t: _Stamp
+
+    def to_event(self, arrival_s: float) -> ReleaseEvent:
+        """The input event, received at ``arrival_s`` (``time.perf_counter()``, s)."""
+        return ReleaseEvent(t_page=self.t, arrival_s=arrival_s)
 
 
 class Start(_Message):
@@ -81,6 +108,9 @@ class Ping(_Message):
     type: Literal["ping"]
     t: _Finite
 
+
+INPUT_MESSAGES = (Key, Pointer, Gamepad, Release)
+"""The messages that are input events (each has ``to_event``)."""
 
 ClientMessage = Annotated[
     Hello | Key | Pointer | Gamepad | Release | Start | Ping, Field(discriminator="type")

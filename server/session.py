@@ -40,7 +40,7 @@ from herding.measures import inside
 from herding.record import RecordingWriter
 from herding.rollout import TrialRunner
 from herding.world import WorldState, reset
-from policies.human import HumanController
+from policies.human import HumanController, ReleaseEvent
 from server.protocol import Protocol, TrialPlan
 from server.scene import CAMERA_FOV, FieldView, camera_height
 from server.store import check_writable
@@ -333,7 +333,7 @@ class Session(Stage):
             s = self.seats[seat]
             s.send = None
             s.ready = False
-            s.human.push({"kind": "release"})
+            s.human.push(ReleaseEvent(arrival_s=time.perf_counter()))
             if self.state == "running":
                 self._abort = f"seat {seat} ({s.participant}) disconnected"
             elif self.state in ("ready", "feedback", "queued", "countdown"):
@@ -435,7 +435,7 @@ class Session(Stage):
                     plan = self.plan[self.trial_index]
             if not go:
                 for seat in self.seats:  # input between trials only sets the held state
-                    seat.human.drain(-1)
+                    seat.human.drain()
                 self._wake.wait(0.5)
                 self._wake.clear()
                 continue
@@ -577,8 +577,8 @@ class Session(Stage):
             writer.append(0.0, world.herder_pos[0], world.target_pos[0], world.herder_vel[0],
                           world.target_vel[0], np.zeros((2, 2)), (0.0, 0.0))
             for h in humans:
-                drivers[h].drain(-1)  # inputs from before the start only set the held state
-                writer.add_input({**drivers[h].input.snapshot(), "k": 0, "herder": h})
+                drivers[h].drain()  # inputs from before the start only set the held state
+                writer.add_input(drivers[h].input.snapshot().to_record(0, h))
             self._abort = None
             self.state = "running"
         self.broadcast_status()
@@ -599,10 +599,8 @@ class Session(Stage):
                     log.warning("session %s: %.0f ms behind; the trial's clock moves on from "
                                 "now", self.id[:6], (actual - scheduled) * 1e3)
                 for h in humans:
-                    for event in drivers[h].drain(k):
-                        event["herder"] = h
-                        event["arrive_s"] = event.pop("arrival") - origin
-                        writer.add_input(event)
+                    for event in drivers[h].drain():
+                        writer.add_input(event.to_record(k, h, origin))
                 world, cmd = runner.tick()
                 k += 1
                 writer.append(k * dt, world.herder_pos[0], world.target_pos[0],

@@ -10,14 +10,20 @@ from herding.world import reset
 from policies.human import (
     GAMEPAD_DEAD_ZONE,
     POINTER_LAG_S,
+    GamepadEvent,
+    HeldState,
     HumanController,
     InputReplayController,
     InputState,
+    KeyEvent,
+    PointerEvent,
+    ReleaseEvent,
+    from_record,
 )
 
 
-def key(k: str, down: bool) -> dict:
-    return {"kind": "key", "key": k, "down": down}
+def key(k: str, down: bool) -> KeyEvent:
+    return KeyEvent(k, down)
 
 
 def test_held_keys_drive_each_axis_at_the_limit_and_release_stops(paper):
@@ -36,71 +42,102 @@ def test_held_keys_drive_each_axis_at_the_limit_and_release_stops(paper):
 
 def test_pointer_pulls_the_herder_towards_it_within_the_limit(paper):
     s = InputState()
-    s.apply({"kind": "pointer", "x": 0.01, "y": -0.5})
+    s.apply(PointerEvent(0.01, -0.5))
     cmd = s.command(np.zeros(2), paper)
     assert cmd[0] == pytest.approx(0.01 / POINTER_LAG_S)
     assert cmd[1] == -1.0  # clipped to the per-axis limit
-    s.apply({"kind": "pointer", "x": None, "y": None})
+    s.apply(PointerEvent(None, None))
     assert s.command(np.zeros(2), paper).tolist() == [0.0, 0.0]
 
 
 def test_gamepad_dead_zone_and_scale(paper):
     s = InputState()
-    s.apply({"kind": "gamepad", "x": GAMEPAD_DEAD_ZONE / 2, "y": 0.5})
+    s.apply(GamepadEvent(GAMEPAD_DEAD_ZONE / 2, 0.5))
     assert s.command(np.zeros(2), paper).tolist() == [0.0, 0.5]
 
 
 def test_latest_device_steers_and_release_clears_everything(paper):
     s = InputState()
     s.apply(key("right", True))
-    s.apply({"kind": "gamepad", "x": 0.0, "y": -1.0})
+    s.apply(GamepadEvent(0.0, -1.0))
     assert s.command(np.zeros(2), paper).tolist() == [0.0, -1.0]
-    s.apply({"kind": "release"})
+    s.apply(ReleaseEvent())
     assert s.keys == set() and s.pointer is None and s.stick == (0.0, 0.0)
 
 
 def test_snapshot_restores_the_same_state(paper):
     s = InputState()
     s.apply(key("up", True))
-    s.apply({"kind": "pointer", "x": 0.2, "y": 0.1})
+    s.apply(PointerEvent(0.2, 0.1))
     t = InputState()
     t.apply(s.snapshot())
     assert t == s
+    assert s.snapshot() == HeldState(("up",), (0.2, 0.1), (0.0, 0.0), "pointer")
+    u = InputState()
+    u.apply(from_record(s.snapshot().to_record(0, 1)))
+    assert u == s
 
 
 def test_unknown_kind_is_refused():
+    with pytest.raises(ValueError, match="not an input event"):
+        InputState().apply({"kind": "key", "key": "up", "down": True})
     with pytest.raises(ValueError, match="unknown input event kind"):
-        InputState().apply({"kind": "teleport"})
+        from_record({"kind": "teleport", "k": 0, "herder": 0})
 
 
-def test_drain_applies_in_order_and_stamps_the_frame(paper):
+def test_drain_applies_in_order_and_returns_the_events_unchanged(paper):
     h = HumanController()
-    h.push(key("up", True))
-    h.push(key("up", False))
-    h.push(key("right", True))
-    events = h.drain(7)
-    assert [e["k"] for e in events] == [7, 7, 7]
-    assert all("arrival" in e for e in events)
+    pushed = [KeyEvent("up", True, t_page=1.0, arrival_s=5.0), key("up", False),
+              key("right", True)]
+    for e in pushed:
+        h.push(e)
+    events = h.drain()
+    assert events == pushed and all(a is b for a, b in zip(events, pushed, strict=True))
     state = reset(paper, [0])
     assert h.act(state, paper, 0).tolist() == [[1.0, 0.0]]
-    assert h.drain(8) == []
+    assert h.drain() == []
+
+
+def test_an_event_is_made_once_from_its_message_and_recorded_as_it_came():
+    from server.messages import parse_client_message
+
+    msg = parse_client_message('{"type": "key", "key": "left", "down": true, "t": 1234.5}')
+    event = msg.to_event(10.25)
+    assert event == KeyEvent("left", True, t_page=1234.5, arrival_s=10.25)
+    with pytest.raises(AttributeError):
+        event.down = False  # frozen: nobody changes it on its way
+    line = event.to_record(7, 1, origin_s=10.0)
+    assert line == {"kind": "key", "key": "left", "down": True, "t_page": 1234.5, "k": 7,
+                    "herder": 1, "arrive_s": 0.25}
+    assert list(line) == ["kind", "key", "down", "t_page", "k", "herder", "arrive_s"]
+    assert from_record(line) == KeyEvent("left", True, t_page=1234.5)
+    pointer = parse_client_message('{"type": "pointer", "x": null, "y": null, "t": 1}')
+    assert pointer.to_event(2.0).to_record(3, 0, 1.5) == {
+        "kind": "pointer", "x": None, "y": None, "t_page": 1, "k": 3, "herder": 0,
+        "arrive_s": 0.5}
+    pad = parse_client_message('{"type": "gamepad", "x": 0.5, "y": -1, "t": 2}').to_event(1.0)
+    assert pad == GamepadEvent(0.5, -1, t_page=2, arrival_s=1.0)
+    gone = parse_client_message('{"type": "release", "t": 3}').to_event(1.0)
+    assert gone.to_record(0, 0) == {"kind": "release", "t_page": 3, "k": 0, "herder": 0}
+    # the server's own release (the person left) has no page stamp
+    assert ReleaseEvent(arrival_s=4.0).to_record(2, 0, 3.0) == {
+        "kind": "release", "k": 2, "herder": 0, "arrive_s": 1.0}
 
 
 def test_replaying_recorded_events_gives_the_live_paths(paper):
     """Events applied by a live controller at given frames, and the same events replayed,
     drive the herder along the same path, bit for bit."""
     script = {0: [key("up", True)], 20: [key("right", True)], 35: [key("up", False)],
-              60: [{"kind": "pointer", "x": -0.3, "y": 0.0}]}
+              60: [PointerEvent(-0.3, 0.0)]}
     live = HumanController()
     recorded: list[dict] = []
 
     class Scripted(HumanController):
         def act(self, state, config, herder):
             for e in script.get(int(state.frame[0]), []):
-                live.push(dict(e))
-            for e in live.drain(int(state.frame[0])):
-                e.pop("arrival")
-                recorded.append(e)
+                live.push(e)
+            for e in live.drain():
+                recorded.append(e.to_record(int(state.frame[0]), herder))
             return HumanController.act(live, state, config, herder)
 
     cfg = paper.replace(trial_length_s=2.0)

@@ -365,3 +365,54 @@ def test_a_cut_off_recording_is_read_up_to_its_last_whole_frame(tmp_path, paper)
     partial.write_bytes(data[:5])
     with pytest.raises(RecordingError):
         read_partial_trial(partial)
+
+
+# ---------------------------------------------------------------------------- input events
+def with_inputs(tmp_path: Path, trial: Trial, inputs: list) -> Path:
+    """A plain-text recording of ``trial`` with input lines after frame 2 (bypassing the
+    writer's own checks)."""
+    lines = lines_of(write_trial(tmp_path / "i.jsonl", trial))
+    return write_lines(tmp_path / "i.jsonl", lines[:4] + [json.dumps({"in": e}) for e in inputs]
+                       + lines[4:])
+
+
+GOOD_EVENTS = [
+    {"kind": "state", "keys": ["up"], "pointer": None, "stick": [0.0, 0.0],
+     "device": "keyboard", "k": 2, "herder": 0},
+    {"kind": "key", "key": "right", "down": True, "t_page": 17.5, "k": 2, "herder": 0,
+     "arrive_s": 0.04},
+    {"kind": "pointer", "x": None, "y": None, "t_page": 18.0, "k": 2, "herder": 1,
+     "arrive_s": 0.041},
+    {"kind": "gamepad", "x": -0.5, "y": 1, "t_page": 18.5, "k": 2, "herder": 1,
+     "arrive_s": 0.042},
+    {"kind": "release", "k": 2, "herder": 0, "arrive_s": 0.043},
+]
+
+
+def test_input_events_are_read_back_as_written(tmp_path: Path, trial: Trial) -> None:
+    assert read_trial(with_inputs(tmp_path, trial, GOOD_EVENTS)).inputs == GOOD_EVENTS
+
+
+@pytest.mark.parametrize("change, words", [
+    ({"kind": "teleport"}, ["kind", "teleport"]),
+    ({"key": "space"}, ["'key' must be up, down, left or right"]),
+    ({"down": "yes"}, ["'down' must be true or false"]),
+    ({"herder": 2}, ["'herder' must be 0 or 1"]),
+    ({"t_page": "soon"}, ["'t_page'"]),
+    ({"colour": "red"}, ["unknown field(s) colour"]),
+    ({"k": 1}, ["input event for frame 1 after frame 2"]),
+])
+def test_a_malformed_input_event_is_refused_naming_its_line(tmp_path, trial, change, words):
+    bad = {**GOOD_EVENTS[1], **change}
+    assert_fails(with_inputs(tmp_path, trial, [bad]), "line 5", *words)
+
+
+def test_input_events_of_every_kind_are_checked(tmp_path: Path, trial: Trial) -> None:
+    for bad, words in (
+        ({**GOOD_EVENTS[0], "device": "mouse"}, ["'device'"]),
+        ({**GOOD_EVENTS[0], "t_page": 3.0}, ["unknown field(s) t_page"]),
+        ({**GOOD_EVENTS[2], "x": 0.1}, ["must both be numbers or both null"]),
+        ({**GOOD_EVENTS[3], "y": 2.0}, ["'y' must be a number in −1..1"]),
+        ({k: v for k, v in GOOD_EVENTS[1].items() if k != "herder"}, ["lacks herder"]),
+    ):
+        assert_fails(with_inputs(tmp_path, trial, [bad]), "line 5", *words)
