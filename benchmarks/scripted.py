@@ -11,7 +11,7 @@ from collections.abc import Callable
 
 from websockets.sync.client import connect
 
-from server.app import VISER_SUBPROTOCOL
+from server.relay import VISER_SUBPROTOCOL
 
 __all__ = ["participant", "tab"]
 

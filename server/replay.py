@@ -26,7 +26,9 @@ from herding.record import Trial
 from herding.rollout import run
 from herding.world import WorldState
 from policies.human import InputReplayController
-from server.session import Stage, sleep_until
+from server.clock import sleep_until
+from server.stage import Stage
+from server.states import SessionState
 
 __all__ = ["ReplaySession", "compare_frames", "rerun"]
 
@@ -96,7 +98,7 @@ class ReplaySession(Stage):
         self.trial = trial
         self.name = name
         self.code = ""
-        self.state = "ready"
+        self.state = SessionState.READY
         self.frame = 0
         self._hold = _hold_counts(trial.target_pos, trial.config)
         self._inside = inside(trial.target_pos, trial.config).sum(-1)
@@ -138,12 +140,12 @@ class ReplaySession(Stage):
     def press_start(self, seat: int) -> None:
         """Space: play, pause, or (at the end) play again from the start."""
         with self._lock:
-            if self.state == "running":
-                self.state = "ready"
+            if self.state == SessionState.RUNNING:
+                self.state = SessionState.READY
             else:
                 if self.frame >= self.trial.frames - 1:
                     self.frame = 0
-                self.state = "running"
+                self.state = SessionState.RUNNING
         self._wake.set()
         self.broadcast_status()
 
@@ -151,7 +153,7 @@ class ReplaySession(Stage):
         cfg = self.config
         k = self.frame
         return {
-            "type": "status", "state": self.state, "replay": self.name, "trial": 1, "of": 1,
+            "type": "status", "state": self.state.value, "replay": self.name, "trial": 1, "of": 1,
             "practice": False, "block": None, "partner": None, "code": None,
             "waiting_for": [], "ready": [], "outcome": self.trial.outcome,
             "time_left_s": round(max(0.0, cfg.trial_length_s - k * cfg.dt), 2),
@@ -175,15 +177,15 @@ class ReplaySession(Stage):
     def _loop(self) -> None:
         dt = self.config.dt
         while not self._stop.is_set():
-            if self.state != "running":
+            if self.state != SessionState.RUNNING:
                 self._wake.wait(0.5)
                 self._wake.clear()
                 continue
             t0 = time.perf_counter() - self.frame * dt
-            while self.state == "running" and not self._stop.is_set():
+            while self.state == SessionState.RUNNING and not self._stop.is_set():
                 if self.frame >= self.trial.frames - 1:
                     with self._lock:
-                        self.state = "feedback"
+                        self.state = SessionState.FEEDBACK
                     break
                 scheduled = t0 + (self.frame + 1) * dt
                 sleep_until(scheduled)

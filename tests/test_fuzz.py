@@ -18,8 +18,9 @@ from hypothesis import strategies as st
 from pydantic import ValidationError
 
 from herding.record import read_trial
-from server.app import MAX_MESSAGE_BYTES, create_app
+from server.app import create_app
 from server.messages import parse_client_message
+from server.sockets import MAX_MESSAGE_BYTES
 from tests.serverkit import PROTOCOL, TOKEN, Player, options, serve_in_subprocess, start_session
 
 KINDS = ["hello", "key", "pointer", "gamepad", "release", "start", "ping", "jump", "", "KEY"]

@@ -13,8 +13,10 @@ from websockets.sync.client import connect
 from herding import cli
 from herding.record import read_trial
 from policies import registry
-from server.app import MAX_MESSAGE_BYTES, RATE_LIMIT, VISER_SUBPROTOCOL
+from server.ratelimit import RATE_LIMIT
+from server.relay import VISER_SUBPROTOCOL
 from server.replay import compare_frames, rerun
+from server.sockets import MAX_MESSAGE_BYTES
 from tests.serverkit import (
     HUMAN_PROTOCOL,
     PROTOCOL,
@@ -440,7 +442,7 @@ def test_the_trial_being_recorded_is_listed_as_recording(tmp_path):
 
 
 def test_session_and_join_requests_are_paced_per_client(short):
-    from server.app import POSTS_PER_MINUTE
+    from server.ratelimit import POSTS_PER_MINUTE
 
     base, _ = short
     statuses = [request(base, "/api/join", {"code": "ABCDEF", "participant": "P9"})[0]

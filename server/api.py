@@ -1,0 +1,233 @@
+"""The REST API, with a typed response model for every route (the OpenAPI schema lists them,
+and ``tests/test_fuzz.py`` checks the answers against it).
+
+Participants: ``GET /api/options`` (what the start page offers), ``POST /api/sessions`` (start
+a run) and ``POST /api/join`` (a second person joins by code), both paced per client.
+The experimenter, with the token: ``GET /api/sessions``, ``GET /api/sessions/{id}``,
+``GET /api/recordings`` (JSON, or ``?format=csv``), ``GET /api/recordings/{path}`` (download)
+and ``GET /api/protocols``. No CORS headers are sent: other sites' pages cannot read any of it.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Depends, HTTPException
+from fastapi.responses import FileResponse, PlainTextResponse
+from pydantic import BaseModel
+
+from herding.config import PRESETS
+from server.auth import experimenter
+from server.coplay import CoPlay, coplay
+from server.messages import JoinRequest, SessionRequest
+from server.ratelimit import paced
+from server.store import list_recordings, recording_path, recordings_csv
+
+__all__ = ["router"]
+
+router = APIRouter(prefix="/api")
+staff = [Depends(experimenter)]
+State = Annotated[CoPlay, Depends(coplay)]
+
+
+class ProtocolOption(BaseModel):
+    """A protocol as the start page offers it."""
+
+    name: str
+    description: str
+    trials: int
+    partners: list[str]
+
+
+class Options(BaseModel):
+    """What the start page offers."""
+
+    partners: list[str]
+    default_partner: str
+    trials: int
+    presets: list[str]
+    default_preset: str
+    protocols: list[ProtocolOption]
+
+
+class NewSession(BaseModel):
+    """A participant's new run: seat 0's key and link, and the code for a second person."""
+
+    id: str
+    key: str
+    code: str | None
+    play_url: str
+
+
+class Joined(BaseModel):
+    """Seat 1 of a human–human session: its key and link."""
+
+    id: str
+    key: str
+    play_url: str
+
+
+class TickHealth(BaseModel):
+    """Ticks run, ticks more than a period late, and the recent lateness, ms."""
+
+    ticks: int
+    behind: int
+    p50_ms: float | None
+    p99_ms: float | None
+    max_ms: float | None
+
+
+class SessionInfo(BaseModel):
+    """A live session, for the experimenter."""
+
+    id: str
+    code: str
+    participants: list[str]
+    connected: list[int]
+    protocol: str
+    state: str
+    trial: int
+    of: int
+    block: str | None
+    partner: str | None
+    created: float
+    """s since the epoch."""
+    tick: TickHealth
+    viser_bytes_out: int
+    recordings: list[str]
+
+
+class Recording(BaseModel):
+    """One recording's summary (``server.store.CSV_COLUMNS``)."""
+
+    path: str
+    status: Literal["complete", "incomplete", "recording"]
+    participant: str | None
+    session: str | None
+    protocol: str | None
+    block: str | None
+    trial: int | None
+    of: int | None
+    practice: bool | None
+    partner: str | None
+    partner_sha256: str | None
+    seed: int | None
+    success: bool | None
+    completion_time_s: float | None
+    ended: str | None
+    frames: int | None
+    bytes: int
+    modified_unix: float
+
+
+class BlockInfo(BaseModel):
+    """A protocol block: its partner, its task and its seeds."""
+
+    name: str
+    partner: str
+    trials: int
+    seeds: list[int]
+    practice: bool
+    seat: int
+    config: dict[str, Any]
+    """The task (``herding.config.TaskConfig.to_dict``)."""
+
+
+class ProtocolInfo(BaseModel):
+    """A protocol this server runs."""
+
+    name: str
+    description: str
+    order: str
+    source: str
+    blocks: list[BlockInfo]
+
+
+@router.get("/options")
+def api_options(state: State) -> Options:
+    """What the start page offers."""
+    options = state.options
+    return Options(
+        partners=options.partners, default_partner=options.partner, trials=options.trials,
+        presets=sorted(PRESETS), default_preset=options.preset,
+        protocols=[ProtocolOption(name=p.name, description=p.description,
+                                  trials=len(p.plan(0)), partners=list(p.partners))
+                   for p in options.protocols])
+
+
+@router.get("/protocols", dependencies=staff)
+def api_protocols(state: State) -> list[ProtocolInfo]:
+    """The protocols this server runs, each block with its partner, task and seeds."""
+    return [ProtocolInfo(
+        name=p.name, description=p.description, order=p.order, source=p.source,
+        blocks=[BlockInfo(name=b.name, partner=b.partner, trials=b.trials, seeds=list(b.seeds),
+                          practice=b.practice, seat=b.seat, config=b.config.to_dict())
+                for b in p.blocks]) for p in state.options.protocols]
+
+
+@router.post("/sessions", status_code=201, dependencies=[Depends(paced)])
+def api_new_session(req: SessionRequest, state: State) -> NewSession:
+    """Start a participant's run."""
+    session = state.new_session(req)
+    key = session.seats[0].key
+    return NewSession(id=session.id, key=key, code=session.code if session.two_people else None,
+                      play_url=f"/play/{session.id}?seat=0&key={key}")
+
+
+@router.post("/join", dependencies=[Depends(paced)],
+             responses={404: {"description": "no session waits for a partner with this code"},
+                        409: {"description": "the session already has its second person"}})
+def api_join(req: JoinRequest, state: State) -> Joined:
+    """A second person joins a human–human session by its code."""
+    code = req.code.upper()
+    for session in list(state.sessions.values()):
+        if session.code == code and session.two_people:
+            seat = session.seats[1]
+            if seat.send is not None and seat.participant != req.participant:
+                raise HTTPException(409, "this session already has its second person")
+            seat.participant = req.participant
+            return Joined(id=session.id, key=seat.key,
+                          play_url=f"/play/{session.id}?seat=1&key={seat.key}")
+    raise HTTPException(404, f"no session waiting for a partner with code {code}")
+
+
+@router.get("/sessions", dependencies=staff)
+def api_sessions(state: State) -> list[SessionInfo]:
+    """Live sessions with their state and tick health."""
+    return [SessionInfo.model_validate(s.describe()) for s in list(state.sessions.values())]
+
+
+@router.get("/sessions/{sid}", dependencies=staff)
+def api_session(sid: str, state: State) -> SessionInfo:
+    """One live session."""
+    return SessionInfo.model_validate(state.session(sid).describe())
+
+
+@router.get("/recordings", dependencies=staff, response_model=list[Recording],
+            responses={200: {"content": {"text/csv": {}},
+                             "description": "JSON rows, or CSV with ?format=csv"}})
+def api_recordings(state: State, format: Literal["json", "csv"] = "json") -> Any:
+    """Every recording with its outcome: JSON (default) or ``?format=csv``."""
+    folder = state.options.recordings
+    rows = list_recordings(folder)
+    live = {w.resolve() for w in (s.writing for s in list(state.sessions.values()))
+            if w is not None}
+    for row in rows:  # a trial still being written is not a cut-off one
+        if (folder / row["path"]).resolve() in live:
+            row["status"] = "recording"
+    if format == "csv":
+        return PlainTextResponse(recordings_csv(rows), media_type="text/csv")
+    return [Recording.model_validate(row) for row in rows]
+
+
+@router.get("/recordings/{name:path}", response_class=FileResponse, dependencies=staff,
+            responses={200: {"content": {"application/gzip": {}}}})
+def api_recording(name: str, state: State) -> FileResponse:
+    """Download one recording (its path as listed)."""
+    try:
+        path = recording_path(state.options.recordings, name)
+    except ValueError as err:
+        raise HTTPException(400, str(err)) from None
+    except FileNotFoundError:
+        raise HTTPException(404, f"no recording {name!r}") from None
+    return FileResponse(path, media_type="application/gzip", filename=path.name)

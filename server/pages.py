@@ -1,0 +1,84 @@
+"""The pages: the start page, the play and watch pages (viser's client with our script), the
+end page and the experimenter's page. The files are in ``web/``.
+
+- ``GET /``: the start page (participant id; a partner or an experiment protocol; join by
+  code), or, under ``herding replay``, straight to the replay.
+- ``GET /play/{session}?seat=0|1&key=K``: the play page (each seat has its own key).
+- ``GET /watch/{session}`` (experimenter): the same view without input.
+- ``GET /experimenter`` (experimenter): live sessions and recordings; ``GET /end``.
+"""
+
+from __future__ import annotations
+
+import urllib.parse
+from pathlib import Path
+from typing import Annotated, Any
+
+import viser
+from fastapi import APIRouter, Depends, Request
+from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse
+
+from server.auth import Seated, experimenter, seated
+from server.coplay import CoPlay, coplay
+
+__all__ = ["VISER_CLIENT", "WEB", "router"]
+
+WEB = Path(__file__).resolve().parent.parent / "web"
+"""The pages (``web/``)."""
+VISER_CLIENT = Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
+"""viser's built client, one HTML file."""
+
+router = APIRouter(include_in_schema=False)
+
+
+def _viser_page(request: Request, path: str, viser_path: str,
+                **params: Any) -> HTMLResponse | RedirectResponse:
+    """viser's client page with our script and style at the top of <head> (before viser's
+    scripts, so our capture-phase listeners run first). Without a ``websocket`` parameter it
+    redirects to itself with one pointing at ``viser_path`` on this host, keeping the other
+    parameters (viser reads ``?websocket=`` to know where to connect)."""
+    if "websocket" not in request.query_params:
+        scheme = "wss" if request.url.scheme == "https" else "ws"
+        host = request.headers.get("host", request.url.netloc)
+        query = urllib.parse.urlencode({**request.query_params, **params,
+                                        "websocket": f"{scheme}://{host}{viser_path}"})
+        return RedirectResponse(f"{path}?{query}", status_code=307)
+    html = VISER_CLIENT.read_text(encoding="utf-8")
+    return HTMLResponse(html.replace("<head>", "<head>\n"
+                                     '<link rel="stylesheet" href="/web/play.css">\n'
+                                     '<script src="/web/play.js"></script>\n', 1))
+
+
+@router.get("/", response_model=None)
+def start_page(state: Annotated[CoPlay, Depends(coplay)]) -> FileResponse | RedirectResponse:
+    if state.front is not None:
+        front = state.sessions[state.front]
+        return RedirectResponse(f"/play/{state.front}?seat=0&key={front.seats[0].key}",
+                                status_code=307)
+    return FileResponse(WEB / "index.html")
+
+
+@router.get("/end", response_class=FileResponse)
+def end_page() -> FileResponse:
+    return FileResponse(WEB / "end.html")
+
+
+@router.get("/experimenter", response_class=FileResponse, dependencies=[Depends(experimenter)])
+def experimenter_page() -> FileResponse:
+    return FileResponse(WEB / "experimenter.html")
+
+
+@router.get("/play/{sid}", response_class=HTMLResponse)
+def play_page(request: Request, place: Annotated[Seated, Depends(seated)]) -> Any:
+    session, seat = place
+    key = session.seats[seat].key
+    return _viser_page(request, f"/play/{session.id}", f"/viser/{session.id}/{seat}?key={key}",
+                       seat=seat)
+
+
+@router.get("/watch/{sid}", response_class=HTMLResponse, dependencies=[Depends(experimenter)])
+def watch_page(request: Request, sid: str, state: Annotated[CoPlay, Depends(coplay)]) -> Any:
+    """The experimenter watches a live session (no input)."""
+    state.session(sid)
+    token = urllib.parse.quote(state.options.token)
+    return _viser_page(request, f"/watch/{sid}", f"/viser/{sid}/view?token={token}")

@@ -1,0 +1,137 @@
+"""One live trial as the server plays it: its world and drivers, and its recording.
+
+``LiveTrial`` wraps a ``herding.rollout.TrialRunner`` with what only a live trial has: the
+people's input events (drained from their ``HumanController`` before each tick and recorded
+with the frame that applied them), the recording written while the trial runs, and its end
+line (the runner's outcome plus the tick timing). The session (``server.session``) decides
+when it starts and ends; the clock (``server.clock``) when each tick runs.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from herding.drivers import Controller
+from herding.record import RecordingWriter
+from herding.rollout import TrialRunner
+from herding.world import WorldState
+from policies.human import HumanController
+from server.protocol import TrialPlan
+
+__all__ = ["FLUSH_EVERY", "LiveTrial", "recording_path", "trial_drivers"]
+
+log = logging.getLogger("herding.server")
+
+FLUSH_EVERY = 5
+"""A live recording is flushed to its file every this many frames (0.1 s): a crash loses at
+most that much."""
+
+
+def trial_drivers(plan: TrialPlan, people: list[tuple[HumanController, str | None]],
+                  partner: Callable[[str], Controller],
+                  ) -> tuple[list[Controller], list[dict[str, Any]]]:
+    """Both herders' drivers and their descriptions for the recording.
+
+    people: each seat's (input controller, participant id). The participant (person 0) drives
+    herder ``block.seat``; the other herder is the agent ``partner(name)``, or person 1 in a
+    human–human block.
+    """
+    block = plan.block
+    drivers: list[Controller] = []
+    described: list[dict[str, Any]] = []
+    for h in range(2):
+        person = 0 if h == block.seat else 1 if block.partner == "human" else None
+        if person is not None:
+            human, participant = people[person]
+            drivers.append(human)
+            described.append({"name": "human", "participant": participant, "person": person})
+        else:
+            agent = partner(block.partner)
+            drivers.append(agent)
+            describe = getattr(agent, "describe", None)
+            described.append(describe() if describe else {"name": block.partner})
+    return drivers, described
+
+
+def recording_path(folder: Path, session_id: str, plan: TrialPlan) -> Path:
+    """Where the trial's recording goes: DATE-TIME-SESSION-tNNN-BLOCK-PARTNER.jsonl.gz."""
+    partner = Path(plan.block.partner).stem.replace(".", "-")
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return folder / (f"{stamp}-{session_id[:8]}-t{plan.index + 1:03d}-{plan.block.name}-"
+                     f"{partner}.jsonl.gz")
+
+
+class LiveTrial:
+    """A trial's runner, the humans among its drivers, and its recording.
+
+    plan: where it sits in the protocol; runner: its world and drivers (reset, at frame 0);
+    drivers: each herder's description for the recording; path: the recording's final name;
+    meta: the recording's metadata.
+    """
+
+    def __init__(self, plan: TrialPlan, runner: TrialRunner, drivers: list[dict[str, Any]],
+                 path: Path, meta: dict[str, Any]) -> None:
+        self.plan = plan
+        self.runner = runner
+        self.drivers = drivers
+        self.path = path
+        self.meta = meta
+        self.humans = [(h, c) for h, c in enumerate(runner.controllers)
+                       if isinstance(c, HumanController)]
+        """(herder, its person's controller) for each herder a person drives."""
+        self.writer: RecordingWriter | None = None
+
+    @property
+    def world(self) -> WorldState:
+        """The world now (batch of one)."""
+        return self.runner.state
+
+    def start(self) -> Path:
+        """Open the recording: frame 0 and each person's held input. Inputs from before the
+        start only set the held state. Returns the partial file being written."""
+        world = self.runner.state
+        self.writer = RecordingWriter(self.path, self.runner.config, self.plan.seed,
+                                      self.drivers, self.meta, flush_every=FLUSH_EVERY)
+        self.writer.append(0.0, world.herder_pos[0], world.target_pos[0], world.herder_vel[0],
+                           world.target_vel[0], np.zeros((2, 2)), (0.0, 0.0))
+        for h, human in self.humans:
+            human.drain()
+            self.writer.add_input(human.input.snapshot().to_record(0, h))
+        return self.writer.partial_path
+
+    def tick(self, k: int, scheduled_s: float, actual_s: float, origin: float) -> WorldState:
+        """Tick k: apply and record the inputs that arrived, step the world, record frame
+        k + 1. scheduled_s, actual_s: the tick's times on the trial's clock, s; origin: that
+        clock's zero on ``time.perf_counter``, s."""
+        assert self.writer is not None
+        for h, human in self.humans:
+            for event in human.drain():
+                self.writer.add_input(event.to_record(k, h, origin))
+        world, cmd = self.runner.tick()
+        self.writer.append((k + 1) * self.runner.config.dt, world.herder_pos[0],
+                           world.target_pos[0], world.herder_vel[0], world.target_vel[0],
+                           cmd[0], (scheduled_s, actual_s))
+        return world
+
+    def finish(self, abort_reason: str | None, timing: dict[str, Any]) -> tuple[dict[str, Any],
+                                                                              str | None]:
+        """Close the recording with its end line: the runner's outcome (``abort_reason``: why
+        it stopped early, if it did) and the tick ``timing``. Returns (the outcome, an error):
+        when the file cannot be closed (e.g. the disk filled), its partial file stays for
+        recovery and the error says why."""
+        assert self.writer is not None
+        outcome = {**self.runner.outcome(abort_reason).to_dict(), **timing}
+        try:
+            self.writer.close(outcome)
+        except OSError as err:
+            log.exception("trial %d could not be finalised", self.plan.index + 1)
+            self.writer.abandon()
+            outcome["abort_reason"] = f"the recording could not be closed: {err}"
+            return outcome, outcome["abort_reason"]
+        return outcome, None
