@@ -30,6 +30,17 @@ staff = [Depends(experimenter)]
 State = Annotated[CoPlay, Depends(coplay)]
 
 
+class Problem(BaseModel):
+    """Why a request was refused: a sentence, or pydantic's list of faults in the request."""
+
+    detail: str | list[dict[str, Any]]
+
+
+def _refusals(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """The OpenAPI ``responses`` of a route that may refuse with these status codes."""
+    return {code: {"model": Problem} for code in codes}
+
+
 class ProtocolOption(BaseModel):
     """A protocol as the start page offers it."""
 
@@ -155,7 +166,7 @@ def api_options(state: State) -> Options:
                    for p in options.protocols])
 
 
-@router.get("/protocols", dependencies=staff)
+@router.get("/protocols", dependencies=staff, responses=_refusals(401))
 def api_protocols(state: State) -> list[ProtocolInfo]:
     """The protocols this server runs, each block with its partner, task and seeds."""
     return [ProtocolInfo(
@@ -165,7 +176,8 @@ def api_protocols(state: State) -> list[ProtocolInfo]:
                 for b in p.blocks]) for p in state.options.protocols]
 
 
-@router.post("/sessions", status_code=201, dependencies=[Depends(paced)])
+@router.post("/sessions", status_code=201, dependencies=[Depends(paced)],
+             responses=_refusals(404, 422, 429, 503))
 def api_new_session(req: SessionRequest, state: State) -> NewSession:
     """Start a participant's run."""
     session = state.new_session(req)
@@ -174,9 +186,7 @@ def api_new_session(req: SessionRequest, state: State) -> NewSession:
                       play_url=f"/play/{session.id}?seat=0&key={key}")
 
 
-@router.post("/join", dependencies=[Depends(paced)],
-             responses={404: {"description": "no session waits for a partner with this code"},
-                        409: {"description": "the session already has its second person"}})
+@router.post("/join", dependencies=[Depends(paced)], responses=_refusals(404, 409, 422, 429))
 def api_join(req: JoinRequest, state: State) -> Joined:
     """A second person joins a human–human session by its code."""
     code = req.code.upper()
@@ -191,13 +201,13 @@ def api_join(req: JoinRequest, state: State) -> Joined:
     raise HTTPException(404, f"no session waiting for a partner with code {code}")
 
 
-@router.get("/sessions", dependencies=staff)
+@router.get("/sessions", dependencies=staff, responses=_refusals(401))
 def api_sessions(state: State) -> list[SessionInfo]:
     """Live sessions with their state and tick health."""
     return [SessionInfo.model_validate(s.describe()) for s in list(state.sessions.values())]
 
 
-@router.get("/sessions/{sid}", dependencies=staff)
+@router.get("/sessions/{sid}", dependencies=staff, responses=_refusals(401, 404))
 def api_session(sid: str, state: State) -> SessionInfo:
     """One live session."""
     return SessionInfo.model_validate(state.session(sid).describe())
@@ -205,7 +215,8 @@ def api_session(sid: str, state: State) -> SessionInfo:
 
 @router.get("/recordings", dependencies=staff, response_model=list[Recording],
             responses={200: {"content": {"text/csv": {}},
-                             "description": "JSON rows, or CSV with ?format=csv"}})
+                             "description": "JSON rows, or CSV with ?format=csv"},
+                       **_refusals(401, 422)})
 def api_recordings(state: State, format: Literal["json", "csv"] = "json") -> Any:
     """Every recording with its outcome: JSON (default) or ``?format=csv``."""
     folder = state.options.recordings
@@ -221,7 +232,7 @@ def api_recordings(state: State, format: Literal["json", "csv"] = "json") -> Any
 
 
 @router.get("/recordings/{name:path}", response_class=FileResponse, dependencies=staff,
-            responses={200: {"content": {"application/gzip": {}}}})
+            responses={200: {"content": {"application/gzip": {}}}, **_refusals(400, 401, 404)})
 def api_recording(name: str, state: State) -> FileResponse:
     """Download one recording (its path as listed)."""
     try:

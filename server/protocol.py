@@ -28,8 +28,9 @@ n mod m, with m the number of blocks when it is even and twice it when it is odd
 and its mirror), so each block appears in each position equally often and each block follows
 each other block equally often.
 
-``load_protocol`` validates everything (unknown keys, types, presets, task fields, partner
-names, seed counts) and raises ``ProtocolError`` naming the file and the field.
+``load_protocol`` validates everything (unknown keys and types, by pydantic models of the file;
+then presets, task fields, partner names, seed counts) and raises ``ProtocolError`` naming the
+file and the field.
 """
 
 from __future__ import annotations
@@ -39,7 +40,9 @@ import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from herding.config import PRESETS, ConfigError, TaskConfig, preset
 
@@ -164,99 +167,110 @@ def latin_square_row(n: int, row: int) -> list[int]:
     return seq[::-1] if r >= n else seq
 
 
-_TOP_KEYS = {"name", "description", "order", "block"}
-_BLOCK_KEYS = {"name", "partner", "preset", "trials", "practice", "seed", "seeds", "set", "seat"}
+_Name = Annotated[str, Field(pattern=NAME_PATTERN.pattern)]
+
+
+class BlockTable(BaseModel):
+    """A ``[[block]]`` table as the file gives it (see the module docstring)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    name: _Name
+    partner: str
+    preset: str = "paper"
+    trials: Annotated[int, Field(ge=1, le=MAX_TRIALS)] | None = None
+    practice: bool = False
+    seed: Annotated[int, Field(ge=0, lt=2**62)] | None = None
+    seeds: Annotated[list[Annotated[int, Field(ge=0, lt=2**63)]], Field(min_length=1)] | None \
+        = None
+    set: dict[str, Any] = Field(default_factory=dict)
+    seat: Literal[0, 1] = 0
+
+
+class ProtocolTable(BaseModel):
+    """A protocol file's top level."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    name: _Name
+    description: str = ""
+    order: Literal["fixed", "counterbalanced"] = "fixed"
+    block: Annotated[list[BlockTable], Field(min_length=1)]
 
 
 def _fail(source: str, where: str, message: str) -> ProtocolError:
     return ProtocolError(f"{source}: {where}: {message}")
 
 
-def _block(raw: Any, where: str, source: str, check_partner: Callable[[str], None]) -> Block:
-    """One validated block from its TOML table."""
-    if not isinstance(raw, dict):
-        raise _fail(source, where, "must be a table ([[block]])")
-    unknown = set(raw) - _BLOCK_KEYS
-    if unknown:
-        raise _fail(source, where, f"unknown field(s) {', '.join(sorted(unknown))}; known: "
-                    f"{', '.join(sorted(_BLOCK_KEYS))}")
-    name = raw.get("name")
-    if not isinstance(name, str) or not NAME_PATTERN.match(name):
-        raise _fail(source, f"{where}.name", "required: letters, digits, - and _ (1–64)")
-    where = f"block {name!r}"
-    partner = raw.get("partner")
-    if not isinstance(partner, str):
-        raise _fail(source, f"{where}.partner", "required: a partner name")
+def _first_fault(err: ValidationError, data: dict[str, Any], source: str) -> ProtocolError:
+    """The first fault pydantic found, naming the file and the field (a block by its name
+    where it has a valid one, else by its number)."""
+    e = err.errors()[0]
+    loc = list(e["loc"])
+    where = [str(x) for x in loc]
+    model: type[BaseModel] = ProtocolTable
+    if loc[:1] == ["block"] and len(loc) > 1 and isinstance(loc[1], int):
+        raw = data["block"][loc[1]]
+        name = raw.get("name") if isinstance(raw, dict) else None
+        label = f"block {name!r}" if isinstance(name, str) and NAME_PATTERN.match(name) \
+            else f"block {loc[1] + 1}"
+        where = [label, *where[2:]]
+        model = BlockTable
+    if e["type"] == "extra_forbidden":
+        known = ", ".join(sorted(model.model_fields))
+        return _fail(source, ".".join(where[:-1]) or "top level",
+                     f"unknown field(s) {where[-1]}; known: {known}")
+    if loc == ["block"] and e["type"] in ("missing", "too_short"):
+        message = "at least one [[block]] is required"
+    elif e["type"] == "missing":
+        message = "required"
+    else:
+        message = f"{e['msg']} (got {e['input']!r})"
+    return _fail(source, ".".join(where), message)
+
+
+def _block(raw: BlockTable, source: str, check_partner: Callable[[str], None]) -> Block:
+    """One block, its partner, preset, task and seeds checked."""
+    where = f"block {raw.name!r}"
     try:
-        check_partner(partner)
+        check_partner(raw.partner)
     except ValueError as err:
         raise _fail(source, f"{where}.partner", str(err)) from None
-    preset_name = raw.get("preset", "paper")
-    if preset_name not in PRESETS:
-        raise _fail(source, f"{where}.preset", f"unknown preset {preset_name!r}; choose one of "
+    if raw.preset not in PRESETS:
+        raise _fail(source, f"{where}.preset", f"unknown preset {raw.preset!r}; choose one of "
                     f"{', '.join(sorted(PRESETS))}")
-    changes = raw.get("set", {})
-    if not isinstance(changes, dict):
-        raise _fail(source, f"{where}.set", "must be a table of task fields")
     try:
-        config = preset(preset_name, **changes)
+        config = preset(raw.preset, **raw.set)
     except (ConfigError, TypeError) as err:
         raise _fail(source, f"{where}.set", str(err)) from None
-    if "seeds" in raw and "seed" in raw:
+    if raw.seeds is not None and raw.seed is not None:
         raise _fail(source, where, "give seed (the first) or seeds (a list), not both")
-    trials = raw.get("trials")
-    if "seeds" in raw:
-        seeds = raw["seeds"]
-        if not (isinstance(seeds, list) and seeds and all(
-                isinstance(s, int) and not isinstance(s, bool) and 0 <= s < 2**63
-                for s in seeds)):
-            raise _fail(source, f"{where}.seeds", "must be a non-empty list of integers >= 0")
-        if trials is not None and trials != len(seeds):
-            raise _fail(source, f"{where}.trials", f"is {trials} but {len(seeds)} seeds are "
-                        "listed")
-        trials = len(seeds)
-    if not isinstance(trials, int) or isinstance(trials, bool) or not 1 <= trials <= MAX_TRIALS:
+    if raw.seeds is not None:
+        if raw.trials is not None and raw.trials != len(raw.seeds):
+            raise _fail(source, f"{where}.trials", f"is {raw.trials} but {len(raw.seeds)} seeds "
+                        "are listed")
+        seeds = raw.seeds
+    elif raw.trials is None:
         raise _fail(source, f"{where}.trials", f"required: an integer 1 .. {MAX_TRIALS}")
-    if "seeds" not in raw:
-        first = raw.get("seed", 0)
-        if not isinstance(first, int) or isinstance(first, bool) or not 0 <= first < 2**62:
-            raise _fail(source, f"{where}.seed", "must be an integer >= 0")
-        seeds = [first + i for i in range(trials)]
-    practice = raw.get("practice", False)
-    if not isinstance(practice, bool):
-        raise _fail(source, f"{where}.practice", "must be true or false")
-    seat = raw.get("seat", 0)
-    if seat not in (0, 1) or isinstance(seat, bool):
-        raise _fail(source, f"{where}.seat", "must be 0 (bottom herder) or 1 (top)")
-    return Block(name, partner, config, tuple(seeds), practice, seat)
+    else:
+        first = raw.seed or 0
+        seeds = [first + i for i in range(raw.trials)]
+    return Block(raw.name, raw.partner, config, tuple(seeds), raw.practice, raw.seat)
 
 
 def parse_protocol(data: dict[str, Any], source: str,
                    check_partner: Callable[[str], None]) -> Protocol:
     """A validated Protocol from parsed TOML; ``check_partner`` raises ValueError for a
-    partner name it does not know."""
-    unknown = set(data) - _TOP_KEYS
-    if unknown:
-        raise _fail(source, "top level", f"unknown field(s) {', '.join(sorted(unknown))}; "
-                    f"known: {', '.join(sorted(_TOP_KEYS))}")
-    name = data.get("name")
-    if not isinstance(name, str) or not NAME_PATTERN.match(name):
-        raise _fail(source, "name", "required: letters, digits, - and _ (1–64)")
-    order = data.get("order", "fixed")
-    if order not in ("fixed", "counterbalanced"):
-        raise _fail(source, "order", f"must be 'fixed' or 'counterbalanced', got {order!r}")
-    description = data.get("description", "")
-    if not isinstance(description, str):
-        raise _fail(source, "description", "must be a string")
-    raw_blocks = data.get("block")
-    if not isinstance(raw_blocks, list) or not raw_blocks:
-        raise _fail(source, "block", "at least one [[block]] is required")
-    blocks = tuple(_block(b, f"block {i + 1}", source, check_partner)
-                   for i, b in enumerate(raw_blocks))
+    partner name it does not know. ProtocolError names ``source`` and the field."""
+    try:
+        raw = ProtocolTable.model_validate(data)
+    except ValidationError as err:
+        raise _first_fault(err, data, source) from None
+    blocks = tuple(_block(b, source, check_partner) for b in raw.block)
     names = [b.name for b in blocks]
     if len(set(names)) != len(names):
         raise _fail(source, "block", f"block names must differ, got {names}")
-    return Protocol(name, blocks, order, description, source)
+    return Protocol(raw.name, blocks, raw.order, raw.description, source)
 
 
 def load_protocol(path: str | Path, check_partner: Callable[[str], None]) -> Protocol:

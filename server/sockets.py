@@ -3,8 +3,8 @@
 - ``WS /ws/play/{session}?seat=N&key=K``: a person's page. Input in (``server.messages``),
   status out. Each input message becomes its typed event once, on arrival, and goes to the
   seat's ``HumanController``.
-- ``WS /ws/watch/{session}?token=T``: the experimenter's watch page; status out, and nothing it
-  sends is acted on.
+- ``WS /ws/watch/{session}?token=T``: the experimenter's watch page; status out, its pings
+  answered, and nothing else it sends is acted on.
 
 Bad input (not JSON, unknown ``type``, wrong types, NaN, out of range, larger than
 ``MAX_MESSAGE_BYTES``, binary, or more than ``RATE_LIMIT`` messages/s) is answered with an
@@ -15,6 +15,7 @@ session's loop and the other sessions never wait on it.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import time
 from typing import Annotated, Any
@@ -75,7 +76,8 @@ def _describe_error(err: ValidationError) -> str:
 @router.websocket("/ws/watch/{sid}", dependencies=[Depends(experimenter)])
 async def watch_socket(ws: WebSocket, sid: str,
                        state: Annotated[CoPlay, Depends(coplay)]) -> None:
-    """A watch page's socket: the session's status out; nothing it sends is acted on."""
+    """A watch page's socket: the session's status out; a ping is answered with its pong,
+    and nothing else it sends is acted on."""
     session = state.sessions.get(sid)
     if session is None:
         await ws.close(code=4404, reason="no such session")
@@ -85,8 +87,14 @@ async def watch_socket(ws: WebSocket, sid: str,
     session.watchers.add(outbox.send)
     outbox.put({**session.status(), "seat": None})
     try:
-        while (await ws.receive())["type"] != "websocket.disconnect":
-            pass
+        while (raw := await ws.receive())["type"] != "websocket.disconnect":
+            text = raw.get("text")
+            if text is None or len(text) > MAX_MESSAGE_BYTES:
+                continue
+            with contextlib.suppress(ValidationError):
+                msg = parse_client_message(text)
+                if msg.type == "ping":
+                    outbox.put({"type": "pong", "t": msg.t})
     except WebSocketDisconnect:
         pass
     finally:

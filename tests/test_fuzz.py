@@ -5,9 +5,7 @@ with a clear error, never fail with a server error, and keep every session ticki
 from __future__ import annotations
 
 import json
-import tempfile
 import time
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -16,6 +14,7 @@ import schemathesis
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
+from schemathesis.specs.openapi.checks import response_schema_conformance
 
 from herding.record import read_trial
 from server.app import create_app
@@ -75,9 +74,6 @@ def is_valid(msg: str | bytes) -> bool:
     return not (m.type == "pointer" and (m.x is None) != (m.y is None))
 
 
-COUNTS = {"websocket": 0, "websocket_invalid": 0, "rest": 0, "rest_server_errors": 0}
-
-
 @pytest.fixture(scope="module")
 def running(tmp_path_factory):
     """A server in its own process (the fuzzer's work must not share its interpreter lock)
@@ -100,35 +96,36 @@ def running(tmp_path_factory):
         proc.wait(30)
 
 
-@settings(max_examples=400, deadline=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
-@given(msg=messages())
-def test_every_bad_message_gets_a_clear_error(running, msg):
-    _, _, _, fuzzed = running
-    valid = is_valid(msg)
-    COUNTS["websocket"] += 1
-    COUNTS["websocket_invalid"] += not valid
-    fuzzed.send(msg)
-    stamp = time.monotonic()
-    fuzzed.send({"type": "ping", "t": stamp})  # the reply to it ends this message's replies
-    errors = []
-    while True:
-        reply = fuzzed.wait(lambda m: m["type"] in ("error", "pong"), timeout=10)
-        if reply["type"] == "pong" and reply["t"] == stamp:
-            break
-        if reply["type"] == "error":
-            errors.append(reply["message"])
-    if valid:
-        assert not errors, (msg, errors)
-    else:
-        assert len(errors) == 1 and len(errors[0]) > 10, (msg, errors)
-    time.sleep(0.05)  # within the 20 error replies a second a connection is given
-
-
-def test_every_session_kept_ticking_through_the_fuzzing(running):
+def test_every_bad_message_gets_a_clear_error_and_every_session_keeps_ticking(running):
     _base, opts, quiet, fuzzed = running
-    assert COUNTS["websocket"] >= 400
-    assert 200 < COUNTS["websocket_invalid"] < COUNTS["websocket"] - 20  # both kinds ran
+    counts = {"messages": 0, "invalid": 0}
+
+    @settings(max_examples=400, deadline=None,
+              suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+    @given(msg=messages())
+    def one_message(msg):
+        valid = is_valid(msg)
+        counts["messages"] += 1
+        counts["invalid"] += not valid
+        fuzzed.send(msg)
+        stamp = time.monotonic()
+        fuzzed.send({"type": "ping", "t": stamp})  # the reply to it ends this message's replies
+        errors = []
+        while True:
+            reply = fuzzed.wait(lambda m: m["type"] in ("error", "pong"), timeout=10)
+            if reply["type"] == "pong" and reply["t"] == stamp:
+                break
+            if reply["type"] == "error":
+                errors.append(reply["message"])
+        if valid:
+            assert not errors, (msg, errors)
+        else:
+            assert len(errors) == 1 and len(errors[0]) > 10, (msg, errors)
+        time.sleep(0.05)  # within the 20 error replies a second a connection is given
+
+    one_message()
+    assert counts["messages"] >= 400
+    assert 200 < counts["invalid"] < counts["messages"] - 20  # both kinds ran
     for p in (quiet, fuzzed):
         status = p.wait(lambda m: m.get("type") == "status" and "frame" in m, timeout=10)
         assert status["state"] == "running"
@@ -138,7 +135,9 @@ def test_every_session_kept_ticking_through_the_fuzzing(running):
     while len(list(opts.recordings.rglob("*.jsonl.gz"))) < 2 and time.monotonic() < deadline:
         time.sleep(0.1)
     worst = 0.0
-    for path in opts.recordings.rglob("*.jsonl.gz"):  # the fuzzed session and its neighbour
+    paths = list(opts.recordings.rglob("*.jsonl.gz"))
+    assert len(paths) == 2  # the fuzzed session and its neighbour
+    for path in paths:
         trial = read_trial(path)
         late = trial.tick_s[1:, 1] - trial.tick_s[1:, 0]
         assert trial.outcome["ended"] == "aborted" and trial.frames > 50 * 5
@@ -146,34 +145,46 @@ def test_every_session_kept_ticking_through_the_fuzzing(running):
         assert trial.outcome["schedule_lost_s"] == 0.0 and late.max() < 0.2
         assert np.array_equal(trial.time_s, np.arange(trial.frames) * 0.02)  # every frame
         worst = max(worst, late.max())
-    print(f"\nwebsocket fuzzing: {COUNTS['websocket']} messages, "
-          f"{COUNTS['websocket_invalid']} invalid, all answered; both sessions ran every "
-          f"frame, worst tick lateness {worst * 1e3:.1f} ms")
+    print(f"\nwebsocket fuzzing: {counts['messages']} messages, {counts['invalid']} invalid, "
+          f"all answered; both sessions ran every frame, worst tick lateness "
+          f"{worst * 1e3:.1f} ms")
 
 
 # ------------------------------------------------------------------------------ REST
-_scratch = tempfile.TemporaryDirectory()  # the REST app's recordings, removed at exit
-_app = create_app(options(Path(_scratch.name),
-                          [PROTOCOL.format(partner="dpmp", trials=1, length=1.0)]))
-schema = schemathesis.openapi.from_asgi("/openapi.json", _app)
+@pytest.fixture(scope="module")
+def rest_app(tmp_path_factory):
+    """An app (not served: schemathesis calls it in-process) with a one-trial protocol."""
+    app = create_app(options(tmp_path_factory.mktemp("rest"),
+                             [PROTOCOL.format(partner="dpmp", trials=1, length=1.0)]))
+    yield app
+    app.state.coplay.close()
 
 
-@schema.parametrize()
-@settings(max_examples=60, deadline=None, suppress_health_check=list(HealthCheck))
-def test_the_rest_api_never_fails_with_a_server_error(case):
-    for token in (None, TOKEN):
-        headers = {"Authorization": f"Bearer {token}"} if token else {}
-        response = case.call(headers=headers)
-        COUNTS["rest"] += 1
-        # 503 is the server full of sessions, said as such; anything else 5xx is a fault
-        bad = response.status_code >= 500 and not (
-            response.status_code == 503 and "full" in response.text)
-        COUNTS["rest_server_errors"] += bad
-        assert not bad, (case.method, case.formatted_path, response.status_code, response.text)
+def test_the_rest_api_never_fails_and_answers_as_its_schema_says(rest_app, capsys):
+    """Every operation of the OpenAPI schema, with and without the token: no server error,
+    and every answer matches the response model its status documents."""
+    schema = schemathesis.openapi.from_asgi("/openapi.json", rest_app)
+    counts = {"requests": 0, "operations": 0}
+    for result in schema.get_all_operations():
+        operation = result.ok()
+        counts["operations"] += 1
 
+        @settings(max_examples=60, deadline=None, suppress_health_check=list(HealthCheck))
+        @given(case=operation.as_strategy())
+        def one_case(case):
+            for token in (None, TOKEN):
+                headers = {"Authorization": f"Bearer {token}"} if token else {}
+                response = case.call(headers=headers)
+                counts["requests"] += 1
+                # 503 is the server full of sessions, said as such; anything else 5xx is a fault
+                bad = response.status_code >= 500 and not (
+                    response.status_code == 503 and "full" in response.text)
+                assert not bad, (case.method, case.formatted_path, response.status_code,
+                                 response.text)
+                case.validate_response(response, checks=[response_schema_conformance])
 
-def test_rest_fuzzing_ran(capsys):
-    assert COUNTS["rest"] > 100 and COUNTS["rest_server_errors"] == 0
+        one_case()
+    assert counts["operations"] >= 8 and counts["requests"] > 100
     with capsys.disabled():
-        print(f"\nREST fuzzing: {COUNTS['rest']} requests from the OpenAPI schema, "
-              f"{COUNTS['rest_server_errors']} server errors")
+        print(f"\nREST fuzzing: {counts['requests']} requests over {counts['operations']} "
+              "operations from the OpenAPI schema, no server error, every answer as documented")

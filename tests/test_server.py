@@ -254,9 +254,11 @@ def test_a_watch_page_gets_the_status_and_its_input_is_ignored(short):
         p.state("ready")
         watch.send(json.dumps({"type": "start"}))  # a watcher cannot start the trial...
         watch.send(json.dumps({"type": "key", "key": "up", "down": True, "t": 1.0}))
-        time.sleep(0.5)
-        p.send({"type": "ping", "t": 7})
-        p.wait(lambda m: m["type"] == "pong")
+        watch.send(json.dumps({"type": "ping", "t": 7}))  # answered once the above were read
+        while json.loads(watch.recv(timeout=10)).get("type") != "pong":
+            pass
+        _, (live,) = request(base, "/api/sessions", token=TOKEN)
+        assert live["state"] == "ready" and live["connected"] == [0]
         assert [m["state"] for m in p.messages if m.get("type") == "status"][-1] == "ready"
         p.send({"type": "start"})  # ...the participant can
         seen = set()
@@ -337,13 +339,14 @@ def test_a_failing_partner_ends_the_trial_as_aborted_and_keeps_its_frames(tmp_pa
 def test_experimenter_endpoints_need_the_token_and_no_cors(short):
     base, _ = short
     s = start_session(base, protocol="short")
-    staff = ["/experimenter", "/api/sessions", f"/api/sessions/{s['id']}", "/api/recordings",
-             "/api/recordings?format=csv", "/api/protocols", f"/watch/{s['id']}",
-             "/api/recordings/P1/x.jsonl.gz"]
-    for path in staff:
+    staff = {"/experimenter": 200, "/api/sessions": 200, f"/api/sessions/{s['id']}": 200,
+             "/api/recordings": 200, "/api/recordings?format=csv": 200, "/api/protocols": 200,
+             f"/watch/{s['id']}": 200,  # after its redirect to itself with viser's address
+             "/api/recordings/P1/x.jsonl.gz": 404}  # the token opens it; there is no such file
+    for path, with_token in staff.items():
         assert request(base, path)[0] == 401, path
         assert request(base, path, token="wrong")[0] == 401, path
-        assert request(base, path, token=TOKEN)[0] in (200, 307, 404), path
+        assert request(base, path, token=TOKEN)[0] == with_token, path
     _, protocols = request(base, "/api/protocols", token=TOKEN)
     assert protocols[0]["blocks"][0]["seeds"] == [11]
     url = base.replace("http://", "ws://")
@@ -461,7 +464,12 @@ def test_leaving_during_the_countdown_records_nothing_and_keeps_the_trial(tmp_pa
         p.send({"type": "start"})
         p.state("countdown")
         p.close()
-        time.sleep(1.5)  # the countdown would have ended
+        # back to waiting: the trial thread can no longer start this trial (it checks the
+        # state under the session's lock before it records anything)
+        deadline = time.monotonic() + 10
+        while request(base, "/api/sessions", token=TOKEN)[1][0]["state"] != "waiting":
+            assert time.monotonic() < deadline, "the session did not go back to waiting"
+            time.sleep(0.02)
         assert not list(opts.recordings.rglob("*.jsonl.gz*"))
         back = Player(base, s)
         status = back.state("ready")
