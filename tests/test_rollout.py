@@ -141,3 +141,16 @@ def test_an_outcome_round_trips_through_its_dict():
     with pytest.raises(ValueError, match="lacks ended"):
         Outcome.from_dict({"success": True, "completion_time_s": 1.0})
     assert set(ENDINGS) == {"success", "time limit", "aborted", "incomplete"}
+
+
+def test_the_headless_rerun_gives_the_real_outcome():
+    from herding.record import trial_from_rollout
+    from policies import registry
+    from server.replay import rerun
+
+    cfg = quick_success()
+    ro = run(cfg, [1], [StillController(), StillController()])
+    trial = trial_from_rollout(ro, 0, [{"name": "still"}, {"name": "still"}])
+    again = rerun(trial, registry.make)
+    assert again.outcome == trial.outcome
+    assert again.outcome["completion_time_s"] == 25 * cfg.dt and again.outcome["success"]
