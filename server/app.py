@@ -53,6 +53,7 @@ from server.messages import JoinRequest, SessionRequest, parse_client_message
 from server.protocol import Protocol, ProtocolError, quick_protocol
 from server.session import Session, SessionSettings, Stage
 from server.store import (
+    FolderLock,
     Participants,
     check_writable,
     list_recordings,
@@ -119,6 +120,7 @@ class CoPlay:
     def __init__(self, options: ServerOptions) -> None:
         self.options = options
         check_writable(options.recordings)
+        self.folder_lock = FolderLock(options.recordings)  # one server per folder, from here
         for path, what in recover_partials(options.recordings):
             log.warning("%s: %s", path, what)
         self.participants = Participants(options.recordings)
@@ -163,6 +165,7 @@ class CoPlay:
         for s in list(self.sessions.values()):
             s.close()
         self.viser.stop()
+        self.folder_lock.release()
 
     def protocol(self, name: str) -> Protocol:
         for p in self.options.protocols:

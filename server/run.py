@@ -1,7 +1,10 @@
 """Running the app: bind the port, print the URL, serve until interrupted.
 
 ``serve`` is what ``herding serve`` and ``herding replay`` call; ``serving`` runs the same in a
-background thread (tests and benchmarks) and yields the base URL.
+background thread (tests and benchmarks) and yields the base URL. Both serve the app behind
+``server.limits``: request bodies, header sizes, idle and slow connections, the number of
+connections (checked against the file-descriptor limit at start) and repeated log lines are
+all bounded.
 """
 
 from __future__ import annotations
@@ -17,7 +20,17 @@ from collections.abc import Iterator
 import uvicorn
 from fastapi import FastAPI
 
-__all__ = ["bind", "serve", "serving"]
+from server.limits import (
+    MAX_CONNECTIONS,
+    MAX_HEADER_BYTES,
+    REQUEST_TIMEOUT_S,
+    BodyLimit,
+    connection_cap,
+    guarded_protocol,
+    limit_log_repeats,
+)
+
+__all__ = ["KEEP_ALIVE_S", "bind", "serve", "serving"]
 
 log = logging.getLogger("herding.server")
 
@@ -49,9 +62,20 @@ PING_TIMEOUT_S = 3.0
 about PING_INTERVAL_S + PING_TIMEOUT_S (the trial is kept, marked aborted)."""
 
 
-def _server(app: FastAPI) -> uvicorn.Server:
-    config = uvicorn.Config(app, log_level="warning", ws_max_size=1 << 20, lifespan="on",
-                            ws_ping_interval=PING_INTERVAL_S, ws_ping_timeout=PING_TIMEOUT_S)
+KEEP_ALIVE_S = 5
+"""A connection idle after its response is closed after this long, s (uvicorn's keep-alive
+timeout)."""
+
+
+def _server(app: FastAPI, max_connections: int,
+            request_timeout_s: float) -> uvicorn.Server:
+    """The uvicorn server of ``app`` behind ``server.limits`` (its log lines rate-limited)."""
+    config = uvicorn.Config(
+        BodyLimit(app), log_level="warning", ws_max_size=1 << 20, lifespan="on",
+        ws_ping_interval=PING_INTERVAL_S, ws_ping_timeout=PING_TIMEOUT_S,
+        http=guarded_protocol(connection_cap(max_connections), request_timeout_s),
+        h11_max_incomplete_event_size=MAX_HEADER_BYTES, timeout_keep_alive=KEEP_ALIVE_S)
+    limit_log_repeats()  # after uvicorn.Config, which sets up uvicorn's log handlers
     return uvicorn.Server(config)
 
 
@@ -62,9 +86,11 @@ def _url(sock: socket.socket) -> str:
 
 
 def serve(app: FastAPI, host: str, port: int, banner: str = "",
-          experimenter: str | None = None) -> None:
+          experimenter: str | None = None, max_connections: int = MAX_CONNECTIONS) -> None:
     """Serve ``app`` on host:port in this thread until Ctrl-C; prints the URL first (and the
-    experimenter's page, ``experimenter`` relative to it, if given)."""
+    experimenter's page, ``experimenter`` relative to it, if given). OSError if the port is
+    taken or the file-descriptor limit is too low for a useful number of connections."""
+    server = _server(app, max_connections, REQUEST_TIMEOUT_S)
     sock = bind(host, port)
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     if host not in ("127.0.0.1", "localhost", "::1"):
@@ -75,15 +101,18 @@ def serve(app: FastAPI, host: str, port: int, banner: str = "",
     if experimenter:
         print(f"Experimenter view: {url}{experimenter}", flush=True)
     print(f"Open {url} in a browser (Ctrl-C stops the server).", flush=True)
-    _server(app).run(sockets=[sock])
+    server.run(sockets=[sock])
 
 
 @contextlib.contextmanager
-def serving(app: FastAPI, host: str = "127.0.0.1", port: int = 0) -> Iterator[str]:
-    """Run ``app`` in a background thread; yields its base URL (``http://host:port``)."""
+def serving(app: FastAPI, host: str = "127.0.0.1", port: int = 0,
+            max_connections: int = MAX_CONNECTIONS,
+            request_timeout_s: float = REQUEST_TIMEOUT_S) -> Iterator[str]:
+    """Run ``app`` in a background thread; yields its base URL (``http://host:port``).
+    max_connections and request_timeout_s: as ``server.limits.guarded_protocol``'s."""
+    server = _server(app, max_connections, request_timeout_s)
     sock = bind(host, port)
     sys.setswitchinterval(SWITCH_INTERVAL_S)
-    server = _server(app)
     thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
     thread.start()
     deadline = time.monotonic() + 20

@@ -6,7 +6,8 @@ format (``*.jsonl.gz``; a trial still being written, or cut off by a crash, is
 (status "complete", or "incomplete" without one; the server shows a trial it is writing now as
 "recording");
 ``recording_path`` resolves a name from a URL without ever leaving the folder.
-``recover_partials`` finishes, at start, the recordings a crash cut off.
+``recover_partials`` finishes, at start, the recordings a crash cut off; ``FolderLock``
+keeps a second server off a folder one is using.
 ``Participants`` numbers participants per protocol in order of first arrival (for
 counterbalancing), kept in ``participants.json`` in the same folder.
 """
@@ -14,6 +15,7 @@ counterbalancing), kept in ``participants.json`` in the same folder.
 from __future__ import annotations
 
 import csv
+import fcntl
 import gzip
 import io
 import json
@@ -23,11 +25,13 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from herding.record import RecordingError, read_partial_trial, write_trial
+from herding.record import RecordingError
+from herding.salvage import salvage_partial
 
 __all__ = [
     "CSV_COLUMNS",
     "MIN_FREE_BYTES",
+    "FolderLock",
     "Participants",
     "check_writable",
     "list_recordings",
@@ -96,32 +100,102 @@ def check_writable(folder: Path) -> None:
                       f"starts with at least {MIN_FREE_BYTES / 2**20:.0f} MB)")
 
 
+class FolderLock:
+    """An exclusive lock on a recordings folder (``flock`` on ``FOLDER/.lock``, which holds
+    the owner's pid), held until ``release`` or the process ends, however it ends: a second
+    server on the same folder would "recover" the first one's live trials."""
+
+    def __init__(self, folder: Path) -> None:
+        """OSError naming the folder and the other server's pid if another process holds it."""
+        self.path = folder / ".lock"
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            self._file: io.TextIOWrapper | None = open(self.path, "a+", encoding="utf-8")
+        except OSError as err:
+            raise OSError(f"cannot record in {folder}: {err.strerror or err}") from None
+        try:
+            fcntl.flock(self._file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self._file.seek(0)
+            owner = self._file.read().strip() or "unknown"
+            self._file.close()
+            self._file = None
+            raise OSError(f"another server (pid {owner}) is using the recordings folder "
+                          f"{folder}: stop it, or give this one another folder "
+                          "(--recordings)") from None
+        self._file.seek(0)
+        self._file.truncate()
+        self._file.write(f"{os.getpid()}\n")
+        self._file.flush()
+
+    def release(self) -> None:
+        """Let another server use the folder (the lock file stays, unlocked)."""
+        if self._file is not None:
+            self._file.close()  # closing the file releases the lock
+            self._file = None
+
+
+def _header_line(path: Path) -> bytes | None:
+    """The first line of a gzip recording, or None if it cannot be read."""
+    try:
+        with gzip.open(path, "rb") as f:
+            return f.readline()
+    except (OSError, EOFError):
+        return None
+
+
 def recover_partials(folder: Path) -> list[tuple[Path, str]]:
     """Finish the recordings a crash left half-written (``*.jsonl.gz.partial``).
 
-    Each is read up to its last complete frame (``herding.record.read_partial_trial``) and
-    published under its final name with the outcome ``"ended": "incomplete"``; the original is
-    kept beside it as ``*.jsonl.gz.crashed``. Returns (file, what happened) for each; a file
-    that cannot be recovered is left as it is and reported.
+    Each is read up to its last flushed frame (``herding.salvage.salvage_partial``: a
+    60,000-frame trial in well under a second) and published under its final name with the
+    outcome ``"ended": "incomplete"``; the original is then renamed ``*.jsonl.gz.crashed``
+    beside it. Each step leaves the folder in a state the next call finishes, so a crash or a
+    kill during recovery loses nothing: the recovered file is written under a temporary name
+    and renamed into place; a partial whose recovered file is already in place (same header)
+    is only renamed; and a ``.crashed`` file left with no recording beside it (by a server
+    killed in recovery before this scheme) is recovered from. Returns (file, what happened)
+    for each; a file that cannot be recovered is left as it is and reported.
     """
     done: list[tuple[Path, str]] = []
     if not folder.is_dir():
         return done
-    for partial in sorted(folder.rglob("*.jsonl.gz.partial")):
-        final = partial.with_name(partial.name.removesuffix(".partial"))
+    sources = sorted(folder.rglob("*.jsonl.gz.partial"))
+    sources += sorted(p for p in folder.rglob("*.jsonl.gz.crashed")
+                      if not p.with_name(p.name.removesuffix(".crashed")).exists()
+                      and not p.with_name(p.name.removesuffix(".crashed") + ".partial").exists())
+    for source in sources:
+        final = source.with_name(source.name.removesuffix(".partial").removesuffix(".crashed"))
         crashed = final.with_name(final.name + ".crashed")
+        tmp = final.with_name(f".{final.name}.recovering.gz")  # never listed nor served
         try:
-            if final.exists() or crashed.exists():
-                raise RecordingError(f"{final} or {crashed.name} already exists")
-            os.replace(partial, crashed)  # the writer's own partial name must be free
-            trial = read_partial_trial(crashed)
-            write_trial(final, trial)
-            done.append((final, f"recovered {trial.frames} frames, marked incomplete"))
+            if final.exists():
+                if _header_line(final) != _header_line(source) or _ends(final)[1] is None:
+                    raise RecordingError(f"{final.name} already exists and is another recording")
+                what = "was recovered before; the original is now kept as .crashed"
+            else:
+                for stale in (tmp, tmp.with_name(tmp.name + ".partial")):
+                    stale.unlink(missing_ok=True)  # left by a recovery that was cut off
+                frames = salvage_partial(source, tmp)
+                os.replace(tmp, final)
+                what = f"recovered {frames} frames, marked incomplete"
+            if source != crashed:
+                os.replace(source, crashed)
+            _fsync_dir(final.parent)
+            done.append((final, what))
         except (RecordingError, OSError) as err:
-            if crashed.exists() and not partial.exists():
-                os.replace(crashed, partial)  # left as it was, listed as incomplete
-            done.append((partial, f"not recovered: {err}"))
+            tmp.unlink(missing_ok=True)
+            done.append((source, f"not recovered: {err}"))
     return done
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Make the renames in ``folder`` durable."""
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def recording_path(folder: Path, name: str) -> Path:
@@ -161,16 +235,20 @@ def _ends(path: Path) -> tuple[dict[str, Any] | None, dict[str, Any] | None]:
     return header, end
 
 
-_ENDS: dict[tuple[str, int, int], tuple[Any, Any]] = {}
-"""Header and end line of each recording read so far, by (path, size, mtime in ns): a listing
-re-reads only the files that changed since the last one."""
+_ENDS: dict[str, tuple[int, int, tuple[Any, Any]]] = {}
+"""Header and end line of each recording listed, by path, with the size and mtime (ns) they
+were read at: a listing re-reads only the files that changed since the last one. It holds one
+entry per file present at the last listing of its folder (``list_recordings`` drops the
+others), however often a file being written is listed."""
 
 
 def _cached_ends(path: Path, stat: os.stat_result) -> tuple[Any, Any]:
-    key = (str(path), stat.st_size, stat.st_mtime_ns)
-    if key not in _ENDS:
-        _ENDS[key] = _ends(path)
-    return _ENDS[key]
+    key = str(path)
+    cached = _ENDS.get(key)
+    if cached is None or cached[:2] != (stat.st_size, stat.st_mtime_ns):
+        cached = (stat.st_size, stat.st_mtime_ns, _ends(path))
+        _ENDS[key] = cached
+    return cached[2]
 
 
 def _summary(folder: Path, path: Path) -> dict[str, Any]:
@@ -216,6 +294,9 @@ def list_recordings(folder: Path) -> list[dict[str, Any]]:
             rows.append(_summary(folder, p))
         except FileNotFoundError:  # published or recovered while we listed
             continue
+    inside, present = str(folder) + os.sep, {str(p) for p in paths}
+    for key in [k for k in list(_ENDS) if k.startswith(inside) and k not in present]:
+        _ENDS.pop(key, None)  # renamed or removed since it was listed
     return sorted(rows, key=lambda r: (r["modified_unix"], r["path"]))
 
 
