@@ -72,16 +72,17 @@ def server(opts: ServerOptions) -> Iterator[str]:
         yield base
 
 
-def serve_in_subprocess(protocol: Path, recordings: Path,
+def serve_in_subprocess(protocol: Path, recordings: Path, **popen: Any,
                         ) -> tuple[subprocess.Popen[str], str, list[str]]:
     """`herding serve` (dpmp partner, no countdown, the test token) in its own process:
     (process, base URL, its output so far). Its output keeps being read, so that its logging
-    never blocks on a full pipe; ``lines`` keeps growing."""
+    never blocks on a full pipe; ``lines`` keeps growing. ``popen``: more subprocess.Popen
+    arguments (e.g. ``preexec_fn``)."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "herding.cli", "serve", "--port", "0", "--partner", "dpmp",
          "--protocol", str(protocol), "--recordings", str(recordings), "--countdown", "0",
          "--token", TOKEN],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **popen)
     lines: list[str] = []
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
