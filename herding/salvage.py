@@ -39,6 +39,10 @@ _GZIP_HEADER = 10
 an empty file name."""
 _FRAME = b'\n{"k":'
 _END = b'\n{"end":'
+_PROBED = 64
+"""Flush points tried at the end of a file (one is every 5 frames, 0.1 s of a trial)."""
+_PIECE = 1 << 20
+"""Bytes of compressed data fed to the inflater at once before those."""
 
 
 class _Cut:
@@ -55,6 +59,26 @@ class _Cut:
         """Frame lines in that text."""
 
 
+def _pieces(raw: bytes) -> list[tuple[int, bool]]:
+    """Where to stop feeding the inflater: (end offset, whether it is a flush point to try).
+    Only the last ``_PROBED`` flush points are tried; before them the data goes in pieces of
+    at least ``_PIECE`` bytes (fewer calls)."""
+    marks = []
+    at = raw.find(_SYNC, _GZIP_HEADER)
+    while at >= 0:
+        marks.append(at + len(_SYNC))
+        at = raw.find(_SYNC, at + 1)
+    pieces: list[tuple[int, bool]] = []
+    last = _GZIP_HEADER
+    for i, end in enumerate(marks):
+        probe = i >= len(marks) - _PROBED
+        if probe or end - last >= _PIECE:
+            pieces.append((end, probe))
+            last = end
+    pieces.append((len(raw), False))
+    return pieces
+
+
 def _scan(raw: bytes) -> tuple[_Cut | None, bytes, bool, bool]:
     """(the last usable flush point or None, the header line, whether the stream ended
     (a finished member), whether an end line was seen). Data that does not inflate ends the
@@ -67,9 +91,9 @@ def _scan(raw: bytes) -> tuple[_Cut | None, bytes, bool, bool]:
     head = b""
     end_seen = False
     start = _GZIP_HEADER
-    while start < len(raw):
-        mark = raw.find(_SYNC, start)
-        stop = len(raw) if mark < 0 else mark + len(_SYNC)
+    for stop, probe in _pieces(raw):
+        if stop <= start:
+            continue
         try:
             text = inflate.decompress(view[start:stop])
         except zlib.error:
@@ -77,20 +101,21 @@ def _scan(raw: bytes) -> tuple[_Cut | None, bytes, bool, bool]:
         start = stop
         if b"\n" not in head:
             head += text
-        frames += (tail[-(len(_FRAME) - 1):] + text).count(_FRAME)
-        end_seen = end_seen or _END in tail + text
+        frames += (tail[-(len(_FRAME) - 1):] + text[:len(_FRAME) - 1]).count(_FRAME) \
+            + text.count(_FRAME)
+        end_seen = end_seen or _END in tail + text[:len(_END)] or _END in text
         size += len(text)
         crc = zlib.crc32(text, crc)
-        tail = (tail + text)[-(len(_END) - 1):]
+        tail = (tail + text[-len(_END):])[-(len(_END) - 1):]
         if inflate.eof:  # a finished member: all of it is good
             best = _Cut()
             best.offset = len(raw) - len(inflate.unused_data)
             best.size, best.crc, best.frames = size, crc, frames
             break
-        if mark < 0 or not tail.endswith(b"\n"):
+        if not probe or not tail.endswith(b"\n"):
             continue
-        probe = inflate.copy()
-        if probe.decompress(_LAST_BLOCK) == b"" and probe.eof:
+        trial = inflate.copy()
+        if trial.decompress(_LAST_BLOCK) == b"" and trial.eof:
             best = _Cut()
             best.offset, best.size, best.crc, best.frames = stop, size, crc, frames
     return best, head.split(b"\n", 1)[0], inflate.eof, end_seen

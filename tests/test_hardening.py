@@ -302,12 +302,14 @@ def test_repeated_log_lines_are_suppressed_and_counted():
 
 def test_the_fast_recovery_keeps_what_the_reader_reads(tmp_path, paper):
     """Finding 7: the recovered file holds the partial's frames and inputs as
-    read_partial_trial reads them (less at most the 4 frames after the last flush)."""
-    for cut in (300, 3000, 20000):
-        partial, final = _cut_off(tmp_path / f"c{cut}", paper, frames=2000, cut=cut)
-        frames = salvage_partial(partial, final)
+    read_partial_trial reads them (less at most the 4 frames after the last flush), in a
+    small file and in one of several MB (read in pieces)."""
+    for frames, cut in ((2000, 300), (2000, 3000), (2000, 20000), (8000, 5000)):
+        partial, final = _cut_off(tmp_path / f"c{frames}-{cut}", paper, frames, cut)
+        assert partial.stat().st_size > (1 << 20 if frames == 8000 else 0)
+        salvaged = salvage_partial(partial, final)
         got, want = read_trial(final), read_partial_trial(partial)
-        assert frames == got.frames and want.frames - 4 <= got.frames <= want.frames
+        assert salvaged == got.frames and want.frames - 4 <= got.frames <= want.frames
         assert got.outcome["ended"] == "incomplete" and not got.outcome["success"]
         assert np.array_equal(got.target_pos, want.target_pos[:got.frames])
         assert np.array_equal(got.tick_s, want.tick_s[:got.frames])
