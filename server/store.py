@@ -15,6 +15,7 @@ counterbalancing), kept in ``participants.json`` in the same folder.
 from __future__ import annotations
 
 import csv
+import errno
 import fcntl
 import gzip
 import io
@@ -115,11 +116,14 @@ class FolderLock:
             raise OSError(f"cannot record in {folder}: {err.strerror or err}") from None
         try:
             fcntl.flock(self._file, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
+        except OSError as err:
             self._file.seek(0)
             owner = self._file.read().strip() or "unknown"
             self._file.close()
             self._file = None
+            if err.errno not in (errno.EWOULDBLOCK, errno.EAGAIN):
+                raise OSError(f"cannot lock the recordings folder {folder} "
+                              f"({err.strerror or err}): use a local folder") from None
             raise OSError(f"another server (pid {owner}) is using the recordings folder "
                           f"{folder}: stop it, or give this one another folder "
                           "(--recordings)") from None
