@@ -165,7 +165,8 @@ def test_the_body_limit_middleware_refuses_slow_and_streamed_bodies():
 
 def test_idle_and_slow_header_connections_are_closed_and_the_start_page_answers(tmp_path):
     """Finding 3: connections that send nothing, or trickle their headers, are closed by the
-    server after the request timeout; meanwhile the start page answers."""
+    server after the request timeout; meanwhile the start page answers, and headers over
+    16 KiB are refused."""
     with serving(create_app(options(tmp_path, [])), request_timeout_s=1.0) as base:
         idle = [socket.create_connection(_address(base)) for _ in range(20)]
         slow = [socket.create_connection(_address(base)) for _ in range(10)]
@@ -186,6 +187,9 @@ def test_idle_and_slow_header_connections_are_closed_and_the_start_page_answers(
         try:
             with urllib.request.urlopen(base + "/", timeout=10) as r:
                 assert r.status == 200
+            with socket.create_connection(_address(base)) as big:  # headers over 16 KiB
+                big.sendall(b"GET / HTTP/1.1\r\nHost: x\r\nX-Big: " + b"a" * 20000)
+                assert _status_line(big).startswith(b"HTTP/1.1 400")
             assert all(_closed_by_server(s, 6.0) for s in idle + slow)
         finally:
             stop.set()
