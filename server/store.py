@@ -158,12 +158,16 @@ def recover_partials(folder: Path) -> list[tuple[Path, str]]:
     kill during recovery loses nothing: the recovered file is written under a temporary name
     and renamed into place; a partial whose recovered file is already in place (same header)
     is only renamed; and a ``.crashed`` file left with no recording beside it (by a server
-    killed in recovery before this scheme) is recovered from. Returns (file, what happened)
-    for each; a file that cannot be recovered is left as it is and reported.
+    killed in recovery before this scheme) is recovered from. Only the server that holds the
+    folder's ``FolderLock`` may call it: another's live trials are partials too. Returns
+    (file, what happened) for each; a file that cannot be recovered is left as it is and
+    reported.
     """
     done: list[tuple[Path, str]] = []
     if not folder.is_dir():
         return done
+    for stale in folder.rglob(".*.jsonl.gz.recovering.gz*"):
+        stale.unlink(missing_ok=True)  # left by a recovery that was cut off
     sources = sorted(folder.rglob("*.jsonl.gz.partial"))
     sources += sorted(p for p in folder.rglob("*.jsonl.gz.crashed")
                       if not p.with_name(p.name.removesuffix(".crashed")).exists()
@@ -178,8 +182,6 @@ def recover_partials(folder: Path) -> list[tuple[Path, str]]:
                     raise RecordingError(f"{final.name} already exists and is another recording")
                 what = "was recovered before; the original is now kept as .crashed"
             else:
-                for stale in (tmp, tmp.with_name(tmp.name + ".partial")):
-                    stale.unlink(missing_ok=True)  # left by a recovery that was cut off
                 frames = salvage_partial(source, tmp)
                 os.replace(tmp, final)
                 what = f"recovered {frames} frames, marked incomplete"
