@@ -132,7 +132,7 @@ class BodyLimit:
             try:
                 message = await asyncio.wait_for(receive(), max(0.0, deadline - loop.time()))
             except TimeoutError:
-                message, status = None, 408
+                status = 408
             else:
                 if message["type"] != "http.request":
                     return message
