@@ -25,7 +25,7 @@ from server.relay import ViserRelay
 from server.session import Session, SessionSettings
 from server.stage import Stage
 from server.states import SessionState
-from server.store import Participants, check_writable, recover_partials
+from server.store import FolderLock, Participants, check_writable, recover_partials
 
 __all__ = ["IDLE_S", "MAX_SESSIONS", "CoPlay", "ServerOptions", "coplay"]
 
@@ -67,6 +67,7 @@ class CoPlay:
     def __init__(self, options: ServerOptions) -> None:
         self.options = options
         check_writable(options.recordings)
+        self.folder_lock = FolderLock(options.recordings)  # one server per folder, from here
         for path, what in recover_partials(options.recordings):
             log.warning("%s: %s", path, what)
         self.participants = Participants(options.recordings)
@@ -84,6 +85,7 @@ class CoPlay:
         for s in list(self.sessions.values()):
             s.close()
         self.relay.close()
+        self.folder_lock.release()
 
     def protocol(self, name: str) -> Protocol:
         """The protocol ``name`` this server runs (404 if none)."""
