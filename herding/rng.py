@@ -25,6 +25,8 @@ STREAMS: dict[str, int] = {
     "target_noise": 2,
     "dpmp_noise": 3,
     "dpmp_delay": 4,
+    "agent_delay": 5,
+    "agent_decision": 6,
 }
 
 

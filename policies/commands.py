@@ -270,14 +270,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     co.set_defaults(func=_cmd_compare)
 
     tr = sub.add_parser(
-        "train", help="train a hybrid agent (ts or ad) with PPO",
-        description="Train the DRL target-selection (ts) or action-dynamics (ad) hybrid with PPO "
+        "train", help="train a hybrid agent (ts or ad) or the end-to-end baseline (e2e) with PPO",
+        description="Train the DRL target-selection (ts) or action-dynamics (ad) hybrid, or the "
+        "end-to-end baseline (e2e), with PPO "
         "on the batched world, following the paper's curriculum as fractions of --steps. Writes "
         "OUT/METHOD.zip and its card OUT/METHOD.card.json, OUT/checkpoints/ (each checkpoint "
         "zip with its own card) and TensorBoard logs (OUT/tb/). `herding ship OUT` then picks "
         "the model to ship.",
     )
-    tr.add_argument("method", choices=["ts", "ad"], help="which hybrid agent")
+    tr.add_argument("method", choices=["ts", "ad", "e2e"],
+                    help="which agent: the hybrids ts and ad, or the end-to-end baseline e2e "
+                    "(one network, no DPMP, no heuristic; trained from scratch)")
     tr.add_argument("--steps", type=int, default=2_000_000,
                     help="decisions to train for, summed over all rows (default 2,000,000)")
     tr.add_argument("--seed", type=int, default=0, help="run seed (default 0)")

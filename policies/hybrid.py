@@ -13,10 +13,26 @@ constant velocity over the 5 frames (the world clips the speed to 1 m/s per axis
 Observation (12): the selected target, the herder and its partner (x, y, vx, vy each), own
 frame, scaled as for TS.
 
-Reward (both, per herder): the paper's per-frame reward summed over the frames of a decision.
+**End-to-end DRL (E2E)**, ``EndToEnd``: the paper's point of contrast, one network and no
+DPMP or heuristic. Every 5 frames (0.1 s) the network reads TS's full observation and sets the
+herder's velocity: action (a_x, a_y) ∈ [−1, 1]² × the speed limit per axis, in the herder's own
+frame, held for the 5 frames. [inferred]: the paper does not describe its end-to-end network.
 
-``HybridController`` runs a trained network with either decision model as an ordinary
-controller (evaluation, co-play, the partner of another learner).
+Reward (all, per herder): the paper's per-frame reward summed over the frames of a decision.
+
+``HybridController`` runs a trained network with any of these decision models as an ordinary
+controller (evaluation, co-play, the partner of another learner). Two documented options:
+
+- **decision rule** ``decision``: ``"argmax"`` (the most likely action: the most probable
+  target for TS, the mean displacement or velocity for AD and E2E) or ``"sampled"`` (an action
+  drawn from the network's distribution, from the trial's own counter-based random numbers, so
+  a sampled trial is as reproducible as any other). The registry's ``ts``, ``ad`` and ``e2e``
+  decide by argmax; ``ts-sampled``, ``ad-sampled`` and ``e2e-sampled`` sample.
+- **start delay** ``delay_min_s``, ``delay_max_s``: the herder rests U(min, max) s before its
+  first decision. AD and E2E wait U(0.3, 1.2) s like the DPMP (PNAS code); TS waits through its
+  own DPMP, so its controller adds none (0, 0). Both options are recorded in ``describe()``;
+  a recording made before they were recorded (issue 13) ran by argmax with no delay
+  (``recorded_params``).
 """
 
 from __future__ import annotations
@@ -34,6 +50,7 @@ import numpy as np
 from herding.config import TaskConfig
 from herding.envs.observation import observation_bounds, observe
 from herding.frames import SIGN, cartesian, polar
+from herding.rng import uniform
 from herding.world import WorldState
 from policies.dpmp import DPMP
 from policies.selection import select_target
@@ -44,8 +61,11 @@ __all__ = [
     "HybridController",
     "ModelError",
     "TargetSelection",
+    "DECISIONS",
+    "EndToEnd",
     "card_path",
     "make_decision_model",
+    "recorded_params",
     "trained_dir",
 ]
 
@@ -169,15 +189,73 @@ class ActionDynamics:
         return self.velocity
 
 
-METHODS: dict[str, type] = {"ts": TargetSelection, "ad": ActionDynamics}
+class EndToEnd:
+    """E2E: the network sets the herder's velocity every 5 frames from the full observation."""
+
+    method: ClassVar[str] = "e2e"
+    frames_per_decision: int = 5
+
+    def __init__(self, config: TaskConfig) -> None:
+        d = 4 * (2 + config.n_targets)
+        self.observation_space = gym.spaces.Box(-1.0, 1.0, (d,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.velocity = np.zeros((0, 2))
+
+    def reset(self, state: WorldState, config: TaskConfig, herder: int, mask: np.ndarray) -> None:
+        """The herder rests until its first decision."""
+        if self.velocity.shape[0] != state.batch:
+            self.velocity = np.zeros((state.batch, 2))
+        self.velocity[mask] = 0.0
+
+    def observe(self, state: WorldState, config: TaskConfig, herder: int) -> np.ndarray:
+        """(B, 24) for 4 targets: TS's observation (self, partner, targets), scaled to ±1."""
+        return _row_blocks(state, config, herder).reshape(state.batch, -1)
+
+    def decide(
+        self, state: WorldState, config: TaskConfig, herder: int, action: Any,
+        mask: np.ndarray | None = None,
+    ) -> None:
+        """Turn (a_x, a_y) into the world-frame velocity ±1 m/s per axis (only where ``mask``)."""
+        a = np.clip(np.asarray(action, dtype=np.float64).reshape(state.batch, 2), -1.0, 1.0)
+        a = np.where(np.isfinite(a), a, 0.0)
+        velocity = a * config.herder_max_speed * SIGN[herder]
+        self.velocity = velocity if mask is None else np.where(mask[:, None], velocity,
+                                                              self.velocity)
+
+    def command(self, state: WorldState, config: TaskConfig, herder: int) -> np.ndarray:
+        """The velocity set at the last decision."""
+        return self.velocity
 
 
-def make_decision_model(method: str, config: TaskConfig) -> TargetSelection | ActionDynamics:
-    """The decision model of ``method`` ('ts' or 'ad') for ``config``."""
+METHODS: dict[str, type] = {"ts": TargetSelection, "ad": ActionDynamics, "e2e": EndToEnd}
+
+DECISIONS = ("argmax", "sampled")
+"""The decision rules of a trained network (see the module docstring)."""
+
+START_DELAY_S: dict[str, tuple[float, float]] = {
+    "ts": (0.0, 0.0), "ad": (0.3, 1.2), "e2e": (0.3, 1.2)}
+"""Each method's start delay U(min, max), s: the DPMP's (PNAS code) for AD and E2E; TS's
+DPMP mover has its own, so its controller adds none."""
+
+
+def make_decision_model(
+        method: str, config: TaskConfig) -> TargetSelection | ActionDynamics | EndToEnd:
+    """The decision model of ``method`` ('ts', 'ad' or 'e2e') for ``config``."""
     try:
         return METHODS[method](config)
     except KeyError:
-        raise ValueError(f"unknown method {method!r}; choose 'ts' or 'ad'") from None
+        raise ValueError(f"unknown method {method!r}; choose one of "
+                         f"{', '.join(METHODS)}") from None
+
+
+def recorded_params(driver: dict[str, Any]) -> dict[str, Any]:
+    """The parameters a recorded driver ran with, to rebuild it: its ``params``; a hybrid
+    recorded before they were recorded (issue 13) decided by argmax with no start delay."""
+    if "params" in driver:
+        return dict(driver["params"])
+    if "method" in driver:
+        return {"decision": "argmax", "delay_min_s": 0.0, "delay_max_s": 0.0}
+    return {}
 
 
 def card_path(model_path: Path) -> Path:
@@ -207,28 +285,43 @@ def _load_card(model_path: Path) -> dict[str, Any]:
 
 
 class HybridController:
-    """A trained TS or AD network driving one herder slot, as an ordinary controller.
+    """A trained TS, AD or E2E network driving one herder slot, as an ordinary controller.
 
     ``HybridController.load(path)`` reads a model zip with its card beside it (or the name of a
-    shipped agent, 'ts' or 'ad'); the constructor takes an SB3 policy already in memory (as
-    training's periodic evaluation does). Decisions are deterministic (the most likely action).
+    shipped agent, 'ts', 'ad' or 'e2e'); the constructor takes an SB3 policy already in memory
+    (as training's periodic evaluation does). ``decision``: 'argmax' or 'sampled';
+    ``delay_min_s``/``delay_max_s``: the start delay, s (default: the method's,
+    ``START_DELAY_S``). See the module docstring.
     """
 
     def __init__(self, policy: Any, method: str, name: str, card: dict[str, Any] | None = None,
-                 path: Path | None = None) -> None:
+                 path: Path | None = None, decision: str = "argmax",
+                 delay_min_s: float | None = None, delay_max_s: float | None = None) -> None:
         if method not in METHODS:
-            raise ModelError(f"unknown method {method!r}; choose 'ts' or 'ad'")
+            raise ModelError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+        if decision not in DECISIONS:
+            raise ValueError(f"decision={decision!r}: choose one of {', '.join(DECISIONS)}")
+        lo, hi = START_DELAY_S[method]
+        lo = lo if delay_min_s is None else float(delay_min_s)
+        hi = hi if delay_max_s is None else float(delay_max_s)
+        if not 0 <= lo <= hi:
+            raise ValueError(f"start delay must satisfy 0 <= delay_min_s <= delay_max_s, "
+                             f"got {lo!r}, {hi!r}")
         self.policy = policy
         self.method = method
         self.name = name
         self.card = card or {}
         self.path = path
-        self.model: TargetSelection | ActionDynamics | None = None
+        self.decision = decision
+        self.delay_s = (lo, hi)
+        self.model: TargetSelection | ActionDynamics | EndToEnd | None = None
         self._next = np.zeros(0, dtype=np.int64)
 
     @classmethod
-    def load(cls, path: str | Path, expect_method: str | None = None) -> HybridController:
-        """Load a model zip and check it against its card; ModelError names what is wrong."""
+    def load(cls, path: str | Path, expect_method: str | None = None,
+             **options: Any) -> HybridController:
+        """Load a model zip and check it against its card; ModelError names what is wrong.
+        ``options``: ``decision``, ``delay_min_s``, ``delay_max_s`` (see the class)."""
         p = TRAINED / f"{path}.zip" if str(path) in METHODS else Path(path)
         if not p.exists():
             raise ModelError(f"{p}: no such model file")
@@ -250,13 +343,20 @@ class HybridController:
                              f"a {method!r} model for {card['n_targets']} targets reads {expected}")
         policy.set_training_mode(False)
         name = str(path) if str(path) in METHODS else p.stem
-        return cls(policy, method, name, card, p)
+        unknown = sorted(set(options) - {"decision", "delay_min_s", "delay_max_s"})
+        if unknown:
+            raise TypeError(f"{name} takes decision, delay_min_s and delay_max_s, "
+                            f"not {', '.join(unknown)}")
+        return cls(policy, method, name, card, p, **options)
 
     def describe(self) -> dict[str, Any]:
-        """Name, file and card fields, for recordings and summaries."""
+        """Name, file, card fields and the options (``params``), for recordings and
+        summaries."""
         return {"name": self.name, "path": str(self.path) if self.path else None,
                 "method": self.method, "sha256": self.card.get("sha256"),
-                "steps": self.card.get("steps")}
+                "steps": self.card.get("steps"),
+                "params": {"decision": self.decision, "delay_min_s": self.delay_s[0],
+                           "delay_max_s": self.delay_s[1]}}
 
     def _check(self, config: TaskConfig, model: TargetSelection | ActionDynamics) -> None:
         where = self.path or self.name
@@ -276,7 +376,12 @@ class HybridController:
             self._next = np.zeros(state.batch, dtype=np.int64)
             mask = np.ones(state.batch, dtype=bool)
         self.model.reset(state, config, herder, mask)
-        self._next = np.where(mask, state.frame, self._next)
+        lo, hi = self.delay_s
+        first = state.frame
+        if hi > 0:
+            u = uniform(state.seed, "agent_delay", herder, 1)[:, 0]
+            first = state.frame + np.round((lo + (hi - lo) * u) / config.dt).astype(np.int64)
+        self._next = np.where(mask, first, self._next)
 
     def act(self, state: WorldState, config: TaskConfig, herder: int) -> np.ndarray:
         """Decide where a world's decision is due (every 15 or 5 frames), then move."""
@@ -284,14 +389,31 @@ class HybridController:
             raise RuntimeError("reset() the controller before act()")
         due = state.frame >= self._next
         if due.any():
-            import torch
-
             obs = self.model.observe(state, config, herder)
-            with torch.no_grad():
-                action, _ = self.policy.predict(obs, deterministic=True)
+            action = self._actions(obs, state, herder)
             self.model.decide(state, config, herder, action, mask=None if due.all() else due)
             self._next = np.where(due, state.frame + self.model.frames_per_decision, self._next)
         return self.model.command(state, config, herder)
+
+    def _actions(self, obs: np.ndarray, state: WorldState, herder: int) -> np.ndarray:
+        """(B, ...) actions by the decision rule: SB3's most likely action, or one drawn by
+        inverse transform (TS) or Box–Muller (AD, E2E) from the trial's own uniforms."""
+        import torch
+
+        with torch.no_grad():
+            if self.decision == "argmax":
+                return self.policy.predict(obs, deterministic=True)[0]
+            dist = self.policy.get_distribution(torch.as_tensor(obs)).distribution
+        counter = state.frame.astype(np.int64) * 2 + herder
+        if self.method == "ts":
+            probs = dist.probs.numpy().astype(np.float64)
+            u = uniform(state.seed, "agent_decision", counter, 1)
+            return np.minimum((np.cumsum(probs, 1) < u).sum(1), probs.shape[1] - 1)
+        mean, std = dist.mean.numpy().astype(np.float64), dist.stddev.numpy().astype(np.float64)
+        u = uniform(state.seed, "agent_decision", counter, 2 * mean.shape[1])
+        k = mean.shape[1]
+        z = np.sqrt(-2.0 * np.log1p(-u[:, :k])) * np.cos(2.0 * np.pi * u[:, k:])
+        return mean + std * z
 
 
 def _card_config(card: dict[str, Any]) -> TaskConfig:

@@ -1,7 +1,9 @@
 """Herder models by name. A new partner is one new class plus one line in ``REGISTRY``.
 
-``ts`` and ``ad`` are the shipped hybrid agents (trained/ts.zip, trained/ad.zip); a path to any
-trained model zip (with its card beside it) works as a name too.
+``ts``, ``ad`` and ``e2e`` are the shipped trained agents (trained/NAME.zip), deciding by
+argmax; ``ts-sampled``, ``ad-sampled`` and ``e2e-sampled`` are the same networks sampling their
+actions (``policies.hybrid``). A path to any trained model zip (with its card beside it) works as
+a name too. Trained agents take the parameters ``decision``, ``delay_min_s`` and ``delay_max_s``.
 """
 
 from __future__ import annotations
@@ -16,13 +18,11 @@ from policies.dpmp import DPMP, DPMPCOC
 __all__ = ["REGISTRY", "make", "names"]
 
 
-def _hybrid(method: str) -> Callable[..., Controller]:
+def _hybrid(method: str, decision: str = "argmax") -> Callable[..., Controller]:
     def load(**params: Any) -> Controller:
         from policies.hybrid import HybridController
 
-        if params:
-            raise TypeError(f"{method} takes no parameters")
-        return HybridController.load(method)
+        return HybridController.load(method, **{"decision": decision, **params})
 
     return load
 
@@ -33,6 +33,10 @@ REGISTRY: dict[str, Callable[..., Controller]] = {
     "still": StillController,
     "ts": _hybrid("ts"),
     "ad": _hybrid("ad"),
+    "e2e": _hybrid("e2e"),
+    "ts-sampled": _hybrid("ts", "sampled"),
+    "ad-sampled": _hybrid("ad", "sampled"),
+    "e2e-sampled": _hybrid("e2e", "sampled"),
 }
 
 
@@ -51,9 +55,7 @@ def make(name: str, **params: Any) -> Controller:
     if is_model_path(name):
         from policies.hybrid import HybridController
 
-        if params:
-            raise TypeError(f"{name} takes no parameters")
-        return HybridController.load(name)
+        return HybridController.load(name, **params)
     try:
         factory = REGISTRY[name]
     except KeyError:

@@ -103,7 +103,10 @@ def default_hyperparameters(method: str) -> Hyperparameters:
         return Hyperparameters(gamma=0.98, learning_rate=1e-3, n_epochs=10, ent_coef=0.0)
     if method == "ts":  # a decision every 0.3 s: γ = 0.95 looks ≈ 6 s ahead
         return Hyperparameters(gamma=0.95, learning_rate=1e-3, n_epochs=10, ent_coef=0.01)
-    raise ValueError(f"unknown method {method!r}; choose 'ts' or 'ad'")
+    if method == "e2e":  # AD's settings; no heuristic to imitate: from scratch, as the paper
+        return Hyperparameters(gamma=0.98, learning_rate=1e-3, n_epochs=10, ent_coef=0.0,
+                               clone_worlds=0)
+    raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
 
 
 # The paper's curricula (MODEL.md §4) as (fraction of the run, task fields) stages. TS: 10 M
@@ -149,6 +152,9 @@ CURRICULA: dict[str, list[tuple[float, dict[str, Any]]]] = {
     ],
     "ad": _ad_stages(),
 }
+# E2E reads every target, so its target count cannot grow: it follows TS's curriculum (the
+# spawn area grows over the first 30 % of the run, 4 targets throughout). [inferred]
+CURRICULA["e2e"] = CURRICULA["ts"]
 
 
 def curriculum_config(method: str, fraction: float, base: TaskConfig | None = None) -> TaskConfig:
@@ -319,7 +325,7 @@ def train(
     log: Callable[[str], None] | None = None,
     eval_config: TaskConfig | None = None,
 ) -> dict[str, Any]:
-    """Train ``method`` ('ts' or 'ad') for ``steps`` decisions (summed over rows); returns the
+    """Train ``method`` ('ts', 'ad' or 'e2e') for ``steps`` decisions (summed over rows); returns the
     card. ``resume`` continues from the newest checkpoint in ``out/checkpoints``.
     ``eval_config``: the task of the evaluations (default the paper's).
 
@@ -327,7 +333,10 @@ def train(
     checkpoint, with the run's record up to it (``run_card``); a resumed run's cards span its
     earlier parts (``merge_resumed_card``)."""
     if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}; choose 'ts' or 'ad'")
+        raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    if method == "e2e" and (hp or default_hyperparameters(method)).clone_worlds:
+        raise ValueError("e2e has no heuristic to imitate: it trains from scratch "
+                         "(clone_worlds=0)")
     if steps < 1:
         raise ValueError(f"steps={steps}: must be >= 1")
     hp = hp or default_hyperparameters(method)

@@ -21,7 +21,7 @@ from herding.config import preset
 __all__ = ["register"]
 
 
-def _partner_tools() -> tuple[Callable[[str], None], Callable[[str], Any], list[str]]:
+def _partner_tools() -> tuple[Callable[[str], None], Callable[..., Any], list[str]]:
     """check(name), make(name) and the offered names, for the server's partners."""
     from policies import registry
 
@@ -36,8 +36,8 @@ def _partner_tools() -> tuple[Callable[[str], None], Callable[[str], Any], list[
             raise ValueError(f"unknown partner {name!r}; choose one of human, "
                              f"{', '.join(registry.names())}, or a path to a model .zip")
 
-    def make(name: str) -> Any:
-        controller = registry.make(name)
+    def make(name: str, **params: Any) -> Any:
+        controller = registry.make(name, **params)
         if "torch" in sys.modules:
             import torch
 
