@@ -56,13 +56,13 @@ from policies.dpmp import DPMP
 from policies.selection import select_target
 
 __all__ = [
+    "DECISIONS",
     "METHODS",
     "ActionDynamics",
+    "EndToEnd",
     "HybridController",
     "ModelError",
     "TargetSelection",
-    "DECISIONS",
-    "EndToEnd",
     "card_path",
     "make_decision_model",
     "recorded_params",

@@ -325,8 +325,8 @@ def train(
     log: Callable[[str], None] | None = None,
     eval_config: TaskConfig | None = None,
 ) -> dict[str, Any]:
-    """Train ``method`` ('ts', 'ad' or 'e2e') for ``steps`` decisions (summed over rows); returns the
-    card. ``resume`` continues from the newest checkpoint in ``out/checkpoints``.
+    """Train ``method`` ('ts', 'ad' or 'e2e') for ``steps`` decisions (summed over rows);
+    returns the card. ``resume`` continues from the newest checkpoint in ``out/checkpoints``.
     ``eval_config``: the task of the evaluations (default the paper's).
 
     Every model written gets a card beside it (``card_path``): the final ``METHOD.zip`` and each
