@@ -80,8 +80,14 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         if args.record:
             _save_recordings(r, out / "recordings")
     print(evaluate.format_table(results))
+    tests = [evaluate.pair_tests(r, results[0], args.seed) for r in results[1:]]
+    if tests:
+        print(f"\ndifferences from {results[0].label} (same seeds; p per comparison, "
+              f"{len(tests)} comparisons):")
+        print(evaluate.format_tests(tests))
     data = evaluate.summary(results)
-    data.update({"preset": args.preset, "osc_window_s": args.osc_window})
+    data.update({"preset": args.preset, "osc_window_s": args.osc_window,
+                 "tests_against_first_pair": tests})
     atomic_write_json(out / "summary.json", data)
     evaluate.boxplot(results, str(out / "completion_times.png"),
                      f"{args.preset}: {args.trials} trials per pair")

@@ -1,9 +1,11 @@
 """Bot-vs-bot evaluation: batched trials of a pair of herder models → the paper's measures.
 
 ``evaluate_pair`` runs every trial of a pair in one batch and measures success (with a 95 %
-Wilson interval), completion times, containment fraction and %OSC. ``sweep`` varies one factor
-at a time around the chosen values (the sensitivity study), and ``boxplot`` / ``sweep_plot``
-draw the figures.
+Wilson interval), completion times, containment fraction and %OSC (at the chosen window and at
+2, 4 and 8 s, ``OSC_WINDOWS_S``, since %OSC depends strongly on its window). ``pair_tests``
+tests the differences between two pairs (``policies.stats``), ``format_tests`` prints them
+against a reference pair. ``sweep`` varies one factor at a time around the chosen values (the
+sensitivity study), and ``boxplot`` / ``sweep_plot`` draw the figures.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from herding.rollout import Rollout, run
 from policies.registry import make
 
 __all__ = [
+    "OSC_WINDOWS_S",
     "PAPER_SUCCESS",
     "SWEEP_FACTORS",
     "PairResult",
@@ -30,11 +33,16 @@ __all__ = [
     "evaluate_pair",
     "format_sweep",
     "format_table",
+    "format_tests",
+    "pair_tests",
     "summary",
     "sweep",
     "sweep_plot",
     "wilson_interval",
 ]
+
+OSC_WINDOWS_S = (2.0, 4.0, 8.0)
+"""%OSC spectral windows reported side by side, s (MODEL.md §5: the window is not published)."""
 
 #: The paper's success rates (2 herders, 4 targets, 60 trials; Patil et al. 2021 §5).
 PAPER_SUCCESS: dict[tuple[str, str], float] = {
@@ -70,6 +78,8 @@ class PairResult:
     osc_fraction: np.ndarray
     """Per trial; NaN where no frame had all targets contained."""
     wall_s: float
+    osc_by_window: dict[float, np.ndarray] = field(default_factory=dict)
+    """Per window of ``OSC_WINDOWS_S`` (s): %OSC per trial, as ``osc_fraction``."""
     drivers: list[dict[str, Any]] = field(default_factory=list)
     """Each herder's controller: name and parameters (a hybrid's file and SHA-256)."""
     rollout: Rollout | None = field(default=None, repr=False)
@@ -97,8 +107,16 @@ class PairResult:
     @property
     def mean_osc(self) -> float:
         """%OSC as a fraction, mean over the trials that had contained frames (NaN if none)."""
-        v = self.osc_fraction[np.isfinite(self.osc_fraction)]
-        return float(v.mean()) if v.size else math.nan
+        return _nanmean(self.osc_fraction)
+
+    def mean_osc_at(self, window_s: float) -> float:
+        """%OSC as a fraction at spectral window ``window_s`` (s), mean as ``mean_osc``."""
+        return _nanmean(self.osc_by_window[window_s])
+
+
+def _nanmean(values: np.ndarray) -> float:
+    v = values[np.isfinite(values)]
+    return float(v.mean()) if v.size else math.nan
 
 
 def evaluate_pair(
@@ -123,6 +141,8 @@ def evaluate_pair(
     ok = ro.success
     length = ro.length
     assert ro.herder_pos is not None and ro.target_pos is not None
+    by_window = {w: osc_fraction(ro.herder_pos, ro.target_pos, length, config, w)
+                 for w in OSC_WINDOWS_S}
     return PairResult(
         pair=(pair[0], pair[1]),
         config=config,
@@ -131,8 +151,10 @@ def evaluate_pair(
         success=ok,
         completion_time_s=np.where(ok, ro.final.success_frame * config.dt, np.nan),
         containment_fraction=containment_fraction(ro.target_pos, length, config),
-        osc_fraction=osc_fraction(ro.herder_pos, ro.target_pos, length, config, osc_window_s),
+        osc_fraction=(by_window[osc_window_s] if osc_window_s in by_window else
+                      osc_fraction(ro.herder_pos, ro.target_pos, length, config, osc_window_s)),
         wall_s=wall,
+        osc_by_window=by_window,
         drivers=[_describe(c) for c in controllers],
         rollout=ro if keep_rollout else None,
     )
@@ -159,7 +181,8 @@ def format_table(results: Sequence[PairResult]) -> str:
     """The evaluation table: success with its 95 % interval beside the paper's, times, %OSC."""
     head = (
         f"{'pair':<22} {'n':>4} {'success':>8} {'95% CI':>15} {'paper':>7} "
-        f"{'time s: median [q1, q3]':>24} {'contained':>9} {'%OSC':>6} {'wall s':>7}"
+        f"{'time s: median [q1, q3]':>24} {'contained':>9} {'%OSC':>6} "
+        f"{'%OSC 2/4/8 s':>16} {'wall s':>7}"
     )
     lines = [head, "-" * len(head)]
     for r in results:
@@ -170,9 +193,60 @@ def format_table(results: Sequence[PairResult]) -> str:
             f"{f'[{100 * lo:.1f}, {100 * hi:.1f}]':>15} "
             f"{(f'{100 * paper:.2f}%' if paper is not None else '—'):>7} "
             f"{_fmt_times(r.times):>24} {100 * float(r.containment_fraction.mean()):>8.1f}% "
-            f"{(f'{100 * r.mean_osc:.1f}' if math.isfinite(r.mean_osc) else '—'):>6} "
-            f"{r.wall_s:>7.2f}"
+            f"{_pct(r.mean_osc):>6} "
+            f"{'/'.join(_pct(r.mean_osc_at(w)) for w in OSC_WINDOWS_S):>16} {r.wall_s:>7.2f}"
         )
+    return "\n".join(lines)
+
+
+def _pct(fraction: float) -> str:
+    return f"{100 * fraction:.1f}" if math.isfinite(fraction) else "—"
+
+
+def pair_tests(a: PairResult, b: PairResult, seed: int = 0) -> dict[str, Any]:
+    """The differences between two pairs' trials, tested (``policies.stats``): success
+    (Fisher's exact, the difference with Newcombe's 95 % interval), and completion time
+    (successful trials), containment fraction and %OSC at each window of ``OSC_WINDOWS_S``
+    (permutation test of the medians, Cliff's delta)."""
+    from policies.stats import compare_success, compare_values
+
+    return {
+        "a": a.label, "b": b.label,
+        "success": compare_success(a.success, b.success),
+        "completion_time_s": compare_values(a.times, b.times, seed),
+        "containment_fraction": compare_values(a.containment_fraction,
+                                               b.containment_fraction, seed),
+        **{f"osc_fraction_{w:g}s": compare_values(a.osc_by_window[w], b.osc_by_window[w], seed)
+           for w in OSC_WINDOWS_S},
+    }
+
+
+def _effect(d: dict[str, Any], scale: float = 1.0, unit: str = "") -> str:
+    from policies.stats import format_p
+
+    if d["difference_of_medians"] is None:
+        return "—"
+    return (f"{scale * d['difference_of_medians']:+.1f}{unit} δ={d['cliffs_delta']:+.2f} "
+            f"p={format_p(d['p_permutation'])}")
+
+
+def format_tests(tests: Sequence[dict[str, Any]]) -> str:
+    """The tested differences, one line per comparison (a − b): success difference [95 %
+    interval] and Fisher's p; completion time and %OSC (4 s) as the difference of medians,
+    Cliff's delta and the permutation p."""
+    from policies.stats import format_p
+
+    head = (f"{'a − b':<44} {'success diff [95% CI]':>23} {'p (Fisher)':>10}  "
+            f"{'time: Δmedian s, δ, p':<30} {'%OSC 4 s: Δmedian, δ, p':<30}")
+    lines = [head, "-" * len(head)]
+    for t in tests:
+        s = t["success"]
+        lo, hi = s["ci95"]
+        diff = f"{100 * s['difference']:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}]"
+        lines.append(
+            f"{t['a'] + ' − ' + t['b']:<44} {diff:>23} "
+            f"{format_p(s['p_fisher']):>10}  {_effect(t['completion_time_s']):<30} "
+            f"{_effect(t['osc_fraction_4s'], 100)}")
     return "\n".join(lines)
 
 
@@ -199,6 +273,8 @@ def summary(results: Sequence[PairResult]) -> dict[str, Any]:
             ),
             "osc_fraction": r.mean_osc if math.isfinite(r.mean_osc) else None,
             "osc_fraction_per_trial": _finite_or_none(r.osc_fraction),
+            "osc_fraction_by_window": {f"{w:g}": _finite_or_none(np.array([r.mean_osc_at(w)]))[0]
+                                       for w in OSC_WINDOWS_S},
             "containment_fraction": float(r.containment_fraction.mean()),
             "containment_fraction_per_trial": [float(v) for v in r.containment_fraction],
             "success_per_trial": [bool(v) for v in r.success],
