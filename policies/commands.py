@@ -1,4 +1,4 @@
-"""The policies' ``herding`` subcommands: eval, compare, train, reproduce, ship.
+"""The policies' ``herding`` subcommands: eval, compare, crossplay, train, reproduce, ship.
 
 Each handler imports what it needs (the registry, torch and stable-baselines3 through the
 hybrid agents) when it runs, so that ``herding --help`` and the other commands stay fast.
@@ -147,6 +147,50 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------------- crossplay
+def _names(text: str, flag: str) -> list[str]:
+    """A comma-separated list of agent names, each named once."""
+    names = [a.strip() for a in text.split(",") if a.strip()]
+    if not names:
+        raise ConfigError(f"{flag}: name at least one agent, e.g. {flag} dpmp,ts")
+    for name in names:
+        if names.count(name) > 1:
+            raise ConfigError(f"{flag}: {name!r} is named twice")
+    return names
+
+
+def _cmd_crossplay(args: argparse.Namespace) -> int:
+    from policies import crossplay, evaluate
+
+    config = task_config(args)
+    agents = _names(args.agents, "--agents")
+    partners = _names(args.partners, "--partners")
+    _check_agents(agents, "--agents", "agent")
+    _check_agents(partners, "--partners", "agent")
+    if args.trials < 1:
+        raise ConfigError(f"--trials={args.trials}: must be >= 1")
+    check_seed(args.seed)
+    seeds = list(range(args.seed, args.seed + args.trials))
+    print(f"preset {args.preset}: {len(agents)} agents × {len(partners)} partners, "
+          f"{args.trials} trials per cell, seeds {seeds[0]}–{seeds[-1]}", file=sys.stderr)
+    results = crossplay.crossplay(agents, partners, config, seeds, progress=progress_bar)
+    rows = crossplay.cells(results)
+    tests = crossplay.cell_tests(results, args.seed)
+    print(crossplay.format_cells(rows))
+    if tests:
+        print(f"\nwith each partner, each agent against the best agent with it (a − best; "
+              f"p per comparison, {len(tests)} comparisons):")
+        print(evaluate.format_tests(tests))
+    out = Path(args.out)
+    atomic_write_json(out / "crossplay.json", {
+        "preset": args.preset, "config": config.to_dict(), "seeds": seeds,
+        "agents": agents, "partners": partners, "cells": rows, "tests": tests})
+    crossplay.heatmap(rows, str(out / "crossplay.png"),
+                      f"{args.preset}: {args.trials} trials per cell (agent in seat 0)")
+    print(f"wrote {out / 'crossplay.json'} and {out / 'crossplay.png'}", file=sys.stderr)
+    return 0
+
+
 # ---------------------------------------------------------------------------------- train
 def _cmd_train(args: argparse.Namespace) -> int:
     from policies.train import default_hyperparameters, override, train
@@ -274,6 +318,28 @@ def register(sub: argparse._SubParsersAction) -> None:
                     help="bootstrap replicates per measure (default 500)")
     co.add_argument("--out", required=True, help="output folder (created if missing)")
     co.set_defaults(func=_cmd_compare)
+
+    cp = sub.add_parser(
+        "crossplay", help="every agent with every partner on the same seeds",
+        description="Run every agent (herder 0) with every partner (herder 1) on the same "
+        "seeds, each cell one batch as in eval. Prints each cell's success (95% Wilson "
+        "interval), median completion time, containment and %OSC at 2/4/8 s windows, and, "
+        "with each partner, each agent's differences from the best agent with it (Fisher's "
+        "exact test, permutation tests, Cliff's delta); writes OUT/crossplay.json "
+        "({\"cells\": [...], \"tests\": [...]}) and the heatmap OUT/crossplay.png.",
+    )
+    cp.add_argument("--agents", required=True,
+                    help="comma-separated agents in seat 0 (registry names or model .zip paths)")
+    cp.add_argument("--partners", required=True, help="comma-separated partners in seat 1")
+    cp.add_argument("--trials", type=int, default=60, help="trials per cell (default 60)")
+    cp.add_argument("--seed", type=int, default=1000,
+                    help="first seed; trial i uses seed+i in every cell (default 1000)")
+    cp.add_argument("--preset", default="paper",
+                    help=f"task preset: {', '.join(sorted(PRESETS))} (default paper)")
+    cp.add_argument("--set", action="append", metavar="FIELD=VALUE",
+                    help="override a task field (repeatable)")
+    cp.add_argument("--out", required=True, help="output folder (created if missing)")
+    cp.set_defaults(func=_cmd_crossplay)
 
     tr = sub.add_parser(
         "train", help="train a hybrid agent (ts or ad) or the end-to-end baseline (e2e) with PPO",
