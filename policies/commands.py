@@ -192,9 +192,39 @@ def _cmd_crossplay(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------------- train
+def _cmd_train_proxy(args: argparse.Namespace) -> int:
+    from herding.humans import read_human_dir
+    from policies.proxy import train_proxy
+
+    if not args.humans:
+        raise ConfigError("human-proxy: --humans DIR names the expert trials to clone")
+    folder = Path(args.humans)
+    if not folder.is_dir():
+        raise ConfigError(f"--humans {folder}: not a folder")
+    if args.epochs < 1:
+        raise ConfigError(f"--epochs={args.epochs}: must be >= 1")
+    check_seed(args.seed)
+    try:
+        card = train_proxy(read_human_dir(folder), Path(args.out), epochs=args.epochs,
+                           seed=args.seed, log=lambda line: print(line, file=sys.stderr,
+                                                                  flush=True))
+    except ValueError as err:
+        raise ConfigError(f"--humans {folder}: {err}") from None
+    last = card["history"][-1]
+    print(f"human-proxy: {len(card['trials_fitted'])} expert trials cloned "
+          f"({card['samples']['fitted']:,} herder-frames), validation mse "
+          f"{last['validation_mse']:.4f} on {len(card['trials_validation'])} held-out trials; "
+          f"model {Path(args.out) / 'human-proxy.pt'}")
+    return 0
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from policies.train import default_hyperparameters, override, train
 
+    if args.method == "human-proxy":
+        return _cmd_train_proxy(args)
+    if args.humans:
+        raise ConfigError("--humans is for human-proxy only")
     if args.steps < 1:
         raise ConfigError(f"--steps={args.steps}: must be >= 1")
     check_seed(args.seed)
@@ -350,9 +380,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         "zip with its own card) and TensorBoard logs (OUT/tb/). `herding ship OUT` then picks "
         "the model to ship.",
     )
-    tr.add_argument("method", choices=["ts", "ad", "e2e"],
-                    help="which agent: the hybrids ts and ad, or the end-to-end baseline e2e "
-                    "(one network, no DPMP, no heuristic; trained from scratch)")
+    tr.add_argument("method", choices=["ts", "ad", "e2e", "human-proxy"],
+                    help="which agent: the hybrids ts and ad, the end-to-end baseline e2e "
+                    "(one network, no DPMP, no heuristic; trained from scratch), or the "
+                    "human proxy (behaviour cloning of the expert trials in --humans)")
+    tr.add_argument("--humans", metavar="DIR",
+                    help="human-proxy: folder of human trials (lab files or recordings); the "
+                    "expert pairs are cloned")
+    tr.add_argument("--epochs", type=int, default=30,
+                    help="human-proxy: passes over the demonstrations (default 30)")
     tr.add_argument("--steps", type=int, default=2_000_000,
                     help="decisions to train for, summed over all rows (default 2,000,000)")
     tr.add_argument("--seed", type=int, default=0, help="run seed (default 0)")

@@ -14,6 +14,7 @@ from typing import Any
 
 from herding.drivers import Controller, StillController
 from policies.dpmp import DPMP, DPMPCOC
+from policies.proxy import human_proxy
 
 __all__ = ["REGISTRY", "make", "names"]
 
@@ -37,6 +38,7 @@ REGISTRY: dict[str, Callable[..., Controller]] = {
     "ts-sampled": _hybrid("ts", "sampled"),
     "ad-sampled": _hybrid("ad", "sampled"),
     "e2e-sampled": _hybrid("e2e", "sampled"),
+    "human-proxy": human_proxy,
 }
 
 
