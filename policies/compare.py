@@ -10,6 +10,11 @@ group (novices, every agent) from the experts is taken, with a bootstrap interva
 (``herding.measures.distance``). The novice–expert distance is the yardstick: an agent well
 below it on a measure behaves there more like the experts than novices do.
 
+Each group's differences from the experts are also tested, trials as the units
+(``policies.stats``): success by Fisher's exact test with the difference's 95 % interval, every
+measure (one value per trial: the median of its samples) and %OSC at 2, 4 and 8 s windows by a
+permutation test with the difference of medians and Cliff's delta.
+
 ``format_report`` prints the report; ``plot_distributions`` overlays each measure's
 distribution functions (the W1 distance is the area between a group's curve and the experts').
 """
@@ -32,6 +37,7 @@ from herding.measures import (
     OSC_WINDOW_S,
     bootstrap_distances,
     label_agreement,
+    osc_fraction,
     pooled,
     pursued_targets,
     trial_measures,
@@ -40,8 +46,9 @@ from herding.measures import (
 from herding.record import Trial, trial_from_rollout
 from herding.rollout import run
 from herding.world import WorldState, reset
-from policies.evaluate import _describe
+from policies.evaluate import OSC_WINDOWS_S, _describe
 from policies.registry import make
+from policies.stats import compare_success, compare_values, format_p
 
 __all__ = [
     "DEFAULT_AGENTS",
@@ -56,6 +63,7 @@ __all__ = [
     "plot_distributions",
     "run_agent",
     "start_state",
+    "tests_against_experts",
 ]
 
 DEFAULT_AGENTS = ("dpmp", "dpmp-coc", "ts", "ad")
@@ -84,6 +92,8 @@ class Group:
     sources: list[str]
     """Per trial: the file (humans) or 'seed N from FILE' (agents)."""
     drivers: list[dict[str, Any]] = field(default_factory=list)
+    osc_by_window: dict[float, list[float]] = field(default_factory=dict)
+    """Per window of ``OSC_WINDOWS_S`` (s): each trial's %OSC (NaN: no contained frame)."""
 
     def of(self, measure: str) -> list[np.ndarray]:
         """Per trial, the samples of ``measure``."""
@@ -148,13 +158,17 @@ def measure_group(
 ) -> Group:
     """The measures of every trial of one group (each trial with its own config)."""
     samples = []
+    osc: dict[float, list[float]] = {w: [] for w in OSC_WINDOWS_S}
     for trial in trials:
         assert trial.config is not None  # checked by the caller (check_layout, the novices)
         samples.append(trial_measures(trial.herder_pos, trial.target_pos, trial.time_s,
                                       trial.config, trial.outcome["completion_time_s"],
                                       osc_window_s))
+        for w in OSC_WINDOWS_S:
+            osc[w].append(float(osc_fraction(trial.herder_pos[:, None], trial.target_pos[:, None],
+                                             np.array([trial.frames - 1]), trial.config, w)[0]))
     return Group(name, kind, samples, [bool(t.outcome["success"]) for t in trials],
-                 list(sources), drivers or [])
+                 list(sources), drivers or [], osc)
 
 
 def _split_humans(humans: Sequence[Trial]) -> tuple[list[Trial], list[Trial], list[str]]:
@@ -244,6 +258,26 @@ def _distances(groups: list[Group], replicates: int, seed: int) -> tuple[dict, d
     return distances, contrasts
 
 
+def _per_trial(g: Group, measure: str) -> np.ndarray:
+    """One value per trial: the median of its samples of ``measure`` (NaN if none)."""
+    return np.array([float(np.median(v)) if v.size else np.nan for v in g.of(measure)])
+
+
+def tests_against_experts(groups: Sequence[Group], seed: int) -> dict[str, Any]:
+    """Per group (not the experts, ``groups[0]``): success, each measure and %OSC at each
+    window of ``OSC_WINDOWS_S`` against the experts' (``policies.stats``; trials as units)."""
+    experts = groups[0]
+    out = {}
+    for g in groups[1:]:
+        row = {"success": compare_success(g.success, experts.success)}
+        for m in MEASURES:
+            row[m.name] = compare_values(_per_trial(g, m.name), _per_trial(experts, m.name), seed)
+        for w in OSC_WINDOWS_S:
+            row[f"osc_{w:g}s"] = compare_values(g.osc_by_window[w], experts.osc_by_window[w], seed)
+        out[g.name] = row
+    return out
+
+
 def compare(
     humans: Sequence[Trial],
     agents: Sequence[str],
@@ -309,6 +343,10 @@ def compare(
         "groups": [_group_report(g) for g in groups],
         "distances": distances,
         "contrasts": contrasts,
+        "osc_by_window": {g.name: {f"{w:g}": _finite(float(np.nanmean(g.osc_by_window[w])))
+                                   if np.isfinite(g.osc_by_window[w]).any() else None
+                                   for w in OSC_WINDOWS_S} for g in groups},
+        "tests_against_experts": tests_against_experts(groups, seed),
     }
     return Comparison(groups, report)
 
@@ -372,6 +410,24 @@ def format_report(report: dict[str, Any]) -> str:
                       ["measure", *[f"{p['a']} − {p['b']}" for p in pairs]],
                       [[labels[m], *[_cell(p) + ("*" if p["closer"] else " ")
                                      for p in report["contrasts"][m]]] for m in labels])]
+    osc = report["osc_by_window"]
+    lines += ["", "%OSC (mean over trials with contained frames, %) by spectral window",
+              *_table(["window", *osc], [[f"{w} s", *["—" if osc[g][w] is None else
+                                                       f"{100 * osc[g][w]:.1f}" for g in osc]]
+                                         for w in next(iter(osc.values()))])]
+    tests = report["tests_against_experts"]
+    rows = [["success (Δ %, Fisher p)", *[
+        f"{100 * t['success']['difference']:+.1f} p={format_p(t['success']['p_fisher'])}"
+        for t in tests.values()]]]
+    keys = [*labels, *[k for k in next(iter(tests.values())) if k.startswith("osc_")]]
+    for key in keys:
+        rows.append([labels.get(key, f"%OSC {key[4:]} window (fraction)"), *[
+            "—" if t[key]["difference_of_medians"] is None else
+            f"{_num(t[key]['difference_of_medians'])} δ={t[key]['cliffs_delta']:+.2f} "
+            f"p={format_p(t[key]['p_permutation'])}" for t in tests.values()]])
+    lines += ["", "each group against the experts, trials as units: difference of medians, "
+              "Cliff's delta, permutation p (success: difference and Fisher's exact p; "
+              "p per comparison)", *_table(["measure", *tests], rows)]
     return "\n".join(lines)
 
 
