@@ -97,6 +97,7 @@ def report(out: Path, seeds: int, e2e: Path | None, scale: float = 1.0) -> dict[
             "steps_to_95": first["steps"] if first else None,
             "wall_s_to_95": first["wall_s"] if first else None,
             "best_success": max((h["success_rate"] for h in evals), default=None),
+            "eval_trials": card["hyperparameters"]["eval_trials"] if card else None,
             "curve": [[h["steps"], h["success_rate"]] for h in evals],
         })
     groups = []
@@ -122,9 +123,10 @@ def report(out: Path, seeds: int, e2e: Path | None, scale: float = 1.0) -> dict[
 
 def format_report(data: dict[str, Any]) -> str:
     """The two tables as text."""
+    trials = sorted({r["eval_trials"] for r in data["runs"] if r["eval_trials"]})
     lines = ["Warm start against from scratch: steps and wall time to 95 % held-out success "
-             "(20 trials per evaluation)" + (" — PARTIAL: runs short of their budgets" if
-                                             data["partial"] else "")]
+             f"({'/'.join(map(str, trials)) or '—'} trials per evaluation)"
+             + (" — PARTIAL: runs short of their budgets" if data["partial"] else "")]
     lines.append(f"{'method':<6} {'start':<8} {'runs':>4} {'started':>7} {'reached':>7} "
                  f"{'steps to 95 %: mean ± sd':>26} {'wall s to 95 %':>18}")
     for g in data["groups"]:
@@ -171,8 +173,9 @@ def plot(data: dict[str, Any], path: Path) -> None:
         ax.set_title(f"{method.upper()} (budget {budget / 1e6:g} M steps)")
         ax.set_xlabel("training steps (M)")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    axes[0].set_ylabel("held-out success (%, 20 trials)")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+    axes[0].set_ylabel("held-out success (%)")
     fig.suptitle("Warm start against from scratch" + (" (partial)" if data["partial"] else ""))
     fig.tight_layout()
     fig.savefig(path, dpi=120)
