@@ -48,7 +48,7 @@ from herding.rollout import run
 from herding.world import WorldState, reset
 from policies.evaluate import OSC_WINDOWS_S, _describe
 from policies.registry import make
-from policies.stats import compare_success, compare_values, format_p
+from policies.stats import compare_success, compare_values, p_text
 
 __all__ = [
     "DEFAULT_AGENTS",
@@ -417,14 +417,14 @@ def format_report(report: dict[str, Any]) -> str:
                                          for w in next(iter(osc.values()))])]
     tests = report["tests_against_experts"]
     rows = [["success (Δ %, Fisher p)", *[
-        f"{100 * t['success']['difference']:+.1f} p={format_p(t['success']['p_fisher'])}"
+        f"{100 * t['success']['difference']:+.1f} {p_text(t['success']['p_fisher'])}"
         for t in tests.values()]]]
     keys = [*labels, *[k for k in next(iter(tests.values())) if k.startswith("osc_")]]
     for key in keys:
         rows.append([labels.get(key, f"%OSC {key[4:]} window (fraction)"), *[
             "—" if t[key]["difference_of_medians"] is None else
             f"{_num(t[key]['difference_of_medians'])} δ={t[key]['cliffs_delta']:+.2f} "
-            f"p={format_p(t[key]['p_permutation'])}" for t in tests.values()]])
+            f"{p_text(t[key]['p_permutation'])}" for t in tests.values()]])
     lines += ["", "each group against the experts, trials as units: difference of medians, "
               "Cliff's delta, permutation p (success: difference and Fisher's exact p; "
               "p per comparison)", *_table(["measure", *tests], rows)]

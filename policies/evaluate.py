@@ -222,12 +222,12 @@ def pair_tests(a: PairResult, b: PairResult, seed: int = 0) -> dict[str, Any]:
 
 
 def _effect(d: dict[str, Any], scale: float = 1.0, unit: str = "") -> str:
-    from policies.stats import format_p
+    from policies.stats import p_text
 
     if d["difference_of_medians"] is None:
         return "—"
     return (f"{scale * d['difference_of_medians']:+.1f}{unit} δ={d['cliffs_delta']:+.2f} "
-            f"p={format_p(d['p_permutation'])}")
+            f"{p_text(d['p_permutation'])}")
 
 
 def format_tests(tests: Sequence[dict[str, Any]]) -> str:

@@ -30,6 +30,7 @@ __all__ = [
     "fisher_exact",
     "format_p",
     "holm",
+    "p_text",
     "permutation_test",
     "success_difference_interval",
     "wilson",
@@ -149,3 +150,9 @@ def format_p(p: float | None) -> str:
     if p is None or not math.isfinite(p):
         return "—"
     return "<0.001" if p < 0.001 else f"{p:.3f}"
+
+
+def p_text(p: float | None) -> str:
+    """'p=0.012', 'p<0.001' or 'p=—'."""
+    text = format_p(p)
+    return f"p{text}" if text.startswith("<") else f"p={text}"
