@@ -37,21 +37,21 @@ def fsync_folder(folder: Path) -> None:
 def atomic_write(path: str | Path, data: str | bytes | Callable[[Path], Any],
                  encoding: str = "utf-8") -> Path:
     """Write ``path`` atomically; returns it. ``data``: text (``encoding``), bytes, or a callback
-    that writes the file at the temporary path it is given (which ends in ``path``'s own suffix,
-    so writers that choose a format by the suffix, such as ``savefig`` or SB3's ``save``, keep
-    it). The folder is created if missing. If writing fails, the temporary file is removed and
+    that creates and writes the file at the temporary path it is given (a path that does not
+    exist yet, so writers that open exclusively work too; it ends in ``path``'s own suffix, so
+    writers that choose a format by the suffix, such as ``savefig`` or SB3's ``save``, keep it).
+    The folder is created if missing. If writing fails, the temporary file is removed and
     ``path`` is left as it was; a process killed mid-write leaves at most a hidden
-    ``.NAME.*.part`` file beside it."""
+    ``.NAME.*.part`` file beside it. The file gets the usual permissions (the umask's, not
+    ``tempfile``'s private 0600)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    # Not tempfile.mkstemp: its files are private (0600); this one gets the usual umask.
-    tmp = path.with_name(f".{path.stem}.{secrets.token_hex(4)}.part{path.suffix}")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    tmp = path.with_name(f".{path.stem}.{secrets.token_hex(8)}.part{path.suffix}")
     try:
         if callable(data):
-            os.close(fd)
             data(tmp)
         else:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
             with os.fdopen(fd, "wb") as f:
                 f.write(data.encode(encoding) if isinstance(data, str) else data)
         _fsync_file(tmp)

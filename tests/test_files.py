@@ -20,12 +20,13 @@ def test_text_bytes_and_json_are_written_whole(tmp_path: Path) -> None:
     assert sorted(p.name for p in tmp_path.rglob("*")) == ["a", "b.bin", "c.json", "t.txt"]
 
 
-def test_a_callback_gets_a_temporary_path_with_the_same_suffix(tmp_path: Path) -> None:
+def test_a_callback_gets_a_new_temporary_path_with_the_same_suffix(tmp_path: Path) -> None:
     seen: list[Path] = []
 
     def write(tmp: Path) -> None:
         seen.append(tmp)
-        tmp.write_text("model")
+        with open(tmp, "x") as f:  # the path is new: exclusive writers work too
+            f.write("model")
 
     out = atomic_write(tmp_path / "m.zip", write)
     assert out.read_text() == "model"
@@ -53,3 +54,9 @@ def test_the_file_gets_the_usual_permissions(tmp_path: Path) -> None:
     finally:
         os.umask(umask)
     assert path.stat().st_mode & 0o777 == 0o644
+
+
+def test_a_callback_that_writes_nothing_is_an_error(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError):
+        atomic_write(tmp_path / "none.txt", lambda tmp: None)
+    assert list(tmp_path.iterdir()) == []
