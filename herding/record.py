@@ -47,6 +47,7 @@ from typing import Any, NamedTuple, NoReturn
 import numpy as np
 
 from herding.config import ConfigError, TaskConfig
+from herding.files import fsync_folder
 from herding.outcome import Outcome, classify_outcome
 from herding.rollout import Rollout
 
@@ -364,20 +365,6 @@ def _dumps(obj: Any) -> str:
     return json.dumps(obj, allow_nan=False, separators=(",", ":"))
 
 
-def _fsync_dir(folder: Path) -> None:
-    """Make a rename in ``folder`` durable where the platform allows it."""
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
 class RecordingWriter:
     """Stream a trial to ``path`` frame by frame (see the module docstring for the format).
 
@@ -517,7 +504,7 @@ class RecordingWriter:
         self._write(_dumps({"end": end, "frames": self.frames}))
         self._release()
         os.replace(self.partial_path, self.path)
-        _fsync_dir(self.path.parent)
+        fsync_folder(self.path.parent)
         return self.path
 
     def abandon(self) -> None:

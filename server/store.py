@@ -26,6 +26,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from herding.files import atomic_write_json, fsync_folder
 from herding.record import RecordingError
 from herding.salvage import salvage_partial
 
@@ -74,9 +75,7 @@ class Participants:
             seen = data.setdefault(protocol, [])
             if participant not in seen:
                 seen.append(participant)
-                tmp = self.path.with_suffix(".json.tmp")
-                tmp.write_text(json.dumps(data, indent=1), encoding="utf-8")
-                os.replace(tmp, self.path)
+                atomic_write_json(self.path, data, indent=1)
             return seen.index(participant)
 
 
@@ -187,21 +186,12 @@ def recover_partials(folder: Path) -> list[tuple[Path, str]]:
                 what = f"recovered {frames} frames, marked incomplete"
             if source != crashed:
                 os.replace(source, crashed)
-            _fsync_dir(final.parent)
+            fsync_folder(final.parent)
             done.append((final, what))
         except (RecordingError, OSError) as err:
             tmp.unlink(missing_ok=True)
             done.append((source, f"not recovered: {err}"))
     return done
-
-
-def _fsync_dir(folder: Path) -> None:
-    """Make the renames in ``folder`` durable."""
-    fd = os.open(folder, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 def recording_path(folder: Path, name: str) -> Path:
