@@ -17,6 +17,9 @@ Per step, in this order (MODEL.md §2):
 5. Containment: the hold counter, success and the time limit.
 
 Worlds that are done do not change. ``step`` is pure: it returns a new state.
+
+With numba installed the same step runs as one compiled loop over the worlds
+(``herding.kernels``), bit for bit the same; this numpy code is the reference.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from herding import kernels
 from herding.config import TaskConfig
 from herding.measures import inside
 from herding.rng import uniform
@@ -133,6 +137,18 @@ def clean_command(command: np.ndarray, config: TaskConfig) -> np.ndarray:
     return np.maximum(np.minimum(cmd, config.herder_max_speed), -config.herder_max_speed)
 
 
+def _kernel_dtypes(state: WorldState, command: np.ndarray) -> bool:
+    """Whether the arrays have the dtypes the compiled step is written for (a float32
+    command, say, is computed in float32 by numpy's promotion rules: that stays numpy's)."""
+    f8 = np.float64
+    return (command.dtype == f8 and state.target_pos.dtype == f8
+            and state.target_vel.dtype == f8 and state.target_force.dtype == f8
+            and state.herder_pos.dtype == f8 and state.herder_vel.dtype == f8
+            and state.frame.dtype == np.int64 and state.hold.dtype == np.int64
+            and state.success_frame.dtype == np.int64 and state.done.dtype == np.bool_
+            and state.seed.dtype == np.uint64)
+
+
 def step(state: WorldState, command: np.ndarray, config: TaskConfig) -> WorldState:
     """Advance every world by one frame of ``config.dt`` seconds.
 
@@ -142,6 +158,8 @@ def step(state: WorldState, command: np.ndarray, config: TaskConfig) -> WorldSta
     """
     if command.shape != state.herder_pos.shape:
         raise ValueError(f"command has shape {command.shape}, expected {state.herder_pos.shape}")
+    if kernels.active() == "numba" and _kernel_dtypes(state, command):
+        return kernels.physics_step(state, command, config)
     dt = config.dt
     live = ~state.done
 

@@ -15,6 +15,9 @@ is re-synchronised with the actual one; the oscillator's velocities carry on.
 is within r_c of the centre it switches to containment (H = 0), with a Hopf bifurcation on
 b_θ and a coupling to the partner (see the class docstring). θ − θ_T is not wrapped: a herder
 goes round by its own side, never across the partner's.
+
+With numba installed both models run as compiled loops (``policies.fast``), bit for bit the
+same as the numpy code here, which is the reference.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from herding import kernels
 from herding.config import TaskConfig
 from herding.frames import SIGN, cartesian, polar
 from herding.rng import uniform
@@ -114,6 +118,8 @@ class DPMP:
 
     name: ClassVar[str] = "dpmp"
     default_params: ClassVar[DPMPParams] = DPMPParams()
+    cube: str = "product"
+    """How θ̇³ is computed (see ``DPMPCOC``); the simplified model multiplies."""
 
     def __init__(self, select: Selector | None = None, **params: Any) -> None:
         self.select = select or select_target
@@ -123,6 +129,7 @@ class DPMP:
             raise ValueError(f"unknown {self.name} parameter(s): {', '.join(unknown)}")
         self.params = replace(self.default_params, **params)
         self._s: dict[str, np.ndarray] = {}
+        self._kernel_params: np.ndarray | None = None
 
     def describe(self) -> dict[str, Any]:
         """Name and parameters, for recordings and summaries."""
@@ -173,10 +180,34 @@ class DPMP:
         )
         return rdd, thdd, 0.0, 0.0
 
+    def _kernel(self, state: WorldState) -> bool | None:
+        """Which compiled model runs this frame: False (simplified), True (full), None (the
+        numpy code: no numba, a subclass with its own dynamics, or unusual dtypes)."""
+        if kernels.active() != "numba":
+            return None
+        dyn = type(self)._accelerations
+        full = dyn is DPMPCOC._accelerations
+        if not (full or dyn is DPMP._accelerations):
+            return None
+        if not (state.herder_pos.dtype == state.target_pos.dtype == state.herder_vel.dtype
+                == np.float64 and state.frame.dtype == np.int64
+                and state.seed.dtype == np.uint64):
+            return None
+        return full
+
     def act(self, state: WorldState, config: TaskConfig, herder: int) -> np.ndarray:
         """Integrate one frame and command the herder towards its intended position."""
         p = self.params
         s = self._s
+        full = self._kernel(state)
+        if full is not None:
+            from policies import fast
+
+            if self._kernel_params is None:
+                self._kernel_params = fast.params_vector(p)
+            k = self.select(state, config, herder, p.lookahead_s)
+            return fast.dpmp_act(self, state, config, herder, np.asarray(k), full,
+                                 self.cube == "power")
         x, y = self._relative(state.herder_pos[:, herder], config, herder)
 
         # Re-synchronise the intended position where the speed limit or a wall kept the herder
@@ -250,6 +281,25 @@ class DPMPCOC(DPMP):
 
     name: ClassVar[str] = "dpmp-coc"
     default_params: ClassVar[DPMPParams] = DPMPParams(substeps=10)
+    CUBES: ClassVar[tuple[str, ...]] = ("power", "product")
+
+    def __init__(self, select: Selector | None = None, cube: str = "power",
+                 **params: Any) -> None:
+        """cube: how the Rayleigh term's θ̇³ is computed. 'power' (the default, and what every
+        recording of ``dpmp-coc`` was made with): numpy's ``θ̇ ** 3``, which on x86 with
+        AVX-512 is numpy's own SIMD pow, about 100 ns a value for negative θ̇ and a last bit
+        that other machines need not share. 'product': θ̇·θ̇·θ̇, plain IEEE arithmetic, the
+        same bits on every machine and in the compiled kernel, and 5–20× faster there; it
+        differs from 'power' in the last bit of about 5 % of values. A trial is reproducible
+        under either; the choice is part of the model (``describe``), not of the machine."""
+        if cube not in self.CUBES:
+            raise ValueError(f"cube={cube!r}: choose one of {self.CUBES}")
+        self.cube = cube
+        super().__init__(select, **params)
+
+    def describe(self) -> dict[str, Any]:
+        """Name, parameters and the θ̇³ arithmetic ('cube'; absent in old recordings: power)."""
+        return {**super().describe(), "cube": self.cube}
 
     def _accelerations(
         self, s: dict[str, np.ndarray], env: dict[str, np.ndarray]
@@ -262,9 +312,10 @@ class DPMPCOC(DPMP):
         th_goal = np.where(sr, env["th_t"], 0.0)
         dth = s["th"] - env["th_j"]
         coupling = np.where(sr, 0.0, (s["thd"] - env["thd_j"]) * (p.alpha_c + p.beta_c * dth**2))
+        cube = s["thd"] ** 3 if self.cube == "power" else s["thd"] * s["thd"] * s["thd"]
         thdd = (
             -s["b"] * s["thd"]
-            - p.beta * s["thd"] ** 3
+            - p.beta * cube
             - p.gamma * s["th"] ** 2 * s["thd"]
             - omega**2 * (s["th"] - th_goal)
             + coupling

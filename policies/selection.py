@@ -3,13 +3,15 @@
 Among the targets closer to me than to the other herder, pursue the one farthest from the
 containment centre; if none is closer to me, the one nearest to me. Contained targets are not
 excluded. ``lookahead_s`` > 0 judges every distance at the targets' positions that far ahead
-(x + v·lookahead_s), as the lab's later controllers do.
+(x + v·lookahead_s), as the lab's later controllers do. With numba installed the same rule
+runs compiled (``policies.fast``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from herding import kernels
 from herding.config import TaskConfig
 from herding.world import WorldState
 
@@ -20,6 +22,11 @@ def select_target(
     state: WorldState, config: TaskConfig, herder: int, lookahead_s: float = 0.0
 ) -> np.ndarray:
     """(B,) index of the target ``herder`` pursues in every world."""
+    if (kernels.active() == "numba" and state.target_pos.dtype == np.float64
+            and state.target_vel.dtype == np.float64 and state.herder_pos.dtype == np.float64):
+        from policies import fast
+
+        return fast.select(state, config, herder, lookahead_s)
     tp = state.target_pos
     if lookahead_s:
         tp = tp + state.target_vel * lookahead_s
