@@ -4,6 +4,7 @@
     herding eval --sweep   the sensitivity study of success around the chosen values
     herding calibrate  replay human trials against simulated targets → calibration.json
     herding compare    agents against human experts: behaviour measures and their distances
+    herding fit        fit a herder model to human trials by simulation → trained-style JSON
     herding train      train a hybrid agent (ts or ad) with PPO → model zip and card
     herding reproduce  the paper's protocol: several agents per method → its table and Fig. 3
     herding presets    list the task presets and their values
@@ -541,6 +542,12 @@ def build_parser() -> argparse.ArgumentParser:
     rl.add_argument("--host", default="127.0.0.1", help="interface (default 127.0.0.1)")
     rl.add_argument("--port", type=int, default=8000, help="port (default 8000)")
     rl.set_defaults(func=_cmd_replay)
+
+    from policies import fit as fit_command  # its own module (add_arguments, run)
+
+    fi = sub.add_parser("fit", help="fit a herder model to human trials by simulation (CMA-ES)")
+    fit_command.add_arguments(fi)
+    fi.set_defaults(func=fit_command.run)
 
     pr = sub.add_parser("presets", help="list the task presets and their values")
     pr.add_argument("name", nargs="?", choices=sorted(PRESETS), help="one preset only")

@@ -1,7 +1,9 @@
 """Herder models by name. A new partner is one new class plus one line in ``REGISTRY``.
 
 ``ts`` and ``ad`` are the shipped hybrid agents (trained/ts.zip, trained/ad.zip); a path to any
-trained model zip (with its card beside it) works as a name too.
+trained model zip (with its card beside it) works as a name too. ``human-fit`` is the DPMP
+fitted to the experts' trials (trained/human-fit.json, ``herding fit``); ``ts-fit`` the TS
+network deciding with the fitted DPMP moving.
 """
 
 from __future__ import annotations
@@ -27,12 +29,27 @@ def _hybrid(method: str) -> Callable[..., Controller]:
     return load
 
 
+def _fitted(name: str) -> Callable[..., Controller]:
+    """The shipped fit to the experts (trained/human-fit.json; ``herding fit``)."""
+
+    def load(**params: Any) -> Controller:
+        from policies import fitted
+
+        if name == "ts-fit":
+            return fitted.ts_fit(**params)
+        return fitted.load_fitted(**params)
+
+    return load
+
+
 REGISTRY: dict[str, Callable[..., Controller]] = {
     "dpmp": DPMP,
     "dpmp-coc": DPMPCOC,
     "still": StillController,
     "ts": _hybrid("ts"),
     "ad": _hybrid("ad"),
+    "human-fit": _fitted("human-fit"),
+    "ts-fit": _fitted("ts-fit"),
 }
 
 
