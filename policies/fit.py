@@ -335,8 +335,9 @@ def fit(
     ref_fit = reference(fit_on, novices)
     seeds = list(range(settings.seed, settings.seed + settings.trials))
     starts = [fit_on[i % len(fit_on)] for i in range(settings.trials)]
-    identity = {
-        "settings": dataclasses.asdict(settings), "config": config.to_dict(),
+    same = {k: v for k, v in dataclasses.asdict(settings).items() if k != "generations"}
+    identity = {  # what a resumed fit must share (it may run more generations)
+        "settings": same, "config": config.to_dict(),
         "experts_fit": [_name(t) for t in fit_on], "experts_held_out": [_name(t) for t in held_out],
         "novices": [_name(t) for t in novices],
         "parameters": [dataclasses.asdict(p) for p in PARAMETERS],
@@ -352,6 +353,7 @@ def fit(
             raise ValueError(f"{state_path}: a fit with other humans, settings or parameters; "
                              "start afresh in another --out (or without --resume)")
         np.random.set_state(st["np_random"])  # noqa: NPY002 (cma draws from it)
+        st["es"].opts["maxiter"] = settings.generations
         say(f"resuming at generation {st['generation']} of {settings.generations}")
     else:
         x0 = to_unit(start_params(settings.model))
@@ -451,6 +453,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="output folder")
     parser.add_argument("--preset", default="lab-2020", help="the experts' task (default "
                         "lab-2020)")
+    parser.add_argument("--set", action="append", metavar="FIELD=VALUE",
+                        help="change one task field (the task must stay the experts' layout)")
     parser.add_argument("--generations", type=int, default=d.generations,
                         help=f"CMA-ES generations (default {d.generations})")
     parser.add_argument("--popsize", type=int, default=d.popsize,
@@ -484,7 +488,16 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--humans {folder}: not a folder")
     humans = read_human_dir(folder)
     out = Path(args.out)
-    summary = fit(humans, preset(args.preset), settings, out, resume=args.resume,
+    changes: dict[str, Any] = {}
+    for item in args.set or []:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            raise ValueError(f"--set {item!r}: expected FIELD=VALUE")
+        try:
+            changes[name] = json.loads(value)
+        except json.JSONDecodeError:
+            changes[name] = value
+    summary = fit(humans, preset(args.preset, **changes), settings, out, resume=args.resume,
                   log=lambda line: print(line, file=sys.stderr, flush=True))
     labels = {m.name: m.label for m in MEASURES}
     print(f"{'measure':<34} {'fit trials':>10} {'held out':>10}   (W1 / novice yardstick)")
