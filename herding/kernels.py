@@ -13,13 +13,16 @@ trial alone still equals the same trial inside a batch (every world is computed 
 
 Which path runs: ``active()``. The environment variable ``HERDING_KERNEL`` picks it at import
 (``numba``: require numba; ``numpy``: never import numba; unset or ``auto``: numba where
-installed); ``use(name)`` switches it for a block (tests, benchmarks). Without numba the
-project works unchanged on the numpy path.
+installed); ``use(name)`` switches it for a block (tests, benchmarks). numba is imported and
+the kernels compiled (or loaded from numba's on-disk cache) at their first use. Without numba
+the project works unchanged on the numpy path.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import os
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from functools import lru_cache
@@ -37,23 +40,29 @@ if _choice not in ("auto", *KERNELS):
     raise ValueError(f"HERDING_KERNEL={_choice!r}: choose auto, numpy or numba")
 
 numba: Any = None
-if _choice != "numpy":
-    # numba vectorises math calls with Intel's SVML when it finds it; those differ from the C
-    # library in the last bit, so it stays off (before numba is first imported).
-    os.environ.setdefault("NUMBA_DISABLE_INTEL_SVML", "1")
-    try:
-        import numba  # type: ignore[no-redef]
-    except ImportError:
-        if _choice == "numba":
-            raise
-        numba = None
+"""The numba module once the kernels are compiled (imported on first use: ``import herding``
+does not pay for it)."""
 
-_active = "numba" if numba is not None else "numpy"
+
+def _findable() -> bool:
+    try:
+        return importlib.util.find_spec("numba") is not None
+    except (ImportError, ValueError):  # e.g. sys.modules["numba"] = None
+        return False
+
+
+if _choice == "numba" and not _findable():
+    raise ImportError("HERDING_KERNEL=numba, but numba is not installed")
+_active = "numba" if _choice != "numpy" and _findable() else "numpy"
+_KERNELS: list[tuple[str, str, Any]] = []
+"""(module, name, function) of every kernel, in definition order (callees first)."""
+_compiled: dict[int, Any] = {}
+"""id(function) → its compiled dispatcher."""
 
 
 def available() -> bool:
-    """Whether the compiled kernels can run (numba imported)."""
-    return numba is not None
+    """Whether the compiled kernels can run (numba installed and allowed)."""
+    return _choice != "numpy" and _findable()
 
 
 def active() -> str:
@@ -67,7 +76,7 @@ def use(name: str) -> Iterator[None]:
     global _active
     if name not in KERNELS:
         raise ValueError(f"unknown kernel {name!r}; choose one of {KERNELS}")
-    if name == "numba" and numba is None:
+    if name == "numba" and not available():
         raise RuntimeError("the numba kernel needs numba (pip install numba)")
     before, _active = _active, name
     try:
@@ -77,10 +86,34 @@ def use(name: str) -> Iterator[None]:
 
 
 def jit(fn: Any) -> Any:
-    """numba.njit with the settings that keep the numpy bits (a no-op without numba)."""
+    """Mark ``fn`` as a kernel: ``ensure`` compiles it with numba.njit, with the settings
+    that keep numpy's bits (no fastmath), and puts the compiled function in its place."""
+    _KERNELS.append((fn.__module__, fn.__name__, fn))
+    return fn
+
+
+def ensure() -> None:
+    """Import numba and compile (or load from numba's cache) every kernel defined so far; a
+    module of kernels imported later has its kernels compiled at the next call."""
+    global numba
+    if len(_compiled) == len(_KERNELS):
+        return
     if numba is None:
-        return fn
-    return numba.njit(cache=True, fastmath=False, error_model="numpy", nogil=True)(fn)
+        # numba vectorises math calls with Intel's SVML when it finds it; those differ from
+        # the C library in the last bit, so it stays off (before numba is first imported).
+        os.environ.setdefault("NUMBA_DISABLE_INTEL_SVML", "1")
+        import numba as nb
+
+        numba = nb
+    for _module, _name, fn in _KERNELS:
+        if id(fn) not in _compiled:
+            _compiled[id(fn)] = numba.njit(cache=True, fastmath=False, error_model="numpy",
+                                           nogil=True)(fn)
+    for module in {m for m, _, _ in _KERNELS}:  # every binding, imported names included
+        space = vars(sys.modules[module])
+        for name, value in list(space.items()):
+            if id(value) in _compiled:
+                space[name] = _compiled[id(value)]
 
 
 # ---------------------------------------------------------------------------- random numbers
@@ -308,6 +341,7 @@ def physics_step(state: Any, command: np.ndarray, config: Any) -> Any:
     """``herding.dynamics.step`` by the compiled kernel (the caller checks the dtypes)."""
     from herding.world import WorldState
 
+    ensure()
     p, flags, orders, sizes = _physics_constants(config)
     out = _physics(
         np.ascontiguousarray(state.target_pos), np.ascontiguousarray(state.target_vel),

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from herding.kernels import jit, uniform_row
+from herding.kernels import ensure, jit, uniform_row
 from herding.rng import STREAMS
 
 __all__ = ["dpmp_act", "select"]
@@ -58,6 +58,7 @@ def _select(tp, tv, hp, herder, look, use_look, region_x, region_y, out):
 
 def select(state: Any, config: Any, herder: int, lookahead_s: float) -> np.ndarray:
     """``policies.selection.select_target`` by the compiled kernel."""
+    ensure()
     out = np.empty(state.batch, dtype=np.int64)
     _select(np.ascontiguousarray(state.target_pos), np.ascontiguousarray(state.target_vel),
             np.ascontiguousarray(state.herder_pos), herder, float(lookahead_s),
@@ -238,6 +239,7 @@ def dpmp_act(model: Any, state: Any, config: Any, herder: int, k: np.ndarray,
     """
     from herding.frames import SIGN
 
+    ensure()
     p = model.params
     s = model._s
     for key in model._KEYS:  # the numpy path leaves fresh arrays; the kernels write in place

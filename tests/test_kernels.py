@@ -115,13 +115,17 @@ def test_use_rejects_unknown_kernels():
 _SCRIPT = """
 import json, sys
 import numpy as np
+import herding, herding.dynamics, policies.dpmp
+imported_early = "numba" in sys.modules
 from herding import kernels
 from herding.config import preset
 from herding.rollout import run
 from policies.registry import make
 r = run(preset("paper", trial_length_s=3.0), np.arange(4),
         [make("dpmp-coc", cube="product"), make("dpmp")])
+from policies import fast
 print(json.dumps({"kernel": kernels.active(), "numba": "numba" in sys.modules,
+                  "early": imported_early, "compiled": type(fast._coc_substeps).__name__,
                   "pos": r.herder_pos[-1].tolist(), "targets": r.target_pos[-1].tolist()}))
 """
 
@@ -142,5 +146,6 @@ def test_without_numba_the_numpy_path_runs_and_gives_the_same_trial():
     assert absent["pos"] == forced["pos"] and absent["targets"] == forced["targets"]
     if kernels.available():
         fast = _child({"HERDING_KERNEL": "numba"})
-        assert fast["kernel"] == "numba"
+        assert fast["kernel"] == "numba" and fast["compiled"] == "CPUDispatcher"
+        assert not fast["early"], "importing the world imports numba only when a kernel runs"
         assert fast["pos"] == forced["pos"] and fast["targets"] == forced["targets"]
