@@ -17,9 +17,10 @@ plausible range (the search runs in [0, 1] per parameter, mapped linearly onto t
 All candidates of a generation run as one batch (each world with its candidate's herders),
 every candidate on the same starts and seeds (common random numbers).
 
-At the end the best candidate is scored again on fresh seeds, on the fit's trials and on the
-held-out trials (from the held-out starts, against the held-out experts, with the
-novice-to-held-out-experts yardstick): the cross-validated score.
+At the end the best candidate seen and CMA-ES's mean are scored again on fresh seeds from the
+fit's trials, and the lower is kept; it is then scored on the held-out trials (from the
+held-out starts, against the held-out experts, with the novice-to-held-out-experts
+yardstick): the cross-validated score.
 
 Same humans, settings and seed → the same fit, bit for bit. The state (the optimiser, its
 random generator, the history) is written after every generation, atomically; ``resume``
@@ -394,14 +395,22 @@ def fit(
             f"{np.median(losses):.3f}, best so far {st['best']['loss']:.3f}, σ {es.sigma:.3f}, "
             f"{wall:.1f} s")
 
-    # The cross-validated score: fresh seeds, the fit's starts and the held-out starts.
+    # The pick: the best candidate seen and CMA-ES's mean (less favoured by the noise of one
+    # evaluation), scored again on fresh seeds from the fit's starts; the lower one is kept.
+    # Then the cross-validated score: the same fresh seeds from the held-out starts.
     t0 = time.perf_counter()
-    best = st["best"]["params"]
     n = settings.score_trials
     score_seeds = list(range(settings.seed + 100_000, settings.seed + 100_000 + n))
-    scores = {"fit": score(simulate([best], settings, config,
-                                    [fit_on[i % len(fit_on)] for i in range(n)],
-                                    score_seeds)[0], ref_fit)}
+    fit_starts = [fit_on[i % len(fit_on)] for i in range(n)]
+    finalists = {"best": st["best"]["params"], "mean": to_params(es.mean)}
+    rescored = {k: score(r, ref_fit) for k, r in zip(
+        finalists, simulate(list(finalists.values()), settings, config, fit_starts,
+                            score_seeds), strict=True)}
+    chosen = min(rescored, key=lambda k: rescored[k]["loss"])
+    best = finalists[chosen]
+    scores = {"fit": rescored[chosen]}
+    say(f"fresh seeds, the fit's trials: best candidate {rescored['best']['loss']:.3f}, "
+        f"CMA-ES mean {rescored['mean']['loss']:.3f}: keeping the {chosen}")
     if held_out:
         ref_held = reference(held_out, novices)
         scores["held_out"] = score(simulate([best], settings, config,
@@ -428,7 +437,10 @@ def fit(
         "loss_definition": "sum over the 7 measures of W1(agent, experts) / W1(novices, "
                            "experts); failed trials' completion times censored at the trial "
                            f"length; a measure with no sample scores {EMPTY_TERM}",
-        "best_during_fit": st["best"], "scores": scores, "history": st["history"],
+        "best_during_fit": st["best"], "finalists": {k: {"params": finalists[k],
+                                                          "fit_score": rescored[k]["loss"]}
+                                                      for k in finalists},
+        "chosen": chosen, "scores": scores, "history": st["history"],
         "wall_s": wall, "fit_wall_s": st["wall_s"], "score_wall_s": score_wall,
         "kernel": kernels.active(), "sha256": sha, "started_unix": started,
         "load_average_end": _load_average(),

@@ -202,3 +202,20 @@ def test_the_shipped_fit_loads_by_name_and_runs():
     r = run(preset("paper", trial_length_s=3.0), [0, 1], [make("human-fit"), make("ts-fit")])
     assert np.all(np.isfinite(r.herder_pos))
     assert make("ts-fit").describe()["name"] == "ts-fit"
+
+
+@pytest.mark.skipif(not fitted.SHIPPED.exists(), reason="no shipped fit")
+def test_a_recorded_trial_with_the_fit_reruns_bit_for_bit(tmp_path: Path):
+    from herding.record import read_trial, trial_from_rollout, write_trial
+    from policies import registry
+    from server.replay import compare_frames, rerun
+
+    cfg = preset("paper", trial_length_s=6.0)
+    pair = [make("human-fit"), make("human-fit")]
+    drivers = [c.describe() for c in pair]
+    ro = run(cfg, [11], pair)
+    write_trial(tmp_path / "t.jsonl.gz", trial_from_rollout(ro, 0, drivers))
+    trial = read_trial(tmp_path / "t.jsonl.gz")
+    assert trial.drivers[0]["name"] == "human-fit" and trial.drivers[0]["cube"] == "product"
+    result = compare_frames(trial, rerun(trial, registry.make))
+    assert result["identical"], result
