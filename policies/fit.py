@@ -450,8 +450,21 @@ def fit(
                                     "experts_fit", "experts_held_out", "novices", "seeds",
                                     "loss_definition", "scores", "wall_s", "kernel", "sha256")}
     card["generations_run"] = st["generation"]
+    card.update(machine_record(summary))
     (out / "human-fit.card.json").write_text(json.dumps(card, indent=2) + "\n")
     return summary
+
+
+def machine_record(summary: dict[str, Any]) -> dict[str, Any]:
+    """Where and under what load the fit ran (the wall time depends on both)."""
+    import platform
+
+    loads = [float(h["load"].split()[0]) for h in summary["history"]
+             if h.get("load", "unknown") != "unknown"]
+    return {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
+                        "numpy": np.__version__, "platform": platform.machine()},
+            "load_average_1min_during_fit": {"min": min(loads), "max": max(loads),
+                                             "mean": float(np.mean(loads))} if loads else None}
 
 
 # ---------------------------------------------------------------------------- the command
