@@ -1,6 +1,6 @@
 """Speed of the batched world: world-frames per second, with and without DPMP herders.
 
-    .venv/bin/python benchmarks/speed.py            # the full table (a few minutes)
+    .venv/bin/python benchmarks/speed.py            # the full table (about half a minute)
     .venv/bin/python benchmarks/speed.py --quick    # fewer frames, for a smoke run
 
 For each batch size B it times ``step`` over a number of frames (physics alone, herders still),
