@@ -289,9 +289,10 @@ class DPMPCOC(DPMP):
         recording of ``dpmp-coc`` was made with): numpy's ``θ̇ ** 3``, which on x86 with
         AVX-512 is numpy's own SIMD pow, about 100 ns a value for negative θ̇ and a last bit
         that other machines need not share. 'product': θ̇·θ̇·θ̇, plain IEEE arithmetic, the
-        same bits on every machine and in the compiled kernel, and 5–20× faster there; it
-        differs from 'power' in the last bit of about 5 % of values. A trial is reproducible
-        under either; the choice is part of the model (``describe``), not of the machine."""
+        same bits on every machine and in the compiled kernel, and about 3× faster there at
+        batch 4096; it differs from 'power' in the last bit of about 5 % of values. A trial is
+        reproducible under either; the choice is part of the model (``describe``), not of the
+        machine."""
         if cube not in self.CUBES:
             raise ValueError(f"cube={cube!r}: choose one of {self.CUBES}")
         self.cube = cube
