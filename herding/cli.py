@@ -286,7 +286,7 @@ def _partner_tools() -> tuple[Any, Any, list[str]]:
             torch.set_num_threads(1)  # decisions are tiny; extra threads only add jitter
         return controller
 
-    offered = ["ts", "ad", "dpmp", "dpmp-coc", "human", "still"]
+    offered = ["ts", "ad", "dpmp", "dpmp-coc", "human-fit", "human", "still"]
     return check, make, offered
 
 

@@ -116,6 +116,30 @@ def ensure() -> None:
                 space[name] = _compiled[id(value)]
 
 
+_WARM_UPS: list[Any] = []
+_warm = False
+
+
+def on_warm_up(fn: Any) -> Any:
+    """Register ``fn()`` to be run by ``warm_up`` (a module of kernels calls its own)."""
+    _WARM_UPS.append(fn)
+    return fn
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) every kernel now, by running each once on a tiny
+    input, so that none does so later inside a real-time loop (a first call costs 0.1–0.5 s
+    from the cache, seconds without it). Once per process; nothing on the numpy path.
+    ``herding.world.reset`` calls it."""
+    global _warm
+    if _warm or active() != "numba":
+        return
+    _warm = True
+    ensure()
+    for fn in _WARM_UPS:
+        fn()
+
+
 # ---------------------------------------------------------------------------- random numbers
 # The same SplitMix64 hash as herding.rng, in wrapping uint64 arithmetic.
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
@@ -343,13 +367,22 @@ def physics_step(state: Any, command: np.ndarray, config: Any) -> Any:
 
     ensure()
     p, flags, orders, sizes = _physics_constants(config)
+    c = np.ascontiguousarray
     out = _physics(
-        np.ascontiguousarray(state.target_pos), np.ascontiguousarray(state.target_vel),
-        np.ascontiguousarray(state.target_force), np.ascontiguousarray(state.herder_pos),
-        np.ascontiguousarray(state.herder_vel), np.ascontiguousarray(command), state.frame,
-        state.hold, state.success_frame, state.done, state.seed, orders, sizes, p, flags,
+        c(state.target_pos), c(state.target_vel), c(state.target_force), c(state.herder_pos),
+        c(state.herder_vel), c(command), c(state.frame), c(state.hold), c(state.success_frame),
+        c(state.done), c(state.seed), orders, sizes, p, flags,
     )
     ntp, ntv, ntf, nhp, nhv, nframe, nhold, nsf, ndone = out
     return WorldState(target_pos=ntp, target_vel=ntv, target_force=ntf, herder_pos=nhp,
                       herder_vel=nhv, frame=nframe, hold=nhold, success_frame=nsf, done=ndone,
                       seed=state.seed)
+
+
+@on_warm_up
+def _warm_physics() -> None:
+    from herding.config import TaskConfig
+    from herding.world import _blank
+
+    config = TaskConfig()
+    physics_step(_blank(config), np.zeros((1, 2, 2)), config)

@@ -10,6 +10,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from herding import kernels
 from herding.config import TaskConfig
 from herding.rng import as_seeds, uniform
 
@@ -82,12 +83,28 @@ def _spawn_targets(config: TaskConfig, seeds: np.ndarray) -> np.ndarray:
     return cand[np.arange(b), pick]
 
 
+def _blank(config: TaskConfig) -> WorldState:
+    """One world at its start with the targets in a row (no spawn): a tiny input for kernels."""
+    t = config.n_targets
+    pos = np.stack([np.linspace(-0.3, 0.3, t), np.full(t, 0.2)], -1)[None]
+    return WorldState(
+        target_pos=pos, target_vel=np.zeros((1, t, 2)), target_force=np.zeros((1, t, 2)),
+        herder_pos=np.array([[[0.0, -config.herder_start_y], [0.0, config.herder_start_y]]]),
+        herder_vel=np.zeros((1, 2, 2)), frame=np.zeros(1, dtype=np.int64),
+        hold=np.zeros(1, dtype=np.int64), success_frame=np.full(1, -1, dtype=np.int64),
+        done=np.zeros(1, dtype=bool), seed=np.zeros(1, dtype=np.uint64),
+    )
+
+
 def reset(config: TaskConfig, seeds: int | np.ndarray | list[int]) -> WorldState:
     """The start of one trial per seed: targets at rest at their spawn, herders at their start.
 
     Herder 0 starts at (0, −herder_start_y), herder 1 at (0, +herder_start_y); the targets
-    spawn per ``config.spawn_layout``. Seeds are non-negative integers.
+    spawn per ``config.spawn_layout``. Seeds are non-negative integers. With the compiled
+    kernels, the first reset of a process compiles them (``herding.kernels.warm_up``), so that
+    no trial's first step does.
     """
+    kernels.warm_up()
     s = as_seeds(seeds)
     b, t = s.shape[0], config.n_targets
     herders = np.array([[0.0, -config.herder_start_y], [0.0, config.herder_start_y]])

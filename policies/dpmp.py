@@ -33,6 +33,7 @@ from herding.config import TaskConfig
 from herding.frames import SIGN, cartesian, polar
 from herding.rng import uniform
 from herding.world import WorldState
+from policies import fast  # noqa: F401 (registers the compiled kernels and their warm-up)
 from policies.selection import select_target
 
 __all__ = ["DPMP", "DPMPCOC", "DPMPParams", "Selector"]

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from herding.kernels import ensure, jit, uniform_row
+from herding.kernels import ensure, jit, on_warm_up, uniform_row
 from herding.rng import STREAMS
 
 __all__ = ["dpmp_act", "select"]
@@ -254,11 +254,13 @@ def dpmp_act(model: Any, state: Any, config: Any, herder: int, k: np.ndarray,
     partner = 1 - herder
     sg, sgp = float(SIGN[herder]), float(SIGN[partner])
     region_x, region_y = float(config.region_x), float(config.region_y)
+    frame = np.ascontiguousarray(state.frame)
     _perceive(hp, np.ascontiguousarray(state.target_pos), np.ascontiguousarray(k, np.int64),
               herder, sg, sgp, region_x, region_y, rel, num, den)
     ang = np.arctan2(num, den)
     env = np.empty((6, b))
-    _prepare(rel, ang, np.ascontiguousarray(state.herder_vel), state.frame, state.seed, herder,
+    _prepare(rel, ang, np.ascontiguousarray(state.herder_vel), frame,
+             np.ascontiguousarray(state.seed), herder,
              sgp, p.resync_tol**2, float(p.noise), s["r"], s["th"], s["rd"], s["thd"],
              s["ix"], s["iy"], s["delay"], env)
     vec = model._kernel_params
@@ -274,6 +276,20 @@ def dpmp_act(model: Any, state: Any, config: Any, herder: int, k: np.ndarray,
         _simple_substeps(vec, h, p.substeps, s["r"], s["th"], s["rd"], s["thd"], s["b"],
                          s["om"], env)
     cmd = np.empty((b, 2))
-    _finish(rel, state.frame, float(SIGN[herder] / config.dt), s["r"], s["th"], s["ix"],
+    _finish(rel, frame, float(SIGN[herder] / config.dt), s["r"], s["th"], s["ix"],
             s["iy"], s["delay"], cmd)
     return cmd
+
+
+@on_warm_up
+def _warm_dpmp() -> None:
+    from herding.config import TaskConfig
+    from herding.world import _blank
+    from policies.dpmp import DPMP, DPMPCOC
+
+    config = TaskConfig()
+    state = _blank(config)
+    for model in (DPMP(), DPMPCOC(), DPMPCOC(cube="product")):
+        for herder in (0, 1):
+            model.reset(state, config, herder)
+            model.act(state, config, herder)
