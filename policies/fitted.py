@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import fields
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -31,8 +32,8 @@ __all__ = ["FORMAT", "SHIPPED", "FittedError", "load_fitted", "read_model", "ts_
 
 FORMAT = "herding-fitted-herder"
 VERSION = 1
-SHIPPED = Path(__file__).resolve().parents[1] / "trained" / "human-fit.json"
-"""The shipped fit."""
+SHIPPED = Path(str(resources.files("trained"))) / "human-fit.json"
+"""The shipped fit (package data of ``trained``, as ``policies.hybrid.trained_dir()``)."""
 MODELS: dict[str, type[DPMP]] = {"dpmp": DPMP, "dpmp-coc": DPMPCOC}
 
 

@@ -11,7 +11,6 @@ from typing import Any
 import numpy as np
 import pytest
 
-from herding.cli import main
 from herding.config import preset
 from herding.humans import read_human_dir
 from herding.measures import MEASURES
@@ -33,6 +32,7 @@ from policies.fit import (
     to_unit,
 )
 from policies.registry import make
+from server.cli import main
 from tests.test_compare import human_trial
 from tests.test_humans import write_lab
 
