@@ -15,7 +15,7 @@ from typing import Any
 from herding.drivers import Controller, StillController
 from policies.dpmp import DPMP, DPMPCOC
 
-__all__ = ["REGISTRY", "make", "names"]
+__all__ = ["REGISTRY", "make", "make_described", "names"]
 
 
 def _hybrid(method: str) -> Callable[..., Controller]:
@@ -79,3 +79,14 @@ def make(name: str, **params: Any) -> Controller:
             f"unknown controller {name!r}; choose one of {known}, or a path to a model .zip"
         ) from None
     return factory(**params)
+
+
+def make_described(described: dict[str, Any]) -> Controller:
+    """The controller a recording's driver description names: by its path or registry name,
+    with the description's choices that change its arithmetic (``dpmp-coc``'s ``cube``; a
+    description without one was made with 'power'). What a re-run of a recording needs if a
+    model's default arithmetic ever changes."""
+    name = described.get("path") or described["name"]
+    if name == "dpmp-coc":
+        return make(name, cube=described.get("cube", "power"))
+    return make(name)

@@ -106,6 +106,14 @@ def test_cube_choice_is_validated_and_described():
     assert make("dpmp-coc", cube="product").describe()["cube"] == "product"
 
 
+def test_a_description_rebuilds_its_arithmetic():
+    from policies.registry import make_described
+
+    assert make_described({"name": "dpmp-coc"}).cube == "power"  # recordings before the choice
+    assert make_described({"name": "dpmp-coc", "cube": "product"}).cube == "product"
+    assert make_described(make("dpmp").describe()).name == "dpmp"
+
+
 def test_use_rejects_unknown_kernels():
     with pytest.raises(ValueError, match="unknown kernel"):
         with kernels.use("cuda"):
