@@ -7,8 +7,9 @@ For each batch size B it times ``step`` over a number of frames (physics alone, 
 then the same loop with two controllers reading the state every frame, and reports
 world-frames/s = B × frames / seconds, once with the numpy code (the reference, "numpy") and
 once with the compiled kernels (``herding.kernels``, "numba"), side by side in the same run,
-with their ratio. The controllers: none, ``dpmp``, ``dpmp-coc`` as recorded (θ̇³ by numpy's
-power) and ``dpmp-coc`` with cube=product (θ̇·θ̇·θ̇, the fitted agent's arithmetic). The
+with their ratio. The controllers: none, ``dpmp``, ``dpmp-coc`` (its default cube=product,
+θ̇·θ̇·θ̇) and ``dpmp-coc`` with cube=power (θ̇³ by numpy's power, what recordings made before
+the choice existed hold). The
 per-world loop is the same numpy code stepping each world on its own (batch 1), one after
 another. Finally it times the paper's evaluation (60 trials of up to 90 s, measures included)
 end to end under each kernel. The machine's load average is printed first and last: the
@@ -38,7 +39,7 @@ MODELS: dict[str, tuple[str | None, dict]] = {
     "none": (None, {}),
     "dpmp": ("dpmp", {}),
     "dpmp-coc": ("dpmp-coc", {}),
-    "coc-product": ("dpmp-coc", {"cube": "product"}),
+    "coc-power": ("dpmp-coc", {"cube": "power"}),
 }
 """Benchmark label → (registry name, parameters)."""
 

@@ -284,16 +284,17 @@ class DPMPCOC(DPMP):
     default_params: ClassVar[DPMPParams] = DPMPParams(substeps=10)
     CUBES: ClassVar[tuple[str, ...]] = ("power", "product")
 
-    def __init__(self, select: Selector | None = None, cube: str = "power",
+    def __init__(self, select: Selector | None = None, cube: str = "product",
                  **params: Any) -> None:
-        """cube: how the Rayleigh term's θ̇³ is computed. 'power' (the default, and what every
-        recording of ``dpmp-coc`` was made with): numpy's ``θ̇ ** 3``, which on x86 with
+        """cube: how the Rayleigh term's θ̇³ is computed. 'product' (the default): θ̇·θ̇·θ̇,
+        plain IEEE arithmetic, the same bits on every machine and in the compiled kernel, and
+        about 3× faster there at batch 4096. 'power': numpy's ``θ̇ ** 3``, which on x86 with
         AVX-512 is numpy's own SIMD pow, about 100 ns a value for negative θ̇ and a last bit
-        that other machines need not share. 'product': θ̇·θ̇·θ̇, plain IEEE arithmetic, the
-        same bits on every machine and in the compiled kernel, and about 3× faster there at
-        batch 4096; it differs from 'power' in the last bit of about 5 % of values. A trial is
-        reproducible under either; the choice is part of the model (``describe``), not of the
-        machine."""
+        that other machines need not share; every recording of ``dpmp-coc`` made before the
+        choice existed (its description has no 'cube') used it, and re-runs with it
+        (``policies.registry.make_described``). The two differ in the last bit of about 5 % of
+        values. A trial is reproducible under either; the choice is part of the model
+        (``describe``), not of the machine."""
         if cube not in self.CUBES:
             raise ValueError(f"cube={cube!r}: choose one of {self.CUBES}")
         self.cube = cube

@@ -100,10 +100,10 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
     trial = read_trial(args.file)
     if args.check:
+        from policies.registry import make_described
         from server.replay import compare_frames, rerun
 
-        _, make, _ = _partner_tools()
-        result = compare_frames(trial, rerun(trial, make))
+        result = compare_frames(trial, rerun(trial, make_described))
         print(json.dumps(result, indent=1))
         if result["identical"]:
             print(f"{args.file}: the headless re-run gives the same {trial.frames} frames, bit "

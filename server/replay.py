@@ -33,11 +33,13 @@ from server.states import SessionState
 __all__ = ["ReplaySession", "compare_frames", "rerun"]
 
 
-def rerun(trial: Trial, make_partner: Callable[[str], Controller]) -> Trial:
+def rerun(trial: Trial, make_partner: Callable[[dict[str, Any]], Controller]) -> Trial:
     """The recorded trial run again headless: same config and seed, the human herders driven
-    by their recorded input events, agents rebuilt by name (``make_partner``), for as many
-    frames as the recording holds. Its outcome is classified as the live one was (an aborted
-    recording's reason carries over), with the re-run's own completion time."""
+    by their recorded input events, agents rebuilt from their recorded descriptions by
+    ``make_partner`` (``policies.registry.make_described``: the name or model path, and the
+    arithmetic choices the recording names), for as many frames as the recording holds. Its
+    outcome is classified as the live one was (an aborted recording's reason carries over),
+    with the re-run's own completion time."""
     if trial.config is None or trial.seed is None:
         raise ValueError("only a simulated trial (with its config and seed) can be re-run")
     drivers: list[Controller] = []
@@ -45,7 +47,7 @@ def rerun(trial: Trial, make_partner: Callable[[str], Controller]) -> Trial:
         if d.get("name") == "human":
             drivers.append(InputReplayController(e for e in trial.inputs if e.get("herder") == h))
         else:
-            partner = make_partner(d.get("path") or d["name"])
+            partner = make_partner(d)
             now = getattr(partner, "describe", dict)().get("sha256")
             if d.get("sha256") and now != d["sha256"]:
                 raise ValueError(f"herder {h} was {d['name']} with model sha256 "

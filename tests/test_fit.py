@@ -217,5 +217,5 @@ def test_a_recorded_trial_with_the_fit_reruns_bit_for_bit(tmp_path: Path):
     write_trial(tmp_path / "t.jsonl.gz", trial_from_rollout(ro, 0, drivers))
     trial = read_trial(tmp_path / "t.jsonl.gz")
     assert trial.drivers[0]["name"] == "human-fit" and trial.drivers[0]["cube"] == "product"
-    result = compare_frames(trial, rerun(trial, registry.make))
+    result = compare_frames(trial, rerun(trial, registry.make_described))
     assert result["identical"], result

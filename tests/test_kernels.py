@@ -102,8 +102,8 @@ def test_a_selector_of_its_own_and_a_subclass_work_under_either_kernel():
 def test_cube_choice_is_validated_and_described():
     with pytest.raises(ValueError, match="cube"):
         make("dpmp-coc", cube="cubed")
-    assert make("dpmp-coc").describe()["cube"] == "power"
-    assert make("dpmp-coc", cube="product").describe()["cube"] == "product"
+    assert make("dpmp-coc").describe()["cube"] == "product"  # portable, and compiled whole
+    assert make("dpmp-coc", cube="power").describe()["cube"] == "power"
 
 
 def test_a_description_rebuilds_its_arithmetic():

@@ -22,6 +22,6 @@ def test_the_legacy_recordings_are_there():
 def test_a_legacy_recording_reruns_bit_for_bit(path):
     trial = read_trial(path)
     assert trial.inputs, "a co-play recording holds its participant's input events"
-    result = compare_frames(trial, rerun(trial, registry.make))
+    result = compare_frames(trial, rerun(trial, registry.make_described))
     assert result["identical"], result
     assert result["frames_rerun"] == trial.frames

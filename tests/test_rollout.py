@@ -151,6 +151,6 @@ def test_the_headless_rerun_gives_the_real_outcome():
     cfg = quick_success()
     ro = run(cfg, [1], [StillController(), StillController()])
     trial = trial_from_rollout(ro, 0, [{"name": "still"}, {"name": "still"}])
-    again = rerun(trial, registry.make)
+    again = rerun(trial, registry.make_described)
     assert again.outcome == trial.outcome
     assert again.outcome["completion_time_s"] == 25 * cfg.dt and again.outcome["success"]

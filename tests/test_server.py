@@ -109,7 +109,7 @@ def test_a_keyboard_trial_is_recorded_and_replays_bit_for_bit(short, tmp_path):
     assert np.allclose(trial.tick_s[1:, 0], np.arange(75) * 0.02)
     assert np.all(trial.tick_s[1:, 1] >= trial.tick_s[1:, 0])
 
-    again = rerun(trial, registry.make)
+    again = rerun(trial, registry.make_described)
     assert compare_frames(trial, again)["identical"]
     assert cli.main(["replay", str(path), "--check"]) == 0
 
@@ -227,7 +227,7 @@ def test_two_people_play_together_by_code(tmp_path):
         moved = trial.herder_pos[-1] - trial.herder_pos[0]
         assert moved[0, 0] == pytest.approx(0.885)   # right at 1 m/s, to the wall
         assert moved[1, 0] == pytest.approx(-0.885)  # the other one left
-        assert compare_frames(trial, rerun(trial, registry.make))["identical"]
+        assert compare_frames(trial, rerun(trial, registry.make_described))["identical"]
 
 
 def test_the_viser_proxy_streams_only_for_known_sessions(short):
@@ -427,7 +427,7 @@ def test_a_rerun_refuses_a_different_model_than_the_recorded_one(short):
     forged = replace(trial, drivers=[trial.drivers[0],
                                      {"name": "ts", "path": "ts", "sha256": "0" * 64}])
     with pytest.raises(ValueError, match="would not be the same agent"):
-        rerun(forged, registry.make)
+        rerun(forged, registry.make_described)
 
 
 def test_the_trial_being_recorded_is_listed_as_recording(tmp_path):
