@@ -249,13 +249,12 @@ def make_decision_model(
 
 
 def recorded_params(driver: dict[str, Any]) -> dict[str, Any]:
-    """The parameters a recorded driver ran with, to rebuild it: its ``params``; a hybrid
-    recorded before they were recorded (issue 13) decided by argmax with no start delay."""
+    """The options a recorded trained network ran with, to rebuild it: its ``params``
+    (``describe``); one recorded before they were (issue 13) decided by argmax with no start
+    delay."""
     if "params" in driver:
         return dict(driver["params"])
-    if "method" in driver:
-        return {"decision": "argmax", "delay_min_s": 0.0, "delay_max_s": 0.0}
-    return {}
+    return {"decision": "argmax", "delay_min_s": 0.0, "delay_max_s": 0.0}
 
 
 def card_path(model_path: Path) -> Path:

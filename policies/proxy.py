@@ -187,8 +187,9 @@ class HumanProxy:
         return cls(net, card, path, name or path.stem)
 
     def describe(self) -> dict[str, Any]:
-        """Name, file and SHA-256, for recordings and summaries."""
-        return {"name": self.name, "path": str(self.path), "sha256": self.card["sha256"]}
+        """Name, file and SHA-256, for recordings and summaries (a re-run rebuilds it by
+        name: ``path`` names model zips only)."""
+        return {"name": self.name, "file": str(self.path), "sha256": self.card["sha256"]}
 
     def reset(self, state: WorldState, config: TaskConfig, herder: int,
               mask: np.ndarray | None = None) -> None:

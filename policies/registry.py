@@ -4,6 +4,9 @@
 argmax; ``ts-sampled``, ``ad-sampled`` and ``e2e-sampled`` are the same networks sampling their
 actions (``policies.hybrid``). A path to any trained model zip (with its card beside it) works as
 a name too. Trained agents take the parameters ``decision``, ``delay_min_s`` and ``delay_max_s``.
+``human-fit`` is the DPMP fitted to the experts' trials (trained/human-fit.json, ``herding
+fit``); ``ts-fit`` the TS network deciding with the fitted DPMP moving. ``human-proxy`` is the
+expert herders cloned (trained/human-proxy.pt, ``herding train human-proxy``).
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ from herding.drivers import Controller, StillController
 from policies.dpmp import DPMP, DPMPCOC
 from policies.proxy import human_proxy
 
-__all__ = ["REGISTRY", "make", "names"]
+__all__ = ["REGISTRY", "make", "make_described", "names"]
 
 
 def _hybrid(method: str, decision: str = "argmax") -> Callable[..., Controller]:
@@ -24,6 +27,19 @@ def _hybrid(method: str, decision: str = "argmax") -> Callable[..., Controller]:
         from policies.hybrid import HybridController
 
         return HybridController.load(method, **{"decision": decision, **params})
+
+    return load
+
+
+def _fitted(name: str) -> Callable[..., Controller]:
+    """The shipped fit to the experts (trained/human-fit.json; ``herding fit``)."""
+
+    def load(**params: Any) -> Controller:
+        from policies import fitted
+
+        if name == "ts-fit":
+            return fitted.ts_fit(**params)
+        return fitted.load_fitted(**params)
 
     return load
 
@@ -39,6 +55,8 @@ REGISTRY: dict[str, Callable[..., Controller]] = {
     "ad-sampled": _hybrid("ad", "sampled"),
     "e2e-sampled": _hybrid("e2e", "sampled"),
     "human-proxy": human_proxy,
+    "human-fit": _fitted("human-fit"),
+    "ts-fit": _fitted("ts-fit"),
 }
 
 
@@ -66,3 +84,19 @@ def make(name: str, **params: Any) -> Controller:
             f"unknown controller {name!r}; choose one of {known}, or a path to a model .zip"
         ) from None
     return factory(**params)
+
+
+def make_described(described: dict[str, Any]) -> Controller:
+    """The controller a recording's driver description names: by its path or registry name,
+    with the description's choices that change its arithmetic (``dpmp-coc``'s ``cube``; a
+    description without one was made with 'power') and a trained network's decision rule and
+    start delay (``policies.hybrid.recorded_params``). What a re-run of a recording needs if a
+    model's default arithmetic ever changes."""
+    name = described.get("path") or described["name"]
+    if name == "dpmp-coc":
+        return make(name, cube=described.get("cube", "power"))
+    if "method" in described:  # a trained network: its decision rule and start delay
+        from policies.hybrid import recorded_params
+
+        return make(name, **recorded_params(described))
+    return make(name)

@@ -21,7 +21,7 @@ from herding.config import preset
 __all__ = ["register"]
 
 
-def _partner_tools() -> tuple[Callable[[str], None], Callable[..., Any], list[str]]:
+def _partner_tools() -> tuple[Callable[[str], None], Callable[[str], Any], list[str]]:
     """check(name), make(name) and the offered names, for the server's partners."""
     from policies import registry
 
@@ -36,8 +36,8 @@ def _partner_tools() -> tuple[Callable[[str], None], Callable[..., Any], list[st
             raise ValueError(f"unknown partner {name!r}; choose one of human, "
                              f"{', '.join(registry.names())}, or a path to a model .zip")
 
-    def make(name: str, **params: Any) -> Any:
-        controller = registry.make(name, **params)
+    def make(name: str) -> Any:
+        controller = registry.make(name)
         if "torch" in sys.modules:
             import torch
 
@@ -100,10 +100,10 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
     trial = read_trial(args.file)
     if args.check:
+        from policies.registry import make_described
         from server.replay import compare_frames, rerun
 
-        _, make, _ = _partner_tools()
-        result = compare_frames(trial, rerun(trial, make))
+        result = compare_frames(trial, rerun(trial, make_described))
         print(json.dumps(result, indent=1))
         if result["identical"]:
             print(f"{args.file}: the headless re-run gives the same {trial.frames} frames, bit "

@@ -63,7 +63,10 @@ def test_recorded_params_rebuild_the_agent_and_legacy_hybrids_mean_no_delay():
     legacy = {"name": "ad", "path": "trained/ad.zip", "method": "ad", "sha256": "x"}
     assert recorded_params(legacy) == {"decision": "argmax", "delay_min_s": 0.0,
                                        "delay_max_s": 0.0}
-    assert recorded_params({"name": "still"}) == {}
+    rebuilt = registry.make_described(legacy | {"path": agent.describe()["path"]})
+    assert rebuilt.delay_s == (0.0, 0.0) and rebuilt.decision == "argmax"
+    assert registry.make_described(agent.describe()).describe()["params"] == \
+        agent.describe()["params"]
 
 
 def test_the_end_to_end_model_sets_the_velocity_in_the_herders_own_frame():
