@@ -1,4 +1,5 @@
-"""The shipped agents (``ts.zip``, ``ad.zip``) and their cards, as package data.
+"""The shipped agents (``ts.zip``, ``ad.zip``, ``e2e.zip``, ``human-proxy.pt``,
+``human-fit.json``) and their cards, as package data.
 
 A package only so that the agents travel in the wheel and are found through
 ``importlib.resources``; ``policies.hybrid.trained_dir()`` gives their folder. ``herding ship``
