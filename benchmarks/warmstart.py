@@ -195,13 +195,23 @@ def main() -> int:
                     help="fraction of the paper's budgets to train for (default 1; tests: tiny)")
     ap.add_argument("--hp", action="append", default=[], metavar="NAME=VALUE",
                     help="an extra hyperparameter for every run (repeatable)")
+    ap.add_argument("--runs", help="comma-separated runs to train, e.g. ts-scratch-s0 (default "
+                    "all, in order); run a second sweep with --runs beside the first to train two "
+                    "runs at a time, never the same run in both")
     ap.add_argument("--report-only", action="store_true", help="only write the report")
     args = ap.parse_args()
     if not 0 < args.scale <= 1:
         ap.error(f"--scale={args.scale}: must be in (0, 1]")
     hp = [a for v in args.hp for a in ("--hp", v)]
+    chosen = run_names(args.seeds)
+    if args.runs:
+        wanted = {r.strip() for r in args.runs.split(",") if r.strip()}
+        known = {f"{m}-{st}-s{sd}" for m, st, sd in chosen}
+        if not wanted <= known:
+            ap.error(f"--runs: unknown {', '.join(sorted(wanted - known))}")
+        chosen = [r for r in chosen if f"{r[0]}-{r[1]}-s{r[2]}" in wanted]
     if not args.report_only:
-        for method, start, seed in run_names(args.seeds):
+        for method, start, seed in chosen:
             budget = round(BUDGETS[method] * args.scale)
             status = train_run(args.out, method, start, seed, budget, hp)
             if status != 0:
