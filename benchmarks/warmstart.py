@@ -4,7 +4,9 @@ For TS and AD, ``--seeds`` runs each of the warm start (PPO from a network that 
 the DPMP pair, ``policies.pretrain``) and of from scratch (``--hp clone_worlds=0``, as the
 paper), up to the paper's budgets (10 M steps TS, 25 M AD). The runs go one after another, each
 a ``herding train`` process at the lowest priority with one torch thread; a run that was
-stopped goes on from its newest checkpoint (``--resume``), one that is done is skipped.
+stopped goes on from its newest checkpoint (``--resume``), one that is done is skipped, and one
+that another sweep is training (it holds the run folder's ``.lock``) is left to it, so two
+sweeps started side by side train two runs at a time.
 
     python benchmarks/warmstart.py --out runs/warmstart                # run or go on, then report
     python benchmarks/warmstart.py --out runs/warmstart --report-only  # report what is logged
@@ -20,6 +22,7 @@ while any run is short of its budget.
 from __future__ import annotations
 
 import argparse
+import fcntl
 import json
 import math
 import os
@@ -63,15 +66,21 @@ def train_run(out: Path, method: str, start: str, seed: int, budget: int,
     card = newest_card(folder, method)
     if card is not None and not card.get("checkpoint") and card["steps"] >= budget:
         return 0
-    resume = ["--resume"] if list(folder.glob(f"checkpoints/{method}_*_steps.zip")) else []
-    cmd = ["nice", "-n", "19", sys.executable, "-m", "server.cli", "train", method,
-           "--steps", str(budget), "--seed", str(seed), "--out", str(folder),
-           *HP, *hp, *STARTS[start], *resume]
     folder.mkdir(parents=True, exist_ok=True)
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
-    with open(folder / "log.txt", "a") as log:
-        print(f"{' '.join(cmd)}", file=log, flush=True)
-        return subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
+    with open(folder / ".lock", "w") as lock:
+        try:  # another sweep is training this run: leave it to that one
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            print(f"{folder.name}: another sweep is training it; skipped", file=sys.stderr)
+            return 0
+        resume = ["--resume"] if list(folder.glob(f"checkpoints/{method}_*_steps.zip")) else []
+        cmd = ["nice", "-n", "19", sys.executable, "-m", "server.cli", "train", method,
+               "--steps", str(budget), "--seed", str(seed), "--out", str(folder),
+               *HP, *hp, *STARTS[start], *resume]
+        env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
+        with open(folder / "log.txt", "a") as log:
+            print(f"{' '.join(cmd)}", file=log, flush=True)
+            return subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
 
 
 def _mean_sd(values: list[float]) -> str:
@@ -196,8 +205,7 @@ def main() -> int:
     ap.add_argument("--hp", action="append", default=[], metavar="NAME=VALUE",
                     help="an extra hyperparameter for every run (repeatable)")
     ap.add_argument("--runs", help="comma-separated runs to train, e.g. ts-scratch-s0 (default "
-                    "all, in order); run a second sweep with --runs beside the first to train two "
-                    "runs at a time, never the same run in both")
+                    "all, in order)")
     ap.add_argument("--report-only", action="store_true", help="only write the report")
     args = ap.parse_args()
     if not 0 < args.scale <= 1:

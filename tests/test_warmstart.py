@@ -58,3 +58,14 @@ def test_a_finished_run_is_not_trained_again(warmstart, tmp_path):
     _card(tmp_path / "ts-warm-s0", "ts.card.json", 1000, [(0, 1.0, 1)], checkpoint=False)
     assert warmstart.train_run(tmp_path, "ts", "warm", 0, 1000, []) == 0
     assert not (tmp_path / "ts-warm-s0" / "log.txt").exists()
+
+
+def test_a_run_another_sweep_holds_is_left_to_it(warmstart, tmp_path):
+    import fcntl
+
+    folder = tmp_path / "ts-warm-s0"
+    folder.mkdir()
+    with open(folder / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        assert warmstart.train_run(tmp_path, "ts", "warm", 0, 1000, []) == 0
+    assert not (folder / "log.txt").exists()
