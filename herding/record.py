@@ -38,7 +38,7 @@ import math
 import os
 import zlib
 from collections.abc import Iterator
-from contextlib import closing
+from contextlib import closing, suppress
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from types import TracebackType
@@ -522,12 +522,14 @@ class RecordingWriter:
 
     def abandon(self) -> None:
         """Stop writing without an end line: close the file, keep the partial file (for
-        ``read_partial_trial`` or the server's recovery)."""
+        ``read_partial_trial`` or the server's recovery). Never raises: on a full disk the
+        bytes that could not be written are lost, and what was flushed stays."""
         if self._open:
             try:
                 self._release()
             except OSError:
-                self._raw.close()
+                with suppress(OSError):  # a close that flushes fails again
+                    self._raw.close()
 
     def _discard(self) -> None:
         """Close and delete the partial file (for ``write_trial``'s failures)."""

@@ -19,12 +19,14 @@ flush point after a frame, or an end line already written) is read and re-writte
 
 from __future__ import annotations
 
+import dataclasses
 import gzip
 import json
 import os
 import struct
 import zlib
 from pathlib import Path
+from typing import Any
 
 from herding.record import FORMAT, FORMAT_VERSION, RecordingError, read_partial_trial, write_trial
 
@@ -121,9 +123,10 @@ def _scan(raw: bytes) -> tuple[_Cut | None, bytes, bool, bool]:
     return best, head.split(b"\n", 1)[0], inflate.eof, end_seen
 
 
-def _end_line(frames: int, why: str) -> bytes:
+def _end_line(frames: int, why: str, note: dict[str, Any] | None) -> bytes:
     end = {"success": False, "completion_time_s": None, "frames": frames,
-           "ended": "incomplete", "abort_reason": f"the recording was cut off ({why})"}
+           "ended": "incomplete", "abort_reason": f"the recording was cut off ({why})",
+           **(note or {})}
     return (json.dumps({"end": end, "frames": frames}, separators=(",", ":")) + "\n").encode()
 
 
@@ -137,12 +140,17 @@ def _check_header(path: Path, line: bytes) -> None:
         raise RecordingError(f"{path}, line 1: not a {FORMAT} version {FORMAT_VERSION} header")
 
 
-def salvage_partial(source: str | os.PathLike[str], dest: str | os.PathLike[str]) -> int:
+def salvage_partial(source: str | os.PathLike[str], dest: str | os.PathLike[str],
+                    note: dict[str, Any] | None = None) -> int:
     """Write to ``dest`` (which must not exist; its name ends in ``.gz``) the recording that
     the cut-off ``source`` holds, marked ``"ended": "incomplete"``, and fsync it; returns its
-    frames. ``source`` is only read. RecordingError if it holds no header or no complete
-    frame; OSError from the file system (``dest`` is then removed)."""
+    frames. ``note``: more fields for its end line (e.g. a better ``abort_reason``; not
+    ``success``, ``completion_time_s``, ``frames`` or ``ended``). ``source`` is only read.
+    RecordingError if it holds no header or no complete frame; OSError from the file system
+    (``dest`` is then removed)."""
     source, dest = Path(source), Path(dest)
+    if note and {"success", "completion_time_s", "frames", "ended"} & set(note):
+        raise ValueError(f"a note cannot change what the recording says: {sorted(note)}")
     raw = source.read_bytes()
     cut, header, finished, end_seen = None, b"", False, False
     if raw[:4] == b"\x1f\x8b\x08\x00":
@@ -150,7 +158,7 @@ def salvage_partial(source: str | os.PathLike[str], dest: str | os.PathLike[str]
     if cut is None or end_seen or cut.frames == 0:
         # not as the writer leaves a crash: read it all and write it anew
         trial = read_partial_trial(source)
-        write_trial(dest, trial)
+        write_trial(dest, dataclasses.replace(trial, outcome={**trial.outcome, **(note or {})}))
         return trial.frames
     _check_header(source, header)
     why = "it ends without its end line" if finished else "the file ends mid-stream"
@@ -159,7 +167,8 @@ def salvage_partial(source: str | os.PathLike[str], dest: str | os.PathLike[str]
             out.write(memoryview(raw)[:cut.offset])
             if not finished:
                 out.write(_LAST_BLOCK + struct.pack("<II", cut.crc, cut.size & 0xFFFFFFFF))
-            out.write(gzip.compress(_end_line(cut.frames, why), compresslevel=1, mtime=0))
+            out.write(gzip.compress(_end_line(cut.frames, why, note), compresslevel=1,
+                                    mtime=0))
             out.flush()
             os.fsync(out.fileno())
     except BaseException:

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Depends, HTTPException
+from fastapi import APIRouter, Depends, HTTPException, Request
 from fastapi.responses import FileResponse, PlainTextResponse
 from pydantic import BaseModel
 
@@ -178,9 +178,9 @@ def api_protocols(state: State) -> list[ProtocolInfo]:
 
 @router.post("/sessions", status_code=201, dependencies=[Depends(paced)],
              responses=_refusals(404, 422, 429, 503))
-def api_new_session(req: SessionRequest, state: State) -> NewSession:
+def api_new_session(req: SessionRequest, state: State, request: Request) -> NewSession:
     """Start a participant's run."""
-    session = state.new_session(req)
+    session = state.new_session(req, request.client.host if request.client else "")
     key = session.seats[0].key
     return NewSession(id=session.id, key=key, code=session.code if session.two_people else None,
                       play_url=f"/play/{session.id}?seat=0&key={key}")
@@ -188,17 +188,11 @@ def api_new_session(req: SessionRequest, state: State) -> NewSession:
 
 @router.post("/join", dependencies=[Depends(paced)], responses=_refusals(404, 409, 422, 429))
 def api_join(req: JoinRequest, state: State) -> Joined:
-    """A second person joins a human–human session by its code."""
-    code = req.code.upper()
-    for session in list(state.sessions.values()):
-        if session.code == code and session.two_people:
-            seat = session.seats[1]
-            if seat.send is not None and seat.participant != req.participant:
-                raise HTTPException(409, "this session already has its second person")
-            seat.participant = req.participant
-            return Joined(id=session.id, key=seat.key,
-                          play_url=f"/play/{session.id}?seat=1&key={seat.key}")
-    raise HTTPException(404, f"no session waiting for a partner with code {code}")
+    """A second person joins a human–human session by its code (once: the seat is then
+    theirs, reached with their own link)."""
+    session = state.join(req.code, req.participant)
+    key = session.seats[1].key
+    return Joined(id=session.id, key=key, play_url=f"/play/{session.id}?seat=1&key={key}")
 
 
 @router.get("/sessions", dependencies=staff, responses=_refusals(401))

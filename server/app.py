@@ -3,20 +3,26 @@
 The routes, by concern: the pages (``server.pages``), the REST API (``server.api``), the play
 and watch websockets (``server.sockets``) and the viser relay (``server.relay``); ``/web`` serves
 the pages' files. Who may do what is in ``server.auth``, the rate limits in
-``server.ratelimit``, the server's state (its sessions) in ``server.coplay``.
+``server.ratelimit``, the server's state (its sessions) in ``server.coplay``. The API's
+description (``/openapi.json``, and the ``/docs`` and ``/redoc`` pages that show it) is the
+experimenter's, like the data it describes: it needs the token.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import urllib.parse
 from collections.abc import AsyncIterator
 
-from fastapi import FastAPI
+from fastapi import APIRouter, Depends, FastAPI
+from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
+from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from server import api, pages, relay, sockets
-from server.coplay import CoPlay, ServerOptions
+from server.auth import experimenter
+from server.coplay import SWEEP_S, CoPlay, ServerOptions
 from server.ratelimit import ClientBuckets
 
 __all__ = ["ServerOptions", "create_app"]
@@ -26,16 +32,48 @@ def create_app(options: ServerOptions) -> FastAPI:
     """The co-play app (its CoPlay state is ``app.state.coplay``)."""
     coplay = CoPlay(options)
 
+    async def sweep() -> None:
+        while True:  # sessions that expired go, even when nobody asks for a new one
+            await asyncio.sleep(SWEEP_S)
+            await asyncio.to_thread(coplay.sweep)
+
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        sweeper = asyncio.create_task(sweep())
         yield
+        sweeper.cancel()
         await asyncio.to_thread(coplay.close)
 
-    app = FastAPI(title="Herding co-play", lifespan=lifespan,
+    app = FastAPI(title="Herding co-play", lifespan=lifespan, docs_url=None, redoc_url=None,
+                  openapi_url=None,
                   description="Human–AI herding in the browser: sessions, input, recordings.")
     app.state.coplay = coplay
     app.state.buckets = ClientBuckets()
     app.mount("/web", StaticFiles(directory=pages.WEB), name="web")
-    for module in (pages, api, sockets, relay):
-        app.include_router(module.router)
+    for router in (pages.router, api.router, sockets.router, relay.router, _docs(app)):
+        app.include_router(router)
     return app
+
+
+def _docs(app: FastAPI) -> APIRouter:
+    """``/openapi.json``, ``/docs`` (Swagger UI) and ``/redoc``, for the experimenter only
+    (401 without the token, like ``server.auth.experimenter``'s other routes)."""
+    router = APIRouter(include_in_schema=False, dependencies=[Depends(experimenter)])
+    title = f"{app.title}: the API"
+
+    def schema_url() -> str:  # the pages fetch the schema themselves: with the token
+        return "/openapi.json?token=" + urllib.parse.quote(app.state.coplay.options.token)
+
+    @router.get("/openapi.json")
+    def openapi() -> JSONResponse:
+        return JSONResponse(app.openapi())
+
+    @router.get("/docs")
+    def docs() -> HTMLResponse:
+        return get_swagger_ui_html(openapi_url=schema_url(), title=title)
+
+    @router.get("/redoc")
+    def redoc() -> HTMLResponse:
+        return get_redoc_html(openapi_url=schema_url(), title=title)
+
+    return router

@@ -1,8 +1,9 @@
 """Who may do what: the experimenter's token and each seat's key, as FastAPI dependencies.
 
-The experimenter's routes need the token (``?token=`` or ``Authorization: Bearer``): 401 over
-HTTP, close code 4401 on a websocket. A seat opens only with its own key (``?key=``; the session
-id alone opens nothing): 403 / 4403, and 404 / 4404 for a session or seat that does not exist.
+The experimenter's routes need the token (``?token=`` or ``Authorization: Bearer``, either one
+valid is enough): 401 over HTTP, close code 4401 on a websocket. A seat opens only with its own
+key (``?key=``; the session id alone opens nothing): 403 / 4403, and 404 / 4404 for a session
+or seat that does not exist.
 Keys and tokens are compared in constant time.
 """
 
@@ -23,12 +24,14 @@ __all__ = ["Seated", "experimenter", "key_ok", "seated", "token_ok"]
 
 
 def token_ok(expected: str, headers: Any, query: Any) -> bool:
-    """Whether a request carries the experimenter's token (header or query parameter)."""
-    given = query.get("token") or ""
+    """Whether a request carries the experimenter's token, as ``?token=`` or as
+    ``Authorization: Bearer``: either one valid is enough, so a wrong header never hides a
+    right query parameter. Both are compared in constant time."""
     auth = headers.get("authorization", "")
-    if auth.lower().startswith("bearer "):
-        given = auth[7:].strip()
-    return secrets.compare_digest(given.encode(), expected.encode())
+    given = [query.get("token") or "", auth[7:].strip() if auth.lower().startswith("bearer ")
+             else ""]
+    ok = [secrets.compare_digest(g.encode(), expected.encode()) for g in given]
+    return any(ok)
 
 
 def key_ok(session: Stage, seat: int, key: str) -> bool:

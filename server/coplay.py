@@ -1,14 +1,28 @@
 """The server's state: how it was started, its live sessions, and the viser relay.
 
 ``CoPlay`` is created once per app (``app.state.coplay``; the ``coplay`` dependency hands it to
-a route). It makes new sessions, finds them by id, and closes the ones nobody will come back
-to when room is needed.
+a route). It makes new sessions, finds them by id, lets a second person join by code
+(``server.joining``), and closes the sessions that expired or that nobody will come back to.
+
+What one client, or many, can hold (finding 2 of issue 12):
+- at most ``MAX_SESSIONS`` live sessions (a session that is done does not count), then 503;
+- at most ``ServerOptions.unstarted_per_client`` (``UNSTARTED_PER_CLIENT``) sessions whose
+  first trial has not started per client address, then 429;
+- a session whose first trial has not started, with nobody connected to it, expires
+  ``UNJOINED_S`` after it was made or last left (its link then opens nothing);
+- one whose first trial has not started ``UNSTARTED_S`` after it was made is closed, even
+  with its page open, when a new participant needs its place (the page is told why).
+
+So however many addresses make sessions, a burst of them locks a real participant out for
+``UNSTARTED_S`` at most. Sessions that ran a trial are closed when nobody has been connected
+for ``IDLE_S`` and room is needed, or once they are done and nobody is connected.
 """
 
 from __future__ import annotations
 
 import logging
 import secrets
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -19,22 +33,35 @@ from starlette.requests import HTTPConnection
 
 from herding.config import PRESETS
 from herding.drivers import Controller
+from server import joining
 from server.messages import SessionRequest
 from server.protocol import Protocol, ProtocolError, quick_protocol
 from server.relay import ViserRelay
 from server.session import Session, SessionSettings
-from server.stage import Stage
+from server.stage import EXPIRED, Stage
 from server.states import SessionState
 from server.store import FolderLock, Participants, check_writable, recover_partials
 
-__all__ = ["IDLE_S", "MAX_SESSIONS", "CoPlay", "ServerOptions", "coplay"]
+__all__ = ["IDLE_S", "MAX_SESSIONS", "SWEEP_S", "UNJOINED_S", "UNSTARTED_PER_CLIENT",
+           "UNSTARTED_S", "CoPlay", "ServerOptions", "coplay"]
 
 log = logging.getLogger("herding.server")
 
 MAX_SESSIONS = 64
-"""Live sessions a server holds at once; a new participant beyond that gets 503."""
+"""Live sessions (not done) a server holds at once; a new participant beyond that gets 503."""
 IDLE_S = 3600.0
-"""A session nobody has been connected to for this long, s, is closed when room is needed."""
+"""A session that ran a trial and that nobody has been connected to for this long, s, is
+closed when room is needed."""
+UNJOINED_S = 120.0
+"""A session whose first trial has not started and that nobody is connected to expires this
+long after it was made or last left, s."""
+UNSTARTED_S = 600.0
+"""A session whose first trial has not started this long after it was made, s, is closed
+when a new participant needs its place, even with its page open."""
+UNSTARTED_PER_CLIENT = 4
+"""Sessions whose first trial has not started that one client address may hold at once."""
+SWEEP_S = 5.0
+"""How often expired sessions are looked for, s (also on every new session)."""
 
 
 @dataclass
@@ -59,6 +86,9 @@ class ServerOptions:
     token: str = field(default_factory=lambda: secrets.token_urlsafe(18))
     """The experimenter's token: the live sessions, the recordings, the protocols and the
     watch pages need it (``Authorization: Bearer TOKEN`` or ``?token=TOKEN``)."""
+    unstarted_per_client: int = UNSTARTED_PER_CLIENT
+    """Sessions not yet started one client address may hold (raise it for a lab whose
+    machines reach the server through one address)."""
 
 
 class CoPlay:
@@ -74,6 +104,13 @@ class CoPlay:
         self.settings = SessionSettings(options.recordings, options.make_partner,
                                         options.countdown_s, options.max_trials)
         self.sessions: dict[str, Stage] = {}
+        self.creators: dict[str, str] = {}
+        """The client address each live session was made from, by session id."""
+        self._join_failures: dict[str, int] = {}
+        """Wrong join codes aimed at each session (``server.joining``), by session id."""
+        self._lock = threading.Lock()
+        """Guards the sessions, their creators and the join failures: routes run in a thread
+        pool."""
         self.relay = ViserRelay()
         self.viser = self.relay.server
         """The viser server (listening on 127.0.0.1 only)."""
@@ -103,20 +140,60 @@ class CoPlay:
             raise HTTPException(404, "no such session (it may have ended with a restart)")\
                 from None
 
-    def _evict(self) -> None:
-        """Close the sessions nobody will come back to: over, or unattended for
-        ``IDLE_S``, with nobody connected (their recordings are all kept)."""
-        now = time.time()
-        for sid, s in list(self.sessions.items()):
-            if not isinstance(s, Session) or any(x.send for x in s.seats) or s.watchers:
-                continue
-            if s.state == SessionState.DONE or now - s.last_activity > IDLE_S:
-                self.sessions.pop(sid, None)
-                s.close()
+    def _expired(self, s: Stage, now: float, need_room: bool) -> str | None:
+        """Why session ``s`` is to be closed now (a sentence for its page), or None."""
+        if not isinstance(s, Session):
+            return None
+        connected = any(x.send for x in s.seats) or bool(s.watchers)
+        if not _started(s):
+            if not connected and now - s.last_activity > UNJOINED_S:
+                return "nobody came"
+            if need_room and now - s.created > UNSTARTED_S:
+                return (f"This session expired: its first trial did not start within "
+                        f"{UNSTARTED_S / 60:.0f} minutes. Start again from the start page.")
+            return None
+        if connected:
+            return None
+        if s.state == SessionState.DONE or (need_room and now - s.last_activity > IDLE_S):
+            return "over"
+        return None
 
-    def new_session(self, req: SessionRequest) -> Session:
-        """A participant's new run: a protocol, or quick play with a partner (422 for a
-        request that names what this server does not offer; 503 when it is full)."""
+    def _live(self) -> int:
+        """Sessions that count against ``MAX_SESSIONS``: those not done."""
+        return sum(1 for s in self.sessions.values()
+                   if isinstance(s, Session) and s.state != SessionState.DONE)
+
+    def _drop(self, need_room: bool) -> list[tuple[Stage, str]]:
+        """Take the expired sessions out (under the lock); returns them with why."""
+        now = time.time()
+        out = []
+        for sid, s in list(self.sessions.items()):
+            why = self._expired(s, now, need_room)
+            if why is not None:
+                out.append((self.sessions.pop(sid), why))
+                self.creators.pop(sid, None)
+                self._join_failures.pop(sid, None)
+        return out
+
+    @staticmethod
+    def _close(dropped: list[tuple[Stage, str]]) -> None:
+        """Close sessions taken out, telling any page still open why (their recordings are
+        all kept)."""
+        for s, why in dropped:
+            log.info("session %s closed: %s", s.id[:6], why)
+            s.end_links(EXPIRED, why)
+            s.close()
+
+    def sweep(self) -> None:
+        """Close the sessions that expired (run every ``SWEEP_S``)."""
+        with self._lock:
+            dropped = self._drop(need_room=False)
+        self._close(dropped)
+
+    def new_session(self, req: SessionRequest, client: str = "") -> Session:
+        """A participant's new run, made from the address ``client``: a protocol, or quick
+        play with a partner (422 for a request that names what this server does not offer;
+        503 when it is full; 429 when ``client`` holds its most sessions not yet started)."""
         if req.protocol and req.partner:
             raise HTTPException(422, "give a protocol or a partner, not both")
         if req.protocol:
@@ -135,16 +212,81 @@ class CoPlay:
                                           self.options.check_partner)
             except ProtocolError as err:
                 raise HTTPException(422, str(err).removeprefix("quick play: ")) from None
-        self._evict()
-        if len(self.sessions) >= MAX_SESSIONS:
-            raise HTTPException(503, f"the server is full ({MAX_SESSIONS} sessions); try "
-                                "again when a session has ended")
-        number = self.participants.number(protocol.name, req.participant)
-        session = Session(protocol, req.participant, number, self.settings)
-        self.sessions[session.id] = session
+        dropped: list[tuple[Stage, str]] = []
+        try:
+            with self._lock:
+                dropped = self._drop(need_room=False)
+                if self._live() >= MAX_SESSIONS:
+                    dropped += self._drop(need_room=True)
+                self._check_room(client)
+                number = self.participants.number(protocol.name, req.participant)
+                session = Session(protocol, req.participant, number, self.settings)
+                self.sessions[session.id] = session
+                self.creators[session.id] = client
+        finally:
+            self._close(dropped)  # outside the lock: closing waits for their threads
         log.info("session %s: participant %s, protocol %s (participant #%d)",
                  session.id[:6], req.participant, protocol.name, number)
         return session
+
+    def _check_room(self, client: str) -> None:
+        """503 when the server is full, 429 when ``client`` holds its most sessions not yet
+        started (under the lock)."""
+        if self._live() >= MAX_SESSIONS:
+            raise HTTPException(503, f"the server is full ({MAX_SESSIONS} sessions); try "
+                                "again when a session has ended")
+        cap = self.options.unstarted_per_client
+        mine = sum(1 for sid, s in self.sessions.items()
+                   if self.creators.get(sid) == client and not _started(s))
+        if mine >= cap:
+            raise HTTPException(429, f"{mine} sessions made from your address have not "
+                                f"started yet (at most {cap}); start one, or try again in "
+                                f"{UNJOINED_S / 60:.0f} minutes")
+
+    def join(self, code: str, participant: str) -> Session:
+        """Seat 1 of the human–human session whose code this is, for ``participant``: once.
+        404 for a code no session has now (a wrong guess counts against the sessions its tag
+        names, and ``joining.JOIN_FAILURES`` of them replace a session's code), 409 for a
+        code already used (the seat stays its first claimant's, reached with their link)."""
+        given = joining.normalise(code)
+        rotated: list[Session] = []
+        with self._lock:
+            aimed = [s for s in self.sessions.values() if isinstance(s, Session)
+                     and s.two_people and given is not None
+                     and joining.tag(s.code) == joining.tag(given)]
+            found = [s for s in aimed if joining.matches(s.code, given or "")]
+            if found:
+                (session,) = found
+                seat = session.seats[1]
+                if seat.participant is not None:
+                    raise HTTPException(409, "this code has been used: the session has its "
+                                        "second person, who goes on with their own link")
+                seat.participant = participant
+                self._join_failures.pop(session.id, None)
+                log.info("session %s: %s joined by code", session.id[:6], participant)
+                return session
+            for s in aimed:
+                if s.seats[1].participant is not None:
+                    continue
+                failures = self._join_failures.get(s.id, 0) + 1
+                self._join_failures[s.id] = failures
+                if failures >= joining.JOIN_FAILURES:
+                    s.code = joining.new_code()
+                    self._join_failures.pop(s.id, None)
+                    rotated.append(s)
+        for s in rotated:
+            log.warning("session %s: %d wrong join codes; it has a new code", s.id[:6],
+                        joining.JOIN_FAILURES)
+            s.broadcast_status()  # the participant's page shows the new code
+        shown = given or code.strip().upper()
+        raise HTTPException(404, f"no session waiting for a partner with code {shown}")
+
+
+def _started(s: Stage) -> bool:
+    """Whether a session's first trial has started (a replay counts as started)."""
+    if not isinstance(s, Session):
+        return True
+    return s.trial_index > 0 or s.state not in (SessionState.WAITING, SessionState.READY)
 
 
 def coplay(conn: HTTPConnection) -> CoPlay:

@@ -144,5 +144,7 @@ class JoinRequest(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    code: Annotated[str, Field(pattern=r"^[A-Fa-f0-9]{6}$")]
+    code: Annotated[str, Field(pattern=r"^[A-Za-z0-9 -]{10,20}$")]
+    """The session's code as its participant's page shows it (``server.joining``: ten
+    symbols; case, spaces and dashes do not matter)."""
     participant: _Name

@@ -35,13 +35,14 @@ def _viser_page(request: Request, path: str, viser_path: str,
                 **params: Any) -> HTMLResponse | RedirectResponse:
     """viser's client page with our script and style at the top of <head> (before viser's
     scripts, so our capture-phase listeners run first). Without a ``websocket`` parameter it
-    redirects to itself with one pointing at ``viser_path`` on this host, keeping the other
-    parameters (viser reads ``?websocket=`` to know where to connect)."""
+    redirects to itself with one, ``viser_path``, keeping the other parameters (viser reads
+    ``?websocket=`` to know where to connect). The redirect is relative and names no host:
+    the request's ``Host`` header never reaches a link that carries a key or token. The
+    page's own script (``web/play.js``) makes the path a ``ws://`` address on the host the
+    browser loaded the page from, before viser reads it."""
     if "websocket" not in request.query_params:
-        scheme = "wss" if request.url.scheme == "https" else "ws"
-        host = request.headers.get("host", request.url.netloc)
         query = urllib.parse.urlencode({**request.query_params, **params,
-                                        "websocket": f"{scheme}://{host}{viser_path}"})
+                                        "websocket": viser_path})
         return RedirectResponse(f"{path}?{query}", status_code=307)
     html = VISER_CLIENT.read_text(encoding="utf-8")
     return HTMLResponse(html.replace("<head>", "<head>\n"

@@ -6,8 +6,18 @@ it came in. The relay notes the local port of each connection it opens to viser;
 of the connection has that port as its remote end (``_viser_peer_port``), which tells the relay
 which session and seat the tab belongs to.
 
-Route: ``WS /viser/{session}/{seat}``, seat 0 or 1 with that seat's ``?key=``, or ``view``
-with the experimenter's token.
+What a tab sends goes to viser only if it is on ``ALLOWED``, the one message the scene needs
+(viser 1.1's client → server messages are listed in ``viser._messages``): the camera state,
+by which viser learns of the tab and its view. Everything else, a ``ShareUrlRequest`` (which
+would make viser open a public tunnel to itself) among it, and text frames, messages over
+``MAX_UP_BYTES`` and more than ``server.stage.VISER_RATE`` a second for the seat, are
+dropped, counted and logged (a few lines a tab, ``_LOG_EVERY_S`` apart).
+
+A seat has one viser tab, its newest page's (``server.stage.Stage.take_seat``); the tab it
+replaces is closed (4409), and a replaced page's tab is refused (403).
+
+Route: ``WS /viser/{session}/{seat}?key=K&tab=T``, seat 0 or 1 with that seat's key, or
+``view`` with the experimenter's token.
 """
 
 from __future__ import annotations
@@ -19,21 +29,49 @@ import logging
 from typing import TYPE_CHECKING, Annotated
 
 import viser
+import viser._messages as viser_messages
 import websockets
 from fastapi import APIRouter, Depends, WebSocket, WebSocketException
 
 from server.auth import key_ok, token_ok
-from server.stage import Stage
+from server.ratelimit import TokenBucket
+from server.stage import REPLACED, VISER_RATE, Stage, page_tab
 
 if TYPE_CHECKING:  # the state module builds the relay
     from server.coplay import CoPlay
 
-__all__ = ["VISER_SUBPROTOCOL", "ViserRelay", "router"]
+__all__ = ["ALLOWED", "MAX_UP_BYTES", "VISER_SUBPROTOCOL", "ViserRelay", "router", "screen"]
 
 log = logging.getLogger("herding.server")
 
 VISER_SUBPROTOCOL = f"viser-v{viser.__version__}"
 """The websocket subprotocol viser's client asks for."""
+ALLOWED: frozenset[type[viser_messages.Message]] = frozenset({
+    viser_messages.ViewerCameraMessage,
+})
+"""The client → server viser messages relayed: the camera state (viser reports a tab once it
+has sent one). The page has no viser GUI, no pointer or drag events, no uploads, no share
+button and no render or storage requests, so every other client message is dropped."""
+MAX_UP_BYTES = 4096
+"""Largest message from a tab relayed to viser, bytes (a camera state is about 200)."""
+_LOG_EVERY_S = 10.0
+"""A tab's dropped messages are logged at most this often, s (with the count so far)."""
+
+
+def screen(raw: bytes | str) -> str | None:
+    """Why a tab's message must not reach viser, or None if it may (an ``ALLOWED`` message,
+    decoded as viser would decode it)."""
+    if not isinstance(raw, bytes):
+        return "a text frame"
+    if len(raw) > MAX_UP_BYTES:
+        return f"a message of {len(raw)} bytes"
+    try:
+        message = viser_messages.Message.deserialize(raw)
+    except Exception:  # anything viser could not read
+        return "a message that is not viser's"
+    if type(message) not in ALLOWED:
+        return type(message).__name__
+    return None
 
 
 def _viser_peer_port(server: viser.ViserServer, client_id: int) -> int | None:
@@ -81,19 +119,36 @@ class ViserRelay:
         """Stop the viser server."""
         self.server.stop()
 
-    async def relay(self, ws: WebSocket, session: Stage, seat: int | None) -> None:
-        """Relay one accepted browser tab's websocket to viser and back, until either side
-        closes. seat: the person's seat the tab draws for, None for a viewer."""
+    async def relay(self, ws: WebSocket, session: Stage, seat: int | None,
+                    tab: str = "") -> None:
+        """Relay one browser tab's websocket (accepted here) to viser and back, until either
+        side closes. seat: the person's seat the tab draws for, None for a viewer; tab: the
+        page it belongs to (a seat has one tab: the newest page's)."""
+        loop = asyncio.get_running_loop()
+        ending: list[int] = []
+        ended = asyncio.Event()
+
+        def end(code: int, message: str) -> None:  # a newer page took the seat over
+            loop.call_soon_threadsafe(lambda: (ending.append(code), ended.set()))
+
+        if seat is not None and not session.take_seat(seat, "viser", tab, end):
+            raise WebSocketException(REPLACED, "a newer page has this seat")
+        await ws.accept(subprotocol=VISER_SUBPROTOCOL)
         url = f"ws://127.0.0.1:{self.server.get_port()}"
         try:
             upstream = await websockets.connect(url, subprotocols=[VISER_SUBPROTOCOL],
                                                 max_size=None, compression=None)
         except (OSError, TimeoutError, websockets.WebSocketException) as err:
             log.error("session %s: viser did not take the tab: %s", session.id[:6], err)
+            if seat is not None:
+                session.leave_seat(seat, "viser", end)
             await ws.close(code=1011, reason="the scene server is not available")
             return
         port = upstream.local_address[1]
         self._pending[port] = (session, seat)  # before viser can report the tab
+        allowance = (session.seats[seat].viser_allowance if seat is not None
+                     else TokenBucket(VISER_RATE, VISER_RATE))
+        tag = f"session {session.id[:6]} viser tab of seat {'view' if seat is None else seat}"
 
         async def down() -> None:
             async for message in upstream:
@@ -104,25 +159,38 @@ class ViserRelay:
                     await ws.send_text(message)
 
         async def up() -> None:
+            dropped = 0
+            logged = -_LOG_EVERY_S
             while True:
                 raw = await ws.receive()
                 if raw["type"] == "websocket.disconnect":
                     return
-                if raw.get("bytes") is not None:
-                    await upstream.send(raw["bytes"])
-                elif raw.get("text") is not None:
-                    await upstream.send(raw["text"])
+                data = raw.get("bytes")
+                data = data if data is not None else raw.get("text", "")
+                why = screen(data) if allowance.allow() else "over the seat's message rate"
+                if why is None:
+                    await upstream.send(data)
+                    continue
+                dropped += 1
+                session.viser_dropped += 1
+                now = loop.time()
+                if now - logged >= _LOG_EVERY_S:
+                    logged = now
+                    log.warning("%s: dropped %s (%d dropped so far)", tag, why, dropped)
 
-        tasks = [asyncio.create_task(down()), asyncio.create_task(up())]
+        tasks = [asyncio.create_task(down()), asyncio.create_task(up()),
+                 asyncio.create_task(ended.wait())]
         try:
             await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
         finally:
             for t in tasks:
                 t.cancel()
+            if seat is not None:
+                session.leave_seat(seat, "viser", end)
             self._pending.pop(port, None)
             await upstream.close()
             with contextlib.suppress(Exception):
-                await ws.close()
+                await ws.close(code=ending[0] if ending else 1000)
 
 
 router = APIRouter()
@@ -149,5 +217,4 @@ async def viser_tab(ws: WebSocket, tab: Annotated[tuple[Stage, int | None], Depe
                     ) -> None:
     """A browser tab's viser websocket (seat 0, 1 or ``view``), relayed to viser."""
     session, seat = tab
-    await ws.accept(subprotocol=VISER_SUBPROTOCOL)
-    await ws.app.state.coplay.relay.relay(ws, session, seat)
+    await ws.app.state.coplay.relay.relay(ws, session, seat, page_tab(ws))

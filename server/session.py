@@ -15,7 +15,6 @@ recorded, and every tab of the session gets the new positions (one viser atomic 
 from __future__ import annotations
 
 import logging
-import secrets
 import threading
 import time
 from collections.abc import Callable
@@ -30,6 +29,7 @@ from herding.rollout import TrialRunner
 from herding.world import reset
 from policies.human import ReleaseEvent
 from server.clock import TrialClock
+from server.joining import new_code
 from server.protocol import Protocol, TrialPlan
 from server.stage import Stage
 from server.states import PLAYING, TRANSITIONS, SessionState
@@ -75,8 +75,9 @@ class Session(Stage):
     def __init__(self, protocol: Protocol, participant: str, participant_number: int,
                  settings: SessionSettings) -> None:
         super().__init__()
-        self.code = secrets.token_hex(3).upper()
-        """Short code by which a second person joins (human–human blocks)."""
+        self.code = new_code()
+        """The code by which a second person joins (human–human blocks), once
+        (``server.joining``)."""
         self.protocol = protocol
         self.participant_number = participant_number
         self.settings = settings

@@ -1,15 +1,19 @@
 """The play and watch websockets.
 
-- ``WS /ws/play/{session}?seat=N&key=K``: a person's page. Input in (``server.messages``),
-  status out. Each input message becomes its typed event once, on arrival, and goes to the
-  seat's ``HumanController``.
+- ``WS /ws/play/{session}?seat=N&key=K&tab=T``: a person's page (``tab``: the page's own
+  random id). Input in (``server.messages``), status out. Each input message becomes its
+  typed event once, on arrival, and goes to the seat's ``HumanController``. A seat has one
+  play socket, the newest page's (``server.stage.Stage.take_seat``): the one it replaces
+  gets ``{"type": "ended", "code": 4409, "message": ...}`` and is closed with that code, as
+  is every page of a session that expired (4410).
 - ``WS /ws/watch/{session}?token=T``: the experimenter's watch page; status out, its pings
   answered, and nothing else it sends is acted on.
 
 Bad input (not JSON, unknown ``type``, wrong types, NaN, out of range, larger than
-``MAX_MESSAGE_BYTES``, binary, or more than ``RATE_LIMIT`` messages/s) is answered with an
-``{"type": "error"}`` message (at most ``ERROR_REPLIES`` a second), logged, and dropped; the
-session's loop and the other sessions never wait on it.
+``MAX_MESSAGE_BYTES``, binary, or more than ``RATE_LIMIT`` messages/s for the seat, whichever
+of its sockets they come from) is answered with an ``{"type": "error"}`` message (at most
+``ERROR_REPLIES`` a second for the seat), logged, and dropped; the session's loop and the
+other sessions never wait on it.
 """
 
 from __future__ import annotations
@@ -26,9 +30,9 @@ from pydantic import ValidationError
 from server.auth import Seated, experimenter, seated
 from server.coplay import CoPlay, coplay
 from server.messages import INPUT_MESSAGES, parse_client_message
-from server.ratelimit import ERROR_REPLIES, RATE_LIMIT, TokenBucket
+from server.ratelimit import RATE_LIMIT
 from server.session import Session
-from server.stage import Stage
+from server.stage import REPLACED, REPLACED_TEXT, Stage, page_tab
 
 __all__ = ["MAX_MESSAGE_BYTES", "router"]
 
@@ -39,7 +43,6 @@ MAX_MESSAGE_BYTES = 1024
 
 router = APIRouter()
 
-
 class _Outbox:
     """Messages to one page, queued so that the session's loop never waits on the network."""
 
@@ -47,10 +50,14 @@ class _Outbox:
         self.ws = ws
         self.loop = asyncio.get_running_loop()
         self.queue: asyncio.Queue[dict[str, Any]] = asyncio.Queue(maxsize=256)
+        self.closing: int | None = None
+        """The close code once ``end`` was called."""
         self.task = asyncio.create_task(self._run())
 
     def put(self, msg: dict[str, Any]) -> None:
-        """Queue a message (in the event loop's thread)."""
+        """Queue a message (in the event loop's thread); nothing more once it is ending."""
+        if self.closing is not None:
+            return
         if self.queue.full():  # a page that does not read: drop its oldest status
             self.queue.get_nowait()
         self.queue.put_nowait(msg)
@@ -59,9 +66,27 @@ class _Outbox:
         """Queue a message from any thread."""
         self.loop.call_soon_threadsafe(self.put, msg)
 
+    def end(self, code: int, message: str) -> None:
+        """Tell the page why, then close its socket with ``code`` (from any thread)."""
+        self.loop.call_soon_threadsafe(self._end, code, message)
+
+    def _end(self, code: int, message: str) -> None:
+        if self.closing is None:
+            self.put({"type": "ended", "code": code, "message": message})
+            self.closing = code
+            if self.queue.full():
+                self.queue.get_nowait()
+            self.queue.put_nowait(_CLOSE)
+
     async def _run(self) -> None:
-        while True:
-            await self.ws.send_json(await self.queue.get())
+        while (msg := await self.queue.get()) is not _CLOSE:
+            await self.ws.send_json(msg)
+        with contextlib.suppress(Exception):  # the page may be gone already
+            await self.ws.close(code=self.closing or 1000)
+
+
+_CLOSE: dict[str, Any] = {}
+"""Queued after a page's last message: close its socket."""
 
 
 def _describe_error(err: ValidationError) -> str:
@@ -113,8 +138,11 @@ async def play_socket(ws: WebSocket, place: Annotated[Seated, Depends(seated)]) 
 async def _play(ws: WebSocket, session: Stage, seat: int) -> None:
     outbox = _Outbox(ws)
     put, send = outbox.put, outbox.send
-    messages = TokenBucket(RATE_LIMIT, RATE_LIMIT)
-    replies = TokenBucket(ERROR_REPLIES, ERROR_REPLIES)
+    if not session.take_seat(seat, "play", page_tab(ws), outbox.end):
+        outbox.end(REPLACED, REPLACED_TEXT)
+        await outbox.task
+        return
+    messages, replies = session.seats[seat].allowance, session.seats[seat].replies
     rejected = 0
     tag = f"session {session.id[:6]} seat {seat}"
 
@@ -164,5 +192,6 @@ async def _play(ws: WebSocket, session: Stage, seat: int) -> None:
         pass
     finally:
         outbox.task.cancel()
+        session.leave_seat(seat, "play", outbox.end)
         if session.seats[seat].send is send:
             session.disconnect(seat)

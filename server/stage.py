@@ -4,30 +4,74 @@ draw its world, its status, and its tick statistics.
 ``Stage`` is the base of ``server.session.Session`` (co-play) and
 ``server.replay.ReplaySession`` (a recording played back); the sockets (``server.sockets``)
 and the viser relay (``server.relay``) talk to a stage only through it.
+
+One page per seat: each page (a browser tab) names itself with a random ``tab`` id in its
+play socket's and its viser tab's URLs. A seat holds one play socket and one viser tab, both
+of the page that came last (``Stage.take_seat``): a newer page takes over, and the older
+one's connections are told so and closed (close code ``REPLACED``); a replaced page cannot
+come back (reloading it makes it a new page, which takes over in turn). A trial goes on
+through a takeover: the seat is never left empty. Every connection of a seat draws on the
+seat's one message allowance (``Seat.allowance``), however often it reconnects.
 """
 
 from __future__ import annotations
 
 import logging
+import re
 import secrets
 import threading
 from abc import ABC, abstractmethod
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from starlette.requests import HTTPConnection
+
 from herding.config import TaskConfig
 from herding.measures import inside
 from herding.world import WorldState
 from policies.human import HumanController
+from server import ratelimit
 from server.clock import TickStats
+from server.ratelimit import TokenBucket
 from server.scene import CAMERA_FOV, FieldView, camera_height
 from server.states import SessionState
 
-__all__ = ["Seat", "Stage"]
+__all__ = ["EXPIRED", "REPLACED", "REPLACED_TEXT", "RETIRED_TABS", "VISER_RATE", "Seat",
+           "Stage", "page_tab"]
 
 log = logging.getLogger("herding.server")
+
+REPLACED = 4409
+"""Close code of a connection whose seat a newer page took over."""
+EXPIRED = 4410
+"""Close code of a connection whose session was closed (it expired)."""
+RETIRED_TABS = 16
+"""Replaced pages a seat remembers (and keeps out)."""
+VISER_RATE = 60.0
+"""viser messages per second a seat's tab may send (bursts of as many); the page sends a
+camera state when it opens and when its size changes."""
+REPLACED_TEXT = ("This session was opened in another tab or window, which now plays it. "
+                  "Reload this page to play here instead.")
+
+End = Callable[[int, str], None]
+"""Closes one connection, with a close code and a sentence for its page (thread-safe)."""
+
+
+_TAB = re.compile(r"[A-Za-z0-9_-]{8,64}")
+
+
+def page_tab(conn: HTTPConnection) -> str:
+    """The page a connection comes from: its ``?tab=`` id, or a new one for a connection
+    that names none (each such connection is a page of its own)."""
+    tab = conn.query_params.get("tab", "")
+    return tab if _TAB.fullmatch(tab) else "_" + secrets.token_urlsafe(12)
+
+
+def _bucket(rate: float) -> TokenBucket:
+    return TokenBucket(rate, rate)
 
 
 @dataclass
@@ -44,6 +88,18 @@ class Seat:
     key: str = field(default_factory=lambda: secrets.token_urlsafe(12))
     """The seat's own key, in its person's links: the session id alone opens no seat (a
     person who joined by code learns the id, but only seat 1's key)."""
+    allowance: TokenBucket = field(default_factory=lambda: _bucket(ratelimit.RATE_LIMIT))
+    """Play-socket messages, for all the seat's sockets together."""
+    replies: TokenBucket = field(default_factory=lambda: _bucket(ratelimit.ERROR_REPLIES))
+    """Error replies to the seat's sockets, together."""
+    viser_allowance: TokenBucket = field(default_factory=lambda: _bucket(VISER_RATE))
+    """viser messages from the seat's tabs, together."""
+    tab: str | None = None
+    """The page that holds the seat now (its ``tab`` id)."""
+    retired: deque[str] = field(default_factory=lambda: deque(maxlen=RETIRED_TABS))
+    """Pages that were taken over; they stay out."""
+    links: dict[str, End] = field(default_factory=dict)
+    """The seat's connections, by kind ("play", "viser"): how to close each."""
 
 
 class Stage(ABC):
@@ -61,6 +117,8 @@ class Stage(ABC):
         self.stats = TickStats()
         self.bytes_out = 0
         """Bytes sent to this session's viser tabs so far (counted by the proxy)."""
+        self.viser_dropped = 0
+        """Messages from this session's viser tabs the relay dropped (not on its list)."""
         self.recordings: list[str] = []
         self.writing: Path | None = None
         """The partial file of the trial being recorded now, if one is."""
@@ -82,6 +140,45 @@ class Stage(ABC):
     def people_seats(self) -> list[int]:
         """The seats people sit in: seat 0, and seat 1 when a block is human–human."""
         return [0, 1] if self.two_people else [0]
+
+    def take_seat(self, seat: int, kind: str, tab: str, end: End) -> bool:
+        """A connection of ``kind`` ("play" or "viser") from page ``tab`` takes ``seat``;
+        ``end`` closes it. False for a page that was taken over (it stays out). Otherwise
+        the seat's connections from any other page are closed (``REPLACED``), as is its
+        earlier connection of this kind, and this one is the seat's."""
+        with self._lock:
+            s = self.seats[seat]
+            if tab in s.retired:
+                return False
+            if s.tab != tab:
+                if s.tab is not None:
+                    s.retired.append(s.tab)
+                    log.info("session %s seat %d: a newer page took over", self.id[:6], seat)
+                s.tab = tab
+                old = list(s.links.values())
+                s.links.clear()
+            else:
+                old = [s.links.pop(kind)] if kind in s.links else []
+            s.links[kind] = end
+        for close in old:
+            close(REPLACED, REPLACED_TEXT)
+        return True
+
+    def leave_seat(self, seat: int, kind: str, end: End) -> None:
+        """A connection that took ``seat`` went away."""
+        with self._lock:
+            links = self.seats[seat].links
+            if links.get(kind) is end:
+                del links[kind]
+
+    def end_links(self, code: int, message: str) -> None:
+        """Close every seat's connections, with ``code`` and ``message`` for the pages."""
+        with self._lock:
+            ends = [e for s in self.seats for e in s.links.values()]
+            for s in self.seats:
+                s.links.clear()
+        for close in ends:
+            close(code, message)
 
     def set_aspect(self, seat: int, aspect: float) -> None:
         """The seat's page reports its view's width/height: re-aim its tabs' cameras."""

@@ -38,6 +38,7 @@ __all__ = [
     "list_recordings",
     "recording_path",
     "recordings_csv",
+    "recover_partial",
     "recover_partials",
 ]
 
@@ -173,26 +174,37 @@ def recover_partials(folder: Path) -> list[tuple[Path, str]]:
                       if not p.with_name(p.name.removesuffix(".crashed")).exists()
                       and not p.with_name(p.name.removesuffix(".crashed") + ".partial").exists())
     for source in sources:
-        final = source.with_name(source.name.removesuffix(".partial").removesuffix(".crashed"))
-        crashed = final.with_name(final.name + ".crashed")
-        tmp = final.with_name(f".{final.name}.recovering.gz")  # never listed nor served
         try:
-            if final.exists():
-                if _header_line(final) != _header_line(source) or _ends(final)[1] is None:
-                    raise RecordingError(f"{final.name} already exists and is another recording")
-                what = "was recovered before; the original is now kept as .crashed"
-            else:
-                frames = salvage_partial(source, tmp)
-                os.replace(tmp, final)
-                what = f"recovered {frames} frames, marked incomplete"
-            if source != crashed:
-                os.replace(source, crashed)
-            _fsync_dir(final.parent)
-            done.append((final, what))
+            done.append(recover_partial(source))
         except (RecordingError, OSError) as err:
-            tmp.unlink(missing_ok=True)
             done.append((source, f"not recovered: {err}"))
     return done
+
+
+def recover_partial(source: Path, note: dict[str, Any] | None = None) -> tuple[Path, str]:
+    """Recover one cut-off recording (``*.jsonl.gz.partial``, or a ``.crashed`` one left
+    alone), as ``recover_partials`` does: (the recording published, what happened). note:
+    more fields for its end line (``herding.salvage.salvage_partial``). RecordingError or
+    OSError if it cannot be recovered now; it is then left as it is, for the next try."""
+    final = source.with_name(source.name.removesuffix(".partial").removesuffix(".crashed"))
+    crashed = final.with_name(final.name + ".crashed")
+    tmp = final.with_name(f".{final.name}.recovering.gz")  # never listed nor served
+    try:
+        if final.exists():
+            if _header_line(final) != _header_line(source) or _ends(final)[1] is None:
+                raise RecordingError(f"{final.name} already exists and is another recording")
+            what = "was recovered before; the original is now kept as .crashed"
+        else:
+            frames = salvage_partial(source, tmp, note)
+            os.replace(tmp, final)
+            what = f"recovered {frames} frames, marked incomplete"
+        if source != crashed:
+            os.replace(source, crashed)
+        _fsync_dir(final.parent)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return final, what
 
 
 def _fsync_dir(folder: Path) -> None:

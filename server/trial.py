@@ -18,11 +18,12 @@ from typing import Any
 import numpy as np
 
 from herding.drivers import Controller
-from herding.record import RecordingWriter
+from herding.record import RecordingError, RecordingWriter
 from herding.rollout import TrialRunner
 from herding.world import WorldState
 from policies.human import HumanController
 from server.protocol import TrialPlan
+from server.store import recover_partial
 
 __all__ = ["FLUSH_EVERY", "LiveTrial", "recording_path", "trial_drivers"]
 
@@ -86,6 +87,8 @@ class LiveTrial:
                        if isinstance(c, HumanController)]
         """(herder, its person's controller) for each herder a person drives."""
         self.writer: RecordingWriter | None = None
+        self.write_error: OSError | None = None
+        """Why the recording could not be written (e.g. the disk filled), once it could not."""
 
     @property
     def world(self) -> WorldState:
@@ -110,28 +113,49 @@ class LiveTrial:
         k + 1. scheduled_s, actual_s: the tick's times on the trial's clock, s; origin: that
         clock's zero on ``time.perf_counter``, s."""
         assert self.writer is not None
-        for h, human in self.humans:
-            for event in human.drain():
-                self.writer.add_input(event.to_record(k, h, origin))
-        world, cmd = self.runner.tick()
-        self.writer.append((k + 1) * self.runner.config.dt, world.herder_pos[0],
-                           world.target_pos[0], world.herder_vel[0], world.target_vel[0],
-                           cmd[0], (scheduled_s, actual_s))
+        try:
+            for h, human in self.humans:
+                for event in human.drain():
+                    self.writer.add_input(event.to_record(k, h, origin))
+            world, cmd = self.runner.tick()
+            self.writer.append((k + 1) * self.runner.config.dt, world.herder_pos[0],
+                               world.target_pos[0], world.herder_vel[0], world.target_vel[0],
+                               cmd[0], (scheduled_s, actual_s))
+        except OSError as err:  # the trial cannot go on unrecorded: it ends here
+            self.write_error = err
+            raise
         return world
 
     def finish(self, abort_reason: str | None, timing: dict[str, Any]) -> tuple[dict[str, Any],
                                                                               str | None]:
         """Close the recording with its end line: the runner's outcome (``abort_reason``: why
-        it stopped early, if it did) and the tick ``timing``. Returns (the outcome, an error):
-        when the file cannot be closed (e.g. the disk filled), its partial file stays for
-        recovery and the error says why."""
+        it stopped early, if it did) and the tick ``timing``. Returns (the outcome, an error).
+
+        When the recording cannot be written or closed (e.g. the disk filled), the outcome is
+        still returned, with an error that says so: the frames flushed so far are published
+        at once as an incomplete recording whose end line says why and holds the outcome
+        (``live_outcome``), or, if even that fails, left as the partial file for the next
+        start's recovery (``server.store.recover_partials``)."""
         assert self.writer is not None
         outcome = {**self.runner.outcome(abort_reason).to_dict(), **timing}
+        if self.write_error is None:
+            try:
+                self.writer.close(outcome)
+                return outcome, None
+            except OSError as err:
+                self.write_error = err
+        err = self.write_error
+        log.error("trial %d: the recording could not be written: %s", self.plan.index + 1, err)
+        self.writer.abandon()
+        reason = f"the recording could not be written: {err.strerror or err}"
+        live = {k: outcome.get(k) for k in ("success", "completion_time_s", "ended", "frames",
+                                            "abort_reason")}
         try:
-            self.writer.close(outcome)
-        except OSError as err:
-            log.exception("trial %d could not be finalised", self.plan.index + 1)
-            self.writer.abandon()
-            outcome["abort_reason"] = f"the recording could not be closed: {err}"
-            return outcome, outcome["abort_reason"]
-        return outcome, None
+            path, what = recover_partial(self.writer.partial_path,
+                                         {"abort_reason": reason, "live_outcome": live})
+            log.warning("%s: %s", path, what)
+        except (RecordingError, OSError) as again:
+            log.error("%s stays for the next start's recovery: %s", self.writer.partial_path,
+                      again)
+        return outcome, (f"{reason}. The trial counts as played; its frames so far are kept. "
+                         "Tell the experimenter.")

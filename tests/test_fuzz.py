@@ -163,7 +163,7 @@ def rest_app(tmp_path_factory):
 def test_the_rest_api_never_fails_and_answers_as_its_schema_says(rest_app, capsys):
     """Every operation of the OpenAPI schema, with and without the token: no server error,
     and every answer matches the response model its status documents."""
-    schema = schemathesis.openapi.from_asgi("/openapi.json", rest_app)
+    schema = schemathesis.openapi.from_asgi(f"/openapi.json?token={TOKEN}", rest_app)
     counts = {"requests": 0, "operations": 0}
     for result in schema.get_all_operations():
         operation = result.ok()

@@ -9,6 +9,19 @@
   const sid = location.pathname.split("/").filter(Boolean).pop();
   const watching = location.pathname.startsWith("/watch/");  // the experimenter: no input
   const seat = watching ? null : Number(params.get("seat") || 0);
+  // This page's own id: a seat has one page, the newest (a reload is a new page). Its viser
+  // socket carries it too: the server's redirect gives viser's address as a path, made here
+  // into a ws:// address on the host this page came from, before viser's client reads it.
+  const tab = Array.from(crypto.getRandomValues(new Uint8Array(12)),
+    (b) => b.toString(16).padStart(2, "0")).join("");
+  const wsScheme = location.protocol === "https:" ? "wss" : "ws";
+  if (params.get("websocket")) {
+    const given = new URL(params.get("websocket"), location.href);
+    const viserUrl = new URL(`${wsScheme}://${location.host}${given.pathname}${given.search}`);
+    if (!watching) viserUrl.searchParams.set("tab", tab);
+    params.set("websocket", viserUrl.href);
+    history.replaceState(history.state, "", `${location.pathname}?${params}`);
+  }
   const DIRECTION = {
     KeyW: "up", ArrowUp: "up", KeyS: "down", ArrowDown: "down",
     KeyA: "left", ArrowLeft: "left", KeyD: "right", ArrowRight: "right",
@@ -19,7 +32,7 @@
   const GAMEPAD_EPS = 0.01;
 
   const state = {
-    seat, status: null, view: null, connected: false, sent: 0, errors: [],
+    seat, tab, status: null, view: null, connected: false, sent: 0, errors: [], ended: null,
     heldCodes: new Set(), heldDirections: new Set(),
     pointerDown: false, stick: [0, 0], lastPong: null,
   };
@@ -152,6 +165,13 @@
   function fmt(x, digits = 1) { return (typeof x === "number") ? x.toFixed(digits) : "–"; }
   function render() {
     const s = state.status;
+    if (state.ended) {  // replaced by a newer page, or the session expired: nothing to retry
+      hud.textContent = "○ closed";
+      panel.hidden = false;
+      panelText.textContent = state.ended;
+      button.hidden = true;
+      return;
+    }
     const conn = state.connected ? "● connected" : "○ connecting…";
     if (!s) { hud.textContent = conn; panelText.textContent = "Connecting…"; button.hidden = true; return; }
     const parts = [`Trial ${s.trial} of ${s.of}${s.practice ? " (practice)" : ""}`];
@@ -190,9 +210,9 @@
       text = "Get ready…";
     } else if (s.state === "feedback") {
       const o = s.outcome || {};
-      text = o.error ? `Something went wrong: ${o.error}` :
-        o.success ? `Well done: all targets held in ${fmt(o.completion_time_s)} s.` :
+      const result = o.success ? `Well done: all targets held in ${fmt(o.completion_time_s)} s.` :
         o.ended === "aborted" ? "The trial was stopped." : "Time is up: the targets were not held long enough.";
+      text = o.error ? `${result} Something went wrong: ${o.error}` : result;
       label = "Next trial (Space)";
     } else if (s.state === "done") {
       text = "That was the last trial. Thank you!";
@@ -219,7 +239,7 @@
   function connect() {
     const scheme = location.protocol === "https:" ? "wss" : "ws";
     ws = new WebSocket(watching ? `${scheme}://${location.host}/ws/watch/${sid}?token=${encodeURIComponent(params.get("token") || "")}`
-      : `${scheme}://${location.host}/ws/play/${sid}?seat=${seat}&key=${encodeURIComponent(params.get("key") || "")}`);
+      : `${scheme}://${location.host}/ws/play/${sid}?seat=${seat}&key=${encodeURIComponent(params.get("key") || "")}&tab=${tab}`);
     ws.onopen = () => { state.connected = true; lastAspect = 0; reportView(); render(); };
     ws.onmessage = (ev) => {
       const msg = JSON.parse(ev.data);
@@ -227,11 +247,13 @@
       else if (msg.type === "view") state.view = msg;
       else if (msg.type === "pong") state.lastPong = msg;
       else if (msg.type === "error") { state.errors.push(msg.message); console.warn("herding:", msg.message); }
+      else if (msg.type === "ended") { state.ended = msg.message; render(); }
     };
-    ws.onclose = () => {
+    ws.onclose = (ev) => {
       state.connected = false;
+      if (ev.code === 4409 || ev.code === 4410) state.ended = state.ended || "This page was closed by the server.";
       render();
-      if (!(state.status && state.status.state === "done")) setTimeout(connect, 1000);
+      if (!state.ended && !(state.status && state.status.state === "done")) setTimeout(connect, 1000);
     };
   }
   addEventListener("resize", reportView);
