@@ -150,7 +150,7 @@ class CoPlay:
                 return "nobody came"
             if need_room and now - s.created > UNSTARTED_S:
                 return (f"This session expired: its first trial did not start within "
-                        f"{UNSTARTED_S / 60:.0f} minutes. Start again from the start page.")
+                        f"{UNSTARTED_S / 60:g} minutes. Start again from the start page.")
             return None
         if connected:
             return None
@@ -241,7 +241,7 @@ class CoPlay:
         if mine >= cap:
             raise HTTPException(429, f"{mine} sessions made from your address have not "
                                 f"started yet (at most {cap}); start one, or try again in "
-                                f"{UNJOINED_S / 60:.0f} minutes")
+                                f"{UNJOINED_S / 60:g} minutes")
 
     def join(self, code: str, participant: str) -> Session:
         """Seat 1 of the human–human session whose code this is, for ``participant``: once.

@@ -148,8 +148,8 @@ class LiveTrial:
         log.error("trial %d: the recording could not be written: %s", self.plan.index + 1, err)
         self.writer.abandon()
         reason = f"the recording could not be written: {err.strerror or err}"
-        live = {k: outcome.get(k) for k in ("success", "completion_time_s", "ended", "frames",
-                                            "abort_reason")}
+        live = {**{k: outcome.get(k) for k in ("success", "completion_time_s", "ended",
+                                               "abort_reason")}, "frames": self.writer.frames}
         try:
             path, what = recover_partial(self.writer.partial_path,
                                          {"abort_reason": reason, "live_outcome": live})

@@ -206,7 +206,7 @@ def test_two_people_play_together_by_code(tmp_path):
         assert s["code"]
         first = Player(base, s, seat=0)
         assert first.state("waiting")["code"] == s["code"]
-        assert request(base, "/api/join", {"code": "000000", "participant": "P2"})[0] == 404
+        assert request(base, "/api/join", {"code": "22222-22222", "participant": "P2"})[0] == 404
         status, joined = request(base, "/api/join", {"code": s["code"].lower(),
                                                      "participant": "P2"})
         assert status == 200 and joined["id"] == s["id"]
@@ -448,7 +448,7 @@ def test_session_and_join_requests_are_paced_per_client(short):
     from server.ratelimit import POSTS_PER_MINUTE
 
     base, _ = short
-    statuses = [request(base, "/api/join", {"code": "ABCDEF", "participant": "P9"})[0]
+    statuses = [request(base, "/api/join", {"code": "ABCDE-FGHJK", "participant": "P9"})[0]
                 for _ in range(POSTS_PER_MINUTE + 1)]
     assert statuses[:POSTS_PER_MINUTE] == [404] * POSTS_PER_MINUTE
     status, err = request(base, "/api/sessions", {"participant": "P9", "protocol": "short"})
