@@ -26,6 +26,7 @@ Everything listens on 127.0.0.1 and every run is bounded by --seconds plus a tim
 from __future__ import annotations
 
 import argparse
+import http.client
 import json
 import math
 import os
@@ -35,7 +36,6 @@ import sys
 import tempfile
 import threading
 import time
-import urllib.request
 from pathlib import Path
 from typing import Any
 
@@ -59,11 +59,20 @@ def _machine_busy() -> tuple[int, int]:
     return sum(v) - idle, sum(v)
 
 
-def _post(base: str, path: str, body: dict[str, Any]) -> dict[str, Any]:
-    req = urllib.request.Request(base + path, data=json.dumps(body).encode(),
-                                 headers={"Content-Type": "application/json"})
-    with urllib.request.urlopen(req, timeout=30) as r:
+def _post(base: str, path: str, body: dict[str, Any], source: str) -> dict[str, Any]:
+    """POST a JSON body from the address ``source`` (each participant has their own: a server
+    lets one address hold only a few sessions not yet started)."""
+    host, port = base.removeprefix("http://").rsplit(":", 1)
+    conn = http.client.HTTPConnection(host, int(port), timeout=30, source_address=(source, 0))
+    try:
+        conn.request("POST", path, body=json.dumps(body).encode(),
+                     headers={"Content-Type": "application/json"})
+        r = conn.getresponse()
+        if r.status >= 400:
+            raise RuntimeError(f"{path}: {r.status} {r.read()[:200]!r}")
         return json.loads(r.read())
+    finally:
+        conn.close()
 
 
 def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int) -> dict[str, Any]:
@@ -87,8 +96,8 @@ def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int) -> dic
             m = re.search(r"Open (http://[\d.]+:\d+)/", line)
             base = m.group(1) if m else None
         threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
-        made = [_post(base, "/api/sessions", {"participant": f"L{i:02d}", "protocol": "load"})
-                for i in range(n)]
+        made = [_post(base, "/api/sessions", {"participant": f"L{i:02d}", "protocol": "load"},
+                      f"127.0.0.{10 + i}") for i in range(n)]
         go, stop = threading.Event(), threading.Event()
         threads = [threading.Thread(target=f, args=a, daemon=True) for m in made
                    for f, a in ((scripted.participant, (base, m["id"], m["key"], stop, 60.0,

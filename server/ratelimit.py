@@ -12,8 +12,8 @@ import time
 
 from fastapi import HTTPException, Request
 
-__all__ = ["ERROR_REPLIES", "POSTS_PER_MINUTE", "RATE_LIMIT", "ClientBuckets", "TokenBucket",
-           "paced"]
+__all__ = ["ERROR_REPLIES", "MAX_CLIENTS", "POSTS_PER_MINUTE", "RATE_LIMIT", "ClientBuckets",
+           "TokenBucket", "paced"]
 
 RATE_LIMIT = 240.0
 """Play-socket messages per second a page may send (a burst of as many is allowed); a page
@@ -23,6 +23,8 @@ ERROR_REPLIES = 20.0
 and the rest are only counted and logged)."""
 POSTS_PER_MINUTE = 30
 """New-session and join requests a client (by address) may make per minute."""
+MAX_CLIENTS = 4096
+"""Client addresses whose buckets are kept before the quiet ones are dropped."""
 
 
 class TokenBucket:
@@ -47,13 +49,21 @@ class TokenBucket:
 
 
 class ClientBuckets:
-    """One bucket per client address, ``POSTS_PER_MINUTE`` a minute each."""
+    """One bucket per client address, ``POSTS_PER_MINUTE`` a minute each. Past
+    ``MAX_CLIENTS`` addresses, the buckets that have filled up again (their clients have been
+    quiet for a minute: a new bucket would be the same) are dropped, so requests from many
+    addresses cannot grow it without bound."""
 
     def __init__(self) -> None:
         self.buckets: dict[str, TokenBucket] = {}
 
     def allow(self, host: str) -> bool:
         """Whether the client at ``host`` may make one more request now."""
+        if host not in self.buckets and len(self.buckets) >= MAX_CLIENTS:
+            now = time.monotonic()
+            for h, b in list(self.buckets.items()):
+                if b.tokens + (now - b.last) * b.rate >= b.burst:
+                    del self.buckets[h]
         bucket = self.buckets.setdefault(
             host, TokenBucket(POSTS_PER_MINUTE / 60.0, POSTS_PER_MINUTE))
         return bucket.allow()

@@ -204,6 +204,19 @@ def test_the_session_cap_counts_live_sessions_only(tmp_path, monkeypatch):
         done.close()
 
 
+def test_the_per_address_limiter_forgets_quiet_addresses(monkeypatch):
+    from server import ratelimit
+
+    monkeypatch.setattr(ratelimit, "MAX_CLIENTS", 8, raising=False)
+    buckets = ratelimit.ClientBuckets()
+    for i in range(8):
+        assert buckets.allow(f"10.0.0.{i}")
+    for b in buckets.buckets.values():  # a minute later: all of them quiet
+        b.last -= 60.0
+    assert buckets.allow("10.0.1.1") and buckets.allow("10.0.1.2")
+    assert set(buckets.buckets) == {"10.0.1.1", "10.0.1.2"}
+
+
 # ------------------------------------------------------------------ 4: join codes
 
 
@@ -303,17 +316,22 @@ def test_the_viser_relay_passes_the_camera_and_never_a_share_request(tmp_path):
         session = state.sessions[s["id"]]
         with connect(base.replace("http://", "ws://") + f"/viser/{s['id']}/0?key={s['key']}"
                      "&tab=page-one", subprotocols=[VISER_SUBPROTOCOL], max_size=None) as ws:
-            for bad in (msgspec.msgpack.encode({"type": "ShareUrlRequest"}),
-                        msgspec.msgpack.encode({"type": "ShareUrlDisconnect"}),
-                        msgspec.msgpack.encode({"type": "NoSuchMessage"}), b"\x00\xff",
-                        b"\x80" * 10_000, "text"):
-                ws.send(bad)
-            ws.send(_camera())  # after them: once viser has it, it has read the rest
+            ws.send(msgspec.msgpack.encode({"type": "ShareUrlRequest"}))
+            ws.send(msgspec.msgpack.encode({"type": "ShareUrlDisconnect"}))
+            ws.send(_camera())  # after them: once viser has it, it has read them
             _wait(lambda: len(state.viser.get_clients()) == 1, what="the tab being reported")
             time.sleep(0.5)  # the share handlers run in viser's thread pool
-            assert isinstance(ws.recv(timeout=10), bytes)  # the tab still gets its scene
+            assert reached == []
+            # nor does anything else not on the list, which would break viser's connection
+            for bad in (msgspec.msgpack.encode({"type": "NoSuchMessage"}), b"\x00\xff",
+                        b"\x80" * 10_000, "text"):
+                ws.send(bad)
+            ws.send(_camera())
+            _wait(lambda: session.viser_dropped == 6, what="six messages dropped")
+            time.sleep(0.5)
+            assert ws.ping().wait(5)  # the tab is still relayed, and viser still has it
+            assert len(state.viser.get_clients()) == 1
         assert reached == []
-        assert session.viser_dropped == 6
 
 
 # ------------------------------------------------------------------ 6: one page per seat
