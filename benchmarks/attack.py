@@ -52,7 +52,7 @@ def serve(folder: Path) -> tuple[subprocess.Popen[str], str, float]:
     seconds until it listened)."""
     t0 = time.perf_counter()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "herding.cli", "serve", "--port", "0", "--partner", "dpmp",
+        [sys.executable, "-m", "server.cli", "serve", "--port", "0", "--partner", "dpmp",
          "--recordings", str(folder), "--token", "attack"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     for line in proc.stdout:

@@ -18,13 +18,14 @@ import viser
 from fastapi import APIRouter, Depends, Request
 from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse
 
+from server.assets import web_dir
 from server.auth import Seated, experimenter, seated
 from server.coplay import CoPlay, coplay
 
 __all__ = ["VISER_CLIENT", "WEB", "router"]
 
-WEB = Path(__file__).resolve().parent.parent / "web"
-"""The pages (``web/``)."""
+WEB = web_dir()
+"""The pages (``web/``, package data)."""
 VISER_CLIENT = Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
 """viser's built client, one HTML file."""
 

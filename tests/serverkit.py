@@ -79,7 +79,7 @@ def serve_in_subprocess(protocol: Path, recordings: Path, **popen: Any,
     never blocks on a full pipe; ``lines`` keeps growing. ``popen``: more subprocess.Popen
     arguments (e.g. ``preexec_fn``)."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "herding.cli", "serve", "--port", "0", "--partner", "dpmp",
+        [sys.executable, "-m", "server.cli", "serve", "--port", "0", "--partner", "dpmp",
          "--protocol", str(protocol), "--recordings", str(recordings), "--countdown", "0",
          "--token", TOKEN],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **popen)

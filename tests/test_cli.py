@@ -1,4 +1,5 @@
-"""The ``herding`` command line: eval (pairs, mixed pairs, sweep, recordings) and its errors."""
+"""The ``herding`` command line (``server.cli``): eval (pairs, mixed pairs, sweep, recordings),
+its errors, and every command's help."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import json
 
 import pytest
 
-from herding.cli import main
+from server.cli import main
 
 SHORT = ["--set", "trial_length_s=4", "--set", "success_hold_s=1"]
 
@@ -91,6 +92,26 @@ def test_help_explains(capsys):
     assert "--sweep" in text and "--record" in text and "summary.json" in text
 
 
+@pytest.mark.parametrize(
+    "command", [[], *([c] for c in ("eval", "compare", "train", "reproduce", "ship", "presets",
+                                    "calibrate", "serve", "replay"))])
+def test_every_command_has_help_without_stray_format_marks(capsys, command):
+    with pytest.raises(SystemExit) as exit_:
+        main([*command, "--help"])
+    assert exit_.value.code == 0
+    text = capsys.readouterr().out
+    assert text.startswith(f"usage: herding {' '.join(command)}".rstrip()) and "%%" not in text
+
+
+def test_the_entry_module_runs_as_a_script():
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "server.cli", "presets", "paper"],
+                         capture_output=True, text=True, check=True)
+    assert out.stdout.startswith("[paper]")
+
+
 def test_eval_record_saves_readable_recordings(tmp_path):
     from herding.record import read_trial
 
@@ -120,3 +141,44 @@ def test_calibrate_on_a_folder_of_lab_files(tmp_path, capsys):
     empty.mkdir()
     assert main(["calibrate", "--humans", str(empty), "--out", str(tmp_path / "x")]) == 2
     assert "no *.json" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("hp", "needle"), [
+    ("worlds=12.7", "hyperparameter worlds=12.7: expected an integer (worlds is declared int)"),
+    ("learning_rate=fast", "learning_rate=fast: expected a number"),
+    ("wolrds=12", "unknown hyperparameter(s): wolrds"),
+])
+def test_train_reads_hp_values_by_their_declared_type(tmp_path, capsys, hp, needle):
+    out = tmp_path / "run"
+    assert main(["train", "ts", "--steps", "10", "--hp", hp, "--out", str(out)]) == 2
+    assert needle in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_hp_overrides_keep_their_declared_types():
+    from policies.train import default_hyperparameters, override
+
+    hp = override(default_hyperparameters("ts"), worlds="12", learning_rate="1e-3", gamma=0.9)
+    assert (hp.worlds, hp.learning_rate, hp.gamma) == (12, 1e-3, 0.9)
+    assert isinstance(hp.worlds, int) and isinstance(hp.learning_rate, float)
+    with pytest.raises(ValueError, match=r"worlds=12\.7"):
+        override(hp, worlds=12.7)
+    with pytest.raises(ValueError, match="worlds=True"):
+        override(hp, worlds=True)
+
+
+def test_progress_bar_draws_only_on_a_terminal(capsys):
+    from herding.commands import progress_bar
+
+    show = progress_bar("dpmp + dpmp")
+    for done in (0, 50, 100):
+        show(done, 100)
+    assert capsys.readouterr().err == ""  # pytest's captured stderr is not a terminal
+
+
+def test_reproduce_checks_hp_values_before_training(tmp_path, capsys):
+    out = tmp_path / "rep"
+    assert main(["reproduce", "--seeds", "1", "--steps", "10", "--hp", "n_epochs=2.5",
+                 "--out", str(out)]) == 2
+    assert "n_epochs=2.5: expected an integer" in capsys.readouterr().err
+    assert not out.exists()

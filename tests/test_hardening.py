@@ -394,7 +394,7 @@ def test_a_second_server_on_the_same_folder_refuses_to_start(tmp_path):
         with pytest.raises(OSError, match=rf"pid {proc.pid}\).*{rec.name}"):
             create_app(dataclasses.replace(options(tmp_path, []), recordings=rec))
         second = subprocess.run(
-            [sys.executable, "-m", "herding.cli", "serve", "--port", "0", "--partner", "dpmp",
+            [sys.executable, "-m", "server.cli", "serve", "--port", "0", "--partner", "dpmp",
              "--recordings", str(rec), "--token", TOKEN],
             capture_output=True, text=True, timeout=120)
         assert second.returncode == 2

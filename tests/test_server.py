@@ -10,9 +10,9 @@ import pytest
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
-from herding import cli
 from herding.record import read_trial
 from policies import registry
+from server import cli
 from server.ratelimit import RATE_LIMIT
 from server.relay import VISER_SUBPROTOCOL
 from server.replay import compare_frames, rerun
