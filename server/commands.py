@@ -86,7 +86,9 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     options = ServerOptions(
         recordings=Path(args.recordings), check_partner=check, make_partner=make,
         partner=args.partner, trials=args.trials, preset=args.preset, protocols=protocols,
-        countdown_s=args.countdown, partners=offered, token=token, max_trials=args.max_trials)
+        countdown_s=args.countdown, partners=offered, token=token, max_trials=args.max_trials,
+        **({} if args.unstarted_per_client is None
+           else {"unstarted_per_client": args.unstarted_per_client}))
     app = create_app(options)
     serve(app, args.host, args.port,
           banner=f"herding co-play: quick play with {args.partner} ({args.trials} trials, "
@@ -163,6 +165,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                     help="trials that may run at once (default 4; 0: no limit); participants "
                     "beyond wait, told so. The README's load table shows what one process "
                     "keeps up with")
+    se.add_argument("--unstarted-per-client", type=int, metavar="N",
+                    help="sessions not yet started that one client address may hold (default "
+                    "4, server.coplay.UNSTARTED_PER_CLIENT); raise it for a lab whose machines "
+                    "reach the server through one address")
     se.add_argument("--token",
                     help="the experimenter's token for the live sessions, recordings and "
                     "protocols (default: $HERDING_TOKEN, else a new random one, printed)")

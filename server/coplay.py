@@ -59,7 +59,8 @@ UNSTARTED_S = 600.0
 """A session whose first trial has not started this long after it was made, s, is closed
 when a new participant needs its place, even with its page open."""
 UNSTARTED_PER_CLIENT = 4
-"""Sessions whose first trial has not started that one client address may hold at once."""
+"""Sessions whose first trial has not started that one client address may hold at once
+(``herding serve --unstarted-per-client`` changes it)."""
 SWEEP_S = 5.0
 """How often expired sessions are looked for, s (also on every new session)."""
 
