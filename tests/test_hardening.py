@@ -341,7 +341,7 @@ def test_a_kill_during_recovery_leaves_what_the_next_start_recovers(tmp_path, pa
         if len(calls) == step:
             raise _Killed
 
-    def die_writing(source, dest):
+    def die_writing(source, dest, note=None):
         dest.write_bytes(source.read_bytes()[:1000])
         raise _Killed
 
