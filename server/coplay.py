@@ -241,8 +241,8 @@ class CoPlay:
                    if self.creators.get(sid) == client and not _started(s))
         if mine >= cap:
             raise HTTPException(429, f"{mine} sessions made from your address have not "
-                                f"started yet (at most {cap}); start one, or try again in "
-                                f"{UNJOINED_S / 60:g} minutes")
+                                f"started yet (at most {cap}): start one of them, or close "
+                                f"their pages and try again in {UNJOINED_S / 60:g} minutes")
 
     def join(self, code: str, participant: str) -> Session:
         """Seat 1 of the human–human session whose code this is, for ``participant``: once.
@@ -257,7 +257,7 @@ class CoPlay:
                      and joining.tag(s.code) == joining.tag(given)]
             found = [s for s in aimed if joining.matches(s.code, given or "")]
             if found:
-                (session,) = found
+                session = found[0]
                 seat = session.seats[1]
                 if seat.participant is not None:
                     raise HTTPException(409, "this code has been used: the session has its "

@@ -43,6 +43,7 @@ MAX_MESSAGE_BYTES = 1024
 
 router = APIRouter()
 
+
 class _Outbox:
     """Messages to one page, queued so that the session's loop never waits on the network."""
 

@@ -168,7 +168,7 @@ class Stage(ABC):
         """A connection that took ``seat`` went away."""
         with self._lock:
             links = self.seats[seat].links
-            if links.get(kind) is end:
+            if links.get(kind) == end:  # equal, not identical: a bound method is made anew
                 del links[kind]
 
     def end_links(self, code: int, message: str) -> None:
