@@ -409,7 +409,13 @@ def test_a_seat_has_one_viser_tab(tmp_path):
         with pytest.raises(InvalidStatus):  # a replaced page does not come back
             _socket(base, f"{path}&tab=page-0000", subprotocols=[VISER_SUBPROTOCOL])
         _wait(lambda: len(app.state.coplay.viser.get_clients()) == 1, what="one tab left")
+        seat = app.state.coplay.sessions[s["id"]].seats[0]
+        play = _play(base, s, "page-0007")  # the same page's play socket
+        _until(play, lambda m: m.get("type") == "status")
+        assert set(seat.links) == {"play", "viser"}
+        play.close()
         tabs[-1].close()
+        _wait(lambda: not seat.links, what="the closed page leaving its seat")
 
 
 # ------------------------------------------------------------------ 8: a full disk
