@@ -1,4 +1,4 @@
-"""The policies' ``herding`` subcommands: eval, compare, train, reproduce, ship.
+"""The policies' ``herding`` subcommands: eval, compare, train, reproduce, ship, fit.
 
 Each handler imports what it needs (the registry, torch and stable-baselines3 through the
 hybrid agents) when it runs, so that ``herding --help`` and the other commands stay fast.
@@ -205,7 +205,8 @@ def _cmd_ship(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    """Add eval, compare, train, reproduce and ship to the ``herding`` command's subparsers."""
+    """Add eval, compare, train, reproduce, ship and fit to the ``herding`` command's
+    subparsers."""
     ev = sub.add_parser(
         "eval", help="run bot-vs-bot trials and print the paper's measures",
         description="Run batched bot-vs-bot trials. Prints success (95% Wilson interval) beside "
@@ -342,3 +343,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     sh.add_argument("--into", help="folder of the shipped agents (default: the package's "
                     "trained/)")
     sh.set_defaults(func=_cmd_ship)
+
+    from policies import fit as fit_command  # its own module: add_arguments, run
+
+    fi = sub.add_parser(
+        "fit", help="fit a herder model to human trials by simulation (CMA-ES)",
+        description="Fit the full DPMP's parameters to the expert pairs of --humans by "
+        "simulation: CMA-ES on the W1 distances of the behaviour measures from the experts, "
+        "each over the novice yardstick; cross-validated on held-out experts. Writes "
+        "OUT/fit.json, OUT/human-fit.json and its card; OUT/fit-state.pkl resumes (--resume).",
+    )
+    fit_command.add_arguments(fi)
+    fi.set_defaults(func=fit_command.run)
