@@ -52,8 +52,9 @@ def _port(base: str) -> int:
 def _http(base: str, method: str, path: str, body: Any = None, source: str = "127.0.0.1",
           headers: dict[str, str] | None = None) -> tuple[int, dict[str, str], Any]:
     """(status, headers, parsed JSON or bytes) of one request from the address ``source``;
-    redirects are not followed."""
-    conn = http.client.HTTPConnection("127.0.0.1", _port(base), timeout=10,
+    redirects are not followed. (The first session of a process may take seconds: the
+    world's kernels are compiled or loaded at the first reset.)"""
+    conn = http.client.HTTPConnection("127.0.0.1", _port(base), timeout=60,
                                       source_address=(source, 0))
     try:
         data = None if body is None else json.dumps(body).encode()
