@@ -154,21 +154,23 @@ def test_sessions_from_many_addresses_lock_nobody_out_longer_than_their_expiry(t
     """A flood of sessions from many addresses fills the server, half of them held open by
     their pages: a real participant gets 503 until they expire, then a place."""
     monkeypatch.setattr(coplay, "MAX_SESSIONS", 6)
-    monkeypatch.setattr(coplay, "UNJOINED_S", 1.0)
-    monkeypatch.setattr(coplay, "UNSTARTED_S", 2.5)
+    monkeypatch.setattr(coplay, "UNJOINED_S", 2.0)
+    monkeypatch.setattr(coplay, "UNSTARTED_S", 6.0)
     opts = options(tmp_path, [PROTOCOL.format(partner="dpmp", trials=1, length=0.5)])
     with server(opts) as base:
         t0 = time.monotonic()
         flood = [(f"127.0.0.{10 + i}", _new(base, f"127.0.0.{10 + i}")) for i in range(6)]
+        made = time.monotonic()
         assert all(status == 201 for _, (status, _) in flood)
         held = [_play(base, data, f"flood-page-{i:02d}", source=addr)
                 for i, (addr, (_, data)) in enumerate(flood[:3])]  # pages kept open
         for ws in held:
             _until(ws, lambda m: m.get("state") == "ready")
         assert _new(base, "127.0.0.1")[0] == 503
-        time.sleep(1.2)  # the sessions nobody opened have expired; their place is free
+        _wait(lambda: time.monotonic() > made + coplay.UNJOINED_S + 0.2)
+        # the sessions nobody opened have expired; their place is free
         status, real = _new(base, "127.0.0.1", participant="REAL")
-        assert status == 201 and time.monotonic() - t0 < 2.5
+        assert status == 201 and time.monotonic() - t0 < coplay.UNSTARTED_S
         p = Player(base, real)  # the real participant's page opens
         assert request(base, f"/play/{flood[5][1][1]['id']}?seat=0&key="
                              f"{flood[5][1][1]['key']}")[0] == 404  # its link opens nothing
@@ -178,7 +180,7 @@ def test_sessions_from_many_addresses_lock_nobody_out_longer_than_their_expiry(t
             assert status == 201
             more.append(_play(base, data, f"flood-page-{30 + i}", source=f"127.0.0.{30 + i}"))
         assert _new(base, "127.0.0.1")[0] == 503
-        _wait(lambda: time.monotonic() - t0 > 2.6)
+        _wait(lambda: time.monotonic() > made + coplay.UNSTARTED_S + 0.1, timeout=20)
         # the held ones did not start within UNSTARTED_S: they make room, even held open
         assert _new(base, "127.0.0.1", participant="REAL2")[0] == 201
         ended = [_until(ws, lambda m: m.get("type") == "ended") for ws in held]
