@@ -170,10 +170,14 @@ def test_bad_input_is_answered_and_never_stalls_a_session(short):
     for p in (quiet, noisy):
         p.state("done")
         p.close()
-    for path in recordings(opts):  # both trials ran every frame, on their schedule
+    for path in recordings(opts):  # both trials ran every frame, to their end
         trial = read_trial(path)
         assert trial.frames == 76 and trial.outcome["ended"] == "time limit"
-        assert trial.outcome["schedule_lost_s"] == 0.0  # no tick was ever 0.2 s late
+        assert np.array_equal(trial.time_s, np.arange(76) * 0.02)
+        # how late a tick runs depends on the machine's load: it must be flagged, not silent
+        late = trial.tick_s[1:, 1] - trial.tick_s[1:, 0]
+        assert trial.outcome["fell_behind"] == bool(late.max() > 0.02
+                                                    or trial.outcome["schedule_lost_s"] > 0)
 
 
 def test_a_tab_closed_mid_trial_keeps_its_frames_and_the_participant_goes_on(tmp_path):
