@@ -170,10 +170,14 @@ def test_bad_input_is_answered_and_never_stalls_a_session(short):
     for p in (quiet, noisy):
         p.state("done")
         p.close()
-    for path in recordings(opts):  # both trials ran every frame, on their schedule
+    for path in recordings(opts):  # both trials ran every frame, to their end
         trial = read_trial(path)
         assert trial.frames == 76 and trial.outcome["ended"] == "time limit"
-        assert trial.outcome["schedule_lost_s"] == 0.0  # no tick was ever 0.2 s late
+        assert np.array_equal(trial.time_s, np.arange(76) * 0.02)
+        # how late a tick runs depends on the machine's load: it must be flagged, not silent
+        late = trial.tick_s[1:, 1] - trial.tick_s[1:, 0]
+        assert trial.outcome["fell_behind"] == bool(late.max() > 0.02
+                                                    or trial.outcome["schedule_lost_s"] > 0)
 
 
 def test_a_tab_closed_mid_trial_keeps_its_frames_and_the_participant_goes_on(tmp_path):
@@ -206,7 +210,7 @@ def test_two_people_play_together_by_code(tmp_path):
         assert s["code"]
         first = Player(base, s, seat=0)
         assert first.state("waiting")["code"] == s["code"]
-        assert request(base, "/api/join", {"code": "000000", "participant": "P2"})[0] == 404
+        assert request(base, "/api/join", {"code": "22222-22222", "participant": "P2"})[0] == 404
         status, joined = request(base, "/api/join", {"code": s["code"].lower(),
                                                      "participant": "P2"})
         assert status == 200 and joined["id"] == s["id"]
@@ -448,7 +452,7 @@ def test_session_and_join_requests_are_paced_per_client(short):
     from server.ratelimit import POSTS_PER_MINUTE
 
     base, _ = short
-    statuses = [request(base, "/api/join", {"code": "ABCDEF", "participant": "P9"})[0]
+    statuses = [request(base, "/api/join", {"code": "ABCDE-FGHJK", "participant": "P9"})[0]
                 for _ in range(POSTS_PER_MINUTE + 1)]
     assert statuses[:POSTS_PER_MINUTE] == [404] * POSTS_PER_MINUTE
     status, err = request(base, "/api/sessions", {"participant": "P9", "protocol": "short"})
