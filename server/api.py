@@ -1,9 +1,10 @@
 """The REST API, with a typed response model for every route (the OpenAPI schema lists them,
 and ``tests/test_fuzz.py`` checks the answers against it).
 
-Participants: ``GET /api/options`` (what the start page offers), ``POST /api/sessions`` (start
-a run) and ``POST /api/join`` (a second person joins by code), both paced per client.
-The experimenter, with the token: ``GET /api/sessions``, ``GET /api/sessions/{id}``,
+Participants: ``POST /api/join`` (a second person joins by code, paced per client), and the
+study routes of ``server.study``. The experimenter, with the token: ``GET /api/options`` (what
+the start page's quick play offers), ``POST /api/sessions`` (start a run: quick play, or a
+protocol without its visit), ``GET /api/sessions``, ``GET /api/sessions/{id}``,
 ``GET /api/recordings`` (JSON, or ``?format=csv``), ``GET /api/recordings/{path}`` (download)
 and ``GET /api/protocols``. No CORS headers are sent: other sites' pages cannot read any of it.
 """
@@ -112,8 +113,9 @@ class Recording(BaseModel):
     """One recording's summary (``server.store.CSV_COLUMNS``)."""
 
     path: str
-    status: Literal["complete", "incomplete", "recording"]
+    status: Literal["complete", "aborted", "incomplete", "recording"]
     participant: str | None
+    participants: list[str]
     session: str | None
     protocol: str | None
     block: str | None
@@ -126,6 +128,7 @@ class Recording(BaseModel):
     success: bool | None
     completion_time_s: float | None
     ended: str | None
+    abort_reason: str | None
     frames: int | None
     bytes: int
     modified_unix: float
@@ -154,7 +157,7 @@ class ProtocolInfo(BaseModel):
     blocks: list[BlockInfo]
 
 
-@router.get("/options")
+@router.get("/options", dependencies=staff, responses=_refusals(401))
 def api_options(state: State) -> Options:
     """What the start page offers."""
     options = state.options
@@ -176,8 +179,8 @@ def api_protocols(state: State) -> list[ProtocolInfo]:
                 for b in p.blocks]) for p in state.options.protocols]
 
 
-@router.post("/sessions", status_code=201, dependencies=[Depends(paced)],
-             responses=_refusals(404, 422, 429, 503))
+@router.post("/sessions", status_code=201, dependencies=[*staff, Depends(paced)],
+             responses=_refusals(401, 404, 422, 429, 503))
 def api_new_session(req: SessionRequest, state: State) -> NewSession:
     """Start a participant's run."""
     session = state.new_session(req)

@@ -3,7 +3,9 @@
 The routes, by concern: the pages (``server.pages``), the REST API (``server.api``), the play
 and watch websockets (``server.sockets``) and the viser relay (``server.relay``); ``/web`` serves
 the pages' files. Who may do what is in ``server.auth``, the rate limits in
-``server.ratelimit``, the server's state (its sessions) in ``server.coplay``.
+``server.ratelimit``, the server's state (its sessions) in ``server.coplay``; the studies'
+links and visits in ``server.study``. A page a browser is refused is a plain page
+(``server.plain``).
 """
 
 from __future__ import annotations
@@ -12,11 +14,12 @@ import asyncio
 import contextlib
 from collections.abc import AsyncIterator
 
-from fastapi import FastAPI
+from fastapi import FastAPI, HTTPException
 from fastapi.staticfiles import StaticFiles
 
-from server import api, pages, relay, sockets
+from server import api, pages, relay, sockets, study
 from server.coplay import CoPlay, ServerOptions
+from server.plain import plain_refusal
 from server.ratelimit import ClientBuckets
 
 __all__ = ["ServerOptions", "create_app"]
@@ -36,6 +39,8 @@ def create_app(options: ServerOptions) -> FastAPI:
     app.state.coplay = coplay
     app.state.buckets = ClientBuckets()
     app.mount("/web", StaticFiles(directory=pages.WEB), name="web")
+    app.add_exception_handler(HTTPException, plain_refusal)
     for module in (pages, api, sockets, relay):
         app.include_router(module.router)
+    study.attach(app, coplay)
     return app

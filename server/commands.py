@@ -57,7 +57,7 @@ def _serve_logging() -> None:
 
 def _cmd_serve(args: argparse.Namespace) -> int:
     from server.app import ServerOptions, create_app
-    from server.protocol import ProtocolError, load_protocol
+    from server.protocol import ProtocolError, check_pairings, load_protocol, quick_protocol
     from server.run import serve
 
     check, make, offered = _partner_tools()
@@ -76,22 +76,24 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     if len(set(names)) != len(names):
         raise ValueError(f"two protocols share a name: {names}")
     print(f"loading the {args.partner} partner ...", flush=True)
-    make(args.partner)  # fail now, not when the first participant arrives
-    for p in protocols:
-        for name in p.partners:
-            if name != "human":
-                make(name)
+    try:  # every agent on every task it will play: fail now, not when a participant arrives
+        check_pairings(quick_protocol(args.partner, args.trials, args.preset, 0, check), make)
+        for p in protocols:
+            check_pairings(p, make)
+    except ProtocolError as err:
+        raise ValueError(str(err)) from None
     _serve_logging()
     token = args.token or os.environ.get("HERDING_TOKEN") or secrets.token_urlsafe(18)
     options = ServerOptions(
         recordings=Path(args.recordings), check_partner=check, make_partner=make,
         partner=args.partner, trials=args.trials, preset=args.preset, protocols=protocols,
-        countdown_s=args.countdown, partners=offered, token=token, max_trials=args.max_trials)
+        countdown_s=args.countdown, partners=offered, token=token, max_trials=args.max_trials,
+        grace_s=args.grace)
     app = create_app(options)
     serve(app, args.host, args.port,
           banner=f"herding co-play: quick play with {args.partner} ({args.trials} trials, "
           f"{args.preset}); {len(protocols)} protocol(s); recordings in {args.recordings}/",
-          experimenter=f"experimenter?token={token}")
+          experimenter=f"experimenter?token={token}", open_path=f"?token={token}")
     return 0
 
 
@@ -138,9 +140,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     se = sub.add_parser(
         "serve", help="the co-play server: herd in the browser with an agent or a person",
         description="Start the co-play server (pages, input websocket, viser scene, recordings) "
-        "on one port and print its URL. On the start page a participant enters an id and plays "
-        "quick-play trials with a partner, or runs an experiment protocol (--protocol). Every "
-        "trial is recorded to RECORDINGS/PARTICIPANT/. The experimenter view is at "
+        "on one port and print its URL: a quick-play page (an id, then Start). Each protocol "
+        "(--protocol) is a study, reached by its study link /study/NAME?participant=ID (or "
+        "Prolific's ?PROLIFIC_PID=...). Every agent is checked on every task it will play "
+        "before the server starts. Every trial is recorded to RECORDINGS/PARTICIPANT/. The "
+        "experimenter view is at "
         "/experimenter?token=TOKEN (the URL is printed).",
     )
     se.add_argument("--host", default="127.0.0.1",
@@ -163,6 +167,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                     help="trials that may run at once (default 4; 0: no limit); participants "
                     "beyond wait, told so. The README's load table shows what one process "
                     "keeps up with")
+    se.add_argument("--grace", type=float, default=10.0,
+                    help="seconds a page that went away mid-trial (a reload, a network blip) "
+                    "has to come back before the trial is stopped (default 10)")
     se.add_argument("--token",
                     help="the experimenter's token for the live sessions, recordings and "
                     "protocols (default: $HERDING_TOKEN, else a new random one, printed)")

@@ -20,9 +20,9 @@ from starlette.requests import HTTPConnection
 from herding.config import PRESETS
 from herding.drivers import Controller
 from server.messages import SessionRequest
-from server.protocol import Protocol, ProtocolError, quick_protocol
+from server.protocol import Protocol, ProtocolError, check_pairings, quick_protocol
 from server.relay import ViserRelay
-from server.session import Session, SessionSettings
+from server.session import GRACE_S, Session, SessionSettings
 from server.stage import Stage
 from server.states import SessionState
 from server.store import FolderLock, Participants, check_writable, recover_partials
@@ -54,6 +54,8 @@ class ServerOptions:
     countdown_s: float = 3.0
     max_trials: int = 4
     """Trials that run at once (0: no limit); participants beyond it wait their turn."""
+    grace_s: float = GRACE_S
+    """How long a page that went away mid-trial has to come back before the trial stops, s."""
     partners: list[str] = field(default_factory=list)
     """Partner names offered on the start page."""
     token: str = field(default_factory=lambda: secrets.token_urlsafe(18))
@@ -72,7 +74,8 @@ class CoPlay:
             log.warning("%s: %s", path, what)
         self.participants = Participants(options.recordings)
         self.settings = SessionSettings(options.recordings, options.make_partner,
-                                        options.countdown_s, options.max_trials)
+                                        options.countdown_s, options.max_trials,
+                                        options.grace_s)
         self.sessions: dict[str, Stage] = {}
         self.relay = ViserRelay()
         self.viser = self.relay.server
@@ -133,17 +136,22 @@ class CoPlay:
             try:
                 protocol = quick_protocol(partner, req.trials, req.preset, int(time.time()),
                                           self.options.check_partner)
+                check_pairings(protocol, self.options.make_partner)
             except ProtocolError as err:
                 raise HTTPException(422, str(err).removeprefix("quick play: ")) from None
+        number = self.participants.number(protocol.name, req.participant)
+        return self.add_session(Session(protocol, req.participant, number, self.settings))
+
+    def add_session(self, session: Session) -> Session:
+        """Hold a new session (503 when the server is full)."""
         self._evict()
         if len(self.sessions) >= MAX_SESSIONS:
             raise HTTPException(503, f"the server is full ({MAX_SESSIONS} sessions); try "
                                 "again when a session has ended")
-        number = self.participants.number(protocol.name, req.participant)
-        session = Session(protocol, req.participant, number, self.settings)
         self.sessions[session.id] = session
         log.info("session %s: participant %s, protocol %s (participant #%d)",
-                 session.id[:6], req.participant, protocol.name, number)
+                 session.id[:6], session.seats[0].participant, session.protocol.name,
+                 session.participant_number)
         return session
 
 

@@ -1,8 +1,9 @@
 """The pages: the start page, the play and watch pages (viser's client with our script), the
 end page and the experimenter's page. The files are in ``web/``.
 
-- ``GET /``: the start page (participant id; a partner or an experiment protocol; join by
-  code), or, under ``herding replay``, straight to the replay.
+- ``GET /``: the start page (join a partner by code; with the experimenter's ``?token=``, quick
+  play), or, under ``herding replay``, straight to the replay. Studies have their own links
+  (``server.study``).
 - ``GET /play/{session}?seat=0|1&key=K``: the play page (each seat has its own key).
 - ``GET /watch/{session}`` (experimenter): the same view without input.
 - ``GET /experimenter`` (experimenter): live sessions and recordings; ``GET /end``.
@@ -57,6 +58,11 @@ def start_page(state: Annotated[CoPlay, Depends(coplay)]) -> FileResponse | Redi
         return RedirectResponse(f"/play/{state.front}?seat=0&key={front.seats[0].key}",
                                 status_code=307)
     return FileResponse(WEB / "index.html")
+
+
+@router.get("/favicon.ico", response_class=FileResponse)
+def favicon() -> FileResponse:
+    return FileResponse(WEB / "favicon.svg", media_type="image/svg+xml")
 
 
 @router.get("/end", response_class=FileResponse)

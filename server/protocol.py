@@ -22,6 +22,30 @@ A protocol is a TOML file (example: ``server/protocols/example.toml``)::
     set = { trial_length_s = 60.0 }     # task fields changed for this block
     seat = 0                            # the participant drives herder 0 (bottom) or 1 (top)
 
+A protocol may also describe a participant's whole visit (``server/protocols/study.toml``)::
+
+    consent = "consent.md"              # Markdown or HTML, beside the protocol file
+    instructions = ["instructions-1.md", "instructions-2.md"]   # one page each; pictures allowed
+    debrief = "debrief.md"
+    completion_code = "C1A2B3C4"        # shown at the end ...
+    redirect = "https://app.prolific.com/submissions/complete?cc=C1A2B3C4"   # ... and/or gone to
+    interrupted = "skip"                # a trial whose participant stayed away longer than the
+                                        # grace period: "skip" it, or "repeat" it (same seed)
+
+    [[block.question]]                  # asked after the block it follows
+    id = "humanlike"
+    text = "My partner felt human-like."
+    kind = "likert"                     # 1 .. points, with labels low and high
+    points = 7                          # (default 7)
+    low = "Strongly disagree"
+    high = "Strongly agree"
+
+    [[block.question]]
+    id = "comments"
+    text = "Anything else about your partner?"
+    kind = "text"                       # free text, at most 2000 characters
+    required = false
+
 ``order = "counterbalanced"`` rotates the non-practice blocks by a balanced Latin square over
 participants: the n-th participant (counted from 0, in order of first arrival) gets row
 n mod m, with m the number of blocks when it is even and twice it when it is odd (the square
@@ -35,6 +59,7 @@ file and the field.
 
 from __future__ import annotations
 
+import html
 import re
 import tomllib
 from collections.abc import Callable
@@ -50,7 +75,9 @@ __all__ = [
     "Block",
     "Protocol",
     "ProtocolError",
+    "Question",
     "TrialPlan",
+    "Visit",
     "latin_square_row",
     "load_protocol",
     "quick_protocol",
@@ -60,10 +87,42 @@ NAME_PATTERN = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 """Protocol, block and participant names: letters, digits, - and _, 1 to 64 characters."""
 MAX_TRIALS = 1000
 """The most trials a block may hold."""
+MAX_ANSWER_CHARS = 2000
+"""The longest free-text answer, characters."""
+PICTURES = (".png", ".jpg", ".jpeg", ".gif", ".svg", ".webp")
+"""The picture files a study's pages may show (beside the protocol file)."""
 
 
 class ProtocolError(ValueError):
     """A protocol file is invalid; the message names the file and the field."""
+
+
+@dataclass(frozen=True)
+class Question:
+    """One question of a questionnaire: a Likert item (1 .. points) or free text."""
+
+    id: str
+    text: str
+    kind: Literal["likert", "text"]
+    points: int = 7
+    low: str = ""
+    high: str = ""
+    required: bool = True
+
+    def check(self, value: Any) -> int | str | None:
+        """The answer, validated (ValueError saying why in plain words); None if skipped."""
+        if value is None or value == "":
+            if self.required:
+                raise ValueError(f"please answer: {self.text}")
+            return None
+        if self.kind == "likert":
+            if isinstance(value, bool) or not isinstance(value, int) \
+                    or not 1 <= value <= self.points:
+                raise ValueError(f"choose one of 1 to {self.points} for: {self.text}")
+            return value
+        if not isinstance(value, str) or len(value) > MAX_ANSWER_CHARS:
+            raise ValueError(f"at most {MAX_ANSWER_CHARS} characters for: {self.text}")
+        return value
 
 
 @dataclass(frozen=True)
@@ -76,6 +135,8 @@ class Block:
     seeds: tuple[int, ...]
     practice: bool = False
     seat: int = 0
+    questions: tuple[Question, ...] = ()
+    """Asked after the block (a study's visit only)."""
 
     @property
     def trials(self) -> int:
@@ -105,6 +166,23 @@ class TrialPlan:
 
 
 @dataclass(frozen=True)
+class Visit:
+    """What a study shows around its trials: pages as HTML (rendered from Markdown where
+    the file was Markdown), the ending, and what an interrupted trial does."""
+
+    consent: str | None = None
+    instructions: tuple[str, ...] = ()
+    debrief: str | None = None
+    completion_code: str | None = None
+    redirect: str | None = None
+    interrupted: Literal["repeat", "skip"] = "skip"
+    folder: Path | None = None
+    """The protocol file's folder: the pages' pictures are served from it."""
+    files: tuple[str, ...] = ()
+    """The page files as named in the protocol (exported with the study's data)."""
+
+
+@dataclass(frozen=True)
 class Protocol:
     """A validated experiment protocol."""
 
@@ -114,6 +192,7 @@ class Protocol:
     description: str = ""
     source: str = ""
     """Where it was read from (a file path), for messages and recordings."""
+    visit: Visit = field(default_factory=Visit)
     partners: tuple[str, ...] = field(init=False)
 
     def __post_init__(self) -> None:
@@ -168,6 +247,21 @@ def latin_square_row(n: int, row: int) -> list[int]:
 
 
 _Name = Annotated[str, Field(pattern=NAME_PATTERN.pattern)]
+_Text = Annotated[str, Field(min_length=1, max_length=500)]
+
+
+class QuestionTable(BaseModel):
+    """A ``[[block.question]]`` table."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    id: _Name
+    text: _Text
+    kind: Literal["likert", "text"]
+    points: Annotated[int, Field(ge=2, le=11)] = 7
+    low: Annotated[str, Field(max_length=100)] = ""
+    high: Annotated[str, Field(max_length=100)] = ""
+    required: bool = True
 
 
 class BlockTable(BaseModel):
@@ -185,6 +279,10 @@ class BlockTable(BaseModel):
         = None
     set: dict[str, Any] = Field(default_factory=dict)
     seat: Literal[0, 1] = 0
+    question: list[QuestionTable] = Field(default_factory=list)
+
+
+_Page = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]+\.(md|html)$")]
 
 
 class ProtocolTable(BaseModel):
@@ -195,6 +293,13 @@ class ProtocolTable(BaseModel):
     name: _Name
     description: str = ""
     order: Literal["fixed", "counterbalanced"] = "fixed"
+    consent: _Page | None = None
+    instructions: list[_Page] = Field(default_factory=list)
+    debrief: _Page | None = None
+    completion_code: Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")] | None = None
+    redirect: Annotated[str, Field(pattern=r"^https://[^\s<>\"']+$", max_length=2000)] | None \
+        = None
+    interrupted: Literal["repeat", "skip"] = "skip"
     block: Annotated[list[BlockTable], Field(min_length=1)]
 
 
@@ -216,6 +321,9 @@ def _first_fault(err: ValidationError, data: dict[str, Any], source: str) -> Pro
             else f"block {loc[1] + 1}"
         where = [label, *where[2:]]
         model = BlockTable
+    if len(loc) > 3 and loc[2] == "question" and isinstance(loc[3], int):
+        where = [where[0], f"question {loc[3] + 1}", *where[4:]]
+        model = QuestionTable
     if e["type"] == "extra_forbidden":
         known = ", ".join(sorted(model.model_fields))
         return _fail(source, ".".join(where[:-1]) or "top level",
@@ -255,7 +363,55 @@ def _block(raw: BlockTable, source: str, check_partner: Callable[[str], None]) -
     else:
         first = raw.seed or 0
         seeds = [first + i for i in range(raw.trials)]
-    return Block(raw.name, raw.partner, config, tuple(seeds), raw.practice, raw.seat)
+    ids = [q.id for q in raw.question]
+    if len(set(ids)) != len(ids):
+        raise _fail(source, f"{where}.question", f"question ids must differ, got {ids}")
+    questions = tuple(Question(q.id, q.text, q.kind, q.points, q.low, q.high, q.required)
+                      for q in raw.question)
+    return Block(raw.name, raw.partner, config, tuple(seeds), raw.practice, raw.seat, questions)
+
+
+def render_page(path: Path) -> str:
+    """A page file as HTML: Markdown rendered, HTML as it is (the experimenter wrote it)."""
+    text = path.read_text(encoding="utf-8")
+    if path.suffix == ".md":
+        import markdown
+
+        return markdown.markdown(text, extensions=["extra"], output_format="html")
+    return text
+
+
+def _visit(raw: ProtocolTable, source: str) -> Visit:
+    """The visit's pages read from beside the protocol file, each checked."""
+    folder = Path(source).resolve().parent
+
+    def page(name: str, field_name: str) -> str:
+        try:
+            return render_page(folder / name)
+        except (OSError, UnicodeDecodeError) as err:
+            reason = getattr(err, "strerror", None) or "not readable UTF-8 text"
+            raise _fail(source, field_name, f"cannot read {folder / name}: {reason}") from None
+
+    consent = page(raw.consent, "consent") if raw.consent else None
+    pages = tuple(page(n, f"instructions[{i}]") for i, n in enumerate(raw.instructions))
+    debrief = page(raw.debrief, "debrief") if raw.debrief else None
+    for text, where in [(consent, "consent"), *((p, "instructions") for p in pages),
+                        (debrief, "debrief")]:
+        for picture in re.findall(r'<img[^>]*\ssrc="([^"]+)"', text or ""):
+            ok = re.fullmatch(r"[A-Za-z0-9_.-]+", picture) and \
+                picture.lower().endswith(PICTURES) and (folder / picture).is_file()
+            if not ok:
+                raise _fail(source, where, f"picture {html.unescape(picture)!r} must be a "
+                            f"{'/'.join(PICTURES)} file beside the protocol")
+    def served(text: str | None) -> str | None:  # the pictures as the study serves them
+        return None if text is None else re.sub(
+            r'(<img[^>]*\ssrc=")([^"]+)"', rf'\1/study/{raw.name}/files/\2"', text)
+
+    consent, debrief = served(consent), served(debrief)
+    pages = tuple(served(p) or "" for p in pages)
+    files = tuple(n for n in (raw.consent, *raw.instructions, raw.debrief) if n)
+    return Visit(consent, pages, debrief, raw.completion_code, raw.redirect, raw.interrupted,
+                 folder, files)
 
 
 def parse_protocol(data: dict[str, Any], source: str,
@@ -270,7 +426,7 @@ def parse_protocol(data: dict[str, Any], source: str,
     names = [b.name for b in blocks]
     if len(set(names)) != len(names):
         raise _fail(source, "block", f"block names must differ, got {names}")
-    return Protocol(raw.name, blocks, raw.order, raw.description, source)
+    return Protocol(raw.name, blocks, raw.order, raw.description, source, _visit(raw, source))
 
 
 def load_protocol(path: str | Path, check_partner: Callable[[str], None]) -> Protocol:
@@ -298,3 +454,21 @@ def quick_protocol(partner: str, trials: int, preset_name: str, seed: int,
     if changes:
         block["set"] = changes
     return parse_protocol({"name": "quick", "block": [block]}, "quick play", check_partner)
+
+
+def check_pairings(protocol: Protocol, make_partner: Callable[[str], Any]) -> None:
+    """Every agent partner of every block set up on its block's task, as a trial would
+    (observation size, target count); ProtocolError names the file and the block."""
+    from herding.world import reset
+
+    for block in protocol.blocks:
+        if block.partner == "human":
+            continue
+        agent = make_partner(block.partner)
+        world = reset(block.config, [block.seeds[0]])
+        try:
+            agent.reset(world, block.config, 1 - block.seat)
+        except Exception as err:  # each kind of agent says what does not fit in its own way
+            raise _fail(protocol.source, f"block {block.name!r}", f"partner {block.partner!r} "
+                        f"cannot play this block's task ({block.config.n_targets} targets): "
+                        f"{err}") from None

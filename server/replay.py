@@ -115,9 +115,9 @@ class ReplaySession(Stage):
         assert self.trial.config is not None
         return self.trial.config
 
-    def colour_seat(self, seat: int | None) -> int | None:
-        """The recorded human's herder is drawn in the person's colour."""
-        return self._own
+    def marked_herders(self, seat: int | None) -> tuple[int, ...]:
+        """The recorded human's herder is marked."""
+        return () if self._own is None else (self._own,)
 
     def _state_at(self, k: int) -> WorldState:
         t = self.trial
@@ -130,12 +130,16 @@ class ReplaySession(Stage):
             seed=np.zeros(1, np.uint64))
 
     def connect(self, seat: int, send: Callable[[dict[str, Any]], None],
-                participant: str | None = None) -> None:
-        self.seats[seat].send = send
+                participant: str | None = None,
+                kick: Callable[[], None] | None = None) -> None:
+        older = self.seats[seat].kick
+        self.seats[seat].send, self.seats[seat].kick = send, kick
+        if older is not None:
+            older()
         self.broadcast_status()
 
     def disconnect(self, seat: int) -> None:
-        self.seats[seat].send = None
+        self.seats[seat].send = self.seats[seat].kick = None
 
     def press_start(self, seat: int) -> None:
         """Space: play, pause, or (at the end) play again from the start."""

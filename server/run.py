@@ -86,9 +86,11 @@ def _url(sock: socket.socket) -> str:
 
 
 def serve(app: FastAPI, host: str, port: int, banner: str = "",
-          experimenter: str | None = None, max_connections: int = MAX_CONNECTIONS) -> None:
-    """Serve ``app`` on host:port in this thread until Ctrl-C; prints the URL first (and the
-    experimenter's page, ``experimenter`` relative to it, if given). OSError if the port is
+          experimenter: str | None = None, max_connections: int = MAX_CONNECTIONS,
+          open_path: str = "") -> None:
+    """Serve ``app`` on host:port in this thread until Ctrl-C; prints the URL first (with
+    ``open_path`` after it: the page to open) and the experimenter's page (``experimenter``
+    relative to it, if given). OSError if the port is
     taken or the file-descriptor limit is too low for a useful number of connections."""
     server = _server(app, max_connections, REQUEST_TIMEOUT_S)
     sock = bind(host, port)
@@ -100,7 +102,7 @@ def serve(app: FastAPI, host: str, port: int, banner: str = "",
     print(banner, flush=True)
     if experimenter:
         print(f"Experimenter view: {url}{experimenter}", flush=True)
-    print(f"Open {url} in a browser (Ctrl-C stops the server).", flush=True)
+    print(f"Open {url}{open_path} in a browser (Ctrl-C stops the server).", flush=True)
     server.run(sockets=[sock])
 
 

@@ -10,6 +10,12 @@ The session's own thread plays the trials (``server.trial.LiveTrial``) on the re
 tick are applied and recorded, both controllers give their command (an agent decides inside the
 tick at its own rate), the world steps (``herding.rollout.TrialRunner``), the frame is
 recorded, and every tab of the session gets the new positions (one viser atomic batch, flushed).
+
+Nothing a person does with their tabs breaks a trial: a newer tab on a seat takes over (the
+older one is told and closed), and a page that goes away mid-trial (a reload, a network blip)
+has ``GRACE_S`` to come back before the trial is stopped. A stopped trial is then played
+again or skipped, as the protocol says (``interrupted``), and the people are told which. Every
+trial's outcome is shown, the last one's too, before the session is done.
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+from typing import Protocol as Interface
 
 from herding.config import TaskConfig
 from herding.drivers import Controller
@@ -36,7 +43,7 @@ from server.states import PLAYING, TRANSITIONS, SessionState
 from server.store import check_writable
 from server.trial import LiveTrial, recording_path, trial_drivers
 
-__all__ = ["Session", "SessionSettings"]
+__all__ = ["GRACE_S", "Session", "SessionSettings", "TrialHooks"]
 
 log = logging.getLogger("herding.server")
 
@@ -44,6 +51,19 @@ S = SessionState
 
 _STATUS_EVERY = 5
 """Send the heads-up display's status every this many ticks (10 Hz at 50 Hz)."""
+GRACE_S = 10.0
+"""A person's page that goes away mid-trial has this long to come back, s, before the trial
+is stopped (a reload takes 1 to 3 s)."""
+
+
+class TrialHooks(Interface):
+    """What a study's visit (``server.visit``) hears of its trials, to keep its position."""
+
+    def started(self, plan: TrialPlan) -> None:
+        """The trial is about to record its first frame (its seed counts as played)."""
+
+    def ended(self, plan: TrialPlan, outcome: dict[str, Any], again: bool) -> None:
+        """The trial ended (``again``: it was stopped and will be played again)."""
 
 
 @dataclass
@@ -60,6 +80,8 @@ class SessionSettings:
     """Trials that may run at once on this server (0: no limit). A participant beyond it
     waits, told so, until a trial ends (the README's load table shows what one process
     keeps up with)."""
+    grace_s: float = GRACE_S
+    """How long a page that went away mid-trial has to come back, s."""
     slots: threading.BoundedSemaphore | None = field(init=False, default=None)
 
     def __post_init__(self) -> None:
@@ -73,14 +95,24 @@ class Session(Stage):
     """A participant's run through a protocol, with its loop thread."""
 
     def __init__(self, protocol: Protocol, participant: str, participant_number: int,
-                 settings: SessionSettings) -> None:
+                 settings: SessionSettings, plan: list[TrialPlan] | None = None,
+                 hooks: TrialHooks | None = None, after: str = "/end") -> None:
+        """plan: the trials to play (default: the participant's whole run of the protocol);
+        hooks: told of each trial's start and end; after: where the pages go once every
+        trial is played (a path on this server)."""
         super().__init__()
         self.code = secrets.token_hex(3).upper()
         """Short code by which a second person joins (human–human blocks)."""
         self.protocol = protocol
         self.participant_number = participant_number
         self.settings = settings
-        self.plan = protocol.plan(participant_number)
+        self.plan = plan if plan is not None else protocol.plan(participant_number)
+        if not self.plan:
+            raise ValueError("a session needs at least one trial to play")
+        self.hooks = hooks
+        self.after = after
+        self.played: TrialPlan | None = None
+        """The trial whose outcome is shown (the last one played)."""
         self.seats[0].participant = participant
         self.two_people = protocol.needs_second_person
         self.state = S.WAITING
@@ -94,6 +126,8 @@ class Session(Stage):
         self._world = reset(self.config, [self.plan[0].seed])
         self._partners: dict[str, Controller] = {}
         self._abort: str | None = None
+        self._away: dict[int, float] = {}
+        """Seats whose page went away mid-trial: until when they may come back, monotonic s."""
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name=f"session-{self.id[:6]}",
@@ -117,33 +151,42 @@ class Session(Stage):
         return self.plan[min(self.trial_index, len(self.plan) - 1)].block.config
 
     def connect(self, seat: int, send: Callable[[dict[str, Any]], None],
-                participant: str | None = None) -> None:
-        """A person's page connected to ``seat``."""
+                participant: str | None = None,
+                kick: Callable[[], None] | None = None) -> None:
+        """A person's page connected to ``seat``; an older page of the seat is let go with
+        its ``kick`` (it takes no more input), and a page that comes back mid-trial within
+        ``GRACE_S`` goes on with the running trial."""
         with self._lock:
             if not self._thread.is_alive() and not self._stop.is_set():
                 self._thread.start()
             self.last_activity = time.time()
             s = self.seats[seat]
-            s.send = send
+            older = s.kick
+            s.send, s.kick = send, kick
             if participant:
                 s.participant = participant
-            s.ready = False
+            self._away.pop(seat, None)
+            if self.state != S.RUNNING:
+                s.ready = False
             if self.state == S.WAITING and all(self.seats[i].send for i in self.people_seats()):
                 self._next_or_done(S.READY)
+        if older is not None:
+            older()
         self._wake.set()
         self.broadcast_status()
 
     def disconnect(self, seat: int) -> None:
-        """A person's page went away; a running trial is aborted and kept."""
+        """A person's page went away: their input is let go; a running trial goes on for
+        ``GRACE_S`` and is stopped if they do not come back by then."""
         with self._lock:
             self.last_activity = time.time()
             s = self.seats[seat]
-            s.send = None
+            s.send = s.kick = None
             s.ready = False
             s.human.push(ReleaseEvent(arrival_s=time.perf_counter()))
             if self.state == S.RUNNING:
-                self._abort = f"seat {seat} ({s.participant}) disconnected"
-            elif self.state in (S.READY, S.FEEDBACK, S.QUEUED, S.COUNTDOWN):
+                self._away[seat] = time.monotonic() + self.settings.grace_s
+            elif self.state in (S.READY, S.QUEUED, S.COUNTDOWN):
                 self._go(S.WAITING)  # a trial not yet started stays to be played
                 self.notice = None
         self._wake.set()
@@ -153,7 +196,9 @@ class Session(Stage):
         """A person asked to go on (start the trial, or continue after feedback)."""
         with self._lock:
             if self.state == S.FEEDBACK:
-                self._next_or_done(S.READY)
+                self.notice = None
+                everyone = all(self.seats[i].send for i in self.people_seats())
+                self._next_or_done(S.READY if everyone else S.WAITING)
                 for s in self.seats:
                     s.ready = False
             if self.state == S.READY:
@@ -177,15 +222,21 @@ class Session(Stage):
         """The state the pages and the experimenter see."""
         with self._lock:
             plan = self.plan[self.trial_index] if self.trial_index < len(self.plan) else None
+            shown = self.played if self.state in (S.FEEDBACK, S.DONE) else plan
+            shown = shown or self.plan[-1]
             world = self._world
             out: dict[str, Any] = {
                 "type": "status",
                 "state": self.state.value,
-                "trial": self.trial_index + 1 if plan else len(self.plan),
-                "of": len(self.plan),
+                "trial": shown.index + 1,
+                "of": shown.total,
                 "block": plan.block.name if plan else None,
-                "practice": plan.block.practice if plan else False,
+                "practice": shown.block.practice,
                 "partner": plan.block.partner if plan else None,
+                "last": plan is None,
+                "after": self.after,
+                "grace_s": self.settings.grace_s,
+                "away": sorted(self._away),
                 "waiting_for": [i for i in self.people_seats() if self.seats[i].send is None],
                 "ready": [i for i in self.people_seats() if self.seats[i].ready],
                 "code": self.code if self.two_people else None,
@@ -259,18 +310,32 @@ class Session(Stage):
                         s.ready = False
                 self.broadcast_status()
 
+    def _gone(self) -> bool:
+        """Whether a person's page has been away longer than the grace period (the trial is
+        stopped: ``_abort`` says why)."""
+        now = time.monotonic()
+        for seat, until in list(self._away.items()):
+            if now > until:
+                who = self.seats[seat].participant
+                self._abort = (f"lost the connection to seat {seat} ({who}) for more than "
+                               f"{self.settings.grace_s:g} s")
+                return True
+        return False
+
     def _partner(self, name: str) -> Controller:
         """The agent partner ``name``, loaded once per session."""
         if name not in self._partners:
             self._partners[name] = self.settings.make_partner(name)
         return self._partners[name]
 
-    def colour_seat(self, seat: int | None) -> int | None:
-        """The herder person ``seat`` drives in the current block (drawn in their colour)."""
+    def marked_herders(self, seat: int | None) -> tuple[int, ...]:
+        """The herder person ``seat`` drives in the current block; for a viewer (None), every
+        herder a person drives."""
+        block = self.plan[min(self.trial_index, len(self.plan) - 1)].block
+        own = block.seat
         if seat is None:
-            return None
-        own = self.plan[min(self.trial_index, len(self.plan) - 1)].block.seat
-        return own if seat == 0 else 1 - own
+            return (own, 1 - own) if block.partner == "human" else (own,)
+        return (own,) if seat == 0 else (1 - own,)
 
     def _folder(self) -> Path:
         """The participant's recordings folder."""
@@ -349,6 +414,8 @@ class Session(Stage):
                 if self.state == S.COUNTDOWN:  # someone left at the last moment
                     self._go(S.WAITING)
                 return  # nothing was recorded; the same trial is played next
+            if self.hooks is not None:  # its seed counts as played before a frame exists
+                self.hooks.started(plan)
             self.writing = trial.start()
             self._abort = None
             self._go(S.RUNNING)
@@ -367,7 +434,7 @@ class Session(Stage):
         failed = False
         try:
             clock.run(tick, lambda: (not trial.runner.done and self._abort is None
-                                     and not self._stop.is_set()))
+                                     and not self._stop.is_set() and not self._gone()))
         except Exception as err:  # keep every frame so far; the trial ends as aborted
             log.exception("%s failed", tag)
             failed = True
@@ -382,17 +449,27 @@ class Session(Stage):
         with self._lock:
             self.recordings.append(str(trial.path))
             self.last_outcome = {k: outcome[k] for k in ("success", "completion_time_s", "ended")}
-            self.trial_index += 1
+            self.played = plan
+            lost = self._abort is not None and self._abort.startswith("lost ")
+            again = lost and self.protocol.visit.interrupted == "repeat"
+            self._away.clear()
             if failed:
                 self.last_outcome["error"] = self._abort
-                self._next_or_done(S.FEEDBACK)
-            elif self._abort:
-                someone_left = any(self.seats[i].send is None for i in self.people_seats())
-                self._next_or_done(S.WAITING if someone_left else S.READY)
-            else:
-                self._next_or_done(S.FEEDBACK)
+            elif lost:
+                self.notice = (f"The connection was lost for more than "
+                               f"{self.settings.grace_s:g} s, so "
+                               f"trial {plan.index + 1} was stopped. "
+                               + ("It will be played again from the start." if again else
+                                  "The study goes on with the next trial."
+                                  if plan is not self.plan[-1] else
+                                  "It was the last trial."))
+            if not again:
+                self.trial_index += 1
+            self._go(S.FEEDBACK)
             for s in self.seats:
                 s.ready = False
+        if self.hooks is not None:
+            self.hooks.ended(plan, outcome, again)
         log.info("session %s: trial %d/%d %s (%s)", self.id[:6], plan.index + 1,
                  len(self.plan), outcome["ended"], trial.path.name)
         self.broadcast_status()

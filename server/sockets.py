@@ -2,9 +2,11 @@
 
 - ``WS /ws/play/{session}?seat=N&key=K``: a person's page. Input in (``server.messages``),
   status out. Each input message becomes its typed event once, on arrival, and goes to the
-  seat's ``HumanController``.
+  seat's ``HumanController``. One page drives a seat: a newer one takes over, and the older
+  is sent ``{"type": "replaced"}`` and closed with code ``REPLACED`` (its input is ignored
+  from then on).
 - ``WS /ws/watch/{session}?token=T``: the experimenter's watch page; status out, its pings
-  answered, and nothing else it sends is acted on.
+  answered and its view's shape (``hello``) fitted, and nothing else it sends is acted on.
 
 Bad input (not JSON, unknown ``type``, wrong types, NaN, out of range, larger than
 ``MAX_MESSAGE_BYTES``, binary, or more than ``RATE_LIMIT`` messages/s) is answered with an
@@ -30,12 +32,15 @@ from server.ratelimit import ERROR_REPLIES, RATE_LIMIT, TokenBucket
 from server.session import Session
 from server.stage import Stage
 
-__all__ = ["MAX_MESSAGE_BYTES", "router"]
+__all__ = ["MAX_MESSAGE_BYTES", "REPLACED", "router"]
 
 log = logging.getLogger("herding.server")
 
 MAX_MESSAGE_BYTES = 1024
 """Largest play-socket message accepted, bytes; the largest valid one is under 150."""
+
+REPLACED = 4409
+"""Close code of a play page whose seat a newer page of the same person took over."""
 
 router = APIRouter()
 
@@ -53,6 +58,7 @@ class _Outbox:
         """Queue a message (in the event loop's thread)."""
         if self.queue.full():  # a page that does not read: drop its oldest status
             self.queue.get_nowait()
+            self.queue.task_done()
         self.queue.put_nowait(msg)
 
     def send(self, msg: dict[str, Any]) -> None:
@@ -62,6 +68,7 @@ class _Outbox:
     async def _run(self) -> None:
         while True:
             await self.ws.send_json(await self.queue.get())
+            self.queue.task_done()
 
 
 def _describe_error(err: ValidationError) -> str:
@@ -77,7 +84,7 @@ def _describe_error(err: ValidationError) -> str:
 async def watch_socket(ws: WebSocket, sid: str,
                        state: Annotated[CoPlay, Depends(coplay)]) -> None:
     """A watch page's socket: the session's status out; a ping is answered with its pong,
-    and nothing else it sends is acted on."""
+    a hello's aspect fits the camera, and nothing else it sends is acted on."""
     session = state.sessions.get(sid)
     if session is None:
         await ws.close(code=4404, reason="no such session")
@@ -95,6 +102,8 @@ async def watch_socket(ws: WebSocket, sid: str,
                 msg = parse_client_message(text)
                 if msg.type == "ping":
                     outbox.put({"type": "pong", "t": msg.t})
+                elif msg.type == "hello":  # its view's shape: the camera fits the field to it
+                    session.set_aspect(None, msg.aspect)
     except WebSocketDisconnect:
         pass
     finally:
@@ -125,7 +134,23 @@ async def _play(ws: WebSocket, session: Stage, seat: int) -> None:
             log.warning("%s: bad input (%d so far): %s", tag, rejected, reason)
             put({"type": "error", "message": reason})
 
-    session.connect(seat, send)
+    replaced = asyncio.Event()
+    leaving: list[asyncio.Task[None]] = []
+
+    async def let_go() -> None:
+        put({"type": "replaced"})
+        with contextlib.suppress(asyncio.TimeoutError, RuntimeError):
+            await asyncio.wait_for(outbox.queue.join(), 2.0)
+        with contextlib.suppress(RuntimeError):
+            await ws.close(code=REPLACED, reason="this seat was opened in another tab")
+
+    def kick() -> None:  # from any thread: a newer page took the seat
+        def go() -> None:
+            replaced.set()
+            leaving.append(asyncio.ensure_future(let_go()))
+        outbox.loop.call_soon_threadsafe(go)
+
+    session.connect(seat, send, kick=kick)
     human = session.seats[seat].human
     takes_input = isinstance(session, Session)  # a replay has no one to steer
     try:
@@ -133,6 +158,8 @@ async def _play(ws: WebSocket, session: Stage, seat: int) -> None:
             raw = await ws.receive()
             if raw["type"] == "websocket.disconnect":
                 break
+            if replaced.is_set():
+                continue
             text = raw.get("text")
             if text is None:
                 reject("binary messages are not accepted; send JSON text")

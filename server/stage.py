@@ -22,7 +22,7 @@ from herding.measures import inside
 from herding.world import WorldState
 from policies.human import HumanController
 from server.clock import TickStats
-from server.scene import CAMERA_FOV, FieldView, camera_height
+from server.scene import CAMERA_FOV, FieldView, camera_centre_y, camera_height
 from server.states import SessionState
 
 __all__ = ["Seat", "Stage"]
@@ -39,6 +39,8 @@ class Seat:
     human: HumanController = field(default_factory=HumanController)
     send: Callable[[dict[str, Any]], None] | None = None
     """Sends a message to the person's page (thread-safe), or None while disconnected."""
+    kick: Callable[[], None] | None = None
+    """Lets the connected page go when a newer one takes the seat over (thread-safe)."""
     ready: bool = False
     aspect: float = 16 / 9
     key: str = field(default_factory=lambda: secrets.token_urlsafe(12))
@@ -69,33 +71,42 @@ class Stage(ABC):
         self._world: WorldState | None = None
         self._views: dict[int, tuple[Any, int | None, FieldView | None]] = {}
         self._lock = threading.RLock()
+        self.viewer_aspect = 16 / 9
+        """The experimenter's watch page's width/height (its tabs' cameras fit it)."""
 
     @property
     @abstractmethod
     def config(self) -> TaskConfig:
         """The task now on screen."""
 
-    def colour_seat(self, seat: int | None) -> int | None:
-        """Which herder a tab of ``seat`` draws in the person's own colour."""
-        return seat
+    def marked_herders(self, seat: int | None) -> tuple[int, ...]:
+        """The herders a tab of ``seat`` (None: a viewer) marks: the person's own."""
+        return () if seat is None else (seat,)
 
     def people_seats(self) -> list[int]:
         """The seats people sit in: seat 0, and seat 1 when a block is human–human."""
         return [0, 1] if self.two_people else [0]
 
-    def set_aspect(self, seat: int, aspect: float) -> None:
-        """The seat's page reports its view's width/height: re-aim its tabs' cameras."""
-        self.seats[seat].aspect = aspect
+    def set_aspect(self, seat: int | None, aspect: float) -> None:
+        """The seat's page (None: a watch page) reports its view's width/height: re-aim its
+        tabs' cameras."""
+        if seat is None:
+            self.viewer_aspect = aspect
+        else:
+            self.seats[seat].aspect = aspect
         with self._lock:
             for _, view_seat, view in self._views.values():
                 if view is not None and view_seat == seat:
-                    self._send_view(seat, view.aim_camera(aspect))
+                    height = view.aim_camera(aspect)
+                    if seat is not None:
+                        self._send_view(seat, height)
 
     def _send_view(self, seat: int, height: float) -> None:
         """Tell the seat's page where its camera is, so it can map the pointer to the field."""
         send = self.seats[seat].send
         if send is not None:
             send({"type": "view", "fov": CAMERA_FOV, "height": height,
+                  "centre_y": camera_centre_y(height),
                   "field": [self.config.field_width, self.config.field_height]})
 
     def attach_view(self, client: Any, seat: int | None) -> None:
@@ -117,9 +128,9 @@ class Stage(ABC):
 
     def _draw_scene(self, client_id: int) -> None:
         client, seat, _ = self._views[client_id]
-        aspect = self.seats[seat].aspect if seat is not None else 16 / 9
+        aspect = self.seats[seat].aspect if seat is not None else self.viewer_aspect
         try:
-            view = FieldView(client, self.config, self.colour_seat(seat), aspect)
+            view = FieldView(client, self.config, self.marked_herders(seat), aspect)
         except Exception:  # the tab closed while its scene was being built
             log.exception("session %s: drawing a tab's scene failed", self.id[:6])
             return
@@ -164,8 +175,10 @@ class Stage(ABC):
 
     @abstractmethod
     def connect(self, seat: int, send: Callable[[dict[str, Any]], None],
-                participant: str | None = None) -> None:
-        """A person's page connected to ``seat``; ``send`` reaches it (thread-safe)."""
+                participant: str | None = None,
+                kick: Callable[[], None] | None = None) -> None:
+        """A person's page connected to ``seat``; ``send`` reaches it and ``kick`` lets it go
+        when a newer page takes the seat over (both thread-safe)."""
 
     @abstractmethod
     def disconnect(self, seat: int) -> None:

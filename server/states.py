@@ -15,13 +15,11 @@ which is this table (``tests/test_session_states.py`` checks that the two agree)
     queued     countdown  a place came free
     queued     waiting    a person left
     queued     ready      the trial could not start
-    running    feedback   the trial ended (or failed), and a trial is left
-    running    done       the trial ended, and it was the last
-    running    ready      it was aborted (everyone still there)
-    running    waiting    it was aborted because a person left
-    feedback   ready      a person pressed start, and a trial is left
+    running    feedback   the trial ended, failed or was stopped: its outcome is shown
+    running    ready      the server failed between ticks and the trial's end
+    feedback   ready      a person pressed start, everyone is there, and a trial is left
+    feedback   waiting    a person pressed start, a trial is left, and someone is away
     feedback   done       a person pressed start, and no trial is left
-    feedback   waiting    a person left
 """
 
 from __future__ import annotations
@@ -45,7 +43,7 @@ class SessionState(enum.StrEnum):
     RUNNING = "running"
     """A trial runs."""
     FEEDBACK = "feedback"
-    """The last trial's outcome is shown."""
+    """The outcome of the trial just played is shown (the last trial's too)."""
     DONE = "done"
     """Every trial is played."""
 
@@ -56,7 +54,7 @@ TRANSITIONS: dict[SessionState, frozenset[SessionState]] = {
     S.READY: frozenset({S.COUNTDOWN, S.WAITING}),
     S.COUNTDOWN: frozenset({S.QUEUED, S.RUNNING, S.WAITING, S.READY}),
     S.QUEUED: frozenset({S.COUNTDOWN, S.WAITING, S.READY}),
-    S.RUNNING: frozenset({S.FEEDBACK, S.DONE, S.READY, S.WAITING}),
+    S.RUNNING: frozenset({S.FEEDBACK, S.READY}),
     S.FEEDBACK: frozenset({S.READY, S.DONE, S.WAITING}),
     S.DONE: frozenset(),
 }

@@ -42,11 +42,14 @@ __all__ = [
 ]
 
 CSV_COLUMNS = (
-    "path", "status", "participant", "session", "protocol", "block", "trial", "of", "practice",
-    "partner", "partner_sha256", "seed", "success", "completion_time_s", "ended", "frames",
-    "bytes", "modified_unix",
+    "path", "status", "participant", "participants", "session", "protocol", "block", "trial",
+    "of", "practice", "partner", "partner_sha256", "seed", "success", "completion_time_s",
+    "ended", "abort_reason", "frames", "bytes", "modified_unix",
 )
-"""The columns of the experimenter's recordings table (CSV and JSON)."""
+"""The columns of the experimenter's recordings table (CSV and JSON). ``status``: "complete"
+(the trial ran to its end: success or the time limit), "aborted" (stopped, e.g. a person left
+for good), "incomplete" (cut off by a crash; recovered, or not yet), or "recording" (being
+written now). ``participants``: every person who drove a herder (``;`` between them in CSV)."""
 
 
 class Participants:
@@ -266,10 +269,17 @@ def _summary(folder: Path, path: Path) -> dict[str, Any]:
     partner = next((d for d in drivers if isinstance(d, dict) and d.get("name") != "human"),
                    {"name": "human"} if drivers else {})
     outcome = end["end"] if end else {}
+    ended = outcome.get("ended")
+    people = meta.get("participants")
+    if not isinstance(people, list):  # recordings before the list was kept
+        people = [d.get("participant") for d in drivers
+                  if isinstance(d, dict) and d.get("name") == "human" and d.get("participant")]
     return {
         "path": path.relative_to(folder).as_posix(),
-        "status": "complete" if end else "incomplete",
+        "status": ("incomplete" if not end or ended == "incomplete" else
+                   "aborted" if ended == "aborted" else "complete"),
         "participant": meta.get("participant"),
+        "participants": [str(p) for p in people if p],
         "session": meta.get("session"),
         "protocol": meta.get("protocol"),
         "block": position.get("block"),
@@ -281,7 +291,8 @@ def _summary(folder: Path, path: Path) -> dict[str, Any]:
         "seed": header.get("seed") if isinstance(header, dict) else None,
         "success": outcome.get("success"),
         "completion_time_s": outcome.get("completion_time_s"),
-        "ended": outcome.get("ended"),
+        "ended": ended,
+        "abort_reason": outcome.get("abort_reason"),
         "frames": outcome.get("frames"),
         "bytes": stat.st_size,
         "modified_unix": stat.st_mtime,
@@ -312,5 +323,5 @@ def recordings_csv(rows: list[dict[str, Any]]) -> str:
     writer = csv.DictWriter(out, fieldnames=CSV_COLUMNS, extrasaction="ignore")
     writer.writeheader()
     for row in rows:
-        writer.writerow(row)
+        writer.writerow({**row, "participants": ";".join(row.get("participants") or [])})
     return out.getvalue()

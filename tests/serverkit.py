@@ -161,11 +161,21 @@ class Player:
         return self.wait(lambda m: m.get("type") == "status" and m.get("state") == state,
                          timeout)
 
+    def finish(self, timeout: float = 20) -> dict:
+        """Play to the end: the last trial's outcome is shown (state "feedback" with
+        ``last``), and going on from it ends the session. Returns that feedback status."""
+        shown = self.wait(lambda m: m.get("type") == "status" and m.get("state") == "feedback"
+                          and m.get("last"), timeout)
+        self.send({"type": "start"})
+        self.state("done", timeout)
+        return shown
+
     def close(self) -> None:
         self.ws.close()
 
 
 def start_session(base: str, **body: Any) -> dict[str, Any]:
-    status, data = request(base, "/api/sessions", {"participant": "P1", **body})
+    """A new session, started as the experimenter does (quick play, or a protocol)."""
+    status, data = request(base, "/api/sessions", {"participant": "P1", **body}, token=TOKEN)
     assert status == 201, data
     return data

@@ -97,7 +97,7 @@ def test_a_full_disk_refuses_the_trial_and_says_why(tmp_path, monkeypatch):
         assert not list(opts.recordings.rglob("*.jsonl.gz*"))
         monkeypatch.undo()                  # space again: the same trial starts
         p.send({"type": "start"})
-        assert p.state("done")["outcome"]["ended"] == "time limit"
+        assert p.finish()["outcome"]["ended"] == "time limit"
         p.close()
 
 

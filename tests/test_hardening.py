@@ -120,7 +120,7 @@ def test_a_huge_body_is_refused_before_it_is_read(tmp_path):
             for _ in range(5):  # 80 KiB, past the 64 KiB limit, and no last chunk
                 s.sendall(b"4000\r\n" + b" " * 0x4000 + b"\r\n")
             assert _status_line(s).startswith(b"HTTP/1.1 413")
-        status, data = request(base, "/api/sessions", {"participant": "P1"})
+        status, data = request(base, "/api/sessions", {"participant": "P1"}, token=TOKEN)
         assert status == 201 and data["key"]
 
 
@@ -372,7 +372,7 @@ def test_a_crashed_file_left_alone_by_an_earlier_kill_is_recovered(tmp_path, pap
     (what,) = store.recover_partials(rec)
     assert what[0] == final and "recovered" in what[1]
     assert read_trial(final).outcome["ended"] == "incomplete"
-    assert [r["status"] for r in store.list_recordings(rec)] == ["complete"]
+    assert [r["status"] for r in store.list_recordings(rec)] == ["incomplete"]
 
 
 # ------------------------------------------------------------------ 9: one server a folder

@@ -46,7 +46,7 @@ def play_one_trial(base, opts):
     """Play the 'short' protocol's one trial to its end; (its recording's path, the trial)."""
     p = Player(base, start_session(base, protocol="short"))
     p.send({"type": "start"})
-    p.state("done")
+    p.finish()
     p.close()
     (path,) = recordings(opts)
     return path, read_trial(path)
@@ -55,17 +55,19 @@ def play_one_trial(base, opts):
 def test_start_page_options_and_session_errors(short):
     base, _ = short
     status, page = request(base, "/")
-    assert status == 200 and b"Participant id" in page
-    status, opts = request(base, "/api/options")
+    assert status == 200 and b"Join a partner" in page
+    status, opts = request(base, "/api/options", token=TOKEN)
     assert status == 200 and opts["protocols"][0]["name"] == "short"
-    assert request(base, "/api/sessions", {"participant": "a b"})[0] == 422
-    status, err = request(base, "/api/sessions", {"participant": "P1", "partner": "robot"})
+    assert request(base, "/api/sessions", {"participant": "a b"}, token=TOKEN)[0] == 422
+    status, err = request(base, "/api/sessions", {"participant": "P1", "partner": "robot"},
+                          token=TOKEN)
     assert status == 422 and "robot" in err["detail"]
-    # a participant never makes the server load a file of their choosing
+    # not even the experimenter makes the server load a file of their choosing
     status, err = request(base, "/api/sessions", {"participant": "P1",
-                                                  "partner": "/tmp/evil.zip"})
+                                                  "partner": "/tmp/evil.zip"}, token=TOKEN)
     assert status == 422 and "not offered" in err["detail"]
-    status, err = request(base, "/api/sessions", {"participant": "P1", "protocol": "nope"})
+    status, err = request(base, "/api/sessions", {"participant": "P1", "protocol": "nope"},
+                          token=TOKEN)
     assert status == 404 and "short" in err["detail"]
     assert request(base, "/play/not-a-session")[0] == 404
 
@@ -83,7 +85,7 @@ def test_a_keyboard_trial_is_recorded_and_replays_bit_for_bit(short, tmp_path):
     time.sleep(0.3)
     p.key("right", False)
     p.key("up", False)
-    done = p.state("done")
+    done = p.finish()
     assert done["outcome"]["ended"] in ("time limit", "success")
     p.close()
 
@@ -119,7 +121,7 @@ def test_recordings_list_csv_download_and_no_escape(short):
     s = start_session(base, protocol="short")
     p = Player(base, s)
     p.send({"type": "start"})
-    p.state("done")
+    p.finish()
     p.close()
     status, rows = request(base, "/api/recordings", token=TOKEN)
     assert status == 200 and len(rows) == 1
@@ -168,7 +170,7 @@ def test_bad_input_is_answered_and_never_stalls_a_session(short):
         noisy.send({"type": "ping", "t": 1})
     noisy.wait(lambda m: m["type"] == "error" and "too many" in m["message"])
     for p in (quiet, noisy):
-        p.state("done")
+        p.finish()
         p.close()
     for path in recordings(opts):  # both trials ran every frame, on their schedule
         trial = read_trial(path)
@@ -177,7 +179,8 @@ def test_bad_input_is_answered_and_never_stalls_a_session(short):
 
 
 def test_a_tab_closed_mid_trial_keeps_its_frames_and_the_participant_goes_on(tmp_path):
-    opts = options(tmp_path, [PROTOCOL.format(partner="dpmp", trials=2, length=30.0)])
+    opts = options(tmp_path, [PROTOCOL.format(partner="dpmp", trials=2, length=30.0)],
+                   grace_s=1.0)
     with server(opts) as base:
         s = start_session(base, protocol="short")
         p = Player(base, s)
@@ -191,11 +194,16 @@ def test_a_tab_closed_mid_trial_keeps_its_frames_and_the_participant_goes_on(tmp
         (path,) = recordings(opts)
         trial = read_trial(path)
         assert trial.outcome["ended"] == "aborted"
-        assert "disconnected" in trial.outcome["abort_reason"]
-        assert 10 < trial.frames < 100
-        back = Player(base, s)  # the same link again
-        status = back.state("ready")
-        assert status["trial"] == 2 and status["of"] == 2
+        assert "lost the connection to seat 0 (P1) for more than 1 s" \
+            in trial.outcome["abort_reason"]
+        assert 60 < trial.frames < 400  # it ran on through the grace period, then stopped
+        back = Player(base, s)  # the same link again: told, in plain words, then goes on
+        told = back.state("feedback")
+        assert told["trial"] == 1 and "trial 1 was stopped" in told["notice"]
+        assert "goes on with the next trial" in told["notice"]
+        back.send({"type": "start"})  # goes on, and starts the next trial
+        status = back.state("running")
+        assert status["trial"] == 2 and status["of"] == 2 and status["notice"] is None
         back.close()
 
 
@@ -217,7 +225,7 @@ def test_two_people_play_together_by_code(tmp_path):
         first.key("right", True)
         second.key("left", True)
         second.send({"type": "start"})
-        first.state("done")
+        first.finish()
         for p in (first, second):
             p.close()
         (path,) = recordings(opts)
@@ -262,7 +270,7 @@ def test_a_watch_page_gets_the_status_and_its_input_is_ignored(short):
         assert [m["state"] for m in p.messages if m.get("type") == "status"][-1] == "ready"
         p.send({"type": "start"})  # ...the participant can
         seen = set()
-        while "done" not in seen:
+        while "feedback" not in seen:
             seen.add(json.loads(watch.recv(timeout=10)).get("state"))
         assert "running" in seen
         p.close()
@@ -340,6 +348,7 @@ def test_experimenter_endpoints_need_the_token_and_no_cors(short):
     base, _ = short
     s = start_session(base, protocol="short")
     staff = {"/experimenter": 200, "/api/sessions": 200, f"/api/sessions/{s['id']}": 200,
+             "/api/options": 200, "/api/studies": 200,
              "/api/recordings": 200, "/api/recordings?format=csv": 200, "/api/protocols": 200,
              f"/watch/{s['id']}": 200,  # after its redirect to itself with viser's address
              "/api/recordings/P1/x.jsonl.gz": 404}  # the token opens it; there is no such file
@@ -356,7 +365,7 @@ def test_experimenter_endpoints_need_the_token_and_no_cors(short):
                 ws.recv(timeout=5)
         assert "4401" in str(err.value) or "403" in str(err.value), err.value
     # participants' routes stay open, and no page of another origin may read anything
-    assert request(base, "/api/options")[0] == 200
+    assert request(base, "/")[0] == 200
     for path in ("/api/options", "/api/sessions", "/"):
         headers = response_headers(base, path, {"Origin": "http://evil.example"})
         assert not any(h.lower().startswith("access-control") for h in headers), headers
@@ -364,12 +373,13 @@ def test_experimenter_endpoints_need_the_token_and_no_cors(short):
 
 def test_a_dropped_network_ends_the_trial_within_seconds(tmp_path):
     """A page that vanishes without closing its socket (no FIN, no pong) is noticed by the
-    websocket keep-alive; its trial is kept, marked aborted."""
+    websocket keep-alive; after the grace period its trial is kept, marked aborted."""
     import socket
 
     from server.run import PING_INTERVAL_S, PING_TIMEOUT_S
 
-    opts = options(tmp_path, [PROTOCOL.format(partner="dpmp", trials=2, length=30.0)])
+    opts = options(tmp_path, [PROTOCOL.format(partner="dpmp", trials=2, length=30.0)],
+                   grace_s=1.0)
     with server(opts) as base:
         s = start_session(base, protocol="short")
         host, port = base.removeprefix("http://").split(":")
@@ -386,18 +396,18 @@ def test_a_dropped_network_ends_the_trial_within_seconds(tmp_path):
         raw.sendall(bytes([0x81, 0x80 | len(payload)]) + mask
                     + bytes(b ^ mask[i % 4] for i, b in enumerate(payload)))
         t0 = time.monotonic()
-        deadline = t0 + PING_INTERVAL_S + PING_TIMEOUT_S + 10
+        deadline = t0 + PING_INTERVAL_S + PING_TIMEOUT_S + 11
         while not recordings(opts) and time.monotonic() < deadline:
             time.sleep(0.1)
         took = time.monotonic() - t0
         (path,) = recordings(opts)
         trial = read_trial(path)
-        assert trial.outcome["ended"] == "aborted" and "disconnected" in trial.outcome[
+        assert trial.outcome["ended"] == "aborted" and "lost the connection" in trial.outcome[
             "abort_reason"]
-        assert took < PING_INTERVAL_S + PING_TIMEOUT_S + 3
+        assert took < PING_INTERVAL_S + PING_TIMEOUT_S + 1.0 + 3
         raw.close()
         back = Player(base, s)
-        assert back.state("ready")["trial"] == 2
+        assert back.state("feedback")["trial"] == 1
         back.close()
 
 
@@ -412,8 +422,8 @@ def test_participants_beyond_the_trial_limit_wait_their_turn(tmp_path):
         second.send({"type": "start"})
         queued = second.state("queued")
         assert "1 trials at once" in queued["notice"]
-        first.state("done")
-        assert second.state("done")["outcome"]["ended"] == "time limit"
+        first.finish()
+        assert second.finish()["outcome"]["ended"] == "time limit"
         for p in (first, second):
             p.close()
         assert len(recordings(opts)) == 2
@@ -438,7 +448,7 @@ def test_the_trial_being_recorded_is_listed_as_recording(tmp_path):
         p.state("running")
         _, rows = request(base, "/api/recordings", token=TOKEN)
         assert [r["status"] for r in rows] == ["recording"]
-        p.state("done")
+        p.finish()
         _, rows = request(base, "/api/recordings", token=TOKEN)
         assert [r["status"] for r in rows] == ["complete"]
         p.close()
@@ -451,7 +461,8 @@ def test_session_and_join_requests_are_paced_per_client(short):
     statuses = [request(base, "/api/join", {"code": "ABCDEF", "participant": "P9"})[0]
                 for _ in range(POSTS_PER_MINUTE + 1)]
     assert statuses[:POSTS_PER_MINUTE] == [404] * POSTS_PER_MINUTE
-    status, err = request(base, "/api/sessions", {"participant": "P9", "protocol": "short"})
+    status, err = request(base, "/api/sessions", {"participant": "P9", "protocol": "short"},
+                          token=TOKEN)
     assert statuses[-1] == 429 and status == 429 and "a minute" in err["detail"]
 
 

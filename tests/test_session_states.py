@@ -70,7 +70,12 @@ def test_a_session_walks_through_its_states(session):
         < page.states.index("feedback")
     assert session.last_outcome["ended"] == "time limit"
     session.press_start(0)  # the second and last trial
-    assert session.state in (S.COUNTDOWN, S.RUNNING, S.DONE)
+    assert session.state in (S.COUNTDOWN, S.RUNNING, S.FEEDBACK)
+    with page.changed:  # the last trial's outcome is shown too (finding 1)
+        assert page.changed.wait_for(lambda: page.states.count("feedback") >= 2, 20)
+    assert session.state == S.FEEDBACK and "done" not in page.states
+    assert session.status()["trial"] == 2 and session.status()["last"]
+    session.press_start(0)
     page.reaches("done")
     assert session.trial_index == 2 and len(session.recordings) == 2
     session.press_start(0)  # nothing is left: done stays done

@@ -2,13 +2,17 @@
 // It steers the person's herder over our websocket (/ws/play/...): held keys (W A S D and the
 // arrows), a pressed pointer on the field (the herder follows it), or a gamepad's left stick.
 // It swallows those keys and the canvas's pointer and wheel events in the capture phase, so
-// viser's camera never moves, and draws the heads-up display from the server's status.
+// viser's camera never moves (play.css hides viser's own panel), and draws the heads-up
+// display and the message panel from the server's status. A lost connection is retried on its
+// own; a page whose seat was opened in another tab stops, and says so; a link that no longer
+// opens a session goes back to the study link it came from (?back=), or says so in plain words.
 (function () {
   "use strict";
   const params = new URLSearchParams(location.search);
   const sid = location.pathname.split("/").filter(Boolean).pop();
   const watching = location.pathname.startsWith("/watch/");  // the experimenter: no input
   const seat = watching ? null : Number(params.get("seat") || 0);
+  const back = (params.get("back") || "").startsWith("/study/") ? params.get("back") : null;
   const DIRECTION = {
     KeyW: "up", ArrowUp: "up", KeyS: "down", ArrowDown: "down",
     KeyA: "left", ArrowLeft: "left", KeyD: "right", ArrowRight: "right",
@@ -21,7 +25,7 @@
   const state = {
     seat, status: null, view: null, connected: false, sent: 0, errors: [],
     heldCodes: new Set(), heldDirections: new Set(),
-    pointerDown: false, stick: [0, 0], lastPong: null,
+    pointerDown: false, stick: [0, 0], lastPong: null, replaced: false, gone: false, retries: 0,
   };
   window.herding = state;  // for the experimenter's console and the browser tests
 
@@ -84,7 +88,7 @@
     const ny = 1 - ((e.clientY - r.top) / r.height) * 2;
     const halfH = v.height * Math.tan(v.fov / 2);
     const clamp = (x) => Math.max(-10, Math.min(10, x));
-    return [clamp(nx * halfH * (r.width / r.height)), clamp(ny * halfH)];
+    return [clamp(nx * halfH * (r.width / r.height)), clamp(ny * halfH + (v.centre_y || 0))];
   }
   let pendingPointer = null;
   function sendPointer() {
@@ -150,10 +154,37 @@
   if (document.body) mount(); else document.addEventListener("DOMContentLoaded", mount);
 
   function fmt(x, digits = 1) { return (typeof x === "number") ? x.toFixed(digits) : "–"; }
+  function outcomeText(o) {
+    if (!o) return "";
+    return o.error ? "Something went wrong on the server; this trial could not be saved. Please tell the experimenter." :
+      o.success ? `Well done: all targets held in ${fmt(o.completion_time_s)} s.` :
+      o.ended === "aborted" ? "This trial was stopped." : "Time is up: the targets were not held long enough.";
+  }
+  function say(text, label) {
+    panel.hidden = false;
+    panelText.textContent = text;
+    button.hidden = !label;
+    button.textContent = label || "";
+  }
   function render() {
     const s = state.status;
-    const conn = state.connected ? "● connected" : "○ connecting…";
-    if (!s) { hud.textContent = conn; panelText.textContent = "Connecting…"; button.hidden = true; return; }
+    const conn = state.connected ? "● connected" : "○ connection lost: reconnecting…";
+    if (state.replaced) {
+      hud.textContent = "This tab is no longer active";
+      say("This game is open in another tab or window. Carry on there; you can close this tab.");
+      return;
+    }
+    if (state.gone) {
+      hud.textContent = "Link not valid";
+      say("This game's link is no longer valid: its session has ended. If you are taking part in a study, open the study link you were given again.");
+      return;
+    }
+    if (!state.connected && s && s.state !== "done") {
+      hud.textContent = conn;
+      say("The connection to the server was lost. Reconnecting automatically… Please keep this tab open.");
+      return;
+    }
+    if (!s) { hud.textContent = conn; say("Connecting…"); return; }
     const parts = [`Trial ${s.trial} of ${s.of}${s.practice ? " (practice)" : ""}`];
     if (s.time_left_s !== undefined) {
       parts.push(`Time left ${fmt(s.time_left_s)} s`);
@@ -177,11 +208,12 @@
     } else if (s.state === "waiting") {
       text = s.code ? `Waiting for your partner. They join with code ${s.code} on the start page.`
         : "Waiting for the connection…";
+      if (s.code && s.outcome) text = `Your partner has left. Waiting for them to come back (they rejoin with code ${s.code}).`;
     } else if (s.state === "ready") {
       const other = s.ready && s.ready.length && !s.ready.includes(state.seat) ? " Your partner is ready." : "";
       const mine = s.ready && s.ready.includes(state.seat);
       text = mine ? "Waiting for your partner to start…" : `Trial ${s.trial} of ${s.of}${s.practice ? " (practice)" : ""}. ` +
-        `Your herder is blue. Move it with W A S D or the arrow keys, by holding the mouse on the field, ` +
+        `Your herder is the blue one with the black ring. Move it with W A S D or the arrow keys, by holding the mouse on the field, ` +
         `or with a gamepad. Bring all targets into the green circle and keep them there.${other}`;
       label = mine ? "" : "Start (Space)";
     } else if (s.state === "queued") {
@@ -189,16 +221,18 @@
     } else if (s.state === "countdown") {
       text = "Get ready…";
     } else if (s.state === "feedback") {
-      const o = s.outcome || {};
-      text = o.error ? `Something went wrong: ${o.error}` :
-        o.success ? `Well done: all targets held in ${fmt(o.completion_time_s)} s.` :
-        o.ended === "aborted" ? "The trial was stopped." : "Time is up: the targets were not held long enough.";
-      label = "Next trial (Space)";
+      text = outcomeText(s.outcome);
+      label = s.last ? "Go on (Space)" : "Next trial (Space)";
     } else if (s.state === "done") {
-      text = "That was the last trial. Thank you!";
-      if (!state.leaving) { state.leaving = true; setTimeout(() => { location.href = "/end"; }, 1500); }
+      text = `${outcomeText(s.outcome)} That was the last trial of this part. Going on…`;
+      if (!state.leaving) { state.leaving = true; setTimeout(() => { location.href = back || s.after || "/end"; }, 2500); }
     }
-    if (s.notice && (s.state === "ready" || s.state === "waiting")) text = s.notice + " " + text;
+    if (s.notice && ["ready", "waiting", "feedback"].includes(s.state)) text = s.notice + " " + text;
+    const partnerAway = (s.away || []).some((i) => i !== state.seat);
+    if (s.state === "running" && partnerAway) {
+      say(`Your partner's connection was lost. The trial goes on; it stops if they are not back within ${fmt(s.grace_s, 0)} s.`);
+      return;
+    }
     panel.hidden = (s.state === "running");
     panelText.textContent = text;
     button.hidden = !label;
@@ -220,18 +254,26 @@
     const scheme = location.protocol === "https:" ? "wss" : "ws";
     ws = new WebSocket(watching ? `${scheme}://${location.host}/ws/watch/${sid}?token=${encodeURIComponent(params.get("token") || "")}`
       : `${scheme}://${location.host}/ws/play/${sid}?seat=${seat}&key=${encodeURIComponent(params.get("key") || "")}`);
-    ws.onopen = () => { state.connected = true; lastAspect = 0; reportView(); render(); };
+    ws.onopen = () => { state.connected = true; state.retries = 0; lastAspect = 0; reportView(); render(); };
     ws.onmessage = (ev) => {
       const msg = JSON.parse(ev.data);
       if (msg.type === "status") { state.status = msg; render(); }
       else if (msg.type === "view") state.view = msg;
       else if (msg.type === "pong") state.lastPong = msg;
+      else if (msg.type === "replaced") { state.replaced = true; render(); }
       else if (msg.type === "error") { state.errors.push(msg.message); console.warn("herding:", msg.message); }
     };
-    ws.onclose = () => {
+    ws.onclose = (ev) => {
       state.connected = false;
+      if (ev.code === 4409) state.replaced = true;  // another tab took the seat
+      if (ev.code === 4404 || ev.code === 4403) {  // the session is gone (e.g. a restart)
+        if (back) { location.href = back; return; }
+        state.gone = true;
+      }
       render();
-      if (!(state.status && state.status.state === "done")) setTimeout(connect, 1000);
+      if (state.replaced || state.gone || (state.status && state.status.state === "done")) return;
+      state.retries += 1;
+      setTimeout(connect, Math.min(5000, 500 * state.retries));
     };
   }
   addEventListener("resize", reportView);
