@@ -4,8 +4,9 @@ Each tab (a viser client) gets its own scene: the field, the containment ring, t
 and the targets as flat discs, and a dark ring under each marked herder (the person's own, or,
 for the experimenter, every herder a person drives), all instances of one batched mesh (so that
 one message moves them all), and a fixed camera looking straight down. ``FieldView.update``
-moves the discs to a world state's positions; the caller wraps the updates of one tick in ``client.atomic()`` and then
-``client.flush()`` so the tick goes out at once, as one message batch.
+moves the discs to a world state's positions; the caller wraps the updates of one tick in
+``client.atomic()`` and then ``client.flush()`` so the tick goes out at once, as one message
+batch.
 
 The camera shows the whole field between a band at the top of the view (``TOP_BAND``, for the
 heads-up display) and a band at the bottom (``BOTTOM_BAND``, for the page's messages), so that
