@@ -226,6 +226,7 @@ def _view(state: Studies, visit: StudyVisit) -> StepView:
     steps = len(visit.steps)
     if record.consent == "declined":
         return StepView(kind="declined", step=record.step, steps=steps)
+    visit.settle()  # a block played to its end since the last look
     step = visit.step
     out = StepView(kind=step.kind, step=record.step, steps=steps)
     if step.kind == "consent":

@@ -142,13 +142,16 @@ class StudyVisit:
 
     def settle(self) -> None:
         """Move past a play step whose trials are all played (and mark the visit complete
-        on reaching its end)."""
+        on reaching its end); the record is saved if it changed (or was never saved)."""
         with self.store.lock:
+            before = self.record.model_dump()
             while self.step.kind == "play" and not self.block_trials(self.step.item):
                 self.record.step += 1
             if self.step.kind == "complete" and self.record.completed_unix is None:
                 self.record.completed_unix = time.time()
-            self.store.save(self.record)
+            if self.record.model_dump() != before or not visit_path(
+                    self.store.recordings, self.record.study, self.record.participant).exists():
+                self.store.save(self.record)
 
     def go_on(self, step: int, answers: dict[str, Any] | None = None) -> None:
         """Finish step ``step`` (it must be the current one; ValueError otherwise): read a
