@@ -22,10 +22,10 @@ import logging
 import time
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Depends, WebSocket, WebSocketDisconnect, WebSocketException
 from pydantic import ValidationError
 
-from server.auth import Seated, experimenter, seated
+from server.auth import experimenter, seated
 from server.coplay import CoPlay, coplay
 from server.messages import INPUT_MESSAGES, parse_client_message
 from server.ratelimit import ERROR_REPLIES, RATE_LIMIT, TokenBucket
@@ -112,9 +112,16 @@ async def watch_socket(ws: WebSocket, sid: str,
 
 
 @router.websocket("/ws/play/{sid}")
-async def play_socket(ws: WebSocket, place: Annotated[Seated, Depends(seated)]) -> None:
-    """One page's play socket: status out (queued, never blocking the loop), input in."""
-    session, seat = place
+async def play_socket(ws: WebSocket, sid: str, seat: int = 0, key: str = "") -> None:
+    """One page's play socket: status out (queued, never blocking the loop), input in. A
+    link that opens no seat is accepted and then closed with its code (4404, 4403), so that
+    the page learns why (a refused handshake tells a browser nothing) and can say so."""
+    try:
+        session, seat = seated(ws, sid, seat, key)
+    except WebSocketException as err:
+        await ws.accept()
+        await ws.close(code=err.code, reason=err.reason)
+        return
     await ws.accept()
     await _play(ws, session, seat)
 

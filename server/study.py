@@ -114,13 +114,21 @@ class Studies:
                 self.store.save(declined)
                 visit.record = declined
 
-    def session(self, visit: StudyVisit) -> Session:
-        """The live session playing the visit's current block (made if there is none)."""
-        key = (visit.record.study, visit.record.participant)
-        live = self.sessions.get(key)
-        if live is not None and live.id in self.state.sessions and live.state != SessionState.DONE \
+    def live(self, visit: StudyVisit) -> Session | None:
+        """The session still playing (or showing the outcome of) the visit's current block."""
+        live = self.sessions.get((visit.record.study, visit.record.participant))
+        if live is not None and live.id in self.state.sessions \
+                and live.state != SessionState.DONE and visit.step.kind == "play" \
                 and live.plan[0].block_position == visit.step.item:
             return live
+        return None
+
+    def session(self, visit: StudyVisit) -> Session:
+        """The live session playing the visit's current block (made if there is none)."""
+        live = self.live(visit)
+        if live is not None:
+            return live
+        key = (visit.record.study, visit.record.participant)
         trials = visit.block_trials(visit.step.item)
         record = visit.record
         session = self.state.add_session(Session(
@@ -226,7 +234,8 @@ def _view(state: Studies, visit: StudyVisit) -> StepView:
     steps = len(visit.steps)
     if record.consent == "declined":
         return StepView(kind="declined", step=record.step, steps=steps)
-    visit.settle()  # a block played to its end since the last look
+    if state.live(visit) is None:  # a block played to its end since the last look
+        visit.settle()
     step = visit.step
     out = StepView(kind=step.kind, step=record.step, steps=steps)
     if step.kind == "consent":

@@ -196,7 +196,9 @@
     let text = "";
     let label = "";
     if (watching) {
-      hud.textContent = `Watching: ${s.state}  ·  ` + parts.join("  ·  ");
+      const who = s.partner === "human" ? "ringed blue: the two people"
+        : `ringed blue: the person  ·  orange: the agent (${s.partner || "–"})`;
+      hud.textContent = `Watching: ${s.state}  ·  ${who}  ·  ` + parts.join("  ·  ");
       panel.hidden = true;
       return;
     }
