@@ -16,7 +16,7 @@ import pytest
 from herding.record import read_trial
 from server.app import create_app
 from server.run import serving
-from tests.serverkit import HUMAN_PROTOCOL, PROTOCOL, options
+from tests.serverkit import HUMAN_PROTOCOL, PROTOCOL, options, start_session
 
 CHROMIUM = Path("/usr/bin/chromium")
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
@@ -42,13 +42,17 @@ def browser():
 
 
 def start(page: Page, base: str, participant: str, protocol: str) -> None:
-    """Fill the start page and go to the play page."""
-    page.goto(base + "/?fixedDpr=0.25")  # a quarter resolution: software WebGL is slow
-    page.fill("#participant", participant)
-    page.check("#mode-protocol")
-    page.select_option("#protocol", protocol)
-    page.click("#go")
+    """Start a run of the protocol as the experimenter does and open its play page."""
+    session = start_session(base, participant=participant, protocol=protocol)
+    page.goto(base + session["play_url"] + "&fixedDpr=0.25")  # software WebGL is slow
     page.wait_for_url("**/play/**")
+
+
+def go_on_at_the_end(page: Page) -> None:
+    """The last trial's outcome is shown; Space goes on to the end page."""
+    page.wait_for_function("window.herding.status && window.herding.status.last && "
+                           "window.herding.status.state === 'feedback'", timeout=60e3)
+    page.keyboard.press("Space")
 
 
 def wait_state(page: Page, state: str, timeout_s: float = 30) -> None:
@@ -105,6 +109,7 @@ def test_a_person_plays_with_an_agent_and_the_trial_is_recorded(browser, tmp_pat
         page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
         page.mouse.wheel(0, 400)       # zoom, if it were let through
         assert "Time left" in page.inner_text("#herding-hud")
+        go_on_at_the_end(page)
         page.wait_for_url("**/end", timeout=30e3)
         assert "Thank you" in page.inner_text("body")
         for cid, pos in cameras(app).items():
@@ -164,6 +169,7 @@ def test_two_people_play_together_in_two_pages(browser, tmp_path):
         first.keyboard.up("KeyS")
         second.keyboard.up("KeyW")
         for page in (first, second):
+            go_on_at_the_end(page)
             page.wait_for_url("**/end", timeout=30e3)
             page.close()
 

@@ -457,3 +457,30 @@ def test_12_participants_see_none_of_the_experimenters_choices(tmp_path):
         css = request(base, "/web/play.css")[1].decode()
         hud = css.split("#herding-hud {")[1].split("}")[0]
         assert "nowrap" not in hud and "max-width: 96vw" in hud  # the replay's line wraps
+
+
+def test_an_interrupted_trial_is_played_again_when_the_protocol_says_repeat(tmp_path):
+    text = _study(tmp_path, interrupted='"repeat"').replace(
+        "trial_length_s = 0.4 }\n\n  [[", "trial_length_s = 20.0 }\n\n  [[")
+    opts = options(tmp_path, [text], partners=["dpmp", "still"], grace_s=0.3)
+    with server(opts) as base:
+        visit(base, {})
+        visit(base, {"accept": True}, "consent")
+        play_block(base, visit(base, {"step": 1}, "next"))
+        view = visit(base, {})
+        sid = view["play_url"].split("/play/")[1].split("?")[0]
+        key = view["play_url"].split("key=")[1].split("&")[0]
+        p = Player(base, {"id": sid, "key": key})
+        p.send({"type": "start"})
+        p.state("running")
+        p.close()  # away for longer than the grace period
+        wait_for(lambda: len(recordings(opts)) == 2)
+        back = Player(base, {"id": sid, "key": key})
+        told = back.state("feedback")
+        assert "trial 2 was stopped" in told["notice"] and "played again" in told["notice"]
+        back.send({"type": "start"})
+        assert back.state("running")["trial"] == 2  # the same trial, again
+        back.close()
+    record = json.loads((opts.recordings / "PP1" / "visit-visit.json").read_text())
+    assert [(t["seed"], t["again"]) for t in record["trials"]] == [
+        (100, False), (200, True), (200, False)]

@@ -227,7 +227,7 @@
       label = s.last ? "Go on (Space)" : "Next trial (Space)";
     } else if (s.state === "done") {
       text = `${outcomeText(s.outcome)} That was the last trial of this part. Going on…`;
-      if (!state.leaving) { state.leaving = true; setTimeout(() => { location.href = back || s.after || "/end"; }, 2500); }
+      if (!state.leaving) { state.leaving = true; setTimeout(() => { location.href = back || (state.seat === 0 && s.after) || "/end"; }, 2500); }
     }
     if (s.notice && ["ready", "waiting", "feedback"].includes(s.state)) text = s.notice + " " + text;
     const partnerAway = (s.away || []).some((i) => i !== state.seat);
