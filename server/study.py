@@ -33,6 +33,7 @@ from fastapi.responses import FileResponse
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.background import BackgroundTask
 
+from server.api import Problem
 from server.auth import experimenter
 from server.coplay import CoPlay
 from server.pages import WEB
@@ -136,6 +137,11 @@ class Studies:
             plan=trials, hooks=visit, after=study_link(record.study, record.participant)))
         self.sessions[key] = session
         return session
+
+
+def _refusals(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """The OpenAPI ``responses`` of a route that may refuse with these status codes."""
+    return {code: {"model": Problem} for code in codes}
 
 
 def studies(request: Request) -> Studies:
@@ -262,7 +268,8 @@ def _view(state: Studies, visit: StudyVisit) -> StepView:
     return out
 
 
-@router.post("/api/study/{name}/visit", dependencies=[Depends(paced)])
+@router.post("/api/study/{name}/visit", dependencies=[Depends(paced)],
+             responses=_refusals(404, 422, 429, 503))
 def api_visit(name: str, req: VisitRequest, state: StudiesDep) -> StepView:
     """Start or resume the participant's visit; where it stands."""
     protocol = state.protocol(name)
@@ -270,7 +277,7 @@ def api_visit(name: str, req: VisitRequest, state: StudiesDep) -> StepView:
     return _view(state, state.visit(protocol, req.participant, platform, create=True))
 
 
-@router.post("/api/study/{name}/consent")
+@router.post("/api/study/{name}/consent", responses=_refusals(404, 409, 422, 503))
 def api_consent(name: str, req: ConsentRequest, state: StudiesDep) -> StepView:
     """Accept or decline the consent."""
     visit = state.visit(state.protocol(name), req.participant)
@@ -278,7 +285,7 @@ def api_consent(name: str, req: ConsentRequest, state: StudiesDep) -> StepView:
     return _view(state, state.visit(state.protocol(name), req.participant))
 
 
-@router.post("/api/study/{name}/next")
+@router.post("/api/study/{name}/next", responses=_refusals(404, 422, 503))
 def api_next(name: str, req: NextRequest, state: StudiesDep) -> StepView:
     """Step ``step`` is done (an instruction page read, a questionnaire answered, the
     debrief read): the next one."""
@@ -324,7 +331,7 @@ def _records(state: Studies, name: str) -> list[VisitRecord]:
     return out
 
 
-@router.get("/api/studies", dependencies=[Depends(experimenter)])
+@router.get("/api/studies", dependencies=[Depends(experimenter)], responses=_refusals(401))
 def api_studies(state: StudiesDep) -> list[StudyInfo]:
     """The studies, their links, and where each participant's visit stands."""
     return [StudyInfo(
@@ -358,7 +365,8 @@ def answers_csv(records: list[VisitRecord]) -> str:
 
 
 @router.get("/api/studies/{name}/export.zip", dependencies=[Depends(experimenter)],
-            response_class=FileResponse)
+            response_class=FileResponse,
+            responses={200: {"content": {"application/zip": {}}}, **_refusals(401, 404)})
 def api_export(name: str, state: StudiesDep) -> FileResponse:
     """One zip of the study's data: its recordings (and their table), every visit record and
     the answers as CSV, the protocol with its pages and pictures, and the participant

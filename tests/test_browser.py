@@ -16,6 +16,7 @@ import pytest
 from herding.record import read_trial
 from server.app import create_app
 from server.run import serving
+from server.scene import camera_centre_y
 from tests.serverkit import HUMAN_PROTOCOL, PROTOCOL, options, start_session
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -97,7 +98,9 @@ def test_a_person_plays_with_an_agent_and_the_trial_is_recorded(browser, tmp_pat
         before = cameras(app)
         assert len(before) == 1
         (cam,) = before.values()
-        assert cam[:2] == pytest.approx([0, 0], abs=1e-6) and cam[2] > 1
+        # straight down, the field's centre midway between the display and the panel
+        assert cam[0] == pytest.approx(0, abs=1e-6) and cam[2] > 1
+        assert cam[1] == pytest.approx(camera_centre_y(cam[2]), abs=1e-6) and cam[1] < 0
 
         page.keyboard.press("Space")
         wait_running(app)
@@ -168,8 +171,8 @@ def test_two_people_play_together_in_two_pages(browser, tmp_path):
         time.sleep(0.8)
         first.keyboard.up("KeyS")
         second.keyboard.up("KeyW")
+        go_on_at_the_end(first)  # one person going on ends it for both
         for page in (first, second):
-            go_on_at_the_end(page)
             page.wait_for_url("**/end", timeout=30e3)
             page.close()
 

@@ -184,7 +184,7 @@ def field_clear(page: Page) -> None:
             assert b["bottom"] <= f["top"] or b["top"] >= f["bottom"], (name, boxes)
 
 
-def play_through(page: Page, app, name: str) -> str:
+def play_through(page: Page, name: str) -> str:
     """On a play page: every trial of its block, to the study link again; returns the last
     trial's outcome as the panel said it."""
     page.wait_for_url("**/play/**", timeout=60e3)
@@ -193,7 +193,6 @@ def play_through(page: Page, app, name: str) -> str:
         field_clear(page)
         shot(page, f"{name}-ready")
         page.keyboard.press("Space")
-        session_of(app, "running")
         page.wait_for_function("window.herding.status.state === 'feedback'", timeout=60e3)
         said = page.inner_text("#herding-panel")
         if page.evaluate("window.herding.status.last"):
@@ -224,7 +223,7 @@ def test_a_whole_visit_from_consent_to_the_completion_code(browser, tmp_path, si
         page.wait_for_selector("text=Instructions, page 2 of 2")
         page.click("text=Next")
         for block in ("practice", "first", "second"):
-            said = play_through(page, app, f"play-{block}")
+            said = play_through(page, f"play-{block}")
             assert "Time is up" in said or "Well done" in said  # the last trial's outcome
         page.wait_for_selector("text=A few questions")
         shot(page, "questions")
