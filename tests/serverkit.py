@@ -99,16 +99,16 @@ def serve_in_subprocess(protocol: Path, recordings: Path, **popen: Any,
 
 
 def request(base: str, path: str, body: Any = None, token: str | None = None,
-            headers: dict[str, str] | None = None) -> tuple[int, Any]:
+            headers: dict[str, str] | None = None, timeout: float = 10) -> tuple[int, Any]:
     """(status, parsed JSON or bytes) of a GET, or a POST with a JSON body; with ``token``,
-    as the experimenter."""
+    as the experimenter; ``timeout`` s for the answer."""
     data = None if body is None else json.dumps(body).encode()
     head = {"Content-Type": "application/json", **(headers or {})}
     if token:
         head["Authorization"] = f"Bearer {token}"
     req = urllib.request.Request(base + path, data=data, headers=head)
     try:
-        with urllib.request.urlopen(req, timeout=10) as r:
+        with urllib.request.urlopen(req, timeout=timeout) as r:
             status, raw, kind = r.status, r.read(), r.headers.get("content-type", "")
     except urllib.error.HTTPError as err:
         status, raw, kind = err.code, err.read(), err.headers.get("content-type", "")
@@ -175,7 +175,10 @@ class Player:
 
 
 def start_session(base: str, **body: Any) -> dict[str, Any]:
-    """A new session, started as the experimenter does (quick play, or a protocol)."""
-    status, data = request(base, "/api/sessions", {"participant": "P1", **body}, token=TOKEN)
+    """A new session, started as the experimenter does (quick play, or a protocol). The
+    process's first session may compile the world's kernels (``herding.kernels``): up to a
+    minute on a busy machine."""
+    status, data = request(base, "/api/sessions", {"participant": "P1", **body}, token=TOKEN,
+                           timeout=60)
     assert status == 201, data
     return data

@@ -267,7 +267,8 @@ set = {{ trial_length_s = 0.4 }}
 
 
 def visit(base: str, body: dict, action: str = "visit", pid: str = "PP1") -> dict:
-    status, view = request(base, f"/api/study/visit/{action}", {"participant": pid, **body})
+    status, view = request(base, f"/api/study/visit/{action}", {"participant": pid, **body},
+                           timeout=60)  # a first session may compile the world's kernels
     assert status == 200, view
     return view
 
