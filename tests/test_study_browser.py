@@ -26,6 +26,7 @@ import pytest
 from herding.record import read_trial
 from server.app import create_app
 from server.run import serving
+from server.scene import camera_centre_y
 from server.store import list_recordings
 from tests.serverkit import TOKEN, options
 from tests.test_browser import CHROMIUM, FLAGS
@@ -262,8 +263,8 @@ def test_a_declined_consent_ends_politely(browser, tmp_path):
 
 
 def test_every_other_page_a_person_can_meet(browser, tmp_path):
-    """The start page (a participant's, the experimenter's quick play), a link that is not
-    valid, the experimenter's page and the watch page, at both sizes."""
+    """The start page (a participant's; the experimenter's quick play, which starts a game),
+    a link that is not valid, the experimenter's page and the watch page, at both sizes."""
     app = study_app(tmp_path, study_files(tmp_path, one_block(30.0)))
     with serving(app) as base:
         for size in SIZES:
@@ -275,6 +276,10 @@ def test_every_other_page_a_person_can_meet(browser, tmp_path):
             page.wait_for_selector("#start:not([hidden])")
             assert "dpmp" in page.inner_text("#partner")
             shot(page, "quick-play")
+            page.fill("#participant", f"Q{size[0]}")  # the README's two steps: an id, Start
+            page.click("#go")
+            page.wait_for_url("**/play/**", timeout=60e3)
+            assert wait_state(page, "ready")["of"] == 3
             page.goto(base + "/play/nothing?seat=0&key=x")
             assert "This link is not valid" in page.inner_text("h1")
             shot(page, "link-not-valid")
@@ -410,9 +415,15 @@ def test_the_viser_panel_is_absent_and_the_camera_fixed_whatever_is_pressed(brow
         page.wait_for_function("document.querySelector('canvas') !== null", timeout=60e3)
         page.wait_for_function("window.herding.view && window.herding.view.height > 0",
                                timeout=60e3)
+        def aimed() -> bool:  # the tab has reported the camera the server aimed
+            cams = [np.array(c.camera.position)
+                    for c in app.state.coplay.viser.get_clients().values()]
+            return bool(cams) and all(
+                abs(p[0]) < 1e-6 and abs(p[1] - camera_centre_y(p[2])) < 1e-6 for p in cams)
+
         deadline = time.monotonic() + 30
-        while not app.state.coplay.viser.get_clients():
-            assert time.monotonic() < deadline
+        while not aimed():
+            assert time.monotonic() < deadline, "the tab never reported the aimed camera"
             time.sleep(0.05)
         visible = page.evaluate("""() => [...document.querySelectorAll(
             '.mantine-Paper-root, .mantine-Notifications-root, button, input, a')]
