@@ -88,7 +88,9 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         recordings=Path(args.recordings), check_partner=check, make_partner=make,
         partner=args.partner, trials=args.trials, preset=args.preset, protocols=protocols,
         countdown_s=args.countdown, partners=offered, token=token, max_trials=args.max_trials,
-        grace_s=args.grace)
+        grace_s=args.grace,
+        **({} if args.unstarted_per_client is None
+           else {"unstarted_per_client": args.unstarted_per_client}))
     app = create_app(options)
     serve(app, args.host, args.port,
           banner=f"herding co-play: quick play with {args.partner} ({args.trials} trials, "
@@ -170,6 +172,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     se.add_argument("--grace", type=float, default=10.0,
                     help="seconds a page that went away mid-trial (a reload, a network blip) "
                     "has to come back before the trial is stopped (default 10)")
+    se.add_argument("--unstarted-per-client", type=int, metavar="N",
+                    help="sessions not yet started that one client address may hold (default "
+                    "4, server.coplay.UNSTARTED_PER_CLIENT); raise it for a lab whose machines "
+                    "reach the server through one address")
     se.add_argument("--token",
                     help="the experimenter's token for the live sessions, recordings and "
                     "protocols (default: $HERDING_TOKEN, else a new random one, printed)")

@@ -132,16 +132,12 @@ class ReplaySession(Stage):
             seed=np.zeros(1, np.uint64))
 
     def connect(self, seat: int, send: Callable[[dict[str, Any]], None],
-                participant: str | None = None,
-                kick: Callable[[], None] | None = None) -> None:
-        older = self.seats[seat].kick
-        self.seats[seat].send, self.seats[seat].kick = send, kick
-        if older is not None:
-            older()
+                participant: str | None = None) -> None:
+        self.seats[seat].send = send
         self.broadcast_status()
 
     def disconnect(self, seat: int) -> None:
-        self.seats[seat].send = self.seats[seat].kick = None
+        self.seats[seat].send = None
 
     def press_start(self, seat: int) -> None:
         """Space: play, pause, or (at the end) play again from the start."""

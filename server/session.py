@@ -21,7 +21,6 @@ trial's outcome is shown, the last one's too, before the session is done.
 from __future__ import annotations
 
 import logging
-import secrets
 import threading
 import time
 from collections.abc import Callable
@@ -37,6 +36,7 @@ from herding.rollout import TrialRunner
 from herding.world import reset
 from policies.human import ReleaseEvent
 from server.clock import TrialClock
+from server.joining import new_code
 from server.protocol import Protocol, TrialPlan
 from server.stage import Stage
 from server.states import PLAYING, TRANSITIONS, SessionState
@@ -101,8 +101,9 @@ class Session(Stage):
         hooks: told of each trial's start and end; after: where the pages go once every
         trial is played (a path on this server)."""
         super().__init__()
-        self.code = secrets.token_hex(3).upper()
-        """Short code by which a second person joins (human–human blocks)."""
+        self.code = new_code()
+        """The code by which a second person joins (human–human blocks), once
+        (``server.joining``)."""
         self.protocol = protocol
         self.participant_number = participant_number
         self.settings = settings
@@ -151,18 +152,16 @@ class Session(Stage):
         return self.plan[min(self.trial_index, len(self.plan) - 1)].block.config
 
     def connect(self, seat: int, send: Callable[[dict[str, Any]], None],
-                participant: str | None = None,
-                kick: Callable[[], None] | None = None) -> None:
-        """A person's page connected to ``seat``; an older page of the seat is let go with
-        its ``kick`` (it takes no more input), and a page that comes back mid-trial within
-        ``GRACE_S`` goes on with the running trial."""
+                participant: str | None = None) -> None:
+        """A person's page connected to ``seat`` (the newest page of a seat takes it over:
+        ``Stage.take_seat``); a page that comes back mid-trial within the grace period goes
+        on with the running trial."""
         with self._lock:
             if not self._thread.is_alive() and not self._stop.is_set():
                 self._thread.start()
             self.last_activity = time.time()
             s = self.seats[seat]
-            older = s.kick
-            s.send, s.kick = send, kick
+            s.send = send
             if participant:
                 s.participant = participant
             self._away.pop(seat, None)
@@ -170,8 +169,6 @@ class Session(Stage):
                 s.ready = False
             if self.state == S.WAITING and all(self.seats[i].send for i in self.people_seats()):
                 self._next_or_done(S.READY)
-        if older is not None:
-            older()
         self._wake.set()
         self.broadcast_status()
 
@@ -181,7 +178,7 @@ class Session(Stage):
         with self._lock:
             self.last_activity = time.time()
             s = self.seats[seat]
-            s.send = s.kick = None
+            s.send = None
             s.ready = False
             s.human.push(ReleaseEvent(arrival_s=time.perf_counter()))
             if self.state == S.RUNNING:

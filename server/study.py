@@ -132,9 +132,10 @@ class Studies:
         key = (visit.record.study, visit.record.participant)
         trials = visit.block_trials(visit.step.item)
         record = visit.record
-        session = self.state.add_session(Session(
+        session = self.state.add_session(lambda: Session(
             visit.protocol, record.participant, record.number or 0, self.state.settings,
-            plan=trials, hooks=visit, after=study_link(record.study, record.participant)))
+            plan=trials, hooks=visit, after=study_link(record.study, record.participant)),
+            client=f"study {record.study} {record.participant}")  # its own, not an address
         self.sessions[key] = session
         return session
 

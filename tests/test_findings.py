@@ -79,7 +79,8 @@ def test_3_a_second_tab_takes_the_seat_over_and_the_trial_goes_on(tmp_path):
         first.send({"type": "start"})
         first.state("running")
         second = Player(base, s)
-        first.wait(lambda m: m.get("type") == "replaced")
+        told = first.wait(lambda m: m.get("type") == "ended")
+        assert told["code"] == 4409 and "another tab" in told["message"]
         with pytest.raises(ConnectionClosed) as closed:
             while True:
                 first.ws.recv(timeout=10)

@@ -339,7 +339,7 @@ def test_a_second_tab_takes_over_and_the_first_says_so(browser, tmp_path):
         second.goto(link(base, "T1"))  # the same study link, in another tab
         second.wait_for_url("**/play/**", timeout=60e3, wait_until="commit")
         wait_state(second, "running")
-        first.wait_for_selector("text=open in another tab", timeout=30e3)
+        first.wait_for_selector("text=opened in another tab", timeout=30e3)
         shot(first, "taken-over")
         first.close()  # closing the old tab stops nothing
         second.keyboard.down("KeyD")

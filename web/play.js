@@ -13,6 +13,19 @@
   const watching = location.pathname.startsWith("/watch/");  // the experimenter: no input
   const seat = watching ? null : Number(params.get("seat") || 0);
   const back = (params.get("back") || "").startsWith("/study/") ? params.get("back") : null;
+  // This page's own id: a seat has one page, the newest (a reload is a new page). Its viser
+  // socket carries it too: the server's redirect gives viser's address as a path, made here
+  // into a ws:// address on the host this page came from, before viser's client reads it.
+  const tab = Array.from(crypto.getRandomValues(new Uint8Array(12)),
+    (b) => b.toString(16).padStart(2, "0")).join("");
+  const wsScheme = location.protocol === "https:" ? "wss" : "ws";
+  if (params.get("websocket")) {
+    const given = new URL(params.get("websocket"), location.href);
+    const viserUrl = new URL(`${wsScheme}://${location.host}${given.pathname}${given.search}`);
+    if (!watching) viserUrl.searchParams.set("tab", tab);
+    params.set("websocket", viserUrl.href);
+    history.replaceState(history.state, "", `${location.pathname}?${params}`);
+  }
   const DIRECTION = {
     KeyW: "up", ArrowUp: "up", KeyS: "down", ArrowDown: "down",
     KeyA: "left", ArrowLeft: "left", KeyD: "right", ArrowRight: "right",
@@ -23,9 +36,9 @@
   const GAMEPAD_EPS = 0.01;
 
   const state = {
-    seat, status: null, view: null, connected: false, sent: 0, errors: [],
+    seat, tab, status: null, view: null, connected: false, sent: 0, errors: [], ended: null,
     heldCodes: new Set(), heldDirections: new Set(),
-    pointerDown: false, stick: [0, 0], lastPong: null, replaced: false, gone: false, retries: 0,
+    pointerDown: false, stick: [0, 0], lastPong: null, gone: false, retries: 0,
   };
   window.herding = state;  // for the experimenter's console and the browser tests
 
@@ -169,9 +182,9 @@
   function render() {
     const s = state.status;
     const conn = state.connected ? "● connected" : "○ connection lost: reconnecting…";
-    if (state.replaced) {
-      hud.textContent = "This tab is no longer active";
-      say("This game is open in another tab or window. Carry on there; you can close this tab.");
+    if (state.ended) {  // replaced by a newer page, or the session expired: nothing to retry
+      hud.textContent = "This page is no longer active";
+      say(state.ended);
       return;
     }
     if (state.gone) {
@@ -255,25 +268,27 @@
   function connect() {
     const scheme = location.protocol === "https:" ? "wss" : "ws";
     ws = new WebSocket(watching ? `${scheme}://${location.host}/ws/watch/${sid}?token=${encodeURIComponent(params.get("token") || "")}`
-      : `${scheme}://${location.host}/ws/play/${sid}?seat=${seat}&key=${encodeURIComponent(params.get("key") || "")}`);
+      : `${scheme}://${location.host}/ws/play/${sid}?seat=${seat}&key=${encodeURIComponent(params.get("key") || "")}&tab=${tab}`);
     ws.onopen = () => { state.connected = true; state.retries = 0; lastAspect = 0; reportView(); render(); };
     ws.onmessage = (ev) => {
       const msg = JSON.parse(ev.data);
       if (msg.type === "status") { state.status = msg; render(); }
       else if (msg.type === "view") state.view = msg;
       else if (msg.type === "pong") state.lastPong = msg;
-      else if (msg.type === "replaced") { state.replaced = true; render(); }
       else if (msg.type === "error") { state.errors.push(msg.message); console.warn("herding:", msg.message); }
+      else if (msg.type === "ended") { state.ended = msg.message; render(); }
     };
     ws.onclose = (ev) => {
       state.connected = false;
-      if (ev.code === 4409) state.replaced = true;  // another tab took the seat
-      if (ev.code === 4404 || ev.code === 4403) {  // the session is gone (e.g. a restart)
-        if (back) { location.href = back; return; }
-        state.gone = true;
+      if (ev.code === 4409) state.ended = state.ended || "This page was closed by the server.";
+      if (back && (ev.code === 4404 || ev.code === 4403 || ev.code === 4410)) {
+        location.href = back;  // the session is gone (a restart, or it expired): the study resumes
+        return;
       }
+      if (ev.code === 4410) state.ended = state.ended || "This page was closed by the server.";
+      if (ev.code === 4404 || ev.code === 4403) state.gone = true;
       render();
-      if (state.replaced || state.gone || (state.status && state.status.state === "done")) return;
+      if (state.ended || state.gone || (state.status && state.status.state === "done")) return;
       state.retries += 1;
       setTimeout(connect, Math.min(5000, 500 * state.retries));
     };
