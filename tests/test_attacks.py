@@ -70,8 +70,9 @@ def _http(base: str, method: str, path: str, body: Any = None, source: str = "12
 
 def _new(base: str, source: str, protocol: str = "short", participant: str = "P1"
          ) -> tuple[int, Any]:
-    status, _, data = _http(base, "POST", "/api/sessions",
-                            {"participant": participant, "protocol": protocol}, source)
+    status, _, data = _http(base, "POST", "/api/sessions",  # as the experimenter starts one
+                            {"participant": participant, "protocol": protocol}, source,
+                            headers={"Authorization": f"Bearer {TOKEN}"})
     return status, data
 
 
@@ -144,7 +145,7 @@ def test_one_address_holds_few_sessions_not_yet_started(tmp_path):
         assert _new(base, "127.0.0.2")[0] == 201  # another address is not held up
         p = Player(base, made[0][1])  # one of them starts: its place frees
         p.send({"type": "start"})
-        p.state("done")
+        p.finish()
         p.close()
         assert _new(base, "127.0.0.1")[0] == 201
 
@@ -189,7 +190,7 @@ def test_sessions_from_many_addresses_lock_nobody_out_longer_than_their_expiry(t
         for ws in more:
             ws.close()
         p.send({"type": "start"})  # and the real participant plays
-        assert p.state("done")["outcome"]["ended"] == "time limit"
+        assert p.finish()["outcome"]["ended"] == "time limit"
         p.close()
 
 
@@ -200,7 +201,7 @@ def test_the_session_cap_counts_live_sessions_only(tmp_path, monkeypatch):
     with server(opts) as base:
         done = Player(base, start_session(base, protocol="short"))
         done.send({"type": "start"})
-        done.state("done")  # and its page stays open
+        done.finish()  # and its page stays open
         assert _new(base, "127.0.0.2")[0] == 201
         assert _new(base, "127.0.0.3")[0] == 201
         assert _new(base, "127.0.0.4")[0] == 503  # two live sessions: full
@@ -255,7 +256,7 @@ def test_a_join_code_is_long_and_works_once_and_the_seat_stays_its_claimants(tmp
         assert again.state("ready")["seat"] == 1
         for p in (first, again):
             p.send({"type": "start"})
-        first.state("done")
+        first.finish()
         for p in (first, again):
             p.close()
         (path,) = list(opts.recordings.rglob("*.jsonl.gz"))
@@ -354,7 +355,7 @@ def test_a_newer_page_takes_the_seat_over_and_the_trial_goes_on(tmp_path):
         assert _closed_with(old) == 4409
         assert _until(new, lambda m: m.get("type") == "status")["state"] == "running"
         new.send(json.dumps({"type": "key", "key": "up", "down": True, "t": 1.0}))
-        assert _until(new, lambda m: m.get("state") == "done")["outcome"]["ended"] == \
+        assert _until(new, lambda m: m.get("state") == "feedback")["outcome"]["ended"] == \
             "time limit"  # not aborted: the seat was never left empty
         back = _play(base, s, "page-old-1", hello=False)  # the replaced page stays out
         assert _until(back, lambda m: m.get("type") == "ended")["code"] == 4409
@@ -502,7 +503,7 @@ def test_a_full_disk_at_a_trials_end_keeps_and_shows_its_outcome(tmp_path, monke
         p.send({"type": "start"})
         status = p.state("running")
         assert (status["trial"], status["of"]) == (2, 2)
-        p.state("done")
+        p.finish()
         p.close()
     assert not list(opts.recordings.rglob("*.partial"))
     first, second = sorted(opts.recordings.rglob("*.jsonl.gz"))  # the first recovered at once
@@ -538,7 +539,7 @@ def test_a_full_disk_mid_trial_ends_it_as_played_and_the_next_start_recovers_it(
         shown = p.state("feedback")
         assert shown["outcome"]["ended"] == "aborted"
         assert "could not be written" in shown["outcome"]["error"]
-        assert shown["trial"] == 2  # it counts as played
+        assert shown["trial"] == 1 and not shown["last"]  # it counts as played: 2 is next
         p.close()
     (partial,) = list(opts.recordings.rglob("*.partial"))
     monkeypatch.undo()
