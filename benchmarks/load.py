@@ -66,7 +66,8 @@ def _post(base: str, path: str, body: dict[str, Any], source: str) -> dict[str, 
     conn = http.client.HTTPConnection(host, int(port), timeout=30, source_address=(source, 0))
     try:
         conn.request("POST", path, body=json.dumps(body).encode(),
-                     headers={"Content-Type": "application/json"})
+                     headers={"Content-Type": "application/json",
+                              "Authorization": f"Bearer {TOKEN}"})
         r = conn.getresponse()
         if r.status >= 400:
             raise RuntimeError(f"{path}: {r.status} {r.read()[:200]!r}")

@@ -35,9 +35,9 @@ from herding.config import PRESETS
 from herding.drivers import Controller
 from server import joining
 from server.messages import SessionRequest
-from server.protocol import Protocol, ProtocolError, quick_protocol
+from server.protocol import Protocol, ProtocolError, check_pairings, quick_protocol
 from server.relay import ViserRelay
-from server.session import Session, SessionSettings
+from server.session import GRACE_S, Session, SessionSettings
 from server.stage import EXPIRED, Stage
 from server.states import SessionState
 from server.store import FolderLock, Participants, check_writable, recover_partials
@@ -82,6 +82,8 @@ class ServerOptions:
     countdown_s: float = 3.0
     max_trials: int = 4
     """Trials that run at once (0: no limit); participants beyond it wait their turn."""
+    grace_s: float = GRACE_S
+    """How long a page that went away mid-trial has to come back before the trial stops, s."""
     partners: list[str] = field(default_factory=list)
     """Partner names offered on the start page."""
     token: str = field(default_factory=lambda: secrets.token_urlsafe(18))
@@ -103,7 +105,8 @@ class CoPlay:
             log.warning("%s: %s", path, what)
         self.participants = Participants(options.recordings)
         self.settings = SessionSettings(options.recordings, options.make_partner,
-                                        options.countdown_s, options.max_trials)
+                                        options.countdown_s, options.max_trials,
+                                        options.grace_s)
         self.sessions: dict[str, Stage] = {}
         self.creators: dict[str, str] = {}
         """The client address each live session was made from, by session id."""
@@ -211,8 +214,18 @@ class CoPlay:
             try:
                 protocol = quick_protocol(partner, req.trials, req.preset, int(time.time()),
                                           self.options.check_partner)
+                check_pairings(protocol, self.options.make_partner)
             except ProtocolError as err:
                 raise HTTPException(422, str(err).removeprefix("quick play: ")) from None
+        return self.add_session(
+            lambda: Session(protocol, req.participant,
+                            self.participants.number(protocol.name, req.participant),
+                            self.settings), client)
+
+    def add_session(self, make: Callable[[], Session], client: str = "") -> Session:
+        """Hold the new session ``make()`` builds for the address ``client`` (503 when the
+        server is full; 429 when ``client`` holds its most sessions not yet started; nothing
+        is built then)."""
         dropped: list[tuple[Stage, str]] = []
         try:
             with self._lock:
@@ -220,14 +233,14 @@ class CoPlay:
                 if self._live() >= MAX_SESSIONS:
                     dropped += self._drop(need_room=True)
                 self._check_room(client)
-                number = self.participants.number(protocol.name, req.participant)
-                session = Session(protocol, req.participant, number, self.settings)
+                session = make()
                 self.sessions[session.id] = session
                 self.creators[session.id] = client
         finally:
             self._close(dropped)  # outside the lock: closing waits for their threads
         log.info("session %s: participant %s, protocol %s (participant #%d)",
-                 session.id[:6], req.participant, protocol.name, number)
+                 session.id[:6], session.seats[0].participant, session.protocol.name,
+                 session.participant_number)
         return session
 
     def _check_room(self, client: str) -> None:

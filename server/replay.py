@@ -117,9 +117,9 @@ class ReplaySession(Stage):
         assert self.trial.config is not None
         return self.trial.config
 
-    def colour_seat(self, seat: int | None) -> int | None:
-        """The recorded human's herder is drawn in the person's colour."""
-        return self._own
+    def marked_herders(self, seat: int | None) -> tuple[int, ...]:
+        """The recorded human's herder is marked."""
+        return () if self._own is None else (self._own,)
 
     def _state_at(self, k: int) -> WorldState:
         t = self.trial

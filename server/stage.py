@@ -36,7 +36,7 @@ from policies.human import HumanController
 from server import ratelimit
 from server.clock import TickStats
 from server.ratelimit import TokenBucket
-from server.scene import CAMERA_FOV, FieldView, camera_height
+from server.scene import CAMERA_FOV, FieldView, camera_centre_y, camera_height
 from server.states import SessionState
 
 __all__ = ["EXPIRED", "REPLACED", "REPLACED_TEXT", "RETIRED_TABS", "VISER_RATE", "Seat",
@@ -127,15 +127,17 @@ class Stage(ABC):
         self._world: WorldState | None = None
         self._views: dict[int, tuple[Any, int | None, FieldView | None]] = {}
         self._lock = threading.RLock()
+        self.viewer_aspect = 16 / 9
+        """The experimenter's watch page's width/height (its tabs' cameras fit it)."""
 
     @property
     @abstractmethod
     def config(self) -> TaskConfig:
         """The task now on screen."""
 
-    def colour_seat(self, seat: int | None) -> int | None:
-        """Which herder a tab of ``seat`` draws in the person's own colour."""
-        return seat
+    def marked_herders(self, seat: int | None) -> tuple[int, ...]:
+        """The herders a tab of ``seat`` (None: a viewer) marks: the person's own."""
+        return () if seat is None else (seat,)
 
     def people_seats(self) -> list[int]:
         """The seats people sit in: seat 0, and seat 1 when a block is human–human."""
@@ -180,19 +182,26 @@ class Stage(ABC):
         for close in ends:
             close(code, message)
 
-    def set_aspect(self, seat: int, aspect: float) -> None:
-        """The seat's page reports its view's width/height: re-aim its tabs' cameras."""
-        self.seats[seat].aspect = aspect
+    def set_aspect(self, seat: int | None, aspect: float) -> None:
+        """The seat's page (None: a watch page) reports its view's width/height: re-aim its
+        tabs' cameras."""
+        if seat is None:
+            self.viewer_aspect = aspect
+        else:
+            self.seats[seat].aspect = aspect
         with self._lock:
             for _, view_seat, view in self._views.values():
                 if view is not None and view_seat == seat:
-                    self._send_view(seat, view.aim_camera(aspect))
+                    height = view.aim_camera(aspect)
+                    if seat is not None:
+                        self._send_view(seat, height)
 
     def _send_view(self, seat: int, height: float) -> None:
         """Tell the seat's page where its camera is, so it can map the pointer to the field."""
         send = self.seats[seat].send
         if send is not None:
             send({"type": "view", "fov": CAMERA_FOV, "height": height,
+                  "centre_y": camera_centre_y(height),
                   "field": [self.config.field_width, self.config.field_height]})
 
     def attach_view(self, client: Any, seat: int | None) -> None:
@@ -214,9 +223,9 @@ class Stage(ABC):
 
     def _draw_scene(self, client_id: int) -> None:
         client, seat, _ = self._views[client_id]
-        aspect = self.seats[seat].aspect if seat is not None else 16 / 9
+        aspect = self.seats[seat].aspect if seat is not None else self.viewer_aspect
         try:
-            view = FieldView(client, self.config, self.colour_seat(seat), aspect)
+            view = FieldView(client, self.config, self.marked_herders(seat), aspect)
         except Exception:  # the tab closed while its scene was being built
             log.exception("session %s: drawing a tab's scene failed", self.id[:6])
             return
