@@ -72,9 +72,14 @@ MIN_CONNECTIONS = 32
 FDS_PER_CONNECTION = 3
 """File descriptors one connection may hold: a viser tab holds its own socket, the relay's
 socket to viser and viser's end of it."""
+ACCEPT_BURST = 32
+"""Connections accepted in one go when the listening socket is ready (the listen backlog, which
+asyncio also uses as the most it accepts per wake-up): their descriptors are open before the
+cap can refuse any of them, so the reserve below must hold a burst."""
 FD_RESERVE = 128
-"""File descriptors kept out of the connection budget: recordings being written, model files,
-viser's and the server's listening sockets, the log, the interpreter's own."""
+"""File descriptors kept out of the connection budget: one accept burst (``ACCEPT_BURST``),
+recordings being written, model files, viser's and the server's listening sockets, the log,
+the interpreter's own."""
 LOG_REPEATS = 5
 """The same message (logger, level and text before its arguments) is logged this many times
 per ``LOG_WINDOW_S`` at most."""

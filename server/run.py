@@ -21,6 +21,7 @@ import uvicorn
 from fastapi import FastAPI
 
 from server.limits import (
+    ACCEPT_BURST,
     MAX_CONNECTIONS,
     MAX_HEADER_BYTES,
     REQUEST_TIMEOUT_S,
@@ -50,7 +51,7 @@ def bind(host: str, port: int) -> socket.socket:
         sock.close()
         raise OSError(f"cannot listen on {host}:{port}: {err.strerror or err} "
                       "(is another server running there? choose another --port)") from None
-    sock.listen(128)
+    sock.listen(ACCEPT_BURST)
     return sock
 
 
@@ -72,6 +73,7 @@ def _server(app: FastAPI, max_connections: int,
     """The uvicorn server of ``app`` behind ``server.limits`` (its log lines rate-limited)."""
     config = uvicorn.Config(
         BodyLimit(app), log_level="warning", ws_max_size=1 << 20, lifespan="on",
+        backlog=ACCEPT_BURST,
         ws_ping_interval=PING_INTERVAL_S, ws_ping_timeout=PING_TIMEOUT_S,
         http=guarded_protocol(connection_cap(max_connections), request_timeout_s),
         h11_max_incomplete_event_size=MAX_HEADER_BYTES, timeout_keep_alive=KEEP_ALIVE_S)
