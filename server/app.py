@@ -3,9 +3,11 @@
 The routes, by concern: the pages (``server.pages``), the REST API (``server.api``), the play
 and watch websockets (``server.sockets``) and the viser relay (``server.relay``); ``/web`` serves
 the pages' files. Who may do what is in ``server.auth``, the rate limits in
-``server.ratelimit``, the server's state (its sessions) in ``server.coplay``. The API's
-description (``/openapi.json``, and the ``/docs`` and ``/redoc`` pages that show it) is the
-experimenter's, like the data it describes: it needs the token.
+``server.ratelimit``, the server's state (its sessions) in ``server.coplay``; the studies'
+links and visits in ``server.study``. A page a browser is refused is a plain page
+(``server.plain``). The API's description (``/openapi.json``, and the ``/docs`` and
+``/redoc`` pages that show it) is the experimenter's, like the data it describes: it needs the
+token.
 """
 
 from __future__ import annotations
@@ -15,14 +17,15 @@ import contextlib
 import urllib.parse
 from collections.abc import AsyncIterator
 
-from fastapi import APIRouter, Depends, FastAPI
+from fastapi import APIRouter, Depends, FastAPI, HTTPException
 from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from server import api, pages, relay, sockets
+from server import api, pages, relay, sockets, study
 from server.auth import experimenter
 from server.coplay import SWEEP_S, CoPlay, ServerOptions
+from server.plain import plain_refusal
 from server.ratelimit import ClientBuckets
 
 __all__ = ["ServerOptions", "create_app"]
@@ -50,8 +53,10 @@ def create_app(options: ServerOptions) -> FastAPI:
     app.state.coplay = coplay
     app.state.buckets = ClientBuckets()
     app.mount("/web", StaticFiles(directory=pages.WEB), name="web")
+    app.add_exception_handler(HTTPException, plain_refusal)
     for router in (pages.router, api.router, sockets.router, relay.router, _docs(app)):
         app.include_router(router)
+    study.attach(app, coplay)
     return app
 
 

@@ -21,6 +21,7 @@ import uvicorn
 from fastapi import FastAPI
 
 from server.limits import (
+    ACCEPT_BURST,
     MAX_CONNECTIONS,
     MAX_HEADER_BYTES,
     REQUEST_TIMEOUT_S,
@@ -50,7 +51,7 @@ def bind(host: str, port: int) -> socket.socket:
         sock.close()
         raise OSError(f"cannot listen on {host}:{port}: {err.strerror or err} "
                       "(is another server running there? choose another --port)") from None
-    sock.listen(128)
+    sock.listen(ACCEPT_BURST)
     return sock
 
 
@@ -72,6 +73,7 @@ def _server(app: FastAPI, max_connections: int,
     """The uvicorn server of ``app`` behind ``server.limits`` (its log lines rate-limited)."""
     config = uvicorn.Config(
         BodyLimit(app), log_level="warning", ws_max_size=1 << 20, lifespan="on",
+        backlog=ACCEPT_BURST,
         ws_ping_interval=PING_INTERVAL_S, ws_ping_timeout=PING_TIMEOUT_S,
         http=guarded_protocol(connection_cap(max_connections), request_timeout_s),
         h11_max_incomplete_event_size=MAX_HEADER_BYTES, timeout_keep_alive=KEEP_ALIVE_S)
@@ -86,9 +88,11 @@ def _url(sock: socket.socket) -> str:
 
 
 def serve(app: FastAPI, host: str, port: int, banner: str = "",
-          experimenter: str | None = None, max_connections: int = MAX_CONNECTIONS) -> None:
-    """Serve ``app`` on host:port in this thread until Ctrl-C; prints the URL first (and the
-    experimenter's page, ``experimenter`` relative to it, if given). OSError if the port is
+          experimenter: str | None = None, max_connections: int = MAX_CONNECTIONS,
+          open_path: str = "") -> None:
+    """Serve ``app`` on host:port in this thread until Ctrl-C; prints the URL first (with
+    ``open_path`` after it: the page to open) and the experimenter's page (``experimenter``
+    relative to it, if given). OSError if the port is
     taken or the file-descriptor limit is too low for a useful number of connections."""
     server = _server(app, max_connections, REQUEST_TIMEOUT_S)
     sock = bind(host, port)
@@ -100,7 +104,7 @@ def serve(app: FastAPI, host: str, port: int, banner: str = "",
     print(banner, flush=True)
     if experimenter:
         print(f"Experimenter view: {url}{experimenter}", flush=True)
-    print(f"Open {url} in a browser (Ctrl-C stops the server).", flush=True)
+    print(f"Open {url}{open_path} in a browser (Ctrl-C stops the server).", flush=True)
     server.run(sockets=[sock])
 
 

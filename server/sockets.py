@@ -7,7 +7,7 @@
   gets ``{"type": "ended", "code": 4409, "message": ...}`` and is closed with that code, as
   is every page of a session that expired (4410).
 - ``WS /ws/watch/{session}?token=T``: the experimenter's watch page; status out, its pings
-  answered, and nothing else it sends is acted on.
+  answered and its view's shape (``hello``) fitted, and nothing else it sends is acted on.
 
 Bad input (not JSON, unknown ``type``, wrong types, NaN, out of range, larger than
 ``MAX_MESSAGE_BYTES``, binary, or more than ``RATE_LIMIT`` messages/s for the seat, whichever
@@ -24,10 +24,10 @@ import logging
 import time
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Depends, WebSocket, WebSocketDisconnect, WebSocketException
 from pydantic import ValidationError
 
-from server.auth import Seated, experimenter, seated
+from server.auth import experimenter, seated
 from server.coplay import CoPlay, coplay
 from server.messages import INPUT_MESSAGES, parse_client_message
 from server.ratelimit import RATE_LIMIT
@@ -103,7 +103,7 @@ def _describe_error(err: ValidationError) -> str:
 async def watch_socket(ws: WebSocket, sid: str,
                        state: Annotated[CoPlay, Depends(coplay)]) -> None:
     """A watch page's socket: the session's status out; a ping is answered with its pong,
-    and nothing else it sends is acted on."""
+    a hello's aspect fits the camera, and nothing else it sends is acted on."""
     session = state.sessions.get(sid)
     if session is None:
         await ws.close(code=4404, reason="no such session")
@@ -121,6 +121,8 @@ async def watch_socket(ws: WebSocket, sid: str,
                 msg = parse_client_message(text)
                 if msg.type == "ping":
                     outbox.put({"type": "pong", "t": msg.t})
+                elif msg.type == "hello":  # its view's shape: the camera fits the field to it
+                    session.set_aspect(None, msg.aspect)
     except WebSocketDisconnect:
         pass
     finally:
@@ -129,9 +131,16 @@ async def watch_socket(ws: WebSocket, sid: str,
 
 
 @router.websocket("/ws/play/{sid}")
-async def play_socket(ws: WebSocket, place: Annotated[Seated, Depends(seated)]) -> None:
-    """One page's play socket: status out (queued, never blocking the loop), input in."""
-    session, seat = place
+async def play_socket(ws: WebSocket, sid: str, seat: int = 0, key: str = "") -> None:
+    """One page's play socket: status out (queued, never blocking the loop), input in. A
+    link that opens no seat is accepted and then closed with its code (4404, 4403), so that
+    the page learns why (a refused handshake tells a browser nothing) and can say so."""
+    try:
+        session, seat = seated(ws, sid, seat, key)
+    except WebSocketException as err:
+        await ws.accept()
+        await ws.close(code=err.code, reason=err.reason)
+        return
     await ws.accept()
     await _play(ws, session, seat)
 
