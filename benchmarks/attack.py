@@ -171,8 +171,8 @@ for k in range({FRAMES}):
              rng.normal(size=(2, 2)), rng.normal(size=(4, 2)),
              rng.normal(size=(2, 2)), (0.02 * k, 0.02 * k + 1e-4))
     if k % 7 == 0:
-        w.add_input({{"k": k, "kind": "key", "key": "up", "down": True, "t": 1.0,
-                     "at": 0.02 * k, "herder": 0}})
+        w.add_input({{"k": k, "kind": "key", "key": "up", "down": True, "t_page": 1.0,
+                     "arrive_s": 0.02 * k, "herder": 0}})
 os._exit(0)
 """
     subprocess.run([sys.executable, "-c", code], check=True)

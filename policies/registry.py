@@ -87,12 +87,16 @@ def make(name: str, **params: Any) -> Controller:
 
 
 def make_described(described: dict[str, Any]) -> Controller:
-    """The controller a recording's driver description names: by its path or registry name,
+    """The controller a recording's driver description names: by its registry name where it
+    has one (``ts-fit`` carries the path of the network it wraps), else by its model's path,
     with the description's choices that change its arithmetic (``dpmp-coc``'s ``cube``; a
     description without one was made with 'power') and a trained network's decision rule and
     start delay (``policies.hybrid.recorded_params``). What a re-run of a recording needs if a
     model's default arithmetic ever changes."""
-    name = described.get("path") or described["name"]
+    name = described["name"]
+    path = described.get("path")
+    if name not in REGISTRY or (path and Path(path).stem == name):
+        name = path or name  # a network loaded from its file (a shipped one, or any zip)
     if name == "dpmp-coc":
         return make(name, cube=described.get("cube", "power"))
     if "method" in described:  # a trained network: its decision rule and start delay

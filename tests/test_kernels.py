@@ -157,3 +157,13 @@ def test_without_numba_the_numpy_path_runs_and_gives_the_same_trial():
         assert fast["kernel"] == "numba" and fast["compiled"] == "CPUDispatcher"
         assert not fast["early"], "importing the world imports numba only when a kernel runs"
         assert fast["pos"] == forced["pos"] and fast["targets"] == forced["targets"]
+
+
+@pytest.mark.parametrize("name", ["dpmp", "dpmp-coc", "human-fit", "ts", "ts-fit", "ad"])
+def test_a_registered_agents_description_rebuilds_that_agent(name):
+    """A re-run rebuilds each agent from its recorded description: ``ts-fit`` carries the path
+    of the TS network it wraps, and must come back as ts-fit, not as plain ts."""
+    from policies.registry import make_described
+
+    described = make(name).describe()
+    assert make_described(described).describe() == described
