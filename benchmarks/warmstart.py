@@ -105,6 +105,7 @@ def report(out: Path, seeds: int, e2e: Path | None, scale: float = 1.0) -> dict[
             "complete": bool(card) and not card.get("checkpoint") and card["steps"] >= budget,
             "steps_to_95": first["steps"] if first else None,
             "wall_s_to_95": first["wall_s"] if first else None,
+            "cpu_s_to_95": first.get("cpu_s") if first else None,
             "best_success": max((h["success_rate"] for h in evals), default=None),
             "eval_trials": card["hyperparameters"]["eval_trials"] if card else None,
             "curve": [[h["steps"], h["success_rate"]] for h in evals],
@@ -120,6 +121,8 @@ def report(out: Path, seeds: int, e2e: Path | None, scale: float = 1.0) -> dict[
                 "reached_95": len(hit),
                 "steps_to_95": _mean_sd([r["steps_to_95"] for r in hit]),
                 "wall_s_to_95": _mean_sd([r["wall_s_to_95"] for r in hit]),
+                "cpu_s_to_95": _mean_sd([r["cpu_s_to_95"] for r in hit
+                                         if r["cpu_s_to_95"] is not None]),
             })
     e2e_card = newest_card(e2e, "e2e") if e2e is not None else None
     data = {"partial": not all(r["complete"] for r in runs), "scale": scale, "runs": runs,
@@ -133,28 +136,33 @@ def report(out: Path, seeds: int, e2e: Path | None, scale: float = 1.0) -> dict[
 def format_report(data: dict[str, Any]) -> str:
     """The two tables as text."""
     trials = sorted({r["eval_trials"] for r in data["runs"] if r["eval_trials"]})
-    lines = ["Warm start against from scratch: steps and wall time to 95 % held-out success "
-             f"({'/'.join(map(str, trials)) or '—'} trials per evaluation)"
+    lines = ["Warm start against from scratch: steps, wall time and CPU time to 95 % held-out "
+             f"success ({'/'.join(map(str, trials)) or '—'} trials per evaluation; the CPU time"
+             " is the training process's own, which a pause or other work does not inflate; —"
+             " where a run predates its recording)"
              + (" — PARTIAL: runs short of their budgets" if data["partial"] else "")]
     lines.append(f"{'method':<6} {'start':<8} {'runs':>4} {'started':>7} {'reached':>7} "
-                 f"{'steps to 95 %: mean ± sd':>26} {'wall s to 95 %':>18}")
+                 f"{'steps to 95 %: mean ± sd':>26} {'wall s to 95 %':>18} "
+                 f"{'CPU s to 95 %':>16}")
     for g in data["groups"]:
         lines.append(f"{g['method']:<6} {g['start']:<8} {g['runs']:>4} {g['runs_started']:>7} "
-                     f"{g['reached_95']:>7} {g['steps_to_95']:>26} {g['wall_s_to_95']:>18}")
+                     f"{g['reached_95']:>7} {g['steps_to_95']:>26} {g['wall_s_to_95']:>18} "
+                     f"{g['cpu_s_to_95']:>16}")
     lines.append("")
     lines.append(f"{'run':<18} {'steps reached / budget':>26} {'steps to 95 %':>14} "
-                 f"{'wall s to 95 %':>15} {'best success':>12}")
+                 f"{'wall s to 95 %':>15} {'CPU s to 95 %':>14} {'best success':>12}")
     for r in data["runs"]:
         name = f"{r['method']}-{r['start']}-s{r['seed']}"
         to95 = f"{r['steps_to_95']:,}" if r["steps_to_95"] is not None else "not reached"
         wall = f"{r['wall_s_to_95']:,.0f}" if r["wall_s_to_95"] is not None else "—"
+        cpu = f"{r['cpu_s_to_95']:,.0f}" if r["cpu_s_to_95"] is not None else "—"
         best = f"{100 * r['best_success']:.0f}%" if r["best_success"] is not None else "—"
         lines.append(f"{name:<18} {r['steps_reached']:>13,} / {r['budget']:>10,} {to95:>14} "
-                     f"{wall:>15} {best:>12}")
+                     f"{wall:>15} {cpu:>14} {best:>12}")
     if data["e2e"] is not None:
         best = max((s for _, s in data["e2e"]["curve"]), default=0.0)
         lines.append(f"{'e2e-scratch-s0':<18} {data['e2e']['steps_reached']:>13,} / "
-                     f"{20_000_000:>10,} {'':>14} {'':>15} {100 * best:>11.0f}%")
+                     f"{20_000_000:>10,} {'':>14} {'':>15} {'':>14} {100 * best:>11.0f}%")
     return "\n".join(lines)
 
 

@@ -231,10 +231,10 @@ class Evaluate(BaseCallback):
 
     def __init__(self, method: str, total: int, hp: Hyperparameters,
                  eval_config: TaskConfig | None, log: Callable[[str], None],
-                 history: list[dict[str, Any]], t0: float) -> None:
+                 history: list[dict[str, Any]], t0: float, cpu0: float) -> None:
         super().__init__()
         self.method, self.total, self.hp, self.eval_config = method, total, hp, eval_config
-        self.log, self.history, self.t0, self.next_at = log, history, t0, 0.0
+        self.log, self.history, self.t0, self.cpu0, self.next_at = log, history, t0, cpu0, 0.0
 
     def _on_training_start(self) -> None:
         done = self.num_timesteps / self.total  # > 0 when resuming: the next due evaluation
@@ -247,7 +247,8 @@ class Evaluate(BaseCallback):
             seeds = list(range(EVAL_SEEDS_START, EVAL_SEEDS_START + self.hp.eval_trials))
             r = evaluate_policy_success(self.model.policy, self.method, seeds, self.eval_config)
             r.update(steps=int(self.num_timesteps),
-                     wall_s=round(time.perf_counter() - self.t0, 1))
+                     wall_s=round(time.perf_counter() - self.t0, 1),
+                     cpu_s=round(time.process_time() - self.cpu0, 1))
             self.history.append(r)
             self.logger.record("eval/success_rate", r["success_rate"])
             self.log(f"eval at step {self.num_timesteps:,}: success "
@@ -394,7 +395,7 @@ def train(
             tensorboard_log=str(out / "tb"), verbose=0,
         )
     history: list[dict[str, Any]] = []
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     if not resume and hp.clone_worlds:
         from policies.pretrain import clone_heuristic
 
@@ -408,7 +409,7 @@ def train(
         (the final evaluation) for the final model; a checkpoint's card says "checkpoint"."""
         wall = time.perf_counter() - t0
         card = run_card(method, int(model.num_timesteps), seed, hp, history,
-                        _lengths_tail(env.venv, 0.025), wall,
+                        _lengths_tail(env.venv, 0.025), wall, time.process_time() - cpu0,
                         (model.num_timesteps - done_before) / max(wall, 1e-9), path)
         if final is None:
             card["checkpoint"] = True
@@ -423,7 +424,7 @@ def train(
 
     every = max(1, int(steps * hp.checkpoint_every) // env.num_envs)
     callbacks = [Curriculum(method, steps, log),
-                 Evaluate(method, steps, hp, eval_config, log, history, t0),
+                 Evaluate(method, steps, hp, eval_config, log, history, t0, cpu0),
                  Checkpoints(every, ckpt_dir, method, write_card)]
     model.learn(total_timesteps=max(steps - done_before, 1), callback=callbacks,
                 progress_bar=progress_bar, tb_log_name=method, reset_num_timesteps=not resume)
@@ -439,11 +440,12 @@ def train(
 
 def run_card(method: str, steps: int, seed: int, hp: Hyperparameters,
              history: list[dict[str, Any]], mean_length: float | None, wall_s: float,
-             steps_per_s: float, path: Path) -> dict[str, Any]:
+             cpu_s: float, steps_per_s: float, path: Path) -> dict[str, Any]:
     """The card of a model a run has written at ``path`` after ``steps`` decisions: the method
     and task, the curriculum, the hyperparameters, the periodic evaluations so far, the mean
-    episode length (decisions) over the last 2.5 % of episodes, the run's wall time (s) and
-    speed (steps/s), the package versions and the zip's SHA-256."""
+    episode length (decisions) over the last 2.5 % of episodes, the run's wall time and its
+    process's CPU time (s; the CPU time is what a pause or other work on the machine does not
+    inflate), its speed (steps/s), the package versions and the zip's SHA-256."""
     return {
         "method": method,
         "steps": steps,
@@ -457,6 +459,7 @@ def run_card(method: str, steps: int, seed: int, hp: Hyperparameters,
         "first_95_percent": next((h for h in history if h["success_rate"] >= 0.95), None),
         "mean_episode_length_last_2.5pct": mean_length,
         "wall_time_s": round(wall_s, 1),
+        "cpu_time_s": round(cpu_s, 1),
         "steps_per_s": round(steps_per_s, 1),
         "versions": _versions(),
         "sha256": file_sha256(path),
@@ -477,10 +480,17 @@ def merge_resumed_card(before: dict[str, Any], after: dict[str, Any]) -> dict[st
     95 % over both, the earlier parts' hyperparameters, everything else from the later part."""
     history = [h for h in before.get("evaluations", []) if h["steps"] < after["evaluations"][0]
                ["steps"]] if after.get("evaluations") else list(before.get("evaluations", []))
-    offset = before.get("wall_time_s", 0.0)
+    offset, cpu_offset = before.get("wall_time_s", 0.0), before.get("cpu_time_s")
     later = [{**h, "wall_s": round(h["wall_s"] + offset, 1)} for h in after.get("evaluations", [])]
+    if cpu_offset is None:  # the earlier part predates CPU accounting: no total can be given
+        later = [{k: v for k, v in h.items() if k != "cpu_s"} for h in later]
+    else:
+        later = [{**h, "cpu_s": round(h["cpu_s"] + cpu_offset, 1)} if "cpu_s" in h else h
+                 for h in later]
     merged = {**after, "evaluations": history + later,
               "wall_time_s": round(offset + after["wall_time_s"], 1),
+              "cpu_time_s": None if cpu_offset is None or after.get("cpu_time_s") is None
+              else round(cpu_offset + after["cpu_time_s"], 1),
               "resumed_at_steps": [*before.get("resumed_at_steps", []), before["steps"]],
               "hyperparameters_of_earlier_parts": [
                   *before.get("hyperparameters_of_earlier_parts", []), before["hyperparameters"]]}

@@ -131,6 +131,23 @@ def test_resume_continues_and_needs_a_checkpoint(tiny_models, tmp_path):
                  key=lambda p: int(p.stem.split("_")[-2]))
     assert card["resumed_at_steps"] == [json.loads(card_path(newest).read_text())["steps"]]
     assert card["wall_time_s"] > card["evaluations"][-1]["wall_s"] - 1e-9
+    # The CPU time runs on across the resume: every evaluation's is at least the one before.
+    cpu = [h["cpu_s"] for h in card["evaluations"]]
+    assert cpu == sorted(cpu) and card["cpu_time_s"] >= cpu[-1] > 0
+
+
+def test_a_resume_of_a_run_without_cpu_accounting_gives_no_cpu_total():
+    from policies.train import merge_resumed_card
+
+    before = {"steps": 100, "wall_time_s": 50.0, "hyperparameters": {},
+              "evaluations": [{"steps": 0, "success_rate": 0.0, "wall_s": 1.0}]}
+    after = {"steps": 200, "wall_time_s": 10.0, "cpu_time_s": 9.0, "hyperparameters": {},
+             "evaluations": [{"steps": 150, "success_rate": 1.0, "wall_s": 5.0, "cpu_s": 4.0}]}
+    merged = merge_resumed_card(before, after)
+    assert merged["cpu_time_s"] is None and "cpu_s" not in merged["evaluations"][-1]
+    assert merged["evaluations"][-1]["wall_s"] == 55.0
+    with_cpu = merge_resumed_card({**before, "cpu_time_s": 40.0}, after)
+    assert with_cpu["cpu_time_s"] == 49.0 and with_cpu["evaluations"][-1]["cpu_s"] == 44.0
 
 
 def test_bad_models_are_clear_errors(tiny_models, tmp_path):

@@ -50,6 +50,7 @@ def test_the_report_says_how_far_each_run_got_and_when_it_reached_95(warmstart, 
     assert warm["reached_95"] == 2 and warm["steps_to_95"] == "600 ± 141"
     text = warmstart.format_report(data)
     assert "PARTIAL" in text and "not reached" in text
+    assert warm["cpu_s_to_95"] == "—"  # these cards predate CPU accounting
     warmstart.plot(data, tmp_path / "w.png")
     assert (tmp_path / "w.png").stat().st_size > 0
 
