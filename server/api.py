@@ -204,6 +204,23 @@ def api_sessions(state: State) -> list[SessionInfo]:
     return [SessionInfo.model_validate(s.describe()) for s in list(state.sessions.values())]
 
 
+class Load(BaseModel):
+    """How busy the server is: what a front (``server.front``) places new sessions by."""
+
+    worker: str
+    """Its worker name ("" for a server alone)."""
+    live: int
+    """Live sessions (not done)."""
+    running: int
+    """Trials running now."""
+
+
+@router.get("/load", dependencies=staff, responses=_refusals(401))
+def api_load(state: State) -> Load:
+    """This server's load."""
+    return Load.model_validate(state.load())
+
+
 @router.get("/sessions/{sid}", dependencies=staff, responses=_refusals(401, 404))
 def api_session(sid: str, state: State) -> SessionInfo:
     """One live session."""

@@ -48,14 +48,68 @@ def _partner_tools() -> tuple[Callable[[str], None], Callable[[str], Any], list[
     return check, make, offered
 
 
-def _serve_logging() -> None:
+def _serve_logging(name: str = "") -> None:
+    """Log lines with the time, the process's name (a worker's, or "front") and the level."""
     import logging
 
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s",
+    who = f" {name}" if name else ""
+    logging.basicConfig(level=logging.INFO, format=f"%(asctime)s{who} %(levelname)s %(message)s",
                         datefmt="%H:%M:%S")
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
+    remote = args.remote or []
+    workers = args.workers if args.workers is not None else (0 if remote else os.cpu_count() or 1)
+    if workers < 0:
+        raise ValueError(f"--workers must be 0 or more, got {workers}")
+    if args.worker_name is None and (workers > 1 or remote):
+        return _serve_front(args, workers, remote)
+    if workers == 0:
+        raise ValueError("--workers 0 needs remote workers (--remote NAME=URL)")
+    return _serve_one(args)
+
+
+def _worker_argv(args: argparse.Namespace) -> list[str]:
+    """The command line of a local worker of this server (the front adds name and socket)."""
+    argv = [sys.executable, "-m", "server.cli", "serve", "--workers", "1",
+            "--partner", args.partner, "--trials", str(args.trials), "--preset", args.preset,
+            "--recordings", str(args.recordings), "--countdown", str(args.countdown),
+            "--max-trials", str(args.max_trials), "--grace", str(args.grace)]
+    for path in args.protocol or []:
+        argv += ["--protocol", str(Path(path).resolve())]
+    if args.unstarted_per_client is not None:
+        argv += ["--unstarted-per-client", str(args.unstarted_per_client)]
+    for address in args.trusted_proxy or []:
+        argv += ["--trusted-proxy", address]
+    return argv
+
+
+def _serve_front(args: argparse.Namespace, workers: int, remote: list[str]) -> int:
+    """``herding serve`` with several workers: the front and its workers (``server.workers``)."""
+    from server.protocol import ProtocolError, load_protocol
+    from server.workers import parse_remote, run_front
+
+    check, _, _ = _partner_tools()
+    check(args.partner)
+    preset(args.preset)
+    for path in args.protocol or []:  # the workers check the pairings; the files are read now
+        try:
+            load_protocol(path, check)
+        except ProtocolError as err:
+            raise ValueError(str(err)) from None
+    _serve_logging("front")
+    token = args.token or os.environ.get("HERDING_TOKEN") or secrets.token_urlsafe(18)
+    return run_front(
+        workers, [parse_remote(r) for r in remote], _worker_argv(args), args.host, args.port,
+        token, frozenset(args.trusted_proxy or []),
+        banner=f"herding co-play: {workers} local and {len(remote)} remote workers; quick play "
+        f"with {args.partner} ({args.trials} trials, {args.preset}); "
+        f"{len(args.protocol or [])} protocol(s); recordings in {args.recordings}/",
+        experimenter=f"experimenter?token={token}", open_path=f"?token={token}")
+
+
+def _serve_one(args: argparse.Namespace) -> int:
+    """``herding serve`` in one process: a server alone, or one worker of several."""
     from server.app import ServerOptions, create_app
     from server.protocol import ProtocolError, check_pairings, load_protocol, quick_protocol
     from server.run import serve
@@ -82,21 +136,47 @@ def _cmd_serve(args: argparse.Namespace) -> int:
             check_pairings(p, make)
     except ProtocolError as err:
         raise ValueError(str(err)) from None
-    _serve_logging()
+    _serve_logging(args.worker_name or "")
     token = args.token or os.environ.get("HERDING_TOKEN") or secrets.token_urlsafe(18)
     options = ServerOptions(
         recordings=Path(args.recordings), check_partner=check, make_partner=make,
         partner=args.partner, trials=args.trials, preset=args.preset, protocols=protocols,
         countdown_s=args.countdown, partners=offered, token=token, max_trials=args.max_trials,
-        grace_s=args.grace,
+        grace_s=args.grace, worker=args.worker_name or "",
         **({} if args.unstarted_per_client is None
            else {"unstarted_per_client": args.unstarted_per_client}))
     app = create_app(options)
-    serve(app, args.host, args.port,
-          banner=f"herding co-play: quick play with {args.partner} ({args.trials} trials, "
-          f"{args.preset}); {len(protocols)} protocol(s); recordings in {args.recordings}/",
-          experimenter=f"experimenter?token={token}", open_path=f"?token={token}")
+    sock = None
+    if args.listen_fd is not None:  # a local worker: the front's socket, and its lifetime
+        import socket
+
+        sock = socket.socket(fileno=args.listen_fd)
+        _exit_with(args.parent_pid)
+    banner = (f"herding co-play: quick play with {args.partner} ({args.trials} trials, "
+              f"{args.preset}); {len(protocols)} protocol(s); recordings in {args.recordings}/")
+    if args.worker_name:
+        banner = f"worker {args.worker_name}: {banner}"
+    serve(app, args.host, args.port, banner=None if sock else banner,
+          experimenter=f"experimenter?token={token}", open_path=f"?token={token}", sock=sock,
+          trusted_proxies=tuple(args.trusted_proxy or []))
     return 0
+
+
+def _exit_with(parent: int | None) -> None:
+    """Stop this process (as Ctrl-C would: its sessions closed, their trials kept) once the
+    process ``parent`` (the front that started it) has gone."""
+    if parent is None:
+        return
+    import signal
+    import threading
+    import time
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
@@ -166,9 +246,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     se.add_argument("--countdown", type=float, default=3.0,
                     help="seconds the start layout is shown before a trial runs (default 3)")
     se.add_argument("--max-trials", type=int, default=4,
-                    help="trials that may run at once (default 4; 0: no limit); participants "
-                    "beyond wait, told so. The README's load table shows what one process "
-                    "keeps up with")
+                    help="trials that may run at once in each worker (default 4; 0: no "
+                    "limit); participants beyond wait, told so. The README's load table shows "
+                    "what one process keeps up with")
     se.add_argument("--grace", type=float, default=10.0,
                     help="seconds a page that went away mid-trial (a reload, a network blip) "
                     "has to come back before the trial is stopped (default 10)")
@@ -179,6 +259,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     se.add_argument("--token",
                     help="the experimenter's token for the live sessions, recordings and "
                     "protocols (default: $HERDING_TOKEN, else a new random one, printed)")
+    se.add_argument("--workers", type=int, metavar="N",
+                    help="worker processes on this machine, each with its own sessions and "
+                    "a core to run them (default: the number of cores; 1: one process, no "
+                    "front; 0: only --remote workers). --max-trials is per worker")
+    se.add_argument("--remote", action="append", metavar="NAME=http://HOST:PORT",
+                    help="a worker on another machine (herding serve --worker-name NAME there, "
+                    "same --token and recordings folder); repeatable. See the README's "
+                    "scale-out section")
+    se.add_argument("--worker-name", metavar="NAME",
+                    help="run as the worker NAME of a server with several (a lower-case "
+                    "letter then up to 15 lower-case letters or digits; it leads its session "
+                    "ids): a host of a multi-host deployment")
+    se.add_argument("--trusted-proxy", action="append", metavar="ADDRESS",
+                    help="a reverse proxy or front in front of this server whose "
+                    "X-Forwarded-For (the client's address) is believed; repeatable "
+                    "(127.0.0.1 always is)")
+    se.add_argument("--listen-fd", type=int, help=argparse.SUPPRESS)
+    se.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
     se.set_defaults(func=_cmd_serve)
 
     rl = sub.add_parser(

@@ -38,7 +38,7 @@ from server.messages import SessionRequest
 from server.protocol import Protocol, ProtocolError, check_pairings, quick_protocol
 from server.relay import ViserRelay
 from server.session import GRACE_S, Session, SessionSettings
-from server.stage import EXPIRED, Stage
+from server.stage import EXPIRED, WORKER_NAME, Stage
 from server.states import SessionState
 from server.store import FolderLock, Participants, check_writable, recover_partials
 
@@ -92,6 +92,14 @@ class ServerOptions:
     unstarted_per_client: int = UNSTARTED_PER_CLIENT
     """Sessions not yet started one client address may hold (raise it for a lab whose
     machines reach the server through one address)."""
+    worker: str = ""
+    """This server's name as one worker of several (``server.front``; it leads its session
+    ids and names its lock and its recordings), "" for a server alone."""
+
+    def __post_init__(self) -> None:
+        if self.worker and not WORKER_NAME.fullmatch(self.worker):
+            raise ValueError(f"a worker name is a lower-case letter then up to 15 lower-case "
+                             f"letters or digits, not {self.worker!r}")
 
 
 class CoPlay:
@@ -100,13 +108,14 @@ class CoPlay:
     def __init__(self, options: ServerOptions) -> None:
         self.options = options
         check_writable(options.recordings)
-        self.folder_lock = FolderLock(options.recordings)  # one server per folder, from here
-        for path, what in recover_partials(options.recordings):
+        # one server (or worker of a name) per folder from here; it recovers only its own
+        self.folder_lock = FolderLock(options.recordings, options.worker)
+        for path, what in recover_partials(options.recordings, options.worker):
             log.warning("%s: %s", path, what)
         self.participants = Participants(options.recordings)
         self.settings = SessionSettings(options.recordings, options.make_partner,
                                         options.countdown_s, options.max_trials,
-                                        options.grace_s)
+                                        options.grace_s, options.worker)
         self.sessions: dict[str, Stage] = {}
         self.creators: dict[str, str] = {}
         """The client address each live session was made from, by session id."""
@@ -161,6 +170,15 @@ class CoPlay:
         if s.state == SessionState.DONE or (need_room and now - s.last_activity > IDLE_S):
             return "over"
         return None
+
+    def load(self) -> dict[str, int | str]:
+        """How busy this server is, for a front placing new sessions (``server.front``): its
+        worker name, live sessions and running trials."""
+        with self._lock:
+            stages = [s for s in self.sessions.values() if isinstance(s, Session)]
+        live = sum(1 for s in stages if s.state != SessionState.DONE)
+        running = sum(1 for s in stages if s.state == SessionState.RUNNING)
+        return {"worker": self.options.worker, "live": live, "running": running}
 
     def _live(self) -> int:
         """Sessions that count against ``MAX_SESSIONS``: those not done."""

@@ -31,7 +31,7 @@ from server.limits import (
     limit_log_repeats,
 )
 
-__all__ = ["KEEP_ALIVE_S", "bind", "serve", "serving"]
+__all__ = ["KEEP_ALIVE_S", "bind", "serve", "serving", "show_url"]
 
 log = logging.getLogger("herding.server")
 
@@ -68,11 +68,15 @@ KEEP_ALIVE_S = 5
 timeout)."""
 
 
-def _server(app: FastAPI, max_connections: int,
-            request_timeout_s: float) -> uvicorn.Server:
-    """The uvicorn server of ``app`` behind ``server.limits`` (its log lines rate-limited)."""
+def _server(app: FastAPI, max_connections: int, request_timeout_s: float,
+            trusted_proxies: tuple[str, ...] = ()) -> uvicorn.Server:
+    """The uvicorn server of ``app`` behind ``server.limits`` (its log lines rate-limited).
+    The client address and scheme come from ``X-Forwarded-For`` and ``-Proto`` only when the
+    connection is from this machine or from one of ``trusted_proxies`` (a front or reverse
+    proxy in front of it)."""
     config = uvicorn.Config(
         BodyLimit(app), log_level="warning", ws_max_size=1 << 20, lifespan="on",
+        forwarded_allow_ips=["127.0.0.1", *trusted_proxies], proxy_headers=True,
         backlog=ACCEPT_BURST,
         ws_ping_interval=PING_INTERVAL_S, ws_ping_timeout=PING_TIMEOUT_S,
         http=guarded_protocol(connection_cap(max_connections), request_timeout_s),
@@ -87,16 +91,27 @@ def _url(sock: socket.socket) -> str:
     return f"http://{shown}:{port}/"
 
 
-def serve(app: FastAPI, host: str, port: int, banner: str = "",
+def serve(app: FastAPI, host: str, port: int, banner: str | None = "",
           experimenter: str | None = None, max_connections: int = MAX_CONNECTIONS,
-          open_path: str = "") -> None:
-    """Serve ``app`` on host:port in this thread until Ctrl-C; prints the URL first (with
+          open_path: str = "", sock: socket.socket | None = None,
+          trusted_proxies: tuple[str, ...] = ()) -> None:
+    """Serve ``app`` on host:port (or on the listening socket ``sock``, e.g. one a front
+    handed over) in this thread until Ctrl-C or SIGTERM; prints the URL first (with
     ``open_path`` after it: the page to open) and the experimenter's page (``experimenter``
-    relative to it, if given). OSError if the port is
-    taken or the file-descriptor limit is too low for a useful number of connections."""
-    server = _server(app, max_connections, REQUEST_TIMEOUT_S)
-    sock = bind(host, port)
+    relative to it, if given), nothing if ``banner`` is None. OSError if the port is taken or
+    the file-descriptor limit is too low for a useful number of connections."""
+    server = _server(app, max_connections, REQUEST_TIMEOUT_S, trusted_proxies)
+    sock = sock or bind(host, port)
     sys.setswitchinterval(SWITCH_INTERVAL_S)
+    if banner is not None:
+        show_url(sock, host, banner, experimenter, open_path)
+    server.run(sockets=[sock])
+
+
+def show_url(sock: socket.socket, host: str, banner: str, experimenter: str | None,
+             open_path: str) -> None:
+    """Print the banner, the experimenter's page and the URL to open (and a warning when
+    ``host`` is reachable from other machines)."""
     if host not in ("127.0.0.1", "localhost", "::1"):
         print(f"warning: listening on {host}, not only this machine: anyone who can reach "
               "it can open the start page and play", file=sys.stderr)
@@ -105,7 +120,6 @@ def serve(app: FastAPI, host: str, port: int, banner: str = "",
     if experimenter:
         print(f"Experimenter view: {url}{experimenter}", flush=True)
     print(f"Open {url}{open_path} in a browser (Ctrl-C stops the server).", flush=True)
-    server.run(sockets=[sock])
 
 
 @contextlib.contextmanager

@@ -82,6 +82,8 @@ class SessionSettings:
     keeps up with)."""
     grace_s: float = GRACE_S
     """How long a page that went away mid-trial has to come back, s."""
+    worker: str = ""
+    """The name of the worker this server is (it leads the session ids), "" alone."""
     slots: threading.BoundedSemaphore | None = field(init=False, default=None)
 
     def __post_init__(self) -> None:
@@ -100,7 +102,7 @@ class Session(Stage):
         """plan: the trials to play (default: the participant's whole run of the protocol);
         hooks: told of each trial's start and end; after: where the pages go once every
         trial is played (a path on this server)."""
-        super().__init__()
+        super().__init__(settings.worker)
         self.code = new_code()
         """The code by which a second person joins (human–human blocks), once
         (``server.joining``)."""

@@ -55,7 +55,9 @@ written now). ``participants``: every person who drove a herder (``;`` between t
 
 
 class Participants:
-    """Numbers participants 0, 1, 2, ... per protocol, in order of first arrival (persisted)."""
+    """Numbers participants 0, 1, 2, ... per protocol, in order of first arrival (persisted).
+    The workers of one server share the register: each change is made holding an ``flock``
+    on ``participants.json.lock``, so two processes never change it at once."""
 
     def __init__(self, folder: Path) -> None:
         self.path = folder / "participants.json"
@@ -74,7 +76,8 @@ class Participants:
 
     def number(self, protocol: str, participant: str) -> int:
         """The participant's number within the protocol (a returning participant keeps it)."""
-        with self._lock:
+        with self._lock, open(self.path.with_name(self.path.name + ".lock"), "a") as guard:
+            fcntl.flock(guard, fcntl.LOCK_EX)  # released when the file closes
             data = self._load()
             seen = data.setdefault(protocol, [])
             if participant not in seen:
@@ -105,41 +108,77 @@ def check_writable(folder: Path) -> None:
 
 
 class FolderLock:
-    """An exclusive lock on a recordings folder (``flock`` on ``FOLDER/.lock``, which holds
-    the owner's pid), held until ``release`` or the process ends, however it ends: a second
-    server on the same folder would "recover" the first one's live trials."""
+    """A lock on a recordings folder, held until ``release`` or the process ends, however it
+    ends: a second server on the same folder would "recover" the first one's live trials.
 
-    def __init__(self, folder: Path) -> None:
+    A server alone (``worker=""``) holds ``FOLDER/.lock`` exclusively (``flock``; the file
+    holds its pid). A worker of a server with several (``herding serve --workers``, or a host
+    of a multi-host deployment) holds ``.lock`` shared, with the other workers, and
+    ``FOLDER/.lock-WORKER`` exclusively (with its pid): workers of different names share the
+    folder, two of one name never do, and a lone server never runs beside workers."""
+
+    def __init__(self, folder: Path, worker: str = "") -> None:
         """OSError naming the folder and the other server's pid if another process holds it."""
         self.path = folder / ".lock"
+        self._files: list[io.TextIOWrapper] = []
         try:
             folder.mkdir(parents=True, exist_ok=True)
-            self._file: io.TextIOWrapper | None = open(self.path, "a+", encoding="utf-8")
+            if worker:
+                self._take(folder, ".lock", fcntl.LOCK_SH)
+                self._take(folder, f".lock-{worker}", fcntl.LOCK_EX)
+            else:
+                self._take(folder, ".lock", fcntl.LOCK_EX)
+        except OSError:
+            self.release()
+            raise
+
+    def _take(self, folder: Path, name: str, mode: int) -> None:
+        """Lock ``folder/name`` in ``mode`` (without waiting); an exclusive holder writes its
+        pid there."""
+        try:
+            f = open(folder / name, "a+", encoding="utf-8")
         except OSError as err:
             raise OSError(f"cannot record in {folder}: {err.strerror or err}") from None
         try:
-            fcntl.flock(self._file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(f, mode | fcntl.LOCK_NB)
         except OSError as err:
-            self._file.seek(0)
-            owner = self._file.read().strip() or "unknown"
-            self._file.close()
-            self._file = None
+            f.seek(0)
+            owner = f.read().strip() or "unknown"
+            f.close()
             if err.errno not in (errno.EWOULDBLOCK, errno.EAGAIN):
                 raise OSError(f"cannot lock the recordings folder {folder} "
                               f"({err.strerror or err}): use a local folder") from None
+            if name == ".lock" and mode == fcntl.LOCK_EX:
+                owner = _worker_pids(folder) or owner
             raise OSError(f"another server (pid {owner}) is using the recordings folder "
                           f"{folder}: stop it, or give this one another folder "
                           "(--recordings)") from None
-        self._file.seek(0)
-        self._file.truncate()
-        self._file.write(f"{os.getpid()}\n")
-        self._file.flush()
+        if mode == fcntl.LOCK_EX:
+            f.seek(0)
+            f.truncate()
+            f.write(f"{os.getpid()}\n")
+            f.flush()
+        self._files.append(f)
 
     def release(self) -> None:
-        """Let another server use the folder (the lock file stays, unlocked)."""
-        if self._file is not None:
-            self._file.close()  # closing the file releases the lock
-            self._file = None
+        """Let another server use the folder (the lock files stay, unlocked)."""
+        for f in self._files:
+            f.close()  # closing the file releases its lock
+        self._files = []
+
+
+def _worker_pids(folder: Path) -> str:
+    """The pids of the workers holding ``folder`` (``.lock-WORKER`` files that are locked),
+    comma-separated; "" if none is."""
+    pids = []
+    for path in sorted(folder.glob(".lock-*")):
+        with open(path, "a+", encoding="utf-8") as f:
+            try:
+                fcntl.flock(f, fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except OSError:
+                f.seek(0)
+                pids.append(f.read().strip() or "unknown")
+    return ", ".join(pids)
 
 
 def _header_line(path: Path) -> bytes | None:
@@ -151,8 +190,9 @@ def _header_line(path: Path) -> bytes | None:
         return None
 
 
-def recover_partials(folder: Path) -> list[tuple[Path, str]]:
-    """Finish the recordings a crash left half-written (``*.jsonl.gz.partial``).
+def recover_partials(folder: Path, worker: str = "") -> list[tuple[Path, str]]:
+    """Finish the recordings a crash left half-written (``*.jsonl.gz.partial``): all of them,
+    or with ``worker``, only that worker's (their names hold its session ids, ``-WORKER.``).
 
     Each is read up to its last flushed frame (``herding.salvage.salvage_partial``: a
     60,000-frame trial in well under a second) and published under its final name with the
@@ -161,18 +201,19 @@ def recover_partials(folder: Path) -> list[tuple[Path, str]]:
     kill during recovery loses nothing: the recovered file is written under a temporary name
     and renamed into place; a partial whose recovered file is already in place (same header)
     is only renamed; and a ``.crashed`` file left with no recording beside it (by a server
-    killed in recovery before this scheme) is recovered from. Only the server that holds the
-    folder's ``FolderLock`` may call it: another's live trials are partials too. Returns
+    killed in recovery before this scheme) is recovered from. Only the server (or worker) that
+    holds the folder's ``FolderLock`` may call it: another's live trials are partials too. Returns
     (file, what happened) for each; a file that cannot be recovered is left as it is and
     reported.
     """
     done: list[tuple[Path, str]] = []
     if not folder.is_dir():
         return done
-    for stale in folder.rglob(".*.jsonl.gz.recovering.gz*"):
+    mine = f"*-{worker}.*" if worker else "*"
+    for stale in folder.rglob(f".{mine}.jsonl.gz.recovering.gz*"):
         stale.unlink(missing_ok=True)  # left by a recovery that was cut off
-    sources = sorted(folder.rglob("*.jsonl.gz.partial"))
-    sources += sorted(p for p in folder.rglob("*.jsonl.gz.crashed")
+    sources = sorted(folder.rglob(f"{mine}.jsonl.gz.partial"))
+    sources += sorted(p for p in folder.rglob(f"{mine}.jsonl.gz.crashed")
                       if not p.with_name(p.name.removesuffix(".crashed")).exists()
                       and not p.with_name(p.name.removesuffix(".crashed") + ".partial").exists())
     for source in sources:

@@ -23,6 +23,7 @@ from herding.rollout import TrialRunner
 from herding.world import WorldState
 from policies.human import HumanController
 from server.protocol import TrialPlan
+from server.stage import short_id
 from server.store import recover_partial
 
 __all__ = ["FLUSH_EVERY", "LiveTrial", "recording_path", "trial_drivers"]
@@ -64,7 +65,7 @@ def recording_path(folder: Path, session_id: str, plan: TrialPlan) -> Path:
     """Where the trial's recording goes: DATE-TIME-SESSION-tNNN-BLOCK-PARTNER.jsonl.gz."""
     partner = Path(plan.block.partner).stem.replace(".", "-")
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    return folder / (f"{stamp}-{session_id[:8]}-t{plan.index + 1:03d}-{plan.block.name}-"
+    return folder / (f"{stamp}-{short_id(session_id)}-t{plan.index + 1:03d}-{plan.block.name}-"
                      f"{partner}.jsonl.gz")
 
 

@@ -1,0 +1,454 @@
+"""The front of a server with several workers: one public port, each request sent on to the
+worker that should answer it.
+
+``herding serve --workers N`` runs N worker processes (``server.workers``), each a whole
+co-play server (its own sessions, simulation threads, viser server) on a port of its own on
+127.0.0.1, all writing to one recordings folder; and this front on the public port. For a
+multi-host deployment the workers run on other machines (``--remote NAME=URL``) and a reverse
+proxy sends each session's traffic straight to its host (``server.proxyconf``); the front
+still places new sessions and gathers what the experimenter sees.
+
+A worker's session ids lead with its name (``w2.SECRET``, ``server.stage.new_session_id``),
+so every path that names a session is sent to its worker:
+
+==========================================================  ====================================
+request                                                     goes to
+==========================================================  ====================================
+``/play/ID``, ``/watch/ID``, ``/ws/play/ID``, ``/ws/watch/ID``,  the worker named in ``ID``
+``/viser/ID/..``, ``/api/sessions/ID``
+``POST /api/sessions`` (a new session)                      the least loaded worker (fewest
+                                                            running trials, then live sessions)
+``GET /api/sessions`` (the experimenter's list)             every worker; the lists joined
+``POST /api/join`` (a join code)                            each worker in turn, until one
+                                                            knows the code
+``/study/NAME?participant=ID``, ``POST /api/study/NAME/..``  the participant's worker (a hash
+                                                            of their id: one worker per visit)
+anything else (pages, files, recordings, studies, export)   any worker that is up (they share
+                                                            the recordings folder)
+==========================================================  ====================================
+
+Connections are spliced byte for byte once routed (a websocket upgrade included); every other
+request is sent on with ``Connection: close``, so that a browser's next request is routed
+afresh. The front bounds what a client can hold, as a worker does (``server.limits``): a
+request head within ``HEAD_TIMEOUT_S`` and ``MAX_HEADER_BYTES``, a body it reads within
+``MAX_BODY_BYTES``, at most ``max_connections`` connections. It tells the workers the client's
+address in ``X-Forwarded-For`` (replacing any the client sent, unless the connection comes
+from a trusted proxy).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import hashlib
+import json
+import logging
+import re
+import socket
+import urllib.parse
+from dataclasses import dataclass
+
+from server.limits import MAX_BODY_BYTES, MAX_HEADER_BYTES
+from server.plain import MESSAGES, plain_page
+
+__all__ = ["HEAD_TIMEOUT_S", "Front", "Request", "Worker", "parse_head", "route"]
+
+log = logging.getLogger("herding.server")
+
+HEAD_TIMEOUT_S = 10.0
+"""A connection that has not sent a whole request head (or a body the front must read) this
+long after it opened, s, is closed."""
+WORKER_TIMEOUT_S = 10.0
+"""A worker's answer to a request the front reads whole (a list, a load, a join), s."""
+MAX_ANSWER_BYTES = 8 << 20
+"""The largest answer of a worker the front reads whole, bytes."""
+SESSION_PATH = re.compile(
+    r"/(?:play|watch|ws/play|ws/watch|viser|api/sessions)/([a-z][a-z0-9]{0,15})\.")
+"""A path naming a session of a worker; group 1 is the worker's name."""
+STUDY_API = re.compile(r"/api/study/[^/]+/(?:visit|consent|next)")
+"""The visit's steps: their JSON body names the participant."""
+_TOKEN = re.compile(r"[!#$%&'*+.^_`|~0-9A-Za-z-]+")
+_HOP = {"connection", "keep-alive", "proxy-connection", "te", "trailer", "upgrade",
+        "transfer-encoding"}
+"""Hop-by-hop headers: never sent on as they came (``transfer-encoding`` is refused)."""
+_FORWARDED = {"x-forwarded-for", "x-forwarded-proto", "x-forwarded-host", "forwarded"}
+
+
+@dataclass
+class Worker:
+    """A worker the front sends requests to."""
+
+    name: str
+    host: str
+    port: int
+    up: bool = False
+    """Whether it is answering: started and ready (a local one), or last reached (remote)."""
+
+
+@dataclass
+class Request:
+    """A parsed request head."""
+
+    method: str
+    target: str
+    version: str
+    headers: list[tuple[str, str]]
+
+    @property
+    def path(self) -> str:
+        return urllib.parse.urlsplit(self.target).path
+
+    def header(self, name: str) -> str | None:
+        """The first value of header ``name`` (any case), or None."""
+        name = name.lower()
+        return next((v for k, v in self.headers if k.lower() == name), None)
+
+    @property
+    def upgrade(self) -> bool:
+        """Whether it asks for a websocket."""
+        tokens = {t.strip().lower() for t in (self.header("connection") or "").split(",")}
+        return "upgrade" in tokens and (self.header("upgrade") or "").lower() == "websocket"
+
+
+class BadRequest(ValueError):
+    """A request the front refuses: its status and a sentence."""
+
+    def __init__(self, status: int, text: str) -> None:
+        super().__init__(text)
+        self.status = status
+
+
+def parse_head(head: bytes) -> Request:
+    """The request in ``head`` (its bytes up to and with the blank line); BadRequest (400) if
+    it is not a well-formed HTTP/1 request head."""
+    lines = head.decode("latin-1").split("\r\n")
+    parts = lines[0].split(" ")
+    if (len(parts) != 3 or not _TOKEN.fullmatch(parts[0]) or not parts[1].startswith("/")
+            or parts[2] not in ("HTTP/1.0", "HTTP/1.1")):
+        raise BadRequest(400, "not an HTTP/1 request line")
+    headers = []
+    for line in lines[1:]:
+        if not line:
+            continue
+        name, colon, value = line.partition(":")
+        if not colon or not _TOKEN.fullmatch(name):
+            raise BadRequest(400, "a malformed header line")
+        headers.append((name, value.strip()))
+    request = Request(parts[0], parts[1], parts[2], headers)
+    if request.header("transfer-encoding") is not None:
+        raise BadRequest(411, "send the request body with a Content-Length")
+    return request
+
+
+def route(request: Request) -> tuple[str, str | None]:
+    """Where ``request`` goes: ("worker", NAME), or ("place" | "gather" | "join" | "visit" |
+    "study" | "any", None); see the module's table."""
+    path, method = request.path, request.method
+    if m := SESSION_PATH.match(path):
+        return "worker", m.group(1)
+    if path == "/api/sessions":
+        return ("place" if method == "POST" else "gather"), None
+    if path == "/api/join" and method == "POST":
+        return "join", None
+    if method == "POST" and STUDY_API.fullmatch(path):
+        return "visit", None
+    if method == "GET" and path.startswith("/study/") and path.count("/") == 2:
+        return "study", None
+    return "any", None
+
+
+def _status_line(status: int) -> str:
+    return f"HTTP/1.1 {status} {MESSAGES.get(status, ('Error', ''))[0]}"
+
+
+class Front:
+    """The front: ``serve`` answers connections on a listening socket until ``stop``."""
+
+    def __init__(self, workers: list[Worker], token: str,
+                 trusted_proxies: frozenset[str] = frozenset(),
+                 max_connections: int = 512) -> None:
+        """workers: in a fixed order (a participant's worker is chosen by their id's hash
+        over it); token: the experimenter's (the front asks the workers for their load with
+        it); trusted_proxies: addresses whose ``X-Forwarded-*`` headers are kept."""
+        self.workers = {w.name: w for w in workers}
+        self.order = list(workers)
+        self.token = token
+        self.trusted = trusted_proxies
+        self.max_connections = max_connections
+        self.open = 0
+        self._next = 0
+
+    async def serve(self, sock: socket.socket, stopped: asyncio.Event) -> None:
+        """Answer connections on the listening socket ``sock`` until ``stopped`` is set."""
+        server = await asyncio.start_server(self._connection, sock=sock,
+                                            limit=MAX_HEADER_BYTES)
+        async with server:
+            await stopped.wait()
+
+    async def _connection(self, reader: asyncio.StreamReader,
+                          writer: asyncio.StreamWriter) -> None:
+        peer = (writer.get_extra_info("peername") or ("?",))[0]
+        self.open += 1
+        try:
+            if self.open > self.max_connections:
+                await self._reply(writer, 503, "the server is full; try again in a minute")
+                return
+            try:
+                head = await asyncio.wait_for(reader.readuntil(b"\r\n\r\n"), HEAD_TIMEOUT_S)
+                request = parse_head(head)
+                await self._dispatch(request, peer, reader, writer)
+            except (asyncio.IncompleteReadError, TimeoutError, ConnectionError):
+                return
+            except asyncio.LimitOverrunError:
+                await self._reply(writer, 431, "the request's headers are too large")
+            except BadRequest as err:
+                await self._reply(writer, err.status, str(err))
+        finally:
+            self.open -= 1
+            writer.close()
+            with contextlib.suppress(Exception):
+                await writer.wait_closed()
+
+    async def _dispatch(self, request: Request, peer: str, reader: asyncio.StreamReader,
+                        writer: asyncio.StreamWriter) -> None:
+        kind, name = route(request)
+        head = self._head_for_worker(request, peer)
+        if kind == "worker":
+            worker = self.workers.get(name or "") or self._any()
+            await self._splice(worker, head, b"", reader, writer)
+        elif kind == "any":
+            await self._splice(self._any(), head, b"", reader, writer)
+        elif kind == "study":
+            query = urllib.parse.parse_qs(urllib.parse.urlsplit(request.target).query)
+            who = (query.get("participant") or query.get("PROLIFIC_PID") or [""])[0]
+            await self._splice(self._of(who), head, b"", reader, writer)
+        elif kind == "gather":
+            await self._gather(head, writer)
+        else:  # place, join, visit: the front reads the body first
+            body = await self._body(request, reader)
+            if kind == "place":
+                await self._splice(await self._least_loaded(), head, body, reader, writer)
+            elif kind == "visit":
+                await self._splice(self._of(_participant(body)), head, body, reader, writer)
+            else:
+                await self._join(head, body, writer)
+
+    def _head_for_worker(self, request: Request, peer: str) -> bytes:
+        """The request head as the worker gets it: hop-by-hop headers dropped, the client's
+        address in ``X-Forwarded-For``, one request per connection (or the upgrade)."""
+        keep_forwarded = peer in self.trusted
+        lines = [f"{request.method} {request.target} {request.version}"]
+        for k, v in request.headers:
+            low = k.lower()
+            if low in _HOP or (low in _FORWARDED and not keep_forwarded):
+                continue
+            lines.append(f"{k}: {v}")
+        if not (keep_forwarded and request.header("x-forwarded-for")):
+            lines.append(f"X-Forwarded-For: {peer}")
+        if request.upgrade:
+            lines += ["Connection: Upgrade", "Upgrade: websocket"]
+        else:
+            lines.append("Connection: close")
+        return ("\r\n".join(lines) + "\r\n\r\n").encode("latin-1")
+
+    async def _body(self, request: Request, reader: asyncio.StreamReader) -> bytes:
+        """The request's body (BadRequest: too large, or not sent in time)."""
+        try:
+            length = int(request.header("content-length") or "0")
+        except ValueError:
+            raise BadRequest(400, "a malformed Content-Length") from None
+        if length < 0:
+            raise BadRequest(400, "a malformed Content-Length")
+        if length > MAX_BODY_BYTES:
+            raise BadRequest(413, "the request's body is too large")
+        try:
+            return await asyncio.wait_for(reader.readexactly(length), HEAD_TIMEOUT_S)
+        except TimeoutError:
+            raise BadRequest(408, "the request's body did not arrive in time") from None
+
+    def _up(self) -> list[Worker]:
+        return [w for w in self.order if w.up]
+
+    def _any(self) -> Worker:
+        """A worker that is up, in turn (BadRequest 503 if none is)."""
+        up = self._up()
+        if not up:
+            raise BadRequest(503, "no worker is up")
+        self._next += 1
+        return up[self._next % len(up)]
+
+    def _of(self, participant: str) -> Worker:
+        """The participant's worker: their id's hash over every worker (503 while it is
+        down, e.g. being started again)."""
+        if not participant:
+            return self._any()
+        digest = hashlib.sha256(participant.encode("utf-8", "replace")).digest()
+        worker = self.order[int.from_bytes(digest[:8], "big") % len(self.order)]
+        if not worker.up:
+            raise BadRequest(503, f"worker {worker.name} is starting again")
+        return worker
+
+    async def load(self, worker: Worker) -> dict[str, object] | None:
+        """The worker's ``/api/load`` answer, or None if it does not give one."""
+        head = (f"GET /api/load HTTP/1.1\r\nHost: front\r\nAuthorization: Bearer "
+                f"{self.token}\r\nConnection: close\r\n\r\n").encode("latin-1")
+        status, _, body = await self._exchange(worker, head, b"")
+        if status != 200:
+            return None
+        try:
+            load = json.loads(body)
+        except ValueError:
+            return None
+        return load if isinstance(load, dict) else None
+
+    async def _least_loaded(self) -> Worker:
+        """The up worker with the fewest running trials, then live sessions, then the one
+        after the last chosen."""
+        best: tuple[int, int, int] | None = None
+        choice = None
+        for i, w in enumerate(self._up()):
+            load = await self.load(w)
+            if load is None:
+                continue
+            key = (int(str(load.get("running", 0))), int(str(load.get("live", 0))),
+                   (i - self._next) % len(self.order))
+            if best is None or key < best:
+                best, choice = key, w
+        if choice is None:
+            raise BadRequest(503, "no worker is up")
+        self._next = self.order.index(choice) + 1
+        return choice
+
+    async def _gather(self, head: bytes, writer: asyncio.StreamWriter) -> None:
+        """Every up worker's answer joined into one list (the first refusal, if one refuses)."""
+        rows: list[object] = []
+        for w in self._up():
+            status, raw, body = await self._exchange(w, head, b"")
+            if status == 0:
+                continue  # it went down since: its sessions are gone
+            if status != 200:
+                writer.write(raw)
+                return
+            rows += json.loads(body)
+        data = json.dumps(rows).encode()
+        writer.write((f"{_status_line(200)}\r\nContent-Type: application/json\r\n"
+                      f"Content-Length: {len(data)}\r\nConnection: close\r\n\r\n"
+                      ).encode() + data)
+        await writer.drain()
+
+    async def _join(self, head: bytes, body: bytes, writer: asyncio.StreamWriter) -> None:
+        """Try the code on each worker until one knows it (its answer, else the last 404)."""
+        answer = b""
+        for w in self._up():
+            status, raw, _ = await self._exchange(w, head, body)
+            if status == 0:
+                continue
+            answer = raw
+            if status != 404:
+                break
+        if not answer:
+            raise BadRequest(503, "no worker is up")
+        writer.write(answer)
+        await writer.drain()
+
+    async def _exchange(self, worker: Worker, head: bytes,
+                        body: bytes) -> tuple[int, bytes, bytes]:
+        """Send one request to ``worker`` and read its whole answer: (status, the answer's
+        bytes, its body); status 0 if the worker cannot be reached (it is marked down)."""
+        try:
+            r, w = await asyncio.wait_for(asyncio.open_connection(worker.host, worker.port),
+                                          WORKER_TIMEOUT_S)
+        except (OSError, TimeoutError):
+            worker.up = False
+            log.warning("worker %s cannot be reached", worker.name)
+            return 0, b"", b""
+        try:
+            w.write(head + body)
+            raw = await asyncio.wait_for(_read_all(r), WORKER_TIMEOUT_S)
+        except (OSError, TimeoutError, ValueError):
+            return 0, b"", b""
+        finally:
+            w.close()
+        top, _, rest = raw.partition(b"\r\n\r\n")
+        try:
+            status = int(top.split(b" ", 2)[1])
+        except (IndexError, ValueError):
+            return 0, b"", b""
+        if b"transfer-encoding: chunked" in top.lower():
+            try:
+                rest = _unchunk(rest)
+            except ValueError:
+                return 0, b"", b""
+        return status, raw, rest
+
+    async def _splice(self, worker: Worker, head: bytes, body: bytes,
+                      reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        """Send the request to ``worker``, then copy bytes both ways until it closes."""
+        try:
+            up_r, up_w = await asyncio.wait_for(
+                asyncio.open_connection(worker.host, worker.port), WORKER_TIMEOUT_S)
+        except (OSError, TimeoutError):
+            log.warning("worker %s cannot be reached", worker.name)
+            raise BadRequest(503, f"worker {worker.name} cannot be reached") from None
+        up_w.write(head + body)
+        to_worker = asyncio.ensure_future(_copy(reader, up_w, half_close=True))
+        try:
+            await _copy(up_r, writer, half_close=False)
+        finally:
+            to_worker.cancel()
+            up_w.close()
+
+    async def _reply(self, writer: asyncio.StreamWriter, status: int, text: str) -> None:
+        """Answer with a plain page (and close): the front's own refusals."""
+        title, sentence = MESSAGES.get(status, ("Something went wrong", text))
+        page = plain_page(status, title, sentence).body
+        log.info("front: %d %s", status, text)
+        with contextlib.suppress(ConnectionError):
+            writer.write((f"{_status_line(status)}\r\nContent-Type: text/html; charset=utf-8"
+                          f"\r\nContent-Length: {len(page)}\r\nConnection: close\r\n\r\n"
+                          ).encode() + page)
+            await writer.drain()
+
+
+async def _copy(src: asyncio.StreamReader, dst: asyncio.StreamWriter, half_close: bool) -> None:
+    """Copy ``src`` to ``dst`` until ``src`` ends; then half-close ``dst`` if asked."""
+    with contextlib.suppress(ConnectionError, OSError):
+        while data := await src.read(1 << 16):
+            dst.write(data)
+            await dst.drain()
+        if half_close and dst.can_write_eof():
+            dst.write_eof()
+
+
+async def _read_all(src: asyncio.StreamReader) -> bytes:
+    """Everything ``src`` sends until it closes (ValueError beyond ``MAX_ANSWER_BYTES``)."""
+    out = bytearray()
+    while data := await src.read(1 << 16):
+        out += data
+        if len(out) > MAX_ANSWER_BYTES:
+            raise ValueError("the answer is too large")
+    return bytes(out)
+
+
+def _participant(body: bytes) -> str:
+    """The participant a visit step's JSON body names ("" if it names none: the worker it
+    goes to then refuses it)."""
+    try:
+        data = json.loads(body)
+    except ValueError:
+        return ""
+    who = data.get("participant") if isinstance(data, dict) else None
+    return who if isinstance(who, str) else ""
+
+
+def _unchunk(data: bytes) -> bytes:
+    """A chunked body's bytes."""
+    out = bytearray()
+    while data:
+        size_line, _, data = data.partition(b"\r\n")
+        size = int(size_line.split(b";")[0] or b"0", 16)
+        if size == 0:
+            break
+        out += data[:size]
+        data = data[size + 2:]
+    return bytes(out)

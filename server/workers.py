@@ -1,0 +1,191 @@
+"""A server with several workers (``herding serve --workers N``, or ``--remote``): the front
+on the public port (``server.front``), the local worker processes it starts and watches, and
+the remote ones it checks.
+
+Each local worker is ``herding serve ... --worker-name wK`` on a listening socket the front
+made (127.0.0.1, a free port) and handed over, so that a worker started again takes up the
+same port. A worker that dies loses only its own sessions: the front marks it down, starts it
+again, and the new process recovers its cut-off recordings (only its own: their names hold
+its session ids) before it answers; the other workers go on. A worker dies with the front
+(it watches the front's pid). Remote workers (``--remote NAME=URL``, run by hand or by the
+host's service manager as ``herding serve --worker-name NAME``) are checked every
+``CHECK_S`` and used while they answer.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.parse
+from dataclasses import dataclass, field
+
+from server.front import Front, Worker
+from server.limits import MAX_CONNECTIONS, connection_cap
+from server.run import bind, show_url
+
+__all__ = ["CHECK_S", "READY_S", "LocalWorker", "parse_remote", "run_front"]
+
+log = logging.getLogger("herding.server")
+
+READY_S = 300.0
+"""How long a worker may take to start (load its agents, recover its recordings), s."""
+CHECK_S = 0.5
+"""How often the front looks at its workers, s (a remote one that is down: every 4 ×)."""
+QUICK_DEATH_S = 30.0
+"""A worker that dies this soon after it started, s, three times in a row, is not started
+again (something is wrong with it, not with a trial): the others go on."""
+STOP_S = 20.0
+"""How long the workers have to close their sessions when the server stops, s."""
+
+
+@dataclass
+class LocalWorker:
+    """A worker process this front started, with its listening socket."""
+
+    worker: Worker
+    sock: socket.socket
+    argv: list[str]
+    """Its command line, without the socket and parent options."""
+    proc: subprocess.Popen[bytes] | None = None
+    started: float = 0.0
+    quick_deaths: int = 0
+    given_up: bool = False
+    env: dict[str, str] = field(default_factory=dict)
+
+    def start(self) -> None:
+        fd = self.sock.fileno()
+        self.proc = subprocess.Popen(
+            [*self.argv, "--worker-name", self.worker.name, "--listen-fd", str(fd),
+             "--parent-pid", str(os.getpid())], pass_fds=[fd], env=self.env)
+        self.started = time.monotonic()
+
+
+def parse_remote(text: str) -> Worker:
+    """A remote worker from ``NAME=http://HOST:PORT`` (ValueError if it is not one)."""
+    name, eq, url = text.partition("=")
+    parts = urllib.parse.urlsplit(url)
+    if not eq or parts.scheme != "http" or not parts.hostname or not parts.port:
+        raise ValueError(f"--remote takes NAME=http://HOST:PORT, not {text!r}")
+    return Worker(name, parts.hostname, parts.port)
+
+
+async def _wait_ready(front: Front, w: Worker, local: LocalWorker | None) -> bool:
+    """Whether ``w`` answers its load within ``READY_S`` (False at once if its process ends)."""
+    deadline = time.monotonic() + READY_S
+    while time.monotonic() < deadline:
+        if local is not None and local.proc is not None and local.proc.poll() is not None:
+            return False
+        if await _answers(front, w):
+            return True
+        await asyncio.sleep(0.2)
+    return False
+
+
+async def _answers(front: Front, w: Worker) -> bool:
+    """Whether ``w`` answers its load now (it is marked up or down accordingly)."""
+    w.up = await front.load(w) is not None
+    return w.up
+
+
+async def _watch(front: Front, local: list[LocalWorker], remote: list[Worker],
+                 stopped: asyncio.Event) -> None:
+    """Start dead local workers again; check remote ones that are down."""
+    tick = 0
+    while not stopped.is_set():
+        await asyncio.sleep(CHECK_S)
+        tick += 1
+        for lw in local:
+            code = lw.proc.poll() if lw.proc is not None else None
+            if code is None or lw.given_up or stopped.is_set():
+                continue
+            lw.worker.up = False
+            quick = time.monotonic() - lw.started < QUICK_DEATH_S
+            lw.quick_deaths = lw.quick_deaths + 1 if quick else 0
+            if lw.quick_deaths >= 3:
+                lw.given_up = True
+                log.error("worker %s stopped (exit %s) three times soon after starting; it is "
+                          "not started again (the other workers go on)", lw.worker.name, code)
+                continue
+            log.error("worker %s stopped (exit %s): its sessions are gone; it starts again "
+                      "and recovers their recordings", lw.worker.name, code)
+            lw.start()
+            if await _wait_ready(front, lw.worker, lw):
+                log.warning("worker %s is up again", lw.worker.name)
+        if tick % 4 == 0:
+            for w in remote:
+                if not w.up and await _answers(front, w):
+                    log.warning("remote worker %s answers again", w.name)
+
+
+def run_front(count: int, remote: list[Worker], worker_argv: list[str], host: str, port: int,
+              token: str, trusted_proxies: frozenset[str], banner: str, experimenter: str,
+              open_path: str) -> int:
+    """Run the front on host:port with ``count`` local workers (``worker_argv``: each one's
+    command line, to which the front adds its name and socket) and the ``remote`` ones, until
+    Ctrl-C or SIGTERM. Returns the exit status: 0, or a worker's when one could not start."""
+    public = bind(host, port)
+    env = {**os.environ, "HERDING_TOKEN": token}
+    local = []
+    for k in range(1, count + 1):
+        sock = bind("127.0.0.1", 0)
+        os.set_inheritable(sock.fileno(), True)
+        local.append(LocalWorker(Worker(f"w{k}", "127.0.0.1", sock.getsockname()[1]), sock,
+                                 worker_argv, env=env))
+    names = [lw.worker.name for lw in local] + [w.name for w in remote]
+    if len(set(names)) != len(names):
+        raise ValueError(f"two workers share a name: {names}")
+    front = Front([lw.worker for lw in local] + remote, token, trusted_proxies,
+                  connection_cap(MAX_CONNECTIONS))
+    return asyncio.run(_main(front, local, remote, public, host, banner, experimenter,
+                             open_path))
+
+
+async def _main(front: Front, local: list[LocalWorker], remote: list[Worker],
+                public: socket.socket, host: str, banner: str, experimenter: str,
+                open_path: str) -> int:
+    stopped = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stopped.set)
+    for lw in local:
+        lw.start()
+    try:
+        print(f"starting {len(local)} workers ...", flush=True)
+        for lw in local:
+            if not await _wait_ready(front, lw.worker, lw):
+                code = lw.proc.poll() if lw.proc is not None else None
+                print(f"worker {lw.worker.name} did not start"
+                      + (f" (exit {code}); see its message above" if code is not None else ""),
+                      file=sys.stderr)
+                return code if code else 1
+        for w in remote:
+            if not await _answers(front, w):
+                log.warning("remote worker %s (%s:%d) does not answer yet", w.name, w.host,
+                            w.port)
+        show_url(public, host, banner, experimenter, open_path)
+        watcher = asyncio.ensure_future(_watch(front, local, remote, stopped))
+        await front.serve(public, stopped)
+        watcher.cancel()
+        return 0
+    finally:
+        await asyncio.to_thread(_stop, local)
+
+
+def _stop(local: list[LocalWorker]) -> None:
+    """Ask every local worker to close its sessions and stop; kill those that do not in time."""
+    procs = [lw.proc for lw in local if lw.proc is not None and lw.proc.poll() is None]
+    for p in procs:
+        p.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + STOP_S
+    for p in procs:
+        try:
+            p.wait(max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
