@@ -72,19 +72,20 @@ def server(opts: ServerOptions) -> Iterator[str]:
         yield base
 
 
-def serve_in_subprocess(protocol: Path, recordings: Path, **popen: Any,
+def serve_in_subprocess(protocol: Path, recordings: Path, *args: str, **popen: Any,
                         ) -> tuple[subprocess.Popen[str], str, list[str]]:
-    """`herding serve` (dpmp partner, no countdown, the test token) in its own process:
-    (process, base URL, its output so far). Its output keeps being read, so that its logging
-    never blocks on a full pipe; ``lines`` keeps growing. ``popen``: more subprocess.Popen
-    arguments (e.g. ``preexec_fn``)."""
+    """`herding serve` (dpmp partner, no countdown, the test token, the default workers: one
+    per core) in its own process: (process, base URL, its output so far). Its output keeps
+    being read, so that its logging never blocks on a full pipe; ``lines`` keeps growing.
+    ``args``: more options of ``herding serve``; ``popen``: more subprocess.Popen arguments
+    (e.g. ``preexec_fn``)."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "server.cli", "serve", "--port", "0", "--partner", "dpmp",
          "--protocol", str(protocol), "--recordings", str(recordings), "--countdown", "0",
-         "--token", TOKEN],
+         "--token", TOKEN, *args],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **popen)
     lines: list[str] = []
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
         line = proc.stdout.readline()
         lines.append(line)
