@@ -1,6 +1,7 @@
 """Load: N co-play sessions at once on one server, each a scripted participant with an agent.
 
-For each N in --sessions (default 1 4 8 16), starts a fresh ``herding serve`` process
+For each N in --sessions (default 1 4 8 16), and for each worker count in --workers (default:
+``herding serve``'s own default, one worker per core), starts a fresh ``herding serve``
 (127.0.0.1, a free port), creates N sessions whose one trial lasts --seconds with the --partner
 agent (the trial does not end on success), and connects, per session, a scripted participant
 that sends 60 messages/s over the play websocket (held keys and pointer steering, as
@@ -14,12 +15,14 @@ together. Then it reads every trial's recording and prints one row per N:
   time a session's schedule gave up (more than 0.2 s behind, a trial moves its clock on rather
   than catch up; it then lasts that much longer);
 - skipped frames: frames missing from the recordings (expected − recorded), summed;
-- CPU: the server process's CPU time over the trials' wall time (100 % = one core), and the
-  whole machine's busy share of its 2 cores (the scripted clients run on the same machine).
+- CPU: the server's processes' CPU time (the front and its workers) over the trials' wall time
+  (100 % = one core), and the whole machine's busy share of its cores (the scripted clients
+  run on the same machine).
 
 Everything listens on 127.0.0.1 and every run is bounded by --seconds plus a timeout.
 
-    .venv/bin/python benchmarks/load.py                      # the README's table (30 s runs)
+    # the README's table:
+    .venv/bin/python benchmarks/load.py --sessions 1 4 8 16 32 --workers 1 2 --seconds 20
     .venv/bin/python benchmarks/load.py --sessions 8 --seconds 60 --json out.json
 """
 
@@ -76,17 +79,45 @@ def _post(base: str, path: str, body: dict[str, Any], source: str) -> dict[str, 
         conn.close()
 
 
-def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int) -> dict[str, Any]:
-    """One load level: n sessions for ``seconds``; returns its figures."""
+def _family(pid: int) -> list[int]:
+    """The process ``pid`` and its children (a front's workers)."""
+    kids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            if ppid == pid:
+                kids.append(int(entry.name))
+    return [pid, *kids]
+
+
+def _family_cpu(pids: list[int]) -> float:
+    """Their CPU time, s (a process that has ended counts 0)."""
+    total = 0.0
+    for pid in pids:
+        try:
+            total += _cpu_seconds(pid)
+        except OSError:
+            pass
+    return total
+
+
+def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int,
+        workers: int | None) -> dict[str, Any]:
+    """One load level: n sessions for ``seconds`` on a server with ``workers`` worker
+    processes (None: ``herding serve``'s default, one per core); returns its figures."""
     proto = tmp / f"load{n}.toml"
     proto.write_text(f'name = "load"\n[[block]]\nname = "load"\npartner = "{partner}"\n'
                      f"trials = 1\nseed = 7000\n"
                      f"set = {{ trial_length_s = {seconds}, end_on_success = false }}\n")
-    rec = tmp / f"rec{n}"
+    rec = tmp / f"rec{n}-{workers}"
     proc = subprocess.Popen(
         [sys.executable, "-m", "server.cli", "serve", "--port", "0", "--partner", partner,
          "--protocol", str(proto), "--recordings", str(rec), "--countdown", "1",
-         "--token", TOKEN, "--max-trials", str(max_trials)],
+         "--token", TOKEN, "--max-trials", str(max_trials),
+         *([] if workers is None else ["--workers", str(workers)])],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         base = None
@@ -107,14 +138,15 @@ def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int) -> dic
         for t in threads:
             t.start()
         time.sleep(2.0)  # every socket and tab connected
-        cpu0, busy0, wall0 = _cpu_seconds(proc.pid), _machine_busy(), time.perf_counter()
+        family = _family(proc.pid)
+        cpu0, busy0, wall0 = _family_cpu(family), _machine_busy(), time.perf_counter()
         go.set()
         rounds = math.ceil(n / max_trials) if max_trials else 1  # queued sessions run later
         deadline = time.monotonic() + rounds * (seconds + 5) + 30
         while len(list(rec.rglob("*.jsonl.gz"))) < n and time.monotonic() < deadline:
             time.sleep(0.25)
         wall = time.perf_counter() - wall0
-        cpu, busy = _cpu_seconds(proc.pid) - cpu0, _machine_busy()
+        cpu, busy = _family_cpu(family) - cpu0, _machine_busy()
         stop.set()
         for t in threads:
             t.join(timeout=5)
@@ -137,7 +169,8 @@ def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int) -> dic
         skipped += expected - trial.frames
     skipped += (n - len(paths)) * expected
     return {
-        "sessions": n, "seconds": seconds, "partner": partner, "recordings": len(paths),
+        "sessions": n, "workers": len(family) - 1 or 1, "seconds": seconds, "partner": partner,
+        "recordings": len(paths),
         "lateness_ms": {"median_p50": float(np.median(p50s)),
                         "median_p99": float(np.median(p99s)),
                         "worst_p99": float(np.max(p99s)), "worst_max": float(np.max(maxes))},
@@ -157,33 +190,46 @@ def main() -> int:
     ap.add_argument("--max-trials", type=int, default=0,
                     help="the server's --max-trials (default 0: no limit, every session runs "
                     "at once)")
+    ap.add_argument("--workers", type=int, nargs="+", metavar="W",
+                    help="run every load level on a server with each of these worker counts "
+                    "(herding serve --workers; default: its default, one per core)")
     ap.add_argument("--json", help="also write the rows to this JSON file")
     args = ap.parse_args()
     if any(not 1 <= n <= 32 for n in args.sessions) or not 1 <= args.seconds <= 300:
         ap.error("sessions must be 1..32 and seconds 1..300")
+    if args.workers and any(not 1 <= w <= 16 for w in args.workers):
+        ap.error("workers must be 1..16")
     rows = []
-    print(f"{'N':>3}  {'p50':>6} {'p99':>6} {'worst p99':>9} {'max':>7}  {'>20ms':>6} "
+    print(f"{'W':>2} {'N':>3}  {'p50':>6} {'p99':>6} {'worst p99':>9} {'max':>7}  {'>20ms':>6} "
           f"{'fell':>4} {'lost s':>6} {'skipped':>7}  {'server CPU':>10} {'machine':>7}")
     with tempfile.TemporaryDirectory() as tmp:
-        for n in args.sessions:
-            print(f"  running {n} session(s) for {args.seconds:.0f} s ...", file=sys.stderr,
-                  flush=True)
-            r = run(n, args.seconds, args.partner, Path(tmp), args.max_trials)
-            rows.append(r)
-            lat = r["lateness_ms"]
-            print(f"{n:>3}  {lat['median_p50']:6.3f} {lat['median_p99']:6.2f} "
-                  f"{lat['worst_p99']:9.2f} {lat['worst_max']:7.1f}  {r['ticks_over_20ms']:>6} "
-                  f"{r['sessions_fell_behind']:>4} {r['worst_schedule_lost_s']:6.1f} "
-                  f"{r['skipped_frames']:>7}  "
-                  f"{r['server_cpu_percent_of_a_core']:9.0f}% {r['machine_busy_percent']:6.0f}%",
-                  flush=True)
-    print("lateness in ms: medians over sessions of each session's p50 and p99; the worst "
-          "session's p99 and max. >20ms: ticks a period late (caught up); fell: sessions "
-          "flagged fell_behind; lost s: the most real time a session's schedule gave up "
-          "(it ran that much longer); skipped: frames missing.")
+        for workers in args.workers or [None]:
+            for n in args.sessions:
+                print(f"  running {n} session(s) for {args.seconds:.0f} s on "
+                      f"{'the default' if workers is None else workers} worker(s) ...",
+                      file=sys.stderr, flush=True)
+                r = run(n, args.seconds, args.partner, Path(tmp), args.max_trials, workers)
+                rows.append(r)
+                _row(r)
+    print("W: worker processes. lateness in ms: medians over sessions of each session's p50 "
+          "and p99; the worst session's p99 and max. >20ms: ticks a period late (caught up); "
+          "fell: sessions flagged fell_behind; lost s: the most real time a session's schedule "
+          "gave up (it ran that much longer); skipped: frames missing. server CPU: the server's "
+          "processes (front and workers) together, 100 % = one core.")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")
     return 0
+
+
+def _row(r: dict[str, Any]) -> None:
+    """Print one row of the table."""
+    lat, n = r["lateness_ms"], r["sessions"]
+    print(f"{r['workers']:>2} {n:>3}  {lat['median_p50']:6.3f} {lat['median_p99']:6.2f} "
+          f"{lat['worst_p99']:9.2f} {lat['worst_max']:7.1f}  {r['ticks_over_20ms']:>6} "
+          f"{r['sessions_fell_behind']:>4} {r['worst_schedule_lost_s']:6.1f} "
+          f"{r['skipped_frames']:>7}  "
+          f"{r['server_cpu_percent_of_a_core']:9.0f}% {r['machine_busy_percent']:6.0f}%",
+          flush=True)
 
 
 if __name__ == "__main__":

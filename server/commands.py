@@ -142,7 +142,7 @@ def _serve_one(args: argparse.Namespace) -> int:
         recordings=Path(args.recordings), check_partner=check, make_partner=make,
         partner=args.partner, trials=args.trials, preset=args.preset, protocols=protocols,
         countdown_s=args.countdown, partners=offered, token=token, max_trials=args.max_trials,
-        grace_s=args.grace, worker=args.worker_name or "",
+        grace_s=args.grace, worker=args.worker_name or "", front_pid=args.parent_pid,
         **({} if args.unstarted_per_client is None
            else {"unstarted_per_client": args.unstarted_per_client}))
     app = create_app(options)
@@ -163,20 +163,40 @@ def _serve_one(args: argparse.Namespace) -> int:
 
 
 def _exit_with(parent: int | None) -> None:
-    """Stop this process (as Ctrl-C would: its sessions closed, their trials kept) once the
-    process ``parent`` (the front that started it) has gone."""
+    """End this process at once when the process ``parent`` (the front that started it) has
+    gone without stopping it: the server died, so its trials are cut off, as in a crash, and
+    recovered when it starts again (and the worker's lock is free for its successor)."""
     if parent is None:
         return
-    import signal
     import threading
     import time
 
     def watch() -> None:
         while os.getppid() == parent:
-            time.sleep(0.5)
-        os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.2)
+        print("the front of this worker has gone: stopping", file=sys.stderr, flush=True)
+        os._exit(70)
 
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+def _cmd_proxy_config(args: argparse.Namespace) -> int:
+    from herding.files import atomic_write
+    from server.proxyconf import nginx_server, nginx_standalone, parse_upstream
+
+    text = nginx_server(parse_upstream(args.hub, named=False),
+                        [parse_upstream(w) for w in args.worker], args.listen, args.server_name,
+                        args.cert.resolve(), args.key.resolve())
+    if args.standalone is not None:
+        for kind in ("client_body", "proxy", "fastcgi", "uwsgi", "scgi"):
+            (args.standalone / kind).mkdir(parents=True, exist_ok=True)
+        text = nginx_standalone(text, args.standalone)
+    if args.out is None:
+        print(text, end="")
+    else:
+        atomic_write(args.out, text.encode())
+        print(f"wrote {args.out}", file=sys.stderr)
+    return 0
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
@@ -278,6 +298,30 @@ def register(sub: argparse._SubParsersAction) -> None:
     se.add_argument("--listen-fd", type=int, help=argparse.SUPPRESS)
     se.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
     se.set_defaults(func=_cmd_serve)
+
+    px = sub.add_parser(
+        "proxy-config", help="write the nginx configuration of a multi-host deployment",
+        description="Write an nginx configuration that terminates HTTPS and sends each "
+        "session's pages, websockets and viser stream straight to the host that holds it "
+        "(its worker NAME: herding serve --worker-name NAME there), and everything else to "
+        "the hub (herding serve --workers 0 --remote NAME=URL ...). Give the hub and the "
+        "hosts --trusted-proxy with nginx's address. See the README's scale-out section.")
+    px.add_argument("--hub", required=True, metavar="http://HOST:PORT",
+                    help="the hub, as nginx reaches it")
+    px.add_argument("--worker", action="append", required=True, metavar="NAME=http://HOST:PORT",
+                    help="a worker host, as nginx reaches it; repeatable")
+    px.add_argument("--listen", default="443",
+                    help="what nginx listens on for HTTPS: a port or ADDRESS:PORT (default 443)")
+    px.add_argument("--server-name", default="_",
+                    help="the site's host name (default _: any)")
+    px.add_argument("--cert", required=True, type=Path, help="the TLS certificate (PEM)")
+    px.add_argument("--key", required=True, type=Path, help="its private key (PEM)")
+    px.add_argument("--standalone", type=Path, metavar="FOLDER",
+                    help="write a whole nginx.conf that runs without root in the foreground, "
+                    "its pid, logs and temporary files under FOLDER (nginx -p FOLDER -c FILE); "
+                    "default: the http-level part, for /etc/nginx/conf.d/")
+    px.add_argument("--out", type=Path, help="the file to write (default: print it)")
+    px.set_defaults(func=_cmd_proxy_config)
 
     rl = sub.add_parser(
         "replay", help="play a recording back in the browser, or check it against a re-run",

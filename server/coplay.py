@@ -34,11 +34,12 @@ from starlette.requests import HTTPConnection
 from herding.config import PRESETS
 from herding.drivers import Controller
 from server import joining
+from server.ids import WORKER_NAME
 from server.messages import SessionRequest
 from server.protocol import Protocol, ProtocolError, check_pairings, quick_protocol
 from server.relay import ViserRelay
 from server.session import GRACE_S, Session, SessionSettings
-from server.stage import EXPIRED, WORKER_NAME, Stage
+from server.stage import EXPIRED, Stage
 from server.states import SessionState
 from server.store import FolderLock, Participants, check_writable, recover_partials
 
@@ -95,6 +96,9 @@ class ServerOptions:
     worker: str = ""
     """This server's name as one worker of several (``server.front``; it leads its session
     ids and names its lock and its recordings), "" for a server alone."""
+    front_pid: int | None = None
+    """The pid of the front that started this worker, if one did: the server a second one on
+    the folder is told of."""
 
     def __post_init__(self) -> None:
         if self.worker and not WORKER_NAME.fullmatch(self.worker):
@@ -109,7 +113,7 @@ class CoPlay:
         self.options = options
         check_writable(options.recordings)
         # one server (or worker of a name) per folder from here; it recovers only its own
-        self.folder_lock = FolderLock(options.recordings, options.worker)
+        self.folder_lock = FolderLock(options.recordings, options.worker, options.front_pid)
         for path, what in recover_partials(options.recordings, options.worker):
             log.warning("%s: %s", path, what)
         self.participants = Participants(options.recordings)

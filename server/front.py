@@ -48,10 +48,11 @@ import socket
 import urllib.parse
 from dataclasses import dataclass
 
+from server.ids import WORKER_NAME
 from server.limits import MAX_BODY_BYTES, MAX_HEADER_BYTES
 from server.plain import MESSAGES, plain_page
 
-__all__ = ["HEAD_TIMEOUT_S", "Front", "Request", "Worker", "parse_head", "route"]
+__all__ = ["HEAD_TIMEOUT_S", "SESSION_PATHS", "Front", "Request", "Worker", "parse_head", "route"]
 
 log = logging.getLogger("herding.server")
 
@@ -62,8 +63,9 @@ WORKER_TIMEOUT_S = 10.0
 """A worker's answer to a request the front reads whole (a list, a load, a join), s."""
 MAX_ANSWER_BYTES = 8 << 20
 """The largest answer of a worker the front reads whole, bytes."""
-SESSION_PATH = re.compile(
-    r"/(?:play|watch|ws/play|ws/watch|viser|api/sessions)/([a-z][a-z0-9]{0,15})\.")
+SESSION_PATHS = "play|watch|ws/play|ws/watch|viser|api/sessions"
+"""The path prefixes whose next part is a session id (``/play/ID``, ``/viser/ID/0``, ...)."""
+SESSION_PATH = re.compile(rf"/(?:{SESSION_PATHS})/({WORKER_NAME.pattern})\.")
 """A path naming a session of a worker; group 1 is the worker's name."""
 STUDY_API = re.compile(r"/api/study/[^/]+/(?:visit|consent|next)")
 """The visit's steps: their JSON body names the participant."""

@@ -10,6 +10,7 @@ all bounded.
 from __future__ import annotations
 
 import contextlib
+import ipaddress
 import logging
 import socket
 import sys
@@ -112,7 +113,7 @@ def show_url(sock: socket.socket, host: str, banner: str, experimenter: str | No
              open_path: str) -> None:
     """Print the banner, the experimenter's page and the URL to open (and a warning when
     ``host`` is reachable from other machines)."""
-    if host not in ("127.0.0.1", "localhost", "::1"):
+    if host != "localhost" and not ipaddress.ip_address(sock.getsockname()[0]).is_loopback:
         print(f"warning: listening on {host}, not only this machine: anyone who can reach "
               "it can open the start page and play", file=sys.stderr)
     url = _url(sock)

@@ -35,12 +35,13 @@ from herding.world import WorldState
 from policies.human import HumanController
 from server import ratelimit
 from server.clock import TickStats
+from server.ids import new_session_id
 from server.ratelimit import TokenBucket
 from server.scene import CAMERA_FOV, FieldView, camera_centre_y, camera_height
 from server.states import SessionState
 
-__all__ = ["EXPIRED", "REPLACED", "REPLACED_TEXT", "RETIRED_TABS", "VISER_RATE", "WORKER_NAME",
-           "Seat", "Stage", "new_session_id", "page_tab", "short_id"]
+__all__ = ["EXPIRED", "REPLACED", "REPLACED_TEXT", "RETIRED_TABS", "VISER_RATE", "Seat", "Stage",
+           "page_tab"]
 
 log = logging.getLogger("herding.server")
 
@@ -62,23 +63,6 @@ End = Callable[[int, str], None]
 
 _TAB = re.compile(r"[A-Za-z0-9_-]{8,64}")
 
-WORKER_NAME = re.compile(r"[a-z][a-z0-9]{0,15}")
-"""A worker's name (``herding serve --worker-name``): it leads each of its session ids,
-``NAME.SECRET``, so that a front or a reverse proxy routes a session's paths to its worker."""
-
-
-def new_session_id(worker: str = "") -> str:
-    """A fresh, unguessable session id; ``WORKER.SECRET`` for a worker's session (the secret's
-    alphabet, URL-safe base64, has no dot)."""
-    secret = secrets.token_urlsafe(16)
-    return f"{worker}.{secret}" if worker else secret
-
-
-def short_id(session_id: str) -> str:
-    """The session id as recording names hold it: its worker's name (if any) and the first 8
-    symbols of its secret."""
-    worker, _, secret = session_id.rpartition(".")
-    return f"{worker}.{secret[:8]}" if worker else secret[:8]
 
 
 def page_tab(conn: HTTPConnection) -> str:

@@ -117,9 +117,12 @@ class FolderLock:
     ``FOLDER/.lock-WORKER`` exclusively (with its pid): workers of different names share the
     folder, two of one name never do, and a lone server never runs beside workers."""
 
-    def __init__(self, folder: Path, worker: str = "") -> None:
-        """OSError naming the folder and the other server's pid if another process holds it."""
+    def __init__(self, folder: Path, worker: str = "", owner: int | None = None) -> None:
+        """OSError naming the folder and the other server's pid if another process holds it.
+        owner: the pid to name as the server holding the folder (a worker's front), if not
+        this process's."""
         self.path = folder / ".lock"
+        self.owner = owner or os.getpid()
         self._files: list[io.TextIOWrapper] = []
         try:
             folder.mkdir(parents=True, exist_ok=True)
@@ -134,7 +137,7 @@ class FolderLock:
 
     def _take(self, folder: Path, name: str, mode: int) -> None:
         """Lock ``folder/name`` in ``mode`` (without waiting); an exclusive holder writes its
-        pid there."""
+        owner's pid there."""
         try:
             f = open(folder / name, "a+", encoding="utf-8")
         except OSError as err:
@@ -156,7 +159,7 @@ class FolderLock:
         if mode == fcntl.LOCK_EX:
             f.seek(0)
             f.truncate()
-            f.write(f"{os.getpid()}\n")
+            f.write(f"{self.owner}\n")
             f.flush()
         self._files.append(f)
 
@@ -168,16 +171,17 @@ class FolderLock:
 
 
 def _worker_pids(folder: Path) -> str:
-    """The pids of the workers holding ``folder`` (``.lock-WORKER`` files that are locked),
-    comma-separated; "" if none is."""
-    pids = []
+    """The pids of the servers whose workers hold ``folder`` (as their locked ``.lock-WORKER``
+    files name them), comma-separated; "" if none does."""
+    pids: list[str] = []
     for path in sorted(folder.glob(".lock-*")):
         with open(path, "a+", encoding="utf-8") as f:
             try:
                 fcntl.flock(f, fcntl.LOCK_SH | fcntl.LOCK_NB)
             except OSError:
                 f.seek(0)
-                pids.append(f.read().strip() or "unknown")
+                pid = f.read().strip() or "unknown"
+                pids += [] if pid in pids else [pid]
     return ", ".join(pids)
 
 

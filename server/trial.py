@@ -22,8 +22,8 @@ from herding.record import RecordingError, RecordingWriter
 from herding.rollout import TrialRunner
 from herding.world import WorldState
 from policies.human import HumanController
+from server.ids import short_id
 from server.protocol import TrialPlan
-from server.stage import short_id
 from server.store import recover_partial
 
 __all__ = ["FLUSH_EVERY", "LiveTrial", "recording_path", "trial_drivers"]

@@ -22,11 +22,11 @@ import socket
 import subprocess
 import sys
 import time
-import urllib.parse
 from dataclasses import dataclass, field
 
 from server.front import Front, Worker
 from server.limits import MAX_CONNECTIONS, connection_cap
+from server.proxyconf import parse_upstream
 from server.run import bind, show_url
 
 __all__ = ["CHECK_S", "READY_S", "LocalWorker", "parse_remote", "run_front"]
@@ -68,11 +68,7 @@ class LocalWorker:
 
 def parse_remote(text: str) -> Worker:
     """A remote worker from ``NAME=http://HOST:PORT`` (ValueError if it is not one)."""
-    name, eq, url = text.partition("=")
-    parts = urllib.parse.urlsplit(url)
-    if not eq or parts.scheme != "http" or not parts.hostname or not parts.port:
-        raise ValueError(f"--remote takes NAME=http://HOST:PORT, not {text!r}")
-    return Worker(name, parts.hostname, parts.port)
+    return Worker(*parse_upstream(text))
 
 
 async def _wait_ready(front: Front, w: Worker, local: LocalWorker | None) -> bool:

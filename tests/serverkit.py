@@ -79,11 +79,16 @@ def serve_in_subprocess(protocol: Path, recordings: Path, *args: str, **popen: A
     being read, so that its logging never blocks on a full pipe; ``lines`` keeps growing.
     ``args``: more options of ``herding serve``; ``popen``: more subprocess.Popen arguments
     (e.g. ``preexec_fn``)."""
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "server.cli", "serve", "--port", "0", "--partner", "dpmp",
-         "--protocol", str(protocol), "--recordings", str(recordings), "--countdown", "0",
-         "--token", TOKEN, *args],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **popen)
+    return launch([sys.executable, "-m", "server.cli", "serve", "--port", "0", "--partner",
+                   "dpmp", "--protocol", str(protocol), "--recordings", str(recordings),
+                   "--countdown", "0", "--token", TOKEN, *args], **popen)
+
+
+def launch(argv: list[str], **popen: Any) -> tuple[subprocess.Popen[str], str, list[str]]:
+    """A server process started with ``argv``, once it prints the URL to open: (process, base
+    URL, its output so far, which keeps growing: the output keeps being read)."""
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            **popen)
     lines: list[str] = []
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:

@@ -75,7 +75,9 @@ def test_sigkill_mid_trial_loses_nothing_finished_and_recovers_the_rest(tmp_path
         recovered = partial.with_name(partial.name.removesuffix(".partial"))
         trial = read_trial(recovered)
         assert trial.outcome["ended"] == "incomplete" and not trial.outcome["success"]
-        assert 50 <= trial.frames <= 200 and trial.inputs[-1]["key"] == "up"
+        # the held key is kept (a worker that outlives its front by a moment may also record
+        # the key let go as the connection dropped)
+        assert 50 <= trial.frames <= 200 and any(i.get("key") == "up" for i in trial.inputs)
         assert partial.with_name(recovered.name + ".crashed").exists()
         assert not list(rec.rglob("*.partial"))
         status, rows = request(base, "/api/recordings", token=TOKEN)

@@ -80,7 +80,7 @@ def _workers_of(front: int) -> dict[str, int]:
 
 
 def _protocols(tmp_path: Path) -> Path:
-    """One file with an agent block of 1 s trials (the name "short") ... and the people's."""
+    """Two protocol files: "short" (one 1 s trial with dpmp) and "pair" (two people)."""
     (tmp_path / "short.toml").write_text(PROTOCOL.format(partner="dpmp", trials=1, length=1.0))
     (tmp_path / "pair.toml").write_text(HUMAN_PROTOCOL)
     return tmp_path / "short.toml"
@@ -89,7 +89,7 @@ def _protocols(tmp_path: Path) -> Path:
 @pytest.fixture(scope="module")
 def front(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Path, Any]]:
     tmp = tmp_path_factory.mktemp("front")
-    proc, base, lines = serve_in_subprocess(
+    proc, base, _ = serve_in_subprocess(
         _protocols(tmp), tmp / "recordings", "--workers", "2", "--protocol",
         str(tmp / "pair.toml"), "--unstarted-per-client", "3")
     try:
