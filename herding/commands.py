@@ -26,10 +26,11 @@ __all__ = [
     "task_config",
 ]
 
-def progress_bar(label: str) -> Callable[[int, int], None]:
-    """A ``progress(done, total)`` callback (frames) that draws a tqdm bar on stderr. tqdm
-    decides whether to draw (``disable=None``: only when stderr is a terminal); the bar is
-    opened at the first call and closed when ``done`` reaches ``total``."""
+def progress_bar(label: str, unit: str = "frame") -> Callable[[int, int], None]:
+    """A ``progress(done, total)`` callback (counting ``unit``s: frames, runs, cells) that
+    draws a tqdm bar on stderr. tqdm decides whether to draw (``disable=None``: only when
+    stderr is a terminal); the bar is opened at the first call and closed when ``done``
+    reaches ``total``."""
     from tqdm import tqdm
 
     bar: tqdm | None = None
@@ -37,7 +38,7 @@ def progress_bar(label: str) -> Callable[[int, int], None]:
     def show(done: int, total: int) -> None:
         nonlocal bar
         if bar is None:
-            bar = tqdm(total=total, desc=label, unit="frame", unit_scale=True, file=sys.stderr,
+            bar = tqdm(total=total, desc=label, unit=unit, unit_scale=True, file=sys.stderr,
                        disable=None, leave=True, dynamic_ncols=True)
         bar.update(done - bar.n)
         if done >= total:

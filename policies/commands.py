@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import argparse
 import sys
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 from herding.commands import assignments, check_seed, progress_bar, task_config
 from herding.config import PRESETS, ConfigError
 from herding.files import atomic_write, atomic_write_json
+from policies.sweep import add_ray_option
 
 __all__ = ["register"]
 
@@ -174,7 +176,9 @@ def _cmd_crossplay(args: argparse.Namespace) -> int:
     seeds = list(range(args.seed, args.seed + args.trials))
     print(f"preset {args.preset}: {len(agents)} agents × {len(partners)} partners, "
           f"{args.trials} trials per cell, seeds {seeds[0]}–{seeds[-1]}", file=sys.stderr)
-    results = crossplay.crossplay(agents, partners, config, seeds, progress=progress_bar)
+    results = crossplay.crossplay(
+        agents, partners, config, seeds, ray_address=args.ray,
+        progress=partial(progress_bar, unit="cell") if args.ray else progress_bar)
     rows = crossplay.cells(results)
     tests = crossplay.cell_tests(results, args.seed)
     print(crossplay.format_cells(rows))
@@ -246,9 +250,13 @@ def _cmd_train(args: argparse.Namespace) -> int:
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from policies.reproduce import format_reproduce, reproduce
 
+    if args.ray is not None and args.workers is not None:
+        raise ConfigError("--workers counts processes on this machine; with --ray the "
+                          "cluster's CPUs decide")
     table = reproduce(Path(args.out), seeds=args.seeds, steps=args.steps, keep=args.keep,
                       trials=args.trials, workers=args.workers,
-                      hp_overrides=assignments(args.hp, "--hp", parse=False))
+                      hp_overrides=assignments(args.hp, "--hp", parse=False),
+                      ray_address=args.ray, progress=progress_bar("training", unit="run"))
     print(format_reproduce(table))
     print(f"wrote {Path(args.out) / 'table.json'} and the Fig. 3 boxplots", file=sys.stderr)
     return 0
@@ -371,6 +379,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                     help=f"task preset: {', '.join(sorted(PRESETS))} (default paper)")
     cp.add_argument("--set", action="append", metavar="FIELD=VALUE",
                     help="override a task field (repeatable)")
+    add_ray_option(cp, "the cells")
     cp.add_argument("--out", required=True, help="output folder (created if missing)")
     cp.set_defaults(func=_cmd_crossplay)
 
@@ -407,7 +416,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     rp = sub.add_parser(
         "reproduce", help="the paper's protocol: train K agents per method, compare the best",
-        description="Train --seeds agents per method (ts, ad) in parallel processes, keep the "
+        description="Train --seeds agents per method (ts, ad) in parallel processes (or as Ray "
+        "tasks on a cluster, --ray), keep the "
         "--keep with the shortest mean episode length over the last 2.5% of training, run "
         "--trials trials of each on fresh seeds (from 2000) and --keep × --trials DPMP trials; "
         "prints the paper's table and writes OUT/table.json and Fig. 3's boxplots.",
@@ -421,6 +431,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                     help="trials per kept agent (default 20)")
     rp.add_argument("--workers", type=int,
                     help="parallel training processes (default: the number of cores)")
+    add_ray_option(rp, "the training runs")
     rp.add_argument("--hp", action="append", metavar="NAME=VALUE",
                     help="override a hyperparameter of every run, read as its declared type "
                     "(repeatable)")

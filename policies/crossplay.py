@@ -17,6 +17,7 @@ import numpy as np
 from herding.config import TaskConfig
 from herding.files import atomic_write
 from policies.evaluate import OSC_WINDOWS_S, PairResult, evaluate_pair, pair_tests
+from policies.sweep import map_jobs
 
 __all__ = ["cell_tests", "cells", "crossplay", "format_cells", "heatmap"]
 
@@ -24,16 +25,28 @@ __all__ = ["cell_tests", "cells", "crossplay", "format_cells", "heatmap"]
 def crossplay(
     agents: Sequence[str], partners: Sequence[str], config: TaskConfig, seeds: Sequence[int],
     progress: Callable[[str], Callable[[int, int], None] | None] | None = None,
+    ray_address: str | None = None,
 ) -> list[PairResult]:
     """One batch of trials per (agent, partner), agent in seat 0, all on ``seeds``; the
-    results in the order agents × partners. progress(label): a frames callback per cell."""
-    results = []
-    for agent in agents:
-        for partner in partners:
-            label = f"{agent} + {partner}"
-            results.append(evaluate_pair((agent, partner), config, seeds,
-                                         progress=progress(label) if progress else None))
-    return results
+    results in the order agents × partners. progress(label): a frames callback per cell.
+
+    ray_address: run each cell as a Ray task on that cluster (``policies.sweep``), the same
+    results; progress is then asked once, for label "cells", for a callback of the cells done.
+    The agents must load on every machine: registered names, or model paths that every machine
+    has."""
+    pairs = [(agent, partner) for agent in agents for partner in partners]
+    if ray_address is not None:
+        return map_jobs(_cell, [(pair, config, list(seeds)) for pair in pairs], ray_address,
+                        progress=progress("cells") if progress else None)
+    return [evaluate_pair(pair, config, seeds,
+                          progress=progress(" + ".join(pair)) if progress else None)
+            for pair in pairs]
+
+
+def _cell(job: tuple[tuple[str, str], TaskConfig, list[int]]) -> PairResult:
+    """One cell, job = ((agent, partner), task, seeds): a Ray task of ``crossplay``."""
+    pair, config, seeds = job
+    return evaluate_pair(pair, config, seeds)
 
 
 def _median(values: np.ndarray) -> float | None:

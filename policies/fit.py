@@ -15,7 +15,9 @@ failure costs; a measure with no sample at all scores ``EMPTY_TERM``. CMA-ES (``
 minimises the loss over the parameters of ``PARAMETERS``, each within its documented
 plausible range (the search runs in [0, 1] per parameter, mapped linearly onto the range).
 All candidates of a generation run as one batch (each world with its candidate's herders),
-every candidate on the same starts and seeds (common random numbers).
+every candidate on the same starts and seeds (common random numbers); or, on a Ray cluster, one
+task per candidate (``--ray``), with the same results: the generations follow each other, but a
+generation's time grows with its candidates, which then run side by side.
 
 At the end the best candidate seen and CMA-ES's mean are scored again on fresh seeds from the
 fit's trials, and the lower is kept; it is then scored on the held-out trials (from the
@@ -55,6 +57,7 @@ from herding.world import WorldState
 from policies.compare import _split_humans, check_layout, measure_group, start_state
 from policies.dpmp import DPMPCOC, DPMPParams
 from policies.fitted import model_document, write_model
+from policies.sweep import add_ray_option, connect, map_jobs
 
 __all__ = ["PARAMETERS", "FitSettings", "Param", "add_arguments", "fit", "loss_terms", "run"]
 
@@ -214,16 +217,30 @@ def positions(config: TaskConfig, herders: Sequence[Any], state: WorldState
 
 
 def simulate(candidates: Sequence[dict[str, float]], settings: FitSettings, config: TaskConfig,
-             starts: Sequence[Trial], seeds: Sequence[int]) -> list[list[dict[str, np.ndarray]]]:
+             starts: Sequence[Trial], seeds: Sequence[int], ray_address: str | None = None
+             ) -> list[list[dict[str, np.ndarray]]]:
     """Per candidate, the measure samples of its trials: world i of each candidate starts at
-    ``starts[i]`` with ``seeds[i]``. All candidates run in one batch."""
-    n = len(seeds)
+    ``starts[i]`` with ``seeds[i]``. All candidates run in one batch; with ``ray_address``,
+    each candidate is a Ray task on that cluster (``policies.sweep``), with the same samples
+    (a candidate's worlds are the ones it would have alone)."""
+    start = start_state(config, np.asarray(seeds, dtype=np.int64), starts)
+    if ray_address is None:
+        return _simulate_batch((list(candidates), settings, config, start))
+    jobs = [([c], settings, config, start) for c in candidates]
+    return [block[0] for block in map_jobs(_simulate_batch, jobs, ray_address)]
+
+
+def _simulate_batch(job: tuple[list[dict[str, float]], FitSettings, TaskConfig, WorldState]
+                    ) -> list[list[dict[str, np.ndarray]]]:
+    """``simulate``'s batch, job = (candidates, settings, task, the n start worlds): every
+    candidate's herders on a copy of the start worlds, all in one batch."""
+    candidates, settings, config, start = job
+    n = start.batch
     herders = [Population([DPMPCOC(cube=settings.cube, **c) for c in candidates], n)
                for _ in range(2)]
-    all_seeds = np.tile(np.asarray(seeds, dtype=np.int64), len(candidates))
-    all_starts = list(starts) * len(candidates)
-    herder_pos, target_pos, final = positions(config, herders,
-                                              start_state(config, all_seeds, all_starts))
+    worlds = WorldState(**{f.name: np.concatenate([getattr(start, f.name)] * len(candidates))
+                           for f in fields(WorldState)})
+    herder_pos, target_pos, final = positions(config, herders, worlds)
     dt = config.dt
     out = []
     for k in range(len(candidates)):
@@ -317,14 +334,18 @@ def fit(
     out: Path,
     resume: bool = False,
     log: Callable[[str], None] | None = None,
+    ray_address: str | None = None,
 ) -> dict[str, Any]:
     """Fit ``settings.model`` to the expert trials among ``humans`` on ``config``; writes
     OUT/fit-state.pkl (every generation), OUT/fit.json, OUT/human-fit.json and its card.
-    Returns the fit's summary (what fit.json holds)."""
+    Returns the fit's summary (what fit.json holds). ray_address: each generation's
+    candidates run as Ray tasks on that cluster (``simulate``); the fit is the same."""
     import cma
 
     say = log or (lambda _line: None)
     settings.check()
+    if ray_address is not None:
+        connect(ray_address)  # an unreachable cluster is an error before anything is written
     experts, novices, _ = _split_humans(humans)
     if not experts:
         raise ValueError("no expert trials among the humans")
@@ -374,7 +395,8 @@ def fit(
         t0 = time.perf_counter()
         xs = es.ask()
         cands = [to_params(x) for x in xs]
-        results = [score(s, ref_fit) for s in simulate(cands, settings, config, starts, seeds)]
+        results = [score(s, ref_fit) for s in simulate(cands, settings, config, starts, seeds,
+                                                       ray_address)]
         losses = [r["loss"] for r in results]
         es.tell(xs, losses)
         k = int(np.argmin(losses))
@@ -405,7 +427,7 @@ def fit(
     finalists = {"best": st["best"]["params"], "mean": to_params(es.mean)}
     rescored = {k: score(r, ref_fit) for k, r in zip(
         finalists, simulate(list(finalists.values()), settings, config, fit_starts,
-                            score_seeds), strict=True)}
+                            score_seeds, ray_address), strict=True)}
     chosen = min(rescored, key=lambda k: rescored[k]["loss"])
     best = finalists[chosen]
     scores = {"fit": rescored[chosen]}
@@ -415,7 +437,7 @@ def fit(
         ref_held = reference(held_out, novices)
         scores["held_out"] = score(simulate([best], settings, config,
                                             [held_out[i % len(held_out)] for i in range(n)],
-                                            score_seeds)[0], ref_held)
+                                            score_seeds, ray_address)[0], ref_held)
     score_wall = time.perf_counter() - t0
     wall = st["wall_s"] + score_wall
     say(f"score on the fit's trials: {scores['fit']['loss']:.3f}"
@@ -497,6 +519,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         f"optimiser and the trials (default {d.seed})")
     parser.add_argument("--resume", action="store_true",
                         help="carry on from OUT/fit-state.pkl")
+    add_ray_option(parser, "each generation's candidates")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -523,7 +546,8 @@ def run(args: argparse.Namespace) -> int:
         except json.JSONDecodeError:
             changes[name] = value
     summary = fit(humans, preset(args.preset, **changes), settings, out, resume=args.resume,
-                  log=lambda line: print(line, file=sys.stderr, flush=True))
+                  log=lambda line: print(line, file=sys.stderr, flush=True),
+                  ray_address=args.ray)
     labels = {m.name: m.label for m in MEASURES}
     print(f"{'measure':<34} {'fit trials':>10} {'held out':>10}   (W1 / novice yardstick)")
     for m in labels:

@@ -1,17 +1,18 @@
 """The paper's protocol (§4.2): train several agents per method, keep the best, compare.
 
-For each method (ts, ad): train ``seeds`` agents (run seeds 0 … K−1, in parallel processes),
-keep the ``keep`` with the shortest mean episode length over the last 2.5 % of training, and run
-``trials`` trials of each on fresh seeds; the DPMP pair gets keep × trials trials on the same
-seeds. Output: the success table with 95 % intervals (printed and ``table.json``), and Fig. 3's
-two boxplots, completion time and %OSC (``fig3_completion_time.png``, ``fig3_osc.png``).
+For each method (ts, ad): train ``seeds`` agents (run seeds 0 … K−1, in parallel processes, or
+as Ray tasks on a cluster: ``policies.sweep``), keep the ``keep`` with the shortest mean episode
+length over the last 2.5 % of training, and run ``trials`` trials of each on fresh seeds; the
+DPMP pair gets keep × trials trials on the same seeds. Output: the success table with 95 %
+intervals (printed and ``table.json``), and Fig. 3's two boxplots, completion time and %OSC
+(``fig3_completion_time.png``, ``fig3_osc.png``).
 """
 
 from __future__ import annotations
 
 import math
-import os
-from concurrent.futures import ProcessPoolExecutor
+import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +21,7 @@ import numpy as np
 from herding.config import TaskConfig, preset
 from herding.files import atomic_write, atomic_write_json
 from policies.evaluate import PAPER_SUCCESS, PairResult, evaluate_pair, wilson_interval
+from policies.sweep import as_finished, connect
 
 __all__ = ["REPRODUCE_SEEDS_START", "format_reproduce", "reproduce"]
 
@@ -29,40 +31,66 @@ FINAL_CHECK_SEED = 1000
 """Each run's own card gets a one-trial check only: the comparison is the evaluation."""
 
 
-def _train_one(job: tuple[str, int, int, str, dict[str, Any], TaskConfig]) -> dict[str, Any]:
+def _train_one(job: tuple[str, int, int, str | None, dict[str, Any], TaskConfig]
+               ) -> dict[str, Any]:
+    """Train one run of the protocol, job = (method, seed, steps, folder, hyperparameter
+    changes, task of the evaluations), into the run's folder. With no folder (a Ray task, maybe
+    on another machine) it trains into a temporary one, and the result's "files" bring back
+    everything written there ({path relative to the run's folder: bytes})."""
     from policies.train import default_hyperparameters, override, train
 
     method, seed, steps, out, changes, config = job
+    if out is None:
+        with tempfile.TemporaryDirectory() as tmp:
+            result = _train_one((method, seed, steps, tmp, changes, config))
+            result["files"] = {p.relative_to(tmp).as_posix(): p.read_bytes()
+                               for p in sorted(Path(tmp).rglob("*")) if p.is_file()}
+        return result
     hp = override(default_hyperparameters(method), **{"torch_threads": 1, **changes})
     card = train(method, steps, seed, Path(out), hp, progress_bar=False,
                  log=lambda msg: print(f"[{method} seed {seed}] {msg}", flush=True),
                  eval_config=config, final_eval_seeds=[FINAL_CHECK_SEED])
-    return {"method": method, "seed": seed, "path": str(Path(out) / f"{method}.zip"),
+    return {"method": method, "seed": seed,
             "mean_episode_length": card["mean_episode_length_last_2.5pct"]}
 
 
 def reproduce(out: Path, seeds: int = 3, steps: int = 2_000_000, keep: int = 3,
               trials: int = 20, workers: int | None = None,
               hp_overrides: dict[str, Any] | None = None,
-              config: TaskConfig | None = None) -> dict[str, Any]:
+              config: TaskConfig | None = None, ray_address: str | None = None,
+              progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """Run the protocol; returns the table as a dict (also written to ``out/table.json``).
 
     hp_overrides: hyperparameter changes for every run. config: the task of the comparison
-    (default the paper's; training follows the curricula)."""
+    (default the paper's; training follows the curricula). workers: training processes on
+    this machine (default one per core). ray_address: train as Ray tasks on that cluster
+    instead (``policies.sweep.connect``); each run's folder comes back into ``out`` as the run
+    finishes, and the table is the one a local run gives. progress(done, total): after each
+    training run (runs)."""
     if seeds < 1 or keep < 1 or trials < 1 or steps < 1:
         raise ValueError("seeds, keep, trials and steps must all be >= 1")
     from policies.train import default_hyperparameters, override
 
     for method in ("ts", "ad"):  # a bad --hp is an error now, not in every worker later
         override(default_hyperparameters(method), **(hp_overrides or {}))
+    if ray_address is not None:
+        connect(ray_address)  # an unreachable cluster is an error before anything is written
     keep = min(keep, seeds)
     out.mkdir(parents=True, exist_ok=True)
     cfg = config or preset("paper")
-    jobs = [(m, s, steps, str(out / f"{m}_seed{s}"), dict(hp_overrides or {}), cfg)
-            for m in ("ts", "ad") for s in range(seeds)]
-    workers = workers or max(1, min(len(jobs), os.cpu_count() or 1))
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        trained = list(pool.map(_train_one, jobs))
+    runs = [(m, s) for m in ("ts", "ad") for s in range(seeds)]
+    jobs = [(m, s, steps, None if ray_address is not None else str(out / f"{m}_seed{s}"),
+             dict(hp_overrides or {}), cfg) for m, s in runs]
+    trained: list[dict[str, Any]] = [{} for _ in runs]
+    for done, (i, result) in enumerate(as_finished(_train_one, jobs, ray_address, workers), 1):
+        method, seed = runs[i]
+        for name, data in result.pop("files", {}).items():
+            atomic_write(out / f"{method}_seed{seed}" / name, data)
+        trained[i] = {"method": method, "seed": seed,
+                      "path": str(out / f"{method}_seed{seed}" / f"{method}.zip"),
+                      "mean_episode_length": result["mean_episode_length"]}
+        if progress:
+            progress(done, len(jobs))
     eval_seeds = list(range(REPRODUCE_SEEDS_START, REPRODUCE_SEEDS_START + trials))
     rows: list[dict[str, Any]] = []
     results: dict[str, list[PairResult]] = {}

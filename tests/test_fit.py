@@ -57,15 +57,19 @@ def lab_trial(kind: str, swing: float, stretch: float, hz: float = 1.0) -> dict[
     return data
 
 
-@pytest.fixture
-def humans(tmp_path: Path) -> Path:
-    folder = tmp_path / "humans"
+def write_humans(folder: Path) -> Path:
+    """Three tiny expert trials and two novice trials in the lab's format, in ``folder``."""
     folder.mkdir()
     for i, (swing, stretch) in enumerate(((0.5, 0.95), (0.7, 1.0), (0.9, 0.9))):
         write_lab(folder / f"e{i}.json.gz", lab_trial("expert", swing, stretch))
     write_lab(folder / "n0.json.gz", lab_trial("novice", 0.15, 1.1, hz=0.3))
     write_lab(folder / "n1.json", lab_trial("novice", 0.25, 1.2, hz=1.0))
     return folder
+
+
+@pytest.fixture
+def humans(tmp_path: Path) -> Path:
+    return write_humans(tmp_path / "humans")
 
 
 def test_every_fitted_parameter_is_a_dpmp_parameter_with_a_documented_range():
