@@ -293,8 +293,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "ids): a host of a multi-host deployment")
     se.add_argument("--trusted-proxy", action="append", metavar="ADDRESS",
                     help="a reverse proxy or front in front of this server whose "
-                    "X-Forwarded-For (the client's address) is believed; repeatable "
-                    "(127.0.0.1 always is)")
+                    "X-Forwarded-For (the client's address) is believed; repeatable. A "
+                    "worker or a server alone also believes 127.0.0.1 (where a front is); a "
+                    "front believes only these")
     se.add_argument("--listen-fd", type=int, help=argparse.SUPPRESS)
     se.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
     se.set_defaults(func=_cmd_serve)
