@@ -205,3 +205,56 @@ def test_a_worker_that_dies_is_started_again_and_only_its_trial_is_cut_off(tmp_p
     for pid in again.values():  # the workers stopped with the front
         stat = Path(f"/proc/{pid}/stat")
         assert not stat.exists() or stat.read_text().rsplit(")", 1)[1].split()[0] == "Z"
+
+
+def test_workers_share_a_folder_a_lone_server_and_a_namesake_do_not(tmp_path):
+    from server.store import FolderLock
+
+    w1 = FolderLock(tmp_path, "w1", owner=4242)
+    w2 = FolderLock(tmp_path, "w2", owner=4242)
+    try:
+        with pytest.raises(OSError, match=r"another server \(pid 4242\)"):
+            FolderLock(tmp_path)  # a lone server is told which server holds the folder
+        with pytest.raises(OSError, match="another server"):
+            FolderLock(tmp_path, "w1")
+    finally:
+        w1.release()
+        w2.release()
+    FolderLock(tmp_path).release()  # free again
+
+
+def test_a_worker_recovers_only_its_own_cut_off_recordings(tmp_path):
+    import gzip
+
+    from server.store import recover_partials
+
+    header = json.dumps({"type": "header", "config": {}, "seed": 1}) + "\n"
+    for name in ("20261215-120000-w1.abcdefgh-t001-b-dpmp", "20261215-120000-w10.abcdefgh-t001-b"
+                 "-dpmp", "20261215-120000-abcdefgh-t001-b-dpmp"):
+        with gzip.open(tmp_path / f"{name}.jsonl.gz.partial", "wt") as f:
+            f.write(header)
+    # (these headers are too thin to recover: what matters is which files are tried)
+    touched = {p.name for p, _ in recover_partials(tmp_path, "w1")}
+    assert touched == {"20261215-120000-w1.abcdefgh-t001-b-dpmp.jsonl.gz.partial"}
+    assert len(recover_partials(tmp_path)) == 3  # a lone server tries every one
+
+
+def test_the_proxy_configuration_routes_each_host_and_refuses_what_nginx_would_misread(tmp_path):
+    from server.proxyconf import nginx_server, nginx_standalone, parse_upstream
+
+    hub = parse_upstream("http://10.0.0.1:8000", named=False)
+    hosts = [parse_upstream("h1=http://10.0.0.2:8001"), parse_upstream("h2=http://[::1]:8002")]
+    text = nginx_server(hub, hosts, "443", "study.example.org", Path("/c.pem"), Path("/k.pem"))
+    assert "server 10.0.0.1:8000;" in text and "server [::1]:8002;" in text
+    assert r"location ~ ^/(play|watch|ws/play|ws/watch|viser|api/sessions)/h2\. {" in text
+    assert "proxy_set_header X-Forwarded-For $remote_addr;" in text
+    assert "listen 443 ssl;" in text and "client_max_body_size 64k;" in text
+    whole = nginx_standalone(text, tmp_path)
+    assert f"pid {tmp_path.resolve()}/nginx.pid;" in whole and "daemon off;" in whole
+    for bad in ("H1=http://a:1", "h1=https://a:1", "h1=http://a", "h1=http://a:1/x", "h1"):
+        with pytest.raises(ValueError):
+            parse_upstream(bad)
+    with pytest.raises(ValueError, match="cannot go into"):
+        nginx_server(hub, hosts, "443; evil", "x", Path("/c"), Path("/k"))
+    with pytest.raises(ValueError, match="share a name"):
+        nginx_server(hub, hosts + hosts[:1], "443", "x", Path("/c"), Path("/k"))
