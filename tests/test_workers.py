@@ -258,3 +258,16 @@ def test_the_proxy_configuration_routes_each_host_and_refuses_what_nginx_would_m
         nginx_server(hub, hosts, "443; evil", "x", Path("/c"), Path("/k"))
     with pytest.raises(ValueError, match="share a name"):
         nginx_server(hub, hosts + hosts[:1], "443", "x", Path("/c"), Path("/k"))
+
+
+def test_bad_worker_options_are_clear_errors(tmp_path, capsys):
+    from server import cli
+
+    rec = ["--recordings", str(tmp_path)]
+    assert cli.main(["serve", "--workers", "0", *rec]) == 2
+    assert "--remote" in capsys.readouterr().err
+    assert cli.main(["serve", "--remote", "h1=ftp://x:1", *rec]) == 2
+    assert "NAME=http://HOST:PORT" in capsys.readouterr().err
+    assert cli.main(["serve", "--workers", "-1", *rec]) == 2
+    assert cli.main(["serve", "--worker-name", "Bad.Name", "--partner", "dpmp", *rec]) == 2
+    assert "worker name" in capsys.readouterr().err
