@@ -174,8 +174,10 @@ def _exit_with(parent: int | None) -> None:
     def watch() -> None:
         while os.getppid() == parent:
             time.sleep(0.2)
-        print("the front of this worker has gone: stopping", file=sys.stderr, flush=True)
-        os._exit(70)
+        try:  # the front's end of stderr may have gone with it
+            print("the front of this worker has gone: stopping", file=sys.stderr, flush=True)
+        finally:
+            os._exit(70)
 
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 

@@ -271,3 +271,22 @@ def test_bad_worker_options_are_clear_errors(tmp_path, capsys):
     assert cli.main(["serve", "--workers", "-1", *rec]) == 2
     assert cli.main(["serve", "--worker-name", "Bad.Name", "--partner", "dpmp", *rec]) == 2
     assert "worker name" in capsys.readouterr().err
+
+
+def test_workers_end_when_their_front_is_killed_even_with_nobody_reading_them(tmp_path):
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "server.cli", "serve", "--port", "0", "--workers", "2",
+         "--partner", "dpmp", "--recordings", str(tmp_path / "rec"), "--token", TOKEN],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    for line in proc.stdout:
+        if line.startswith("Open "):
+            break
+    pids = _workers_of(proc.pid)
+    assert set(pids) == {"w1", "w2"}
+    proc.stdout.close()  # their output pipe is broken once the front has gone
+    proc.kill()
+    proc.wait(10)
+    deadline = time.monotonic() + 20
+    while any(Path(f"/proc/{pid}").exists() for pid in pids.values()):
+        assert time.monotonic() < deadline, "a worker outlived its front"
+        time.sleep(0.1)
