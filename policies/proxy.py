@@ -9,6 +9,9 @@ the hybrids scale theirs. Velocities are not recorded: each is the backward diff
 positions over one frame, clipped to the task's limit per axis. The output is the herder's
 velocity over the next ``LOOKAHEAD_FRAMES`` frames (0.1 s; [inferred]: frame-to-frame pen
 motion is noisy), in its own frame, clipped to the limit per axis and divided by it: [−1, 1]².
+``demonstrations`` also takes other windows for the input velocities and the cloned one, and
+``fit_network`` input noise: ``benchmarks/proxy_variants.py`` measures those and other variants
+(none herds; README, "The human proxy").
 
 **Model.** An MLP (``HIDDEN`` × ``LAYERS``, tanh hidden units, tanh output), trained with Adam on
 the mean squared error for ``epochs`` passes in shuffled minibatches, from ``seed``. The last
@@ -39,7 +42,7 @@ from herding.record import Trial
 from herding.world import WorldState
 
 __all__ = ["HIDDEN", "LAYERS", "LOOKAHEAD_FRAMES", "TASK", "HumanProxy", "demonstrations",
-           "human_proxy", "train_proxy"]
+           "fit_network", "human_proxy", "train_proxy"]
 
 TASK = "lab-2020"
 """The preset the proxy plays and whose bounds scale its observations."""
@@ -51,13 +54,22 @@ VALIDATION_TRIALS = 2
 """Expert trials held out (the last in file-name order) for the validation loss."""
 
 
-def _state(trial: Trial, config: TaskConfig) -> WorldState:
-    """Every frame of a human trial as one world of a batch, velocities from positions."""
+def _backward(pos: np.ndarray, frames: int, dt: float) -> np.ndarray:
+    """Velocity (m/s) of every frame over the ``frames`` frames before it (fewer at the start,
+    the first frame at rest), from positions (n, ..., 2) in m sampled every ``dt`` s."""
+    past = np.concatenate([np.repeat(pos[:1], frames, 0), pos[:-frames]])
+    span = np.minimum(np.arange(len(pos)), frames).reshape((-1,) + (1,) * (pos.ndim - 1))
+    return (pos - past) / (np.maximum(span, 1) * dt)
+
+
+def _state(trial: Trial, config: TaskConfig, velocity_window: int = 1) -> WorldState:
+    """Every frame of a human trial as one world of a batch, velocities from positions: the
+    backward difference over ``velocity_window`` frames, herders' clipped to the limit."""
     dt = float(np.median(np.diff(trial.time_s))) if trial.frames > 1 else config.dt
     hp, tp = trial.herder_pos, trial.target_pos
-    hv = np.clip(np.diff(hp, axis=0, prepend=hp[:1]) / dt, -config.herder_max_speed,
+    hv = np.clip(_backward(hp, velocity_window, dt), -config.herder_max_speed,
                  config.herder_max_speed)
-    tv = np.diff(tp, axis=0, prepend=tp[:1]) / dt
+    tv = _backward(tp, velocity_window, dt)
     n = trial.frames
     return WorldState(target_pos=tp, target_vel=tv, target_force=np.zeros_like(tp),
                       herder_pos=hp, herder_vel=hv, frame=np.arange(n),
@@ -65,19 +77,23 @@ def _state(trial: Trial, config: TaskConfig) -> WorldState:
                       done=np.zeros(n, bool), seed=np.zeros(n, np.uint64))
 
 
-def demonstrations(trials: Sequence[Trial], config: TaskConfig) -> tuple[np.ndarray, np.ndarray]:
+def demonstrations(trials: Sequence[Trial], config: TaskConfig,
+                   lookahead: int = LOOKAHEAD_FRAMES,
+                   velocity_window: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """(inputs (N, 4 · (2 + T)) scaled to ±1, targets (N, 2) in [−1, 1]) from every frame
-    with ``LOOKAHEAD_FRAMES`` frames after it, both herders of every trial."""
+    with ``lookahead`` frames after it (the cloned velocity's mean), both herders of every
+    trial; the inputs' velocities over ``velocity_window`` frames back (1: frame to frame, what
+    the shipped proxy uses)."""
     high = observation_bounds(config)[1]
     xs, ys = [], []
     for trial in trials:
-        if trial.frames <= LOOKAHEAD_FRAMES:
+        if trial.frames <= lookahead:
             continue
-        state = _state(trial, config)
+        state = _state(trial, config, velocity_window)
         dt = float(np.median(np.diff(trial.time_s)))
-        ahead = trial.herder_pos[LOOKAHEAD_FRAMES:] - trial.herder_pos[:-LOOKAHEAD_FRAMES]
-        vel = ahead / (LOOKAHEAD_FRAMES * dt)  # (n − L, 2, 2), world frame
-        keep = trial.frames - LOOKAHEAD_FRAMES
+        ahead = trial.herder_pos[lookahead:] - trial.herder_pos[:-lookahead]
+        vel = ahead / (lookahead * dt)  # (n − L, 2, 2), world frame
+        keep = trial.frames - lookahead
         for h in (0, 1):
             xs.append((observe(state, config, h) / high)[:keep])
             v = own_frame(vel[:, h], h) / config.herder_max_speed
@@ -105,6 +121,43 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def fit_network(x: np.ndarray, y: np.ndarray, xv: np.ndarray, yv: np.ndarray, epochs: int,
+                seed: int, log: Callable[[str], None] = print,
+                input_noise: float = 0.0) -> tuple[Any, list[dict[str, Any]]]:
+    """An MLP fitted to (x, y), validated on (xv, yv) after every epoch: the network and the
+    history (epoch, train and validation MSE). ``input_noise``:
+    the standard deviation of Gaussian noise added to every scaled training input (0 for the
+    shipped proxy)."""
+    import torch
+
+    torch.manual_seed(seed)
+    net = _network(x.shape[1])
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    xt, yt = torch.as_tensor(x), torch.as_tensor(y)
+    xvt, yvt = torch.as_tensor(xv), torch.as_tensor(yv)
+    gen = torch.Generator().manual_seed(seed)
+    history = []
+    for epoch in range(epochs):
+        perm = torch.randperm(len(xt), generator=gen)
+        total = 0.0
+        for i in range(0, len(xt), 512):
+            idx = perm[i:i + 512]
+            xb = xt[idx]
+            if input_noise:
+                xb = xb + input_noise * torch.randn(xb.shape, generator=gen)
+            loss = ((net(xb) - yt[idx]) ** 2).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += float(loss.detach()) * len(idx)
+        with torch.no_grad():
+            val = float(((net(xvt) - yvt) ** 2).mean())
+        history.append({"epoch": epoch + 1, "train_mse": total / len(xt), "validation_mse": val})
+        log(f"human proxy: epoch {epoch + 1}/{epochs}, train mse {total / len(xt):.4f}, "
+            f"validation mse {val:.4f}")
+    return net, history
+
+
 def train_proxy(humans: Sequence[Trial], out: Path, name: str = "human-proxy", epochs: int = 30,
                 seed: int = 0, log: Callable[[str], None] = print) -> dict[str, Any]:
     """Clone the expert trials among ``humans``; writes ``out/NAME.pt`` and its card, returns
@@ -120,29 +173,8 @@ def train_proxy(humans: Sequence[Trial], out: Path, name: str = "human-proxy", e
     fit, held = experts[:-VALIDATION_TRIALS], experts[-VALIDATION_TRIALS:]
     x, y = demonstrations(fit, config)
     xv, yv = demonstrations(held, config)
-    torch.manual_seed(seed)
-    net = _network(x.shape[1])
-    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
-    xt, yt = torch.as_tensor(x), torch.as_tensor(y)
-    xvt, yvt = torch.as_tensor(xv), torch.as_tensor(yv)
-    gen = torch.Generator().manual_seed(seed)
     t0 = time.perf_counter()
-    history = []
-    for epoch in range(epochs):
-        perm = torch.randperm(len(xt), generator=gen)
-        total = 0.0
-        for i in range(0, len(xt), 512):
-            idx = perm[i:i + 512]
-            loss = ((net(xt[idx]) - yt[idx]) ** 2).mean()
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            total += float(loss.detach()) * len(idx)
-        with torch.no_grad():
-            val = float(((net(xvt) - yvt) ** 2).mean())
-        history.append({"epoch": epoch + 1, "train_mse": total / len(xt), "validation_mse": val})
-        log(f"human proxy: epoch {epoch + 1}/{epochs}, train mse {total / len(xt):.4f}, "
-            f"validation mse {val:.4f}")
+    net, history = fit_network(x, y, xv, yv, epochs, seed, log)
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"{name}.pt"
     blob = {"state_dict": net.state_dict(), "inputs": int(x.shape[1]), "hidden": HIDDEN,
