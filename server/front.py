@@ -47,6 +47,7 @@ import re
 import socket
 import urllib.parse
 from dataclasses import dataclass
+from http import HTTPStatus
 
 from server.ids import WORKER_NAME
 from server.limits import MAX_BODY_BYTES, MAX_HEADER_BYTES
@@ -160,7 +161,7 @@ def route(request: Request) -> tuple[str, str | None]:
 
 
 def _status_line(status: int) -> str:
-    return f"HTTP/1.1 {status} {MESSAGES.get(status, ('Error', ''))[0]}"
+    return f"HTTP/1.1 {status} {HTTPStatus(status).phrase}"
 
 
 class Front:
