@@ -75,6 +75,8 @@ _HOP = {"connection", "keep-alive", "proxy-connection", "te", "trailer", "upgrad
         "transfer-encoding"}
 """Hop-by-hop headers: never sent on as they came (``transfer-encoding`` is refused)."""
 _FORWARDED = {"x-forwarded-for", "x-forwarded-proto", "x-forwarded-host", "forwarded"}
+_READ_HERE = {"expect"}
+"""Headers of a request whose body the front reads itself: answered here, not sent on."""
 
 
 @dataclass
@@ -228,7 +230,7 @@ class Front:
         elif kind == "gather":
             await self._gather(head, writer)
         else:  # place, join, visit: the front reads the body first
-            body = await self._body(request, reader)
+            body = await self._body(request, reader, writer)
             if kind == "place":
                 await self._splice(await self._least_loaded(), head, body, reader, writer)
             elif kind == "visit":
@@ -243,7 +245,8 @@ class Front:
         lines = [f"{request.method} {request.target} {request.version}"]
         for k, v in request.headers:
             low = k.lower()
-            if low in _HOP or (low in _FORWARDED and not keep_forwarded):
+            if low in _HOP or (low in _FORWARDED and not keep_forwarded) or (
+                    low in _READ_HERE and route(request)[0] in ("place", "join", "visit")):
                 continue
             lines.append(f"{k}: {v}")
         if not (keep_forwarded and request.header("x-forwarded-for")):
@@ -254,8 +257,10 @@ class Front:
             lines.append("Connection: close")
         return ("\r\n".join(lines) + "\r\n\r\n").encode("latin-1")
 
-    async def _body(self, request: Request, reader: asyncio.StreamReader) -> bytes:
-        """The request's body (BadRequest: too large, or not sent in time)."""
+    async def _body(self, request: Request, reader: asyncio.StreamReader,
+                    writer: asyncio.StreamWriter) -> bytes:
+        """The request's body (BadRequest: too large, or not sent in time); a client that
+        waits to be told to send it (``Expect: 100-continue``) is told."""
         try:
             length = int(request.header("content-length") or "0")
         except ValueError:
@@ -264,6 +269,9 @@ class Front:
             raise BadRequest(400, "a malformed Content-Length")
         if length > MAX_BODY_BYTES:
             raise BadRequest(413, "the request's body is too large")
+        if (request.header("expect") or "").lower() == "100-continue" and length:
+            writer.write(b"HTTP/1.1 100 Continue\r\n\r\n")
+            await writer.drain()
         try:
             return await asyncio.wait_for(reader.readexactly(length), HEAD_TIMEOUT_S)
         except TimeoutError:

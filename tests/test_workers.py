@@ -8,6 +8,7 @@ import http.client
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -290,3 +291,17 @@ def test_workers_end_when_their_front_is_killed_even_with_nobody_reading_them(tm
     while any(Path(f"/proc/{pid}").exists() for pid in pids.values()):
         assert time.monotonic() < deadline, "a worker outlived its front"
         time.sleep(0.1)
+
+
+def test_a_client_waiting_for_100_continue_is_told_to_send_its_body(front):
+    base, _, _ = front
+    body = json.dumps({"code": "22222-22222", "participant": "B"}).encode()
+    with socket.create_connection(("127.0.0.1", int(base.rsplit(":", 1)[1])), timeout=30) as s:
+        s.sendall(b"POST /api/join HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+                  b"Expect: 100-continue\r\nContent-Length: %d\r\n\r\n" % len(body))
+        assert s.recv(100).startswith(b"HTTP/1.1 100 Continue\r\n\r\n")
+        s.sendall(body)
+        answer = b""
+        while chunk := s.recv(65536):
+            answer += chunk
+    assert answer.startswith(b"HTTP/1.1 404 ")  # no game has that code
