@@ -167,7 +167,7 @@ def _status_line(status: int) -> str:
 
 
 class Front:
-    """The front: ``serve`` answers connections on a listening socket until ``stop``."""
+    """The front: ``serve`` answers connections on a listening socket until told to stop."""
 
     def __init__(self, workers: list[Worker], token: str,
                  trusted_proxies: frozenset[str] = frozenset(),
@@ -202,8 +202,8 @@ class Front:
                 head = await asyncio.wait_for(reader.readuntil(b"\r\n\r\n"), HEAD_TIMEOUT_S)
                 request = parse_head(head)
                 await self._dispatch(request, peer, reader, writer)
-            except (asyncio.IncompleteReadError, TimeoutError, ConnectionError):
-                return
+            except (asyncio.IncompleteReadError, TimeoutError, OSError):
+                return  # the client went away, was too slow, or the worker's socket failed
             except asyncio.LimitOverrunError:
                 await self._reply(writer, 431, "the request's headers are too large")
             except BadRequest as err:
