@@ -100,7 +100,8 @@ def _serve_front(args: argparse.Namespace, workers: int, remote: list[str]) -> i
     _serve_logging("front")
     token = args.token or os.environ.get("HERDING_TOKEN") or secrets.token_urlsafe(18)
     return run_front(
-        workers, [parse_remote(r) for r in remote], _worker_argv(args), args.host, args.port,
+        workers, [parse_remote(r) for r in remote], _worker_argv(args), Path(args.recordings),
+        args.host, args.port,
         token, frozenset(args.trusted_proxy or []),
         banner=f"herding co-play: {workers} local and {len(remote)} remote workers; quick play "
         f"with {args.partner} ({args.trials} trials, {args.preset}); "

@@ -7,7 +7,9 @@ made (127.0.0.1, a free port) and handed over, so that a worker started again ta
 same port. A worker that dies loses only its own sessions: the front marks it down, starts it
 again, and the new process recovers its cut-off recordings (only its own: their names hold
 its session ids) before it answers; the other workers go on. A worker dies with the front
-(it watches the front's pid). Remote workers (``--remote NAME=URL``, run by hand or by the
+(it watches the front's pid). Before it starts its workers, the front recovers every cut-off
+recording in the folder (a lone server's, or those of workers that died with an earlier
+front), holding the folder alone for that moment. Remote workers (``--remote NAME=URL``, run by hand or by the
 host's service manager as ``herding serve --worker-name NAME``) are checked every
 ``CHECK_S`` and used while they answer.
 """
@@ -23,11 +25,13 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from server.front import Front, Worker
 from server.limits import MAX_CONNECTIONS, connection_cap
 from server.proxyconf import parse_upstream
 from server.run import bind, show_url
+from server.store import FolderLock, recover_partials
 
 __all__ = ["CHECK_S", "READY_S", "LocalWorker", "parse_remote", "run_front"]
 
@@ -119,13 +123,23 @@ async def _watch(front: Front, local: list[LocalWorker], remote: list[Worker],
                     log.warning("remote worker %s answers again", w.name)
 
 
-def run_front(count: int, remote: list[Worker], worker_argv: list[str], host: str, port: int,
-              token: str, trusted_proxies: frozenset[str], banner: str, experimenter: str,
-              open_path: str) -> int:
+def run_front(count: int, remote: list[Worker], worker_argv: list[str], recordings: Path,
+              host: str, port: int, token: str, trusted_proxies: frozenset[str], banner: str,
+              experimenter: str, open_path: str) -> int:
     """Run the front on host:port with ``count`` local workers (``worker_argv``: each one's
     command line, to which the front adds its name and socket) and the ``remote`` ones, until
-    Ctrl-C or SIGTERM. Returns the exit status: 0, or a worker's when one could not start."""
+    Ctrl-C or SIGTERM. Returns the exit status: 0, or a worker's when one could not start.
+    With local workers, it first recovers every cut-off recording in ``recordings`` (a lone
+    server's or another front's workers', left by a crash), holding the folder alone: OSError
+    if another server uses it."""
     public = bind(host, port)
+    if count:
+        lock = FolderLock(recordings)
+        try:
+            for path, what in recover_partials(recordings):
+                log.warning("%s: %s", path, what)
+        finally:
+            lock.release()
     env = {**os.environ, "HERDING_TOKEN": token}
     local = []
     for k in range(1, count + 1):

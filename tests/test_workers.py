@@ -7,6 +7,7 @@ from __future__ import annotations
 import http.client
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -305,3 +306,19 @@ def test_a_client_waiting_for_100_continue_is_told_to_send_its_body(front):
         while chunk := s.recv(65536):
             answer += chunk
     assert answer.startswith(b"HTTP/1.1 404 ")  # no game has that code
+
+
+def test_a_front_recovers_a_lone_servers_cut_off_recording_before_its_workers_start(tmp_path):
+    rec = tmp_path / "rec" / "P1"
+    rec.mkdir(parents=True)
+    partial = rec / "20261215-000000-abcdefgh-t001-agent-ts.jsonl.gz.partial"
+    shutil.copy(Path(__file__).parent / "data" / "legacy-human-ts.jsonl.gz", partial)
+    (tmp_path / "p.toml").write_text(PROTOCOL.format(partner="dpmp", trials=1, length=1.0))
+    proc, _, lines = serve_in_subprocess(tmp_path / "p.toml", tmp_path / "rec", "--workers", "2")
+    try:
+        recovered = partial.with_name(partial.name.removesuffix(".partial"))
+        assert recovered.exists() and not partial.exists(), "".join(lines)
+        assert read_trial(recovered).frames > 1
+    finally:
+        proc.terminate()
+        proc.wait(60)
