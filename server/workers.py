@@ -9,9 +9,9 @@ again, and the new process recovers its cut-off recordings (only its own: their 
 its session ids) before it answers; the other workers go on. A worker dies with the front
 (it watches the front's pid). Before it starts its workers, the front recovers every cut-off
 recording in the folder (a lone server's, or those of workers that died with an earlier
-front), holding the folder alone for that moment. Remote workers (``--remote NAME=URL``, run by hand or by the
-host's service manager as ``herding serve --worker-name NAME``) are checked every
-``CHECK_S`` and used while they answer.
+front), holding the folder alone for that moment. Remote workers (``--remote NAME=URL``, run
+by hand or by the host's service manager as ``herding serve --worker-name NAME``) are
+checked every ``CHECK_S`` and used while they answer.
 """
 
 from __future__ import annotations
