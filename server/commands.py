@@ -250,7 +250,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "Prolific's ?PROLIFIC_PID=...). Every agent is checked on every task it will play "
         "before the server starts. Every trial is recorded to RECORDINGS/PARTICIPANT/. The "
         "experimenter view is at "
-        "/experimenter?token=TOKEN (the URL is printed).",
+        "/experimenter?token=TOKEN (the URL is printed). By default one worker process per "
+        "core serves the sessions behind a front on that port (--workers; the README's "
+        "scale-out section has the multi-host deployment).",
     )
     se.add_argument("--host", default="127.0.0.1",
                     help="interface to listen on (default 127.0.0.1: this machine only)")
