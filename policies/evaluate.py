@@ -23,6 +23,7 @@ from herding.files import atomic_write
 from herding.measures import OSC_WINDOW_S, containment_fraction, osc_fraction
 from herding.rollout import Rollout, run
 from policies.registry import make
+from policies.stats import wilson
 
 __all__ = [
     "OSC_WINDOWS_S",
@@ -38,7 +39,6 @@ __all__ = [
     "summary",
     "sweep",
     "sweep_plot",
-    "wilson_interval",
 ]
 
 OSC_WINDOWS_S = (2.0, 4.0, 8.0)
@@ -50,17 +50,6 @@ PAPER_SUCCESS: dict[tuple[str, str], float] = {
     ("ad", "ad"): 0.9833,
     ("ts", "ts"): 1.0,
 }
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """The Wilson score interval of a binomial proportion (95 % by default)."""
-    if n == 0:
-        return (math.nan, math.nan)
-    p = successes / n
-    denom = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return (max(0.0, centre - half), min(1.0, centre + half))
 
 
 @dataclass
@@ -97,7 +86,7 @@ class PairResult:
     @property
     def success_interval(self) -> tuple[float, float]:
         """95 % Wilson interval of the success rate."""
-        return wilson_interval(int(self.success.sum()), len(self.success))
+        return wilson(int(self.success.sum()), len(self.success))
 
     @property
     def times(self) -> np.ndarray:

@@ -20,7 +20,8 @@ import numpy as np
 
 from herding.config import TaskConfig, preset
 from herding.files import atomic_write, atomic_write_json
-from policies.evaluate import PAPER_SUCCESS, PairResult, evaluate_pair, wilson_interval
+from policies.evaluate import PAPER_SUCCESS, PairResult, evaluate_pair
+from policies.stats import wilson
 from policies.sweep import as_finished, connect
 
 __all__ = ["REPRODUCE_SEEDS_START", "format_reproduce", "reproduce"]
@@ -116,7 +117,7 @@ def _row(method: str, results: list[PairResult], seeds: list[int]) -> dict[str, 
     ok = np.concatenate([r.success for r in results])
     times = np.concatenate([r.times for r in results])
     osc = np.concatenate([r.osc_fraction for r in results])
-    lo, hi = wilson_interval(int(ok.sum()), ok.size)
+    lo, hi = wilson(int(ok.sum()), ok.size)
     return {
         "method": method, "agents": seeds, "trials": int(ok.size),
         "success_rate": float(ok.mean()), "ci95": [lo, hi],

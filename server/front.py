@@ -217,7 +217,7 @@ class Front:
     async def _dispatch(self, request: Request, peer: str, reader: asyncio.StreamReader,
                         writer: asyncio.StreamWriter) -> None:
         kind, name = route(request)
-        head = self._head_for_worker(request, peer)
+        head = self._head_for_worker(request, kind, peer)
         if kind == "worker":
             worker = self.workers.get(name or "") or self._any()
             await self._splice(worker, head, b"", reader, writer)
@@ -238,15 +238,16 @@ class Front:
             else:
                 await self._join(head, body, writer)
 
-    def _head_for_worker(self, request: Request, peer: str) -> bytes:
-        """The request head as the worker gets it: hop-by-hop headers dropped, the client's
-        address in ``X-Forwarded-For``, one request per connection (or the upgrade)."""
+    def _head_for_worker(self, request: Request, kind: str, peer: str) -> bytes:
+        """The request head as the worker gets it (``kind``: its ``route``): hop-by-hop
+        headers dropped, the client's address in ``X-Forwarded-For``, one request per
+        connection (or the upgrade)."""
         keep_forwarded = peer in self.trusted
         lines = [f"{request.method} {request.target} {request.version}"]
         for k, v in request.headers:
             low = k.lower()
             if low in _HOP or (low in _FORWARDED and not keep_forwarded) or (
-                    low in _READ_HERE and route(request)[0] in ("place", "join", "visit")):
+                    low in _READ_HERE and kind in ("place", "join", "visit")):
                 continue
             lines.append(f"{k}: {v}")
         if not (keep_forwarded and request.header("x-forwarded-for")):
