@@ -224,7 +224,7 @@ def _cmd_train_proxy(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from policies.train import default_hyperparameters, override, train
+    from policies.train import override, recipe_hyperparameters, train
 
     if args.method == "human-proxy":
         return _cmd_train_proxy(args)
@@ -236,9 +236,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
     changes: dict[str, Any] = assignments(args.hp, "--hp", parse=False)
     if args.envs is not None:
         changes["worlds"] = args.envs
-    hp = override(default_hyperparameters(args.method), **changes)
+    hp = override(recipe_hyperparameters(args.recipe, args.method), **changes)
     card = train(args.method, args.steps, args.seed, Path(args.out), hp, resume=args.resume,
-                 progress_bar=sys.stderr.isatty())
+                 progress_bar=sys.stderr.isatty(), recipe=args.recipe)
     final = card["final_evaluation"]
     print(f"{args.method}: {card['steps']:,} steps in {card['wall_time_s']:.0f} s "
           f"({card['steps_per_s']:,.0f} steps/s); success on {final['trials']} held-out trials "
@@ -406,6 +406,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     tr.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
     tr.add_argument("--envs", type=int,
                     help="parallel worlds, 2 rows each (default 128; the same as --hp worlds=N)")
+    tr.add_argument("--recipe", choices=["default", "paper"], default="default",
+                    help="the hyperparameters to start from (--hp changes them): default (the "
+                    "project's tuned settings, with the cloning warm start) or paper (the "
+                    "paper's training as it states it: from scratch, the curricula as §4.2 "
+                    "writes them, PPO with Unity ML-Agents' defaults; "
+                    "policies.train.paper_hyperparameters). A --resume names the run's recipe")
     tr.add_argument("--hp", action="append", metavar="NAME=VALUE",
                     help="override a hyperparameter (a field of policies.train.Hyperparameters, "
                     "read as its declared type), e.g. --hp learning_rate=1e-3 (repeatable)")

@@ -1,11 +1,17 @@
 """Headless PPO training of the hybrid agents (stable-baselines3 over the batched world).
 
 ``train(method, steps, seed, out, ...)`` builds a ``HerdingVecEnv`` (B worlds × 2 herders, one
-shared network), applies the paper's curriculum as fractions of the run (``CURRICULA``), and
-writes to ``out``: TensorBoard logs (``tb/``), checkpoints (``checkpoints/``, each zip with its
-card), the final model ``METHOD.zip`` and its card ``METHOD.card.json`` (method, steps, seed,
-curriculum, hyperparameters, the held-out evaluations, wall time, package versions).
+shared network), applies the paper's curriculum as fractions of the run (``CURRICULA``, or
+``PAPER_CURRICULA``), and writes to ``out``: TensorBoard logs (``tb/``), checkpoints
+(``checkpoints/``, each zip with its card), the final model ``METHOD.zip`` and its card
+``METHOD.card.json`` (method, steps, seed, curriculum, recipe, hyperparameters, the held-out
+evaluations, wall time, package versions).
 ``policies.ship`` then chooses which of them to ship.
+
+Recipes (``RECIPES``, ``herding train --recipe NAME``) are named starting points for the
+hyperparameters: 'default' (the project's tuned settings, with the cloning warm start) and
+'paper' (``paper_hyperparameters``: from scratch, the curricula as §4.2 writes them, and PPO as
+Unity ML-Agents runs it by default). ``--hp`` overrides apply on top of either.
 
 Seeds: training trials use seeds ≥ 10⁹ (``TRAINING_SEED_BASE``); the periodic evaluation uses
 ``EVAL_SEEDS`` (from 500 000) and the card's final evaluation seeds 1000–1059, so no evaluation
@@ -36,6 +42,7 @@ from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 from herding.config import TaskConfig, preset
 from herding.envs.batched import BatchedHerding
 from herding.files import atomic_write, atomic_write_json
+from herding.world import WorldState
 from policies.hybrid import METHODS, HybridController, card_path, file_sha256, make_decision_model
 from policies.vec import HerdingVecEnv
 
@@ -43,9 +50,15 @@ __all__ = [
     "CURRICULA",
     "EVAL_SEEDS_START",
     "FINAL_EVAL_SEEDS",
+    "PAPER_CURRICULA",
+    "RECIPES",
     "Hyperparameters",
+    "LinearDecay",
+    "curricula",
     "curriculum_config",
     "default_hyperparameters",
+    "paper_hyperparameters",
+    "recipe_hyperparameters",
     "train",
 ]
 
@@ -74,6 +87,7 @@ class Hyperparameters:
     ent_coef: float = 0.0
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
+    """Clip of each gradient step's norm; 0: no clip (ML-Agents' PPO clips none)."""
     hidden: int = 128
     """Units per hidden layer (the paper: 2 × 128)."""
     layers: int = 2
@@ -88,13 +102,70 @@ class Hyperparameters:
     """Demonstration trials cloned before PPO starts (0: train from scratch, as the paper
     does; see ``policies.pretrain``)."""
     clone_epochs: int = 20
+    schedule: str = "constant"
+    """'constant': learning rate, clip range and entropy coefficient stay as set. 'linear':
+    each decays linearly over the run's ``steps`` to ML-Agents' floors (``ML_AGENTS_FLOORS``:
+    1e-10, 0.1 and 1e-5), as ML-Agents' PPO does by default (``LinearDecay``)."""
+    normalize_reward: int = 1
+    """1: PPO learns from rewards divided by a running estimate of the return's spread
+    (``VecNormalize``); 0: from the raw rewards, as ML-Agents does."""
+    value_clip: int = 0
+    """1: the value update is clipped to ± the clip range around the old values (SB3's
+    ``clip_range_vf``, on the clip range's schedule), as ML-Agents' trust-region value loss
+    does; 0: no value clip (SB3's default)."""
+    curriculum: str = "default"
+    """Which curricula: 'default' (``CURRICULA``) or 'paper' (``PAPER_CURRICULA``, §4.2 as
+    written)."""
+    obs_scale: str = "stage"
+    """Observations are positions ÷ the field's half-size and velocities ÷ their limits.
+    'stage': the field of the running curriculum stage (so in AD's curriculum the same place
+    is a different input in each stage); 'task': the paper task's field in every stage, so an
+    input keeps its meaning, as raw positions would ([inferred]: the paper does not say how
+    its inputs were scaled). Evaluation and play scale by the task played, i.e. as 'task'."""
 
     def __post_init__(self) -> None:
-        may_be_zero = {"ent_coef", "clone_worlds", "clone_epochs"}
+        may_be_zero = {"ent_coef", "clone_worlds", "clone_epochs", "max_grad_norm",
+                       "normalize_reward", "value_clip"}
         for f in fields(self):
             v = getattr(self, f.name)
+            if f.name in CHOICES:
+                if v not in CHOICES[f.name]:
+                    raise ValueError(f"hyperparameter {f.name}={v!r}: choose one of "
+                                     f"{', '.join(CHOICES[f.name])}")
+                continue
             if not np.isfinite(v) or v < 0 or (v == 0 and f.name not in may_be_zero):
                 raise ValueError(f"hyperparameter {f.name}={v!r} must be positive and finite")
+        for name in ("normalize_reward", "value_clip"):
+            if getattr(self, name) not in (0, 1):
+                raise ValueError(f"hyperparameter {name}={getattr(self, name)!r}: 0 or 1")
+
+
+CHOICES: dict[str, tuple[str, ...]] = {
+    "schedule": ("constant", "linear"),
+    "curriculum": ("default", "paper"),
+    "obs_scale": ("stage", "task"),
+}
+"""The allowed values of the hyperparameters that are names."""
+
+ML_AGENTS_FLOORS: dict[str, float] = {"learning_rate": 1e-10, "clip_range": 0.1,
+                                      "ent_coef": 1e-5}
+"""Where ML-Agents' linear schedules end at max_steps (its PPO optimiser's DecayedValue
+minimums for the learning rate, epsilon and beta)."""
+
+
+@dataclass(frozen=True)
+class LinearDecay:
+    """ML-Agents' linear schedule as an SB3 schedule: ``start`` at the run's first step,
+    ``floor`` at its last, linear in between (``progress_remaining`` runs 1 → 0 over the run's
+    ``steps``, across resumes)."""
+
+    start: float
+    floor: float
+
+    def __call__(self, progress_remaining: float) -> float:
+        """The value at ``progress_remaining`` (1 at the start of the run, 0 at its end)."""
+        p = min(max(float(progress_remaining), 0.0), 1.0)
+        return (self.start - self.floor) * p + self.floor
 
 
 def default_hyperparameters(method: str) -> Hyperparameters:
@@ -107,6 +178,43 @@ def default_hyperparameters(method: str) -> Hyperparameters:
         return Hyperparameters(gamma=0.98, learning_rate=1e-3, n_epochs=10, ent_coef=0.0,
                                clone_worlds=0)
     raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+
+
+def paper_hyperparameters(method: str) -> Hyperparameters:
+    """The paper's training as it states it (§4.2; issue 23): from scratch, the curricula of
+    §4.2 as written (``PAPER_CURRICULA``), and PPO as Unity ML-Agents runs it by default:
+    2 × 128 hidden units, a buffer of 10,240 decisions (80 worlds × 2 rows × a time
+    horizon of 64), minibatches of 1024, 3 epochs, learning rate 3e-4, β = 5e-3 and ε = 0.2,
+    each decaying linearly over the run, λ = 0.95, γ = 0.99, the value update clipped by ε,
+    no gradient-norm clip, raw rewards and no observation normalisation. The observations keep
+    one scale through AD's growing field (``obs_scale='task'``, [inferred]). Left as SB3 has
+    them: tanh hidden units (ML-Agents: Swish; the project's exact evaluation of a network,
+    ``policies.netmath``, computes tanh only), orthogonal initialisation, advantages
+    normalised per minibatch, and SB3's form of the value clip (benchmarks/results/
+    scratch_audit.md lists every difference)."""
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    return Hyperparameters(
+        worlds=80, n_steps=64, batch_size=1024, n_epochs=3, learning_rate=3e-4, gamma=0.99,
+        gae_lambda=0.95, clip_range=0.2, ent_coef=5e-3, vf_coef=0.5, max_grad_norm=0.0,
+        hidden=128, layers=2, clone_worlds=0, schedule="linear", normalize_reward=0,
+        value_clip=1, curriculum="paper", obs_scale="task")
+
+
+RECIPES: dict[str, Callable[[str], Hyperparameters]] = {
+    "default": default_hyperparameters, "paper": paper_hyperparameters}
+"""Named starting points for a run's hyperparameters (``herding train --recipe NAME``);
+``--hp`` overrides apply on top."""
+
+
+def recipe_hyperparameters(recipe: str, method: str) -> Hyperparameters:
+    """The hyperparameters of ``recipe`` ('default' or 'paper') for ``method``."""
+    try:
+        make = RECIPES[recipe]
+    except KeyError:
+        raise ValueError(f"unknown recipe {recipe!r}; choose one of "
+                         f"{', '.join(RECIPES)}") from None
+    return make(method)
 
 
 # The paper's curricula (MODEL.md §4) as (fraction of the run, task fields) stages. TS: 10 M
@@ -157,19 +265,70 @@ CURRICULA: dict[str, list[tuple[float, dict[str, Any]]]] = {
 CURRICULA["e2e"] = CURRICULA["ts"]
 
 
-def curriculum_config(method: str, fraction: float, base: TaskConfig | None = None) -> TaskConfig:
-    """The task at ``fraction`` (0–1) of a run of ``method``: the last stage started by then."""
+def _paper_ad_stages() -> list[tuple[float, dict[str, Any]]]:
+    """AD's curriculum as §4.2 writes it, in fractions of its 25 M steps: the spawn area
+    (±0.3 × ±0.15 → ±0.45 × ±0.3 m) and the field (1.2 × 0.8 → 1.8 × 1.0 m) grow linearly
+    from 2 M to 10 M, in steps of 1 M ([inferred] granularity); 2 targets, a third at 10 M and
+    a fourth at 15 M; d_c 0.20 → 0.16 → 0.12 m and the random motion × 0.25 → 0.5 → 1 at
+    5, 7.5 and 10 M (the first values from the start, as in ``CURRICULA``: nothing is given
+    for before 5 M). Unlike ``CURRICULA['ad']`` the spawn area stays ±0.45 × ±0.3 m to the
+    end: the paper gives no step to the test task's ±0.6 × ±0.3 m."""
+    changes: dict[float, dict[str, Any]] = {0.0: {
+        "field_width": 1.2, "field_height": 0.8, "spawn_half_x": 0.3, "spawn_half_y": 0.15,
+        "n_targets": 2, "repulsion_distance": 0.20, "random_scale": 0.25}}
+    for million in range(3, 11):  # 3 … 10 M: the growth that starts at 2 M
+        grow = (million - 2) / 8
+        changes.setdefault(million / 25, {}).update({
+            "field_width": round(1.2 + 0.6 * grow, 4), "field_height": round(0.8 + 0.2 * grow, 4),
+            "spawn_half_x": round(0.3 + 0.15 * grow, 4),
+            "spawn_half_y": round(0.15 + 0.15 * grow, 4)})
+    changes.setdefault(7.5 / 25, {}).update({"repulsion_distance": 0.16, "random_scale": 0.5})
+    changes[10 / 25].update({"n_targets": 3, "repulsion_distance": 0.12, "random_scale": 1.0})
+    changes.setdefault(15 / 25, {}).update({"n_targets": 4})
+    stages, fields_at = [], {}
+    for at in sorted(changes):  # each stage holds every field, as CURRICULA's do
+        fields_at = {**fields_at, **changes[at]}
+        stages.append((round(at, 6), dict(fields_at)))
+    return stages
+
+
+PAPER_CURRICULA: dict[str, list[tuple[float, dict[str, Any]]]] = {
+    # TS (§4.2): the spawn area grows linearly, stepwise, over the first 3 M of 10 M steps,
+    # from ±0.3 × ±0.15 to ±0.6 × ±0.3 m: CURRICULA's stages already are that.
+    "ts": CURRICULA["ts"],
+    "ad": _paper_ad_stages(),
+    "e2e": CURRICULA["e2e"],
+}
+"""The curricula as the paper writes them (``--hp curriculum=paper``, the paper recipe)."""
+
+_CURRICULA_BY_NAME = {"default": CURRICULA, "paper": PAPER_CURRICULA}
+
+
+def curricula(name: str = "default") -> dict[str, list[tuple[float, dict[str, Any]]]]:
+    """The curricula named ``name`` ('default': ``CURRICULA``, 'paper': ``PAPER_CURRICULA``)."""
+    try:
+        return _CURRICULA_BY_NAME[name]
+    except KeyError:
+        raise ValueError(f"unknown curriculum {name!r}; choose one of "
+                         f"{', '.join(_CURRICULA_BY_NAME)}") from None
+
+
+def curriculum_config(method: str, fraction: float, base: TaskConfig | None = None,
+                      curriculum: str = "default") -> TaskConfig:
+    """The task at ``fraction`` (0–1) of a run of ``method``: the last stage started by then
+    (of the curricula named ``curriculum``)."""
     base = base or preset("paper")
     changes: dict[str, Any] = {}
-    for start, stage in CURRICULA[method]:
+    for start, stage in curricula(curriculum)[method]:
         if start <= fraction + 1e-12:
             changes = stage
     return base.replace(**changes)
 
 
-def stage_index(method: str, fraction: float) -> int:
-    """Which stage of CURRICULA[method] is running at ``fraction`` of the run."""
-    return max(i for i, (start, _) in enumerate(CURRICULA[method]) if start <= fraction + 1e-12)
+def stage_index(method: str, fraction: float, curriculum: str = "default") -> int:
+    """Which stage of the curricula ``curriculum``'s [method] is running at ``fraction``."""
+    return max(i for i, (start, _) in enumerate(curricula(curriculum)[method])
+               if start <= fraction + 1e-12)
 
 
 def _versions() -> dict[str, str]:
@@ -199,23 +358,26 @@ def evaluate_policy_success(policy: Any, method: str, seeds: list[int],
 
 
 class Curriculum(BaseCallback):
-    """Switches the task at the stage boundaries of CURRICULA[method] (fractions of ``total``).
-    The env must be built with the stage of the step training starts from (0, or a resumed
-    step)."""
+    """Switches the task at the stage boundaries of the curricula named ``curriculum``
+    (``curricula``; fractions of ``total``). The env must be built with the stage of the step
+    training starts from (0, or a resumed step)."""
 
-    def __init__(self, method: str, total: int, log: Callable[[str], None]) -> None:
+    def __init__(self, method: str, total: int, log: Callable[[str], None],
+                 curriculum: str = "default") -> None:
         super().__init__()
         self.method, self.total, self.log, self.stage = method, total, log, -1
+        self.curriculum = curriculum
 
     def _apply(self) -> None:
-        i = stage_index(self.method, self.num_timesteps / self.total)
+        fraction = self.num_timesteps / self.total
+        i = stage_index(self.method, fraction, self.curriculum)
         if i != self.stage:
             if self.stage >= 0:  # the first stage is the task the env was built with
-                cfg = curriculum_config(self.method, self.num_timesteps / self.total)
+                cfg = curriculum_config(self.method, fraction, curriculum=self.curriculum)
                 self.training_env.set_config(cfg)
             self.stage = i
             self.log(f"curriculum stage {i} at step {self.num_timesteps:,}: "
-                     f"{CURRICULA[self.method][i][1]}")
+                     f"{curricula(self.curriculum)[self.method][i][1]}")
             self.logger.record("curriculum/stage", i)
 
     def _on_training_start(self) -> None:
@@ -255,6 +417,89 @@ class Evaluate(BaseCallback):
                      f"{100 * r['success_rate']:.0f}% ({self.hp.eval_trials} held-out trials), "
                      f"wall {r['wall_s']} s")
         return True
+
+
+class EntropySchedule(BaseCallback):
+    """Sets PPO's entropy coefficient before each update to ``schedule`` at the run's progress
+    (SB3 has no schedule for it): ML-Agents' linear decay of β over ``total`` steps."""
+
+    def __init__(self, schedule: LinearDecay, total: int) -> None:
+        super().__init__()
+        self.schedule, self.total = schedule, total
+
+    def _set(self) -> None:
+        self.model.ent_coef = self.schedule(1.0 - self.num_timesteps / self.total)
+        self.logger.record("train/ent_coef", self.model.ent_coef)
+
+    def _on_training_start(self) -> None:
+        self._set()
+
+    def _on_rollout_end(self) -> None:
+        self._set()
+
+    def _on_step(self) -> bool:
+        return True
+
+
+class TaskScaled:
+    """A decision model whose observations are scaled by the field of ``scale`` (the paper's
+    task) instead of the field being played, which a curriculum stage may have shrunk
+    (``Hyperparameters.obs_scale='task'``); everything else is ``inner``'s."""
+
+    def __init__(self, inner: Any, scale: TaskConfig) -> None:
+        self.inner, self.scale = inner, scale
+        self.frames_per_decision = inner.frames_per_decision
+        self.observation_space, self.action_space = inner.observation_space, inner.action_space
+        self._last: tuple[TaskConfig, TaskConfig] | None = None
+
+    def _scaled(self, config: TaskConfig) -> TaskConfig:
+        """``config`` with the scale task's field (a field only larger: it stays valid);
+        the last one is kept, as every step asks for the same."""
+        if self._last is None or self._last[0] is not config:
+            self._last = (config, config.replace(field_width=self.scale.field_width,
+                                                 field_height=self.scale.field_height))
+        return self._last[1]
+
+    def reset(self, state: WorldState, config: TaskConfig, herder: int, mask: np.ndarray) -> None:
+        """As ``inner``."""
+        self.inner.reset(state, config, herder, mask)
+
+    def observe(self, state: WorldState, config: TaskConfig, herder: int) -> np.ndarray:
+        """``inner``'s observation with positions ÷ the scale task's half field (m/m)."""
+        if config.field_width == self.scale.field_width and (
+                config.field_height == self.scale.field_height):
+            return self.inner.observe(state, config, herder)
+        return self.inner.observe(state, self._scaled(config), herder)
+
+    def decide(self, state: WorldState, config: TaskConfig, herder: int, action: Any,
+               mask: np.ndarray | None = None) -> None:
+        """As ``inner``."""
+        self.inner.decide(state, config, herder, action, mask)
+
+    def command(self, state: WorldState, config: TaskConfig, herder: int) -> np.ndarray:
+        """As ``inner`` (m/s, world frame)."""
+        return self.inner.command(state, config, herder)
+
+
+def training_decision_model(method: str, config: TaskConfig, hp: Hyperparameters) -> Any:
+    """The decision model a training row of ``method`` plays ``config`` with: the method's own
+    (``policies.hybrid``), scaled by the paper task's field where ``hp.obs_scale == 'task'``."""
+    model = make_decision_model(method, config)
+    if hp.obs_scale == "task":
+        return TaskScaled(model, preset("paper"))
+    return model
+
+
+def _schedules(hp: Hyperparameters) -> dict[str, Any]:
+    """PPO's learning rate, clip range and value clip (None: off) as the hyperparameters set
+    them: constants, or ML-Agents' linear decays (``hp.schedule == 'linear'``)."""
+    if hp.schedule == "linear":
+        lr: Any = LinearDecay(hp.learning_rate, ML_AGENTS_FLOORS["learning_rate"])
+        clip: Any = LinearDecay(hp.clip_range, ML_AGENTS_FLOORS["clip_range"])
+    else:
+        lr, clip = hp.learning_rate, hp.clip_range
+    return {"learning_rate": lr, "clip_range": clip,
+            "clip_range_vf": clip if hp.value_clip else None}
 
 
 def _save_atomically(save: Callable[[str], None], path: Path) -> None:
@@ -325,10 +570,13 @@ def train(
     final_eval_seeds: list[int] | None = None,
     log: Callable[[str], None] | None = None,
     eval_config: TaskConfig | None = None,
+    recipe: str = "default",
 ) -> dict[str, Any]:
     """Train ``method`` ('ts', 'ad' or 'e2e') for ``steps`` decisions (summed over rows);
     returns the card. ``resume`` continues from the newest checkpoint in ``out/checkpoints``.
-    ``eval_config``: the task of the evaluations (default the paper's).
+    ``eval_config``: the task of the evaluations (default the paper's). ``recipe``: the name
+    of the recipe ``hp`` came from (``RECIPES``), for the card; a resume must name the recipe
+    the run was started with.
 
     Every model written gets a card beside it (``card_path``): the final ``METHOD.zip`` and each
     checkpoint, with the run's record up to it (``run_card``); a resumed run's cards span its
@@ -352,25 +600,33 @@ def train(
                                     "that can be read")
         latest, done_before = found
     before = _earlier_card(out, method, latest) if latest is not None else None
+    if before is not None and before.get("recipe", "default") != recipe:
+        raise ValueError(f"--resume: the run in {out} was started with recipe "
+                         f"{before.get('recipe', 'default')!r}, not {recipe!r}")
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(hp.torch_threads)
     torch.manual_seed(seed)
     log(f"training {method} for {steps:,} steps, seed {seed}, {2 * hp.worlds} rows; "
-        f"hyperparameters: {asdict(hp)}")
-    log("curriculum (fraction of the run: task fields): "
-        + "; ".join(f"{start:.3f}: {stage}" for start, stage in CURRICULA[method]))
+        f"recipe {recipe}; hyperparameters: {asdict(hp)}")
+    stages = curricula(hp.curriculum)[method]
+    log(f"curriculum {hp.curriculum} (fraction of the run: task fields): "
+        + "; ".join(f"{start:.3f}: {stage}" for start, stage in stages))
 
-    core = BatchedHerding(curriculum_config(method, done_before / steps),
-                          lambda cfg: make_decision_model(method, cfg), hp.worlds, seed)
+    core = BatchedHerding(curriculum_config(method, done_before / steps,
+                                            curriculum=hp.curriculum),
+                          lambda cfg: training_decision_model(method, cfg, hp), hp.worlds, seed)
     # Returns of −25 would swamp the shared gradient-norm clip: PPO learns from rewards
     # scaled by a running estimate of the return's spread (training only; play is unchanged).
-    env = VecNormalize(LengthMonitor(HerdingVecEnv(core)), norm_obs=False, norm_reward=True,
-                       gamma=hp.gamma)
+    # With normalize_reward=0 the wrapper passes the rewards through (it still keeps the
+    # statistics, so checkpoints and resumes are the same either way).
+    env = VecNormalize(LengthMonitor(HerdingVecEnv(core)), norm_obs=False,
+                       norm_reward=bool(hp.normalize_reward), gamma=hp.gamma)
+    schedules = _schedules(hp)
+    grad_clip = hp.max_grad_norm or float("inf")  # 0: no clip (a clip at ∞ changes nothing)
     if latest is not None:
         # The optimisation settings may change on resume (e.g. a lower learning rate to fine-tune).
-        tuned = {"learning_rate": hp.learning_rate, "n_epochs": hp.n_epochs,
-                 "batch_size": hp.batch_size, "ent_coef": hp.ent_coef,
-                 "clip_range": hp.clip_range, "max_grad_norm": hp.max_grad_norm}
+        tuned = {"n_epochs": hp.n_epochs, "batch_size": hp.batch_size, "ent_coef": hp.ent_coef,
+                 "max_grad_norm": grad_clip, **schedules}
         model = PPO.load(latest, env=env, device="cpu", custom_objects=tuned)
         log(f"resuming from {latest} at step {model.num_timesteps:,}")
         stats = latest.with_name(latest.name.replace(f"{method}_", f"{method}_vecnormalize_")
@@ -386,13 +642,13 @@ def train(
         log(f"reward scale: return spread {float(np.sqrt(env.ret_rms.var)):.3f}")
     else:
         model = PPO(
-            "MlpPolicy", env, learning_rate=hp.learning_rate, n_steps=hp.n_steps,
+            "MlpPolicy", env, n_steps=hp.n_steps,
             batch_size=hp.batch_size, n_epochs=hp.n_epochs, gamma=hp.gamma,
-            gae_lambda=hp.gae_lambda, clip_range=hp.clip_range, ent_coef=hp.ent_coef,
-            vf_coef=hp.vf_coef, max_grad_norm=hp.max_grad_norm, seed=seed, device="cpu",
+            gae_lambda=hp.gae_lambda, ent_coef=hp.ent_coef,
+            vf_coef=hp.vf_coef, max_grad_norm=grad_clip, seed=seed, device="cpu",
             policy_kwargs={"net_arch": {"pi": [hp.hidden] * hp.layers,
                                         "vf": [hp.hidden] * hp.layers}},
-            tensorboard_log=str(out / "tb"), verbose=0,
+            tensorboard_log=str(out / "tb"), verbose=0, **schedules,
         )
     history: list[dict[str, Any]] = []
     t0, cpu0 = time.perf_counter(), time.process_time()
@@ -410,7 +666,7 @@ def train(
         wall = time.perf_counter() - t0
         card = run_card(method, int(model.num_timesteps), seed, hp, history,
                         _lengths_tail(env.venv, 0.025), wall, time.process_time() - cpu0,
-                        (model.num_timesteps - done_before) / max(wall, 1e-9), path)
+                        (model.num_timesteps - done_before) / max(wall, 1e-9), path, recipe)
         if final is None:
             card["checkpoint"] = True
         else:
@@ -423,9 +679,12 @@ def train(
         return card
 
     every = max(1, int(steps * hp.checkpoint_every) // env.num_envs)
-    callbacks = [Curriculum(method, steps, log),
+    callbacks = [Curriculum(method, steps, log, hp.curriculum),
                  Evaluate(method, steps, hp, eval_config, log, history, t0, cpu0),
                  Checkpoints(every, ckpt_dir, method, write_card)]
+    if hp.schedule == "linear":
+        callbacks.append(EntropySchedule(LinearDecay(hp.ent_coef, ML_AGENTS_FLOORS["ent_coef"]),
+                                         steps))
     model.learn(total_timesteps=max(steps - done_before, 1), callback=callbacks,
                 progress_bar=progress_bar, tb_log_name=method, reset_num_timesteps=not resume)
     path = out / f"{method}.zip"
@@ -440,9 +699,11 @@ def train(
 
 def run_card(method: str, steps: int, seed: int, hp: Hyperparameters,
              history: list[dict[str, Any]], mean_length: float | None, wall_s: float,
-             cpu_s: float, steps_per_s: float, path: Path) -> dict[str, Any]:
+             cpu_s: float, steps_per_s: float, path: Path,
+             recipe: str = "default") -> dict[str, Any]:
     """The card of a model a run has written at ``path`` after ``steps`` decisions: the method
-    and task, the curriculum, the hyperparameters, the periodic evaluations so far, the mean
+    and task, the curriculum, the recipe and the hyperparameters, the periodic evaluations so
+    far, the mean
     episode length (decisions) over the last 2.5 % of episodes, the run's wall time and its
     process's CPU time (s; the CPU time is what a pause or other work on the machine does not
     inflate), its speed (steps/s), the package versions and the zip's SHA-256."""
@@ -453,7 +714,9 @@ def run_card(method: str, steps: int, seed: int, hp: Hyperparameters,
         "n_targets": preset("paper").n_targets,
         "task": "paper",
         "frames_per_decision": make_decision_model(method, preset("paper")).frames_per_decision,
-        "curriculum": [{"from_fraction": s, "fields": f} for s, f in CURRICULA[method]],
+        "curriculum": [{"from_fraction": s, "fields": f}
+                       for s, f in curricula(hp.curriculum)[method]],
+        "recipe": recipe,
         "hyperparameters": asdict(hp),
         "evaluations": list(history),
         "first_95_percent": next((h for h in history if h["success_rate"] >= 0.95), None),
@@ -519,10 +782,15 @@ def _latest_checkpoint(folder: Path, method: str,
     return None
 
 
-def _typed(name: str, kind: type, value: Any) -> int | float:
+def _typed(name: str, kind: type, value: Any) -> int | float | str:
     """``value`` (a number, or its text as on the command line) as field ``name``'s declared
-    type ``kind`` (int or float); anything else, e.g. 12.7 for an int, is a ValueError naming
-    the field and the value."""
+    type ``kind`` (int, float or str, a name checked by ``Hyperparameters``); anything else,
+    e.g. 12.7 for an int, is a ValueError naming the field and the value."""
+    if kind is str:
+        if not isinstance(value, str):
+            raise ValueError(f"hyperparameter {name}={value!r}: expected a name "
+                             f"({', '.join(CHOICES[name])})")
+        return value.strip()
     wanted = "an integer" if kind is int else "a number"
     wrong = ValueError(f"hyperparameter {name}={value}: expected {wanted} "
                        f"({name} is declared {kind.__name__})")
