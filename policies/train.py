@@ -88,6 +88,11 @@ class Hyperparameters:
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
     """Clip of each gradient step's norm; 0: no clip (ML-Agents' PPO clips none)."""
+    log_std_init: float = 0.0
+    """Initial log standard deviation of the Gaussian policy of AD and E2E, in action units
+    (TS's choice is Discrete: unused). SB3's 0 is a std of 1 action unit; the paper recipe's
+    −ln 3 is the std ML-Agents starts from, whose σ = 1 applies before it maps its actions to
+    the environment's by clamp(a, −3, 3) / 3."""
     hidden: int = 128
     """Units per hidden layer (the paper: 2 × 128)."""
     layers: int = 2
@@ -132,6 +137,10 @@ class Hyperparameters:
                 if v not in CHOICES[f.name]:
                     raise ValueError(f"hyperparameter {f.name}={v!r}: choose one of "
                                      f"{', '.join(CHOICES[f.name])}")
+                continue
+            if f.name == "log_std_init":  # a logarithm: any finite value
+                if not np.isfinite(v):
+                    raise ValueError(f"hyperparameter {f.name}={v!r} must be finite")
                 continue
             if not np.isfinite(v) or v < 0 or (v == 0 and f.name not in may_be_zero):
                 raise ValueError(f"hyperparameter {f.name}={v!r} must be positive and finite")
@@ -183,21 +192,21 @@ def default_hyperparameters(method: str) -> Hyperparameters:
 def paper_hyperparameters(method: str) -> Hyperparameters:
     """The paper's training as it states it (§4.2; issue 23): from scratch, the curricula of
     §4.2 as written (``PAPER_CURRICULA``), and PPO as Unity ML-Agents runs it by default:
-    2 × 128 hidden units, a buffer of 10,240 decisions (80 worlds × 2 rows × a time
-    horizon of 64), minibatches of 1024, 3 epochs, learning rate 3e-4, β = 5e-3 and ε = 0.2,
-    each decaying linearly over the run, λ = 0.95, γ = 0.99, the value update clipped by ε,
-    no gradient-norm clip, raw rewards and no observation normalisation. The observations keep
-    one scale through AD's growing field (``obs_scale='task'``, [inferred]). Left as SB3 has
-    them: tanh hidden units (ML-Agents: Swish; the project's exact evaluation of a network,
-    ``policies.netmath``, computes tanh only), orthogonal initialisation, advantages
-    normalised per minibatch, and SB3's form of the value clip (benchmarks/results/
-    scratch_audit.md lists every difference)."""
+    2 × 128 hidden units, an initial action std of 1/3 (``log_std_init``), a buffer of 10,240
+    decisions (80 worlds × 2 rows × a time horizon of 64), minibatches of 1024, 3 epochs,
+    learning rate 3e-4, β = 5e-3 and ε = 0.2, each decaying linearly over the run, λ = 0.95,
+    γ = 0.99, the value update clipped by ε, no gradient-norm clip, raw rewards and no
+    observation normalisation. The observations keep one scale through AD's growing field
+    (``obs_scale='task'``, [inferred]). Left as SB3 has them: tanh hidden units (ML-Agents:
+    Swish), orthogonal initialisation, advantages normalised per minibatch, and SB3's form of
+    the value clip (``benchmarks/results/scratch_audit.md`` lists every difference)."""
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     return Hyperparameters(
         worlds=80, n_steps=64, batch_size=1024, n_epochs=3, learning_rate=3e-4, gamma=0.99,
         gae_lambda=0.95, clip_range=0.2, ent_coef=5e-3, vf_coef=0.5, max_grad_norm=0.0,
-        hidden=128, layers=2, clone_worlds=0, schedule="linear", normalize_reward=0,
+        log_std_init=-float(np.log(3.0)), hidden=128, layers=2, clone_worlds=0,
+        schedule="linear", normalize_reward=0,
         value_clip=1, curriculum="paper", obs_scale="task")
 
 
@@ -647,7 +656,8 @@ def train(
             gae_lambda=hp.gae_lambda, ent_coef=hp.ent_coef,
             vf_coef=hp.vf_coef, max_grad_norm=grad_clip, seed=seed, device="cpu",
             policy_kwargs={"net_arch": {"pi": [hp.hidden] * hp.layers,
-                                        "vf": [hp.hidden] * hp.layers}},
+                                        "vf": [hp.hidden] * hp.layers},
+                           "log_std_init": hp.log_std_init},
             tensorboard_log=str(out / "tb"), verbose=0, **schedules,
         )
     history: list[dict[str, Any]] = []

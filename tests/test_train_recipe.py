@@ -48,6 +48,7 @@ def test_the_paper_recipe_is_ml_agents_default_ppo_from_scratch():
         assert (hp.gae_lambda, hp.gamma, hp.vf_coef) == (0.95, 0.99, 0.5)
         assert hp.clone_worlds == 0 and hp.normalize_reward == 0 and hp.max_grad_norm == 0
         assert (hp.schedule, hp.value_clip, hp.curriculum) == ("linear", 1, "paper")
+        assert np.exp(hp.log_std_init) == pytest.approx(1 / 3)  # ML-Agents' σ = 1, ÷ 3
         assert recipe_hyperparameters("paper", method) == hp
         assert recipe_hyperparameters("default", method) == default_hyperparameters(method)
     with pytest.raises(ValueError, match="unknown recipe 'ml-agents'"):
@@ -58,7 +59,7 @@ def test_the_default_recipe_keeps_its_behaviour():
     hp = Hyperparameters()
     assert (hp.schedule, hp.normalize_reward, hp.value_clip) == ("constant", 1, 0)
     assert (hp.curriculum, hp.obs_scale) == ("default", "stage")
-    assert hp.max_grad_norm == 0.5 and hp.clone_worlds == 96
+    assert hp.max_grad_norm == 0.5 and hp.clone_worlds == 96 and hp.log_std_init == 0.0
     assert curriculum_config("ad", 0.61) == preset("paper")  # its last stage: the test task
 
 
@@ -144,6 +145,7 @@ def test_train_recipe_paper_through_the_command_line(tmp_path, monkeypatch, caps
     assert model.learning_rate(1.0) == 3e-4
     assert 1e-5 <= model.ent_coef < 5e-3 * 0.2  # β decayed with the run's progress
     assert model.clip_range_vf is not None and model.max_grad_norm == float("inf")
+    assert model.policy.log_std.detach().numpy() == pytest.approx([-np.log(3.0)] * 2, abs=0.05)
     # A resume names the recipe the run was started with.
     with pytest.raises(ValueError, match="started with recipe 'paper', not 'default'"):
         train("ad", 2000, 0, out, override(default_hyperparameters("ad"), **TINY),
