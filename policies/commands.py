@@ -405,7 +405,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                     help="decisions to train for, summed over all rows (default 2,000,000)")
     tr.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
     tr.add_argument("--envs", type=int,
-                    help="parallel worlds, 2 rows each (default 128; the same as --hp worlds=N)")
+                    help="parallel worlds, 2 rows each (default: the recipe's, 128 or for the "
+                    "paper recipe 80; the same as --hp worlds=N)")
     tr.add_argument("--recipe", choices=["default", "paper"], default="default",
                     help="the hyperparameters to start from (--hp changes them): default (the "
                     "project's tuned settings, with the cloning warm start) or paper (the "
