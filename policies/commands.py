@@ -122,9 +122,12 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         if agents.count(name) > 1:
             raise ConfigError(f"--agents: {name!r} is named twice")
     _check_agents(agents, "--agents", "agent")
-    for flag, value in (("--trials", args.trials), ("--bootstrap", args.bootstrap)):
+    for flag, value in (("--trials", args.trials), ("--bootstrap", args.bootstrap),
+                        ("--c2st-repeats", args.c2st_repeats)):
         if value < 1:
             raise ConfigError(f"{flag}={value}: must be >= 1")
+    if args.c2st_permutations < 0:
+        raise ConfigError(f"--c2st-permutations={args.c2st_permutations}: must be >= 0")
     check_seed(args.seed)
     folder = Path(args.humans)
     if not folder.is_dir():
@@ -136,7 +139,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     result = compare.compare(
         humans, agents, config, args.trials, args.seed, args.osc_window, args.bootstrap,
         preset=args.preset, log=lambda line: print(line, file=sys.stderr, flush=True),
-        bar=progress_bar,
+        bar=progress_bar, c2st=args.c2st, c2st_repeats=args.c2st_repeats,
+        c2st_permutations=args.c2st_permutations,
     )
     text = compare.format_report(result.report)
     print(text)
@@ -145,8 +149,12 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     atomic_write(out / "compare.txt", text + "\n")
     compare.plot_distributions(result.groups, str(out / "distributions.png"),
                                f"{args.preset}: experts against {', '.join(agents)}")
-    print(f"wrote {out / 'compare.json'}, {out / 'compare.txt'} and "
-          f"{out / 'distributions.png'}", file=sys.stderr)
+    written = [out / "compare.json", out / "compare.txt", out / "distributions.png"]
+    if result.report["c2st"] is not None:
+        compare.plot_c2st(result.report["c2st"], str(out / "c2st.png"),
+                          f"{args.preset}: classifier two-sample tests against the experts")
+        written.append(out / "c2st.png")
+    print(f"wrote {', '.join(map(str, written))}", file=sys.stderr)
     return 0
 
 
@@ -335,9 +343,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "measures for all (completion time, %OSC, herder speed, distance behind the pursued "
         "target, target switches, angular sweep, herder separation) and report, per measure "
         "and group, the Wasserstein-1 distance from the experts with a 95% bootstrap interval "
-        "over trials; the novice-expert distance is the yardstick. Prints the tables and "
-        "writes OUT/compare.json, OUT/compare.txt and OUT/distributions.png (distribution "
-        "functions overlaid). See the README, 'Agents against humans'.",
+        "over trials; the novice-expert distance is the yardstick. Unless --no-c2st, a "
+        "classifier two-sample test of each group against the experts (trial features from "
+        "positions every 0.2 s, grouped cross-validation, permutation p) and, per expert pair "
+        "left out, the test and the distances against that pair. Prints the tables and "
+        "writes OUT/compare.json, OUT/compare.txt, OUT/distributions.png (distribution "
+        "functions overlaid) and OUT/c2st.png. See the README, 'Agents against humans'.",
     )
     co.add_argument("--humans", required=True,
                     help="folder of human trials: lab files (*.json, *.json.gz) and/or "
@@ -357,6 +368,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                     help="%%OSC and angular sweep window, s (default 4)")
     co.add_argument("--bootstrap", type=int, default=500,
                     help="bootstrap replicates per measure (default 500)")
+    co.add_argument("--c2st", action=argparse.BooleanOptionalAction, default=True,
+                    help="the classifier two-sample tests, against all experts and per expert "
+                    "pair left out (default on; needs scikit-learn, the fit extra)")
+    co.add_argument("--c2st-repeats", type=int, default=10,
+                    help="fold assignments of the two-sample test's cross-validation (default 10)")
+    co.add_argument("--c2st-permutations", type=int, default=100,
+                    help="label permutations of each two-sample test, each a full "
+                    "cross-validation (default 100)")
     co.add_argument("--out", required=True, help="output folder (created if missing)")
     co.set_defaults(func=_cmd_compare)
 

@@ -15,8 +15,18 @@ Each group's differences from the experts are also tested, trials as the units
 measure (one value per trial: the median of its samples) and %OSC at 2, 4 and 8 s windows by a
 permutation test with the difference of medians and Cliff's delta.
 
+A classifier two-sample test (``two_sample_tests``, on unless ``c2st=False``) asks whether a
+classifier can tell a group's trials from the experts' by their trial-level features
+(``herding.measures.features``; ``herding.measures.twosample``): cross-validated with folds that
+keep every pair of people (and the agent's trials from one human start) on one side, balanced
+accuracy with a bootstrap interval, a permutation p and each feature's univariate AUC. Then,
+leaving out one expert pair at a time, a classifier fitted on the other pairs' trials (and the
+agent's trials from their starts) scores the left-out pair's trials against the agent's trials
+from that pair's starts, and the 7 measures' distances are taken against that pair alone.
+
 ``format_report`` prints the report; ``plot_distributions`` overlays each measure's
-distribution functions (the W1 distance is the area between a group's curve and the experts').
+distribution functions (the W1 distance is the area between a group's curve and the experts');
+``plot_c2st`` draws the two-sample tests.
 """
 
 from __future__ import annotations
@@ -43,6 +53,8 @@ from herding.measures import (
     trial_measures,
     wasserstein,
 )
+from herding.measures.features import FEATURES, STEP_S, trial_features
+from herding.measures.twosample import classifier_two_sample_test, held_out_test
 from herding.record import Trial, trial_from_rollout
 from herding.rollout import run
 from herding.world import WorldState, reset
@@ -51,6 +63,8 @@ from policies.registry import make
 from policies.stats import compare_success, compare_values, p_text
 
 __all__ = [
+    "C2ST_PERMUTATIONS",
+    "C2ST_REPEATS",
     "DEFAULT_AGENTS",
     "FREE_FIELDS",
     "TRIAL_MEASURES",
@@ -58,12 +72,16 @@ __all__ = [
     "Group",
     "check_layout",
     "compare",
+    "format_c2st",
     "format_report",
     "measure_group",
+    "pair_label",
+    "plot_c2st",
     "plot_distributions",
     "run_agent",
     "start_state",
     "tests_against_experts",
+    "two_sample_tests",
 ]
 
 DEFAULT_AGENTS = ("dpmp", "dpmp-coc", "ts", "ad")
@@ -77,6 +95,13 @@ TRIAL_MEASURES = ("completion_time", "osc", "switch_rate")
 """Measures with at most one sample per trial and herder, kept per trial in the report."""
 INTERVAL = (2.5, 97.5)
 """Percentiles of the bootstrap replicates that bound the reported interval (95 %)."""
+C2ST_REPEATS = 10
+"""Random fold assignments of the two-sample test's cross-validation (its accuracy is their
+mean)."""
+C2ST_PERMUTATIONS = 100
+"""Label permutations of the two-sample test (each runs the whole cross-validation again)."""
+C2ST_TOP = 8
+"""Features listed per comparison, by univariate AUC's distance from 0.5."""
 
 
 @dataclass
@@ -94,6 +119,13 @@ class Group:
     drivers: list[dict[str, Any]] = field(default_factory=list)
     osc_by_window: dict[float, list[float]] = field(default_factory=dict)
     """Per window of ``OSC_WINDOWS_S`` (s): each trial's %OSC (NaN: no contained frame)."""
+    features: np.ndarray = field(default_factory=lambda: np.zeros((0, len(FEATURES))))
+    """(trials, len(FEATURES)) each trial's features (``herding.measures.features``)."""
+    units: list[str] = field(default_factory=list)
+    """Per trial, the unit of the two-sample test's grouping: people, their pair
+    (``pair_label``); an agent, the human start it was played from."""
+    pairs: list[str] = field(default_factory=list)
+    """Per trial, the pair of people: their own, or (an agent) the pair whose start it had."""
 
     def of(self, measure: str) -> list[np.ndarray]:
         """Per trial, the samples of ``measure``."""
@@ -122,6 +154,13 @@ def check_layout(config: TaskConfig, experts: Sequence[Trial]) -> None:
         if diff:
             raise ValueError(f"the task differs from the experts' layout in {name}: "
                              + ", ".join(diff))
+
+
+def pair_label(trial: Trial) -> str:
+    """The pair of people of a human trial: "pair N" from the lab's pair number, else the file
+    (a trial of unknown pair is a pair of its own)."""
+    number = trial.meta.get("pair_num")
+    return f"pair {number}" if number is not None else f"file {trial.meta.get('file')}"
 
 
 def start_state(config: TaskConfig, seeds: np.ndarray, starts: Sequence[Trial]) -> WorldState:
@@ -155,20 +194,31 @@ def run_agent(
 def measure_group(
     name: str, kind: str, trials: Sequence[Trial], sources: Sequence[str],
     osc_window_s: float = OSC_WINDOW_S, drivers: list[dict[str, Any]] | None = None,
+    units: Sequence[str] | None = None, pairs: Sequence[str] | None = None,
 ) -> Group:
-    """The measures of every trial of one group (each trial with its own config)."""
+    """The measures and features of every trial of one group (each trial with its own config).
+
+    units, pairs: per trial (``Group``); default for people: their pair (``pair_label``).
+    """
     samples = []
+    features = []
     osc: dict[float, list[float]] = {w: [] for w in OSC_WINDOWS_S}
     for trial in trials:
         assert trial.config is not None  # checked by the caller (check_layout, the novices)
+        done = trial.outcome["completion_time_s"]
         samples.append(trial_measures(trial.herder_pos, trial.target_pos, trial.time_s,
-                                      trial.config, trial.outcome["completion_time_s"],
-                                      osc_window_s))
+                                      trial.config, done, osc_window_s))
+        features.append(trial_features(trial.herder_pos, trial.target_pos, trial.time_s,
+                                       trial.config, done, osc_window_s))
         for w in OSC_WINDOWS_S:
             osc[w].append(float(osc_fraction(trial.herder_pos[:, None], trial.target_pos[:, None],
                                              np.array([trial.frames - 1]), trial.config, w)[0]))
+    own = [pair_label(t) for t in trials]
     return Group(name, kind, samples, [bool(t.outcome["success"]) for t in trials],
-                 list(sources), drivers or [], osc)
+                 list(sources), drivers or [], osc,
+                 np.array(features).reshape(len(trials), len(FEATURES)),
+                 list(units if units is not None else own),
+                 list(pairs if pairs is not None else own))
 
 
 def _split_humans(humans: Sequence[Trial]) -> tuple[list[Trial], list[Trial], list[str]]:
@@ -278,6 +328,140 @@ def tests_against_experts(groups: Sequence[Group], seed: int) -> dict[str, Any]:
     return out
 
 
+def _pair_key(label: str) -> tuple[int, int, str]:
+    """Sort key: "pair N" by N, then other labels by name."""
+    head, _, tail = label.partition(" ")
+    return (0, int(tail), "") if head == "pair" and tail.isdigit() else (1, 0, label)
+
+
+def _standardised_difference(a: np.ndarray, b: np.ndarray) -> float:
+    """(mean of a − mean of b) / their pooled sd over the finite values; NaN if undefined."""
+    a, b = a[np.isfinite(a)], b[np.isfinite(b)]
+    if a.size < 2 or b.size < 2:
+        return float("nan")
+    pooled_var = ((a.size - 1) * a.var(ddof=1) + (b.size - 1) * b.var(ddof=1)) / (
+        a.size + b.size - 2)
+    return float((a.mean() - b.mean()) / math.sqrt(pooled_var)) if pooled_var > 0 else float("nan")
+
+
+def _top_features(auc: Sequence[float], experts: Group, g: Group) -> list[dict[str, Any]]:
+    """The ``C2ST_TOP`` features whose univariate AUC is farthest from 0.5 (ties, e.g. many
+    features separating perfectly, by the standardised difference of means), with both
+    groups' medians and that difference (Cohen's d: group − experts, in pooled sds)."""
+    d = [_standardised_difference(g.features[:, j], experts.features[:, j])
+         for j in range(len(FEATURES))]
+    order = sorted((j for j in range(len(FEATURES)) if math.isfinite(auc[j])),
+                   key=lambda j: (-abs(auc[j] - 0.5), -abs(d[j]) if math.isfinite(d[j]) else 0.0,
+                                  j))
+    rows = []
+    for j in order[:C2ST_TOP]:
+        medians = []
+        for group in (experts, g):
+            col = group.features[:, j]
+            medians.append(_finite(float(np.median(col[np.isfinite(col)])))
+                           if np.isfinite(col).any() else None)
+        rows.append({"name": FEATURES[j].name, "label": FEATURES[j].label,
+                     "unit": FEATURES[j].unit, "auc": float(auc[j]),
+                     "cohens_d": _finite(d[j]), "median_experts": medians[0],
+                     "median_group": medians[1]})
+    return rows
+
+
+def _pair_distances(ref: list[dict[str, np.ndarray]], others: list[tuple[str, list]],
+                    replicates: int, rng: np.random.Generator) -> dict[str, Any]:
+    """Per measure, each of ``others`` (name, trials' samples) W1 from ``ref`` (one pair's
+    trials) with its bootstrap interval."""
+    out: dict[str, Any] = {}
+    for m in MEASURES:
+        ref_m = [s[m.name] for s in ref]
+        sets = [[s[m.name] for s in samples] for _, samples in others]
+        boot = bootstrap_distances(ref_m, sets, replicates, rng)
+        out[m.name] = {name: {"w1": _finite(wasserstein(pooled(sets[i]), pooled(ref_m))),
+                              "ci95": _interval(boot[:, i])}
+                       for i, (name, _) in enumerate(others)}
+    return out
+
+
+def _leave_one_pair_out(groups: Sequence[Group], seed: int, replicates: int,
+                        permutations: int) -> dict[str, Any]:
+    """Per expert pair: a classifier fitted without that pair's trials and without the agent's
+    trials from its starts scores those against each other (``held_out_test``); and each
+    measure's W1 of the novices and of the agent's trials from the pair's starts against the
+    pair's trials alone."""
+    experts = groups[0]
+    novices = [g for g in groups[1:] if g.kind == "human"]
+    agents = [g for g in groups[1:] if g.kind == "agent"]
+    rng = np.random.default_rng(seed)
+    out: dict[str, Any] = {}
+    for pair in sorted(set(experts.pairs), key=_pair_key):
+        e_in = np.array([p == pair for p in experts.pairs])
+        ref = [s for s, keep in zip(experts.samples, e_in, strict=True) if keep]
+        row: dict[str, Any] = {"experts": int(e_in.sum()), "c2st": {}, "agent_trials": {}}
+        others: list[tuple[str, list]] = [(g.name, g.samples) for g in novices]
+        for g in agents:
+            a_in = np.array([p == pair for p in g.pairs])
+            row["agent_trials"][g.name] = int(a_in.sum())
+            others.append((g.name, [s for s, keep in zip(g.samples, a_in, strict=True) if keep]))
+            if not a_in.any():
+                row["c2st"][g.name] = {"skipped": "no trials of the agent from this pair's starts"}
+                continue
+            if e_in.all():
+                row["c2st"][g.name] = {"skipped": "no other expert pair to fit on"}
+                continue
+            if a_in.all():
+                row["c2st"][g.name] = {"skipped": "no agent trials from other pairs' starts"}
+                continue
+            x_train = np.vstack([experts.features[~e_in], g.features[~a_in]])
+            y_train = np.r_[np.zeros(np.count_nonzero(~e_in), int),
+                            np.ones(np.count_nonzero(~a_in), int)]
+            x_test = np.vstack([experts.features[e_in], g.features[a_in]])
+            y_test = np.r_[np.zeros(np.count_nonzero(e_in), int),
+                           np.ones(np.count_nonzero(a_in), int)]
+            units = [f"expert trial {i}" for i in np.flatnonzero(e_in)] + [
+                f"{g.name}: {u}" for u, keep in zip(g.units, a_in, strict=True) if keep]
+            row["c2st"][g.name] = held_out_test(x_train, y_train, x_test, y_test, units, seed,
+                                                permutations).to_dict()
+        row["distances"] = _pair_distances(ref, others, replicates, rng)
+        out[pair] = row
+    return out
+
+
+def two_sample_tests(
+    groups: Sequence[Group], seed: int, repeats: int = C2ST_REPEATS,
+    permutations: int = C2ST_PERMUTATIONS, replicates: int = 500,
+) -> dict[str, Any]:
+    """The classifier two-sample test of every group (not the experts, ``groups[0]``) against
+    the experts, and the leave-one-expert-pair-out tests and distances (module docstring).
+
+    The test's groups: people by pair (``Group.units``), an agent's trials by the start they
+    were played from. A comparison a test cannot be run on (e.g. fewer than 2 pairs in a
+    class) is reported with the reason ("skipped"). replicates: bootstrap replicates of the
+    per-pair distances; permutations: also those of each left-out pair's test.
+    """
+    experts = groups[0]
+    against: dict[str, Any] = {}
+    for g in groups[1:]:
+        x = np.vstack([experts.features, g.features])
+        y = np.r_[np.zeros(len(experts.samples), int), np.ones(len(g.samples), int)]
+        units = [f"experts: {u}" for u in experts.units] + [f"{g.name}: {u}" for u in g.units]
+        try:
+            result = classifier_two_sample_test(x, y, units, seed, repeats, permutations)
+        except ValueError as exc:
+            against[g.name] = {"skipped": str(exc)}
+            continue
+        against[g.name] = {**result.to_dict(), "top_features": _top_features(result.auc,
+                                                                             experts, g)}
+    return {
+        "features": [dataclasses.asdict(f) for f in FEATURES],
+        "settings": {"repeats": repeats, "permutations": permutations, "seed": seed,
+                     "step_s": STEP_S, "classifier": "L2 logistic regression (C = 1) on "
+                     "standardised features, classes weighted equally",
+                     "accuracy": "balanced (mean of both classes' hit rates)"},
+        "against_experts": against,
+        "per_pair": _leave_one_pair_out(groups, seed, replicates, permutations),
+    }
+
+
 def compare(
     humans: Sequence[Trial],
     agents: Sequence[str],
@@ -289,6 +473,9 @@ def compare(
     preset: str | None = None,
     log: Callable[[str], None] | None = None,
     bar: Callable[[str], Callable[[int, int], None]] | None = None,
+    c2st: bool = True,
+    c2st_repeats: int = C2ST_REPEATS,
+    c2st_permutations: int = C2ST_PERMUTATIONS,
 ) -> Comparison:
     """Measure the human trials, run ``trials`` trials of each agent pair, compare them.
 
@@ -297,6 +484,8 @@ def compare(
     seed: agent trial i uses seed + i, and the bootstrap's generator is seeded with it.
     preset: the task's preset name, for the report.
     log: called with a line for each stage; bar(label): a frames-progress callback per agent.
+    c2st: run the classifier two-sample tests (``two_sample_tests``) with ``c2st_repeats``
+    and ``c2st_permutations``; the report's "c2st" is None without.
     Raises ValueError without expert trials or with a task that is not the experts'.
     """
     say = log or (lambda _line: None)
@@ -323,13 +512,21 @@ def compare(
     seeds = list(range(seed, seed + trials))
     starts = [experts[i % len(experts)] for i in range(trials)]
     sources = [f"seed {s} from {names[i % len(experts)]}" for i, s in enumerate(seeds)]
+    start_units = [f"start {names[i % len(experts)]}" for i in range(trials)]
+    start_pairs = [groups[0].pairs[i % len(experts)] for i in range(trials)]
     for name in agents:
         say(f"running {name} + {name}: {trials} trials")
         runs, drivers = run_agent(name, config, starts, seeds,
                                   bar(f"{name} + {name}") if bar else None)
-        groups.append(measure_group(name, "agent", runs, sources, osc_window_s, drivers))
+        groups.append(measure_group(name, "agent", runs, sources, osc_window_s, drivers,
+                                    start_units, start_pairs))
     say(f"bootstrap: {replicates} replicates per measure")
     distances, contrasts = _distances(groups, replicates, seed)
+    two_sample = None
+    if c2st:
+        say(f"classifier two-sample tests: {c2st_repeats} repeats, {c2st_permutations} "
+            "permutations per comparison; then each expert pair left out")
+        two_sample = two_sample_tests(groups, seed, c2st_repeats, c2st_permutations, replicates)
     report = {
         "preset": preset,
         "config": config.to_dict(),
@@ -347,6 +544,7 @@ def compare(
                                    if np.isfinite(g.osc_by_window[w]).any() else None
                                    for w in OSC_WINDOWS_S} for g in groups},
         "tests_against_experts": tests_against_experts(groups, seed),
+        "c2st": two_sample,
     }
     return Comparison(groups, report)
 
@@ -428,7 +626,158 @@ def format_report(report: dict[str, Any]) -> str:
     lines += ["", "each group against the experts, trials as units: difference of medians, "
               "Cliff's delta, permutation p (success: difference and Fisher's exact p; "
               "p per comparison)", *_table(["measure", *tests], rows)]
+    if report.get("c2st"):
+        lines += format_c2st(report["c2st"])
     return "\n".join(lines)
+
+
+def _pct(value: float | None) -> str:
+    return "—" if value is None else f"{100 * value:.1f}%"
+
+
+def _accuracy_cell(d: dict[str, Any]) -> str:
+    lo, hi = d["ci95"]
+    return f"{_pct(d['accuracy'])} [{_pct(lo)}, {_pct(hi)}] {p_text(d['p_permutation'])}"
+
+
+def format_c2st(c2st: dict[str, Any]) -> list[str]:
+    """The two-sample tests as text lines: against the experts (accuracy, interval, p, the
+    most separating features) and per expert pair left out (accuracy and the 7 measures)."""
+    settings = c2st["settings"]
+    lines = ["", f"classifier two-sample test against the experts: {len(c2st['features'])} "
+             f"trial features (positions every {settings['step_s']:g} s), "
+             f"{settings['classifier']}; folds keep each pair of people and each start of an "
+             f"agent's trials on one side; balanced accuracy (50% = indistinguishable), mean "
+             f"of {settings['repeats']} fold assignments [95% bootstrap interval over groups], "
+             f"permutation p ({settings['permutations']} permutations of the labels between "
+             "groups)"]
+    rows = []
+    for name, d in c2st["against_experts"].items():
+        if "skipped" in d:
+            rows.append([name, "—", "—", f"skipped: {d['skipped']}"])
+            continue
+        rows.append([name, f"{d['n'][0]} ({d['n_groups'][0]}) + {d['n'][1]} ({d['n_groups'][1]})",
+                     str(d["folds"]), _accuracy_cell(d)])
+    lines += _table(["group", "trials (groups): experts + group", "folds",
+                     "accuracy [95%] p"], rows)
+    for name, d in c2st["against_experts"].items():
+        if "skipped" in d:
+            continue
+        lines += ["", f"{name}: the most separating features (univariate AUC = P({name} > "
+                  "experts), 0.5 = none; d: difference of means in pooled sds)", *_table(
+                      ["feature", "unit", "AUC", "d", "experts (median)", f"{name} (median)"],
+                      [[f["label"], f["unit"], f"{f['auc']:.3f}",
+                        "—" if f["cohens_d"] is None else f"{f['cohens_d']:+.1f}",
+                        _num(f["median_experts"]), _num(f["median_group"])]
+                       for f in d["top_features"]])]
+    pairs = c2st["per_pair"]
+    agents = sorted({a for row in pairs.values() for a in row["c2st"]},
+                    key=lambda a: next(i for i, r in enumerate(pairs.values()) if a in r["c2st"]))
+    if not pairs or not agents:
+        return lines
+    rows = []
+    for pair, row in pairs.items():
+        cells = [pair, str(row["experts"])]
+        for a in agents:
+            d = row["c2st"].get(a, {"skipped": "—"})
+            cells.append(f"skipped: {d['skipped']}" if "skipped" in d else
+                         f"{_accuracy_cell(d)} (hits {_pct(d['hit_rates'][0])}, "
+                         f"{_pct(d['hit_rates'][1])}; n {d['n'][1]})")
+        rows.append(cells)
+    lines += ["", "each expert pair left out: a classifier fitted on the other pairs' trials and "
+              "the agent's trials from their starts, scored on this pair's trials against the "
+              "agent's trials from this pair's starts: balanced accuracy [95% bootstrap "
+              "interval] permutation p (held-out labels permuted over the fixed predictions); "
+              "hit rates on the experts and on the agent", *_table(["pair", "experts",
+                                                                       *agents], rows)]
+    names = list(next(iter(pairs.values()))["distances"][MEASURES[0].name])
+    for pair, row in pairs.items():
+        head = ["measure", *[f"{n} (yardstick)" if n == "novices" else
+                             f"{n} ({row['agent_trials'][n]} trials)" for n in names]]
+        closer = []
+        for n in names:
+            if n == "novices" or "novices" not in names:
+                continue
+            count = sum(1 for m in MEASURES
+                        if None not in (row["distances"][m.name][n]["w1"],
+                                        row["distances"][m.name]["novices"]["w1"])
+                        and row["distances"][m.name][n]["w1"]
+                        < row["distances"][m.name]["novices"]["w1"])
+            closer.append(f"{n} {count} of {len(MEASURES)}")
+        lines += ["", f"{pair} left out ({row['experts']} expert trials): distance from this "
+                  "pair's trials, Wasserstein-1 [95% bootstrap interval]"
+                  + (f"; closer than the novices: {', '.join(closer)}" if closer else ""),
+                  *_table(head, [[f"{m.label} ({m.unit})",
+                                  *[_cell(row["distances"][m.name][n]) for n in names]]
+                                 for m in MEASURES])]
+    return lines
+
+
+def plot_c2st(c2st: dict[str, Any], path: str, title: str = "") -> None:
+    """Left: each group's two-sample accuracy against the experts with its interval, the
+    middle 95 % of its permuted accuracies (grey) and each left-out pair's accuracy (small
+    markers). Right: the univariate AUC of the most separating features per group."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tested = {n: d for n, d in c2st["against_experts"].items() if "skipped" not in d}
+    fig, (left, right) = plt.subplots(1, 2, figsize=(13, 0.9 * max(4, len(tested) * 2) + 1.5),
+                                      gridspec_kw={"width_ratios": [1, 1.4]})
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    names = list(tested)
+    for i, name in enumerate(names):
+        d = tested[name]
+        colour = "0.45" if name == "novices" else colours[i % len(colours)]
+        if d["null_accuracies"]:
+            lo, hi = np.percentile(d["null_accuracies"], INTERVAL)
+            left.plot([100 * lo, 100 * hi], [i, i], color="0.8", lw=8, solid_capstyle="butt")
+        left.errorbar([100 * d["accuracy"]], [i], color=colour, fmt="o", capsize=4,
+                      xerr=[[100 * (d["accuracy"] - d["ci95"][0])],
+                            [100 * (d["ci95"][1] - d["accuracy"])]])
+        for pair, row in c2st["per_pair"].items():
+            held = row["c2st"].get(name)
+            if held and "skipped" not in held:
+                left.plot(100 * held["accuracy"], i - 0.25, marker="v", ls="", color=colour,
+                          alpha=0.7, ms=6)
+                left.annotate(pair.replace("pair ", ""), (100 * held["accuracy"], i - 0.25),
+                              textcoords="offset points", xytext=(0, -10), ha="center",
+                              fontsize=7, color=colour)
+    left.axvline(50, color="black", lw=0.8, ls="--")
+    left.set_yticks(range(len(names)), names)
+    left.set_ylim(len(names) - 0.4, -0.7)
+    left.set_xlim(0, 102)
+    left.set_xlabel("balanced accuracy against the experts, % (50 = indistinguishable)")
+    left.set_title("circle: cross-validated [95%]; grey: permuted labels;\n"
+                   "▼: the expert pair (number) left out", fontsize=9)
+    left.grid(alpha=0.3, axis="x")
+    height = 0.8 / max(1, len(names))
+    labels: list[str] = []
+    for d in tested.values():
+        for f in d["top_features"]:
+            if f["label"] not in labels:
+                labels.append(f["label"])
+    index = {label: j for j, label in enumerate(labels)}
+    for i, name in enumerate(names):
+        colour = "0.45" if name == "novices" else colours[i % len(colours)]
+        feats = tested[name]["top_features"]
+        right.barh([index[f["label"]] + (i - (len(names) - 1) / 2) * height for f in feats],
+                   [f["auc"] - 0.5 for f in feats], height=height, left=0.5, color=colour,
+                   label=name)
+    right.axvline(0.5, color="black", lw=0.8)
+    right.set_yticks(range(len(labels)), labels, fontsize=7)
+    right.invert_yaxis()
+    right.set_xlim(0, 1)
+    right.set_xlabel("univariate AUC = P(group > experts)")
+    right.set_title("the most separating features", fontsize=9)
+    if names:
+        right.legend(fontsize=8, loc="lower right")
+    right.grid(alpha=0.3, axis="x")
+    fig.suptitle(title or "Classifier two-sample tests against the experts", fontsize=11)
+    fig.tight_layout()
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=120))
+    plt.close(fig)
 
 
 def plot_distributions(groups: Sequence[Group], path: str, title: str = "") -> None:
