@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from herding.portable import NATIVE, Math
+
 __all__ = ["SIGN", "cartesian", "own_frame", "polar", "to_polar"]
 
 #: Multiplier that takes world vectors into herder h's own frame (and back): +1, −1.
@@ -21,17 +23,21 @@ def own_frame(vec: np.ndarray, herder: int) -> np.ndarray:
     return vec * SIGN[herder]
 
 
-def polar(dx: np.ndarray, dy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def polar(dx: np.ndarray, dy: np.ndarray,
+          math: Math = NATIVE) -> tuple[np.ndarray, np.ndarray]:
     """Own-frame offsets from the centre (m) → (r in m, θ in rad).
 
-    θ = 0 points to −y (the herder's own side); θ = π/2 points to +x.
+    θ = 0 points to −y (the herder's own side); θ = π/2 points to +x. ``math``: numpy's
+    arctan2 or the portable one (``herding.portable``).
     """
-    return np.sqrt(dx * dx + dy * dy), np.arctan2(dx, -dy)
+    return np.sqrt(dx * dx + dy * dy), math.atan2(dx, -dy)
 
 
-def cartesian(r: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(r in m, θ in rad) → own-frame offsets (dx, dy) from the centre, m; inverse of ``polar``."""
-    return r * np.sin(theta), -r * np.cos(theta)
+def cartesian(r: np.ndarray, theta: np.ndarray,
+              math: Math = NATIVE) -> tuple[np.ndarray, np.ndarray]:
+    """(r in m, θ in rad) → own-frame offsets (dx, dy) from the centre, m; inverse of ``polar``.
+    ``math``: numpy's sin and cos or the portable ones."""
+    return r * math.sin(theta), -r * math.cos(theta)
 
 
 def to_polar(pos: np.ndarray, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

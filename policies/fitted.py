@@ -112,11 +112,14 @@ def load_fitted(path: str | Path = SHIPPED, name: str = "human-fit",
 
 
 def ts_fit(path: str | Path = SHIPPED, **overrides: Any) -> Any:
-    """The shipped TS network choosing the target every 0.3 s, the fitted DPMP moving."""
-    from policies.hybrid import HybridController
+    """The shipped TS network choosing the target every 0.3 s, the fitted DPMP moving.
+    ``overrides``: the network's options (``policies.hybrid.OPTIONS``: its decision rule,
+    start delay, arithmetic) and DPMP parameters on top of the fitted ones."""
+    from policies.hybrid import OPTIONS, HybridController
 
     doc, sha = read_model(path)
-    hybrid = HybridController.load("ts")
+    options = {k: overrides.pop(k) for k in OPTIONS if k in overrides}
+    hybrid = HybridController.load("ts", **options)
     hybrid.name = "ts-fit"
     reset = hybrid.reset
 

@@ -33,6 +33,11 @@ controller (evaluation, co-play, the partner of another learner). Two documented
   own DPMP, so its controller adds none (0, 0). Both options are recorded in ``describe()``;
   a recording made before they were recorded (issue 13) ran by argmax with no delay
   (``recorded_params``).
+- **arithmetic** ``arithmetic``: ``"portable"`` (the default: the network in float64 by
+  ``policies.netmath.PortableMLP`` and AD's polar displacement and the sampled draws by
+  ``herding.portable``, so a decision is the same bits on every machine) or ``"native"``
+  (SB3's float32 torch network and numpy's functions, as the CPU dispatches them: what every
+  recording made before issue 19 used, and what training uses).
 """
 
 from __future__ import annotations
@@ -50,14 +55,18 @@ import numpy as np
 from herding.config import TaskConfig
 from herding.envs.observation import observation_bounds, observe
 from herding.frames import SIGN, cartesian, polar
+from herding.portable import NATIVE, PORTABLE, Math
 from herding.rng import uniform
 from herding.world import WorldState
 from policies.dpmp import DPMP
+from policies.netmath import ARITHMETICS, PortableMLP, softmax
 from policies.selection import select_target
 
 __all__ = [
+    "ARITHMETICS",
     "DECISIONS",
     "METHODS",
+    "OPTIONS",
     "ActionDynamics",
     "EndToEnd",
     "HybridController",
@@ -99,8 +108,9 @@ class TargetSelection:
     method: ClassVar[str] = "ts"
     frames_per_decision: int = 15
 
-    def __init__(self, config: TaskConfig, **dpmp_params: Any) -> None:
+    def __init__(self, config: TaskConfig, math: Math = NATIVE, **dpmp_params: Any) -> None:
         d = 4 * (2 + config.n_targets)
+        self.math = math  # its decision is a target index: no elementary function
         self.observation_space = gym.spaces.Box(-1.0, 1.0, (d,), np.float32)
         self.action_space = gym.spaces.Discrete(config.n_targets)
         self.choice = np.zeros(0, dtype=np.int64)
@@ -147,7 +157,9 @@ class ActionDynamics:
     frames_per_decision: int = 5
     limits = _ADLimits()
 
-    def __init__(self, config: TaskConfig) -> None:
+    def __init__(self, config: TaskConfig, math: Math = NATIVE) -> None:
+        self.math = math
+        """The atan2, sin and cos of the polar displacement."""
         self.observation_space = gym.spaces.Box(-1.0, 1.0, (12,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.velocity = np.zeros((0, 2))
@@ -176,9 +188,9 @@ class ActionDynamics:
         sign = SIGN[herder]
         dx = (state.herder_pos[:, herder, 0] - config.region_x) * sign
         dy = (state.herder_pos[:, herder, 1] - config.region_y) * sign
-        r, th = polar(dx, dy)
+        r, th = polar(dx, dy, self.math)
         gx, gy = cartesian(np.maximum(r + a[:, 0] * self.limits.max_dr, 0.0),
-                           th + a[:, 1] * self.limits.max_dtheta)
+                           th + a[:, 1] * self.limits.max_dtheta, self.math)
         span = self.frames_per_decision * config.dt
         velocity = np.stack([(gx - dx) * sign / span, (gy - dy) * sign / span], -1)
         self.velocity = velocity if mask is None else np.where(mask[:, None], velocity,
@@ -195,8 +207,9 @@ class EndToEnd:
     method: ClassVar[str] = "e2e"
     frames_per_decision: int = 5
 
-    def __init__(self, config: TaskConfig) -> None:
+    def __init__(self, config: TaskConfig, math: Math = NATIVE) -> None:
         d = 4 * (2 + config.n_targets)
+        self.math = math  # its decision is a scaled velocity: no elementary function
         self.observation_space = gym.spaces.Box(-1.0, 1.0, (d,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.velocity = np.zeros((0, 2))
@@ -232,17 +245,21 @@ METHODS: dict[str, type] = {"ts": TargetSelection, "ad": ActionDynamics, "e2e": 
 DECISIONS = ("argmax", "sampled")
 """The decision rules of a trained network (see the module docstring)."""
 
+OPTIONS = ("decision", "delay_min_s", "delay_max_s", "arithmetic")
+"""A trained agent's options (``HybridController``), recorded under its ``params``."""
+
 START_DELAY_S: dict[str, tuple[float, float]] = {
     "ts": (0.0, 0.0), "ad": (0.3, 1.2), "e2e": (0.3, 1.2)}
 """Each method's start delay U(min, max), s: the DPMP's (PNAS code) for AD and E2E; TS's
 DPMP mover has its own, so its controller adds none."""
 
 
-def make_decision_model(
-        method: str, config: TaskConfig) -> TargetSelection | ActionDynamics | EndToEnd:
-    """The decision model of ``method`` ('ts', 'ad' or 'e2e') for ``config``."""
+def make_decision_model(method: str, config: TaskConfig, math: Math = NATIVE,
+                        ) -> TargetSelection | ActionDynamics | EndToEnd:
+    """The decision model of ``method`` ('ts', 'ad' or 'e2e') for ``config``, its elementary
+    functions from ``math`` (``herding.portable``)."""
     try:
-        return METHODS[method](config)
+        return METHODS[method](config, math=math)
     except KeyError:
         raise ValueError(f"unknown method {method!r}; choose one of "
                          f"{', '.join(METHODS)}") from None
@@ -251,10 +268,11 @@ def make_decision_model(
 def recorded_params(driver: dict[str, Any]) -> dict[str, Any]:
     """The options a recorded trained network ran with, to rebuild it: its ``params``
     (``describe``); one recorded before they were (issue 13) decided by argmax with no start
-    delay."""
-    if "params" in driver:
-        return dict(driver["params"])
-    return {"decision": "argmax", "delay_min_s": 0.0, "delay_max_s": 0.0}
+    delay, and one recorded before the arithmetic was (issue 19) computed natively."""
+    params = dict(driver.get("params", {"decision": "argmax", "delay_min_s": 0.0,
+                                        "delay_max_s": 0.0}))
+    params.setdefault("arithmetic", "native")
+    return params
 
 
 def card_path(model_path: Path) -> Path:
@@ -290,16 +308,19 @@ class HybridController:
     shipped agent, 'ts', 'ad' or 'e2e'); the constructor takes an SB3 policy already in memory
     (as training's periodic evaluation does). ``decision``: 'argmax' or 'sampled';
     ``delay_min_s``/``delay_max_s``: the start delay, s (default: the method's,
-    ``START_DELAY_S``). See the module docstring.
+    ``START_DELAY_S``); ``arithmetic``: 'portable' or 'native'. See the module docstring.
     """
 
     def __init__(self, policy: Any, method: str, name: str, card: dict[str, Any] | None = None,
                  path: Path | None = None, decision: str = "argmax",
-                 delay_min_s: float | None = None, delay_max_s: float | None = None) -> None:
+                 delay_min_s: float | None = None, delay_max_s: float | None = None,
+                 arithmetic: str = "portable") -> None:
         if method not in METHODS:
             raise ModelError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
         if decision not in DECISIONS:
             raise ValueError(f"decision={decision!r}: choose one of {', '.join(DECISIONS)}")
+        if arithmetic not in ARITHMETICS:
+            raise ValueError(f"arithmetic={arithmetic!r}: choose one of {', '.join(ARITHMETICS)}")
         lo, hi = START_DELAY_S[method]
         lo = lo if delay_min_s is None else float(delay_min_s)
         hi = hi if delay_max_s is None else float(delay_max_s)
@@ -313,6 +334,9 @@ class HybridController:
         self.path = path
         self.decision = decision
         self.delay_s = (lo, hi)
+        self.arithmetic = arithmetic
+        self.math = PORTABLE if arithmetic == "portable" else NATIVE
+        self._net: PortableMLP | None = None
         self.model: TargetSelection | ActionDynamics | EndToEnd | None = None
         self._next = np.zeros(0, dtype=np.int64)
 
@@ -320,7 +344,7 @@ class HybridController:
     def load(cls, path: str | Path, expect_method: str | None = None,
              **options: Any) -> HybridController:
         """Load a model zip and check it against its card; ModelError names what is wrong.
-        ``options``: ``decision``, ``delay_min_s``, ``delay_max_s`` (see the class)."""
+        ``options``: ``OPTIONS`` (see the class)."""
         p = TRAINED / f"{path}.zip" if str(path) in METHODS else Path(path)
         if not p.exists():
             raise ModelError(f"{p}: no such model file")
@@ -342,10 +366,9 @@ class HybridController:
                              f"a {method!r} model for {card['n_targets']} targets reads {expected}")
         policy.set_training_mode(False)
         name = str(path) if str(path) in METHODS else p.stem
-        unknown = sorted(set(options) - {"decision", "delay_min_s", "delay_max_s"})
+        unknown = sorted(set(options) - set(OPTIONS))
         if unknown:
-            raise TypeError(f"{name} takes decision, delay_min_s and delay_max_s, "
-                            f"not {', '.join(unknown)}")
+            raise TypeError(f"{name} takes {', '.join(OPTIONS)}, not {', '.join(unknown)}")
         return cls(policy, method, name, card, p, **options)
 
     def describe(self) -> dict[str, Any]:
@@ -355,7 +378,7 @@ class HybridController:
                 "method": self.method, "sha256": self.card.get("sha256"),
                 "steps": self.card.get("steps"),
                 "params": {"decision": self.decision, "delay_min_s": self.delay_s[0],
-                           "delay_max_s": self.delay_s[1]}}
+                           "delay_max_s": self.delay_s[1], "arithmetic": self.arithmetic}}
 
     def _check(self, config: TaskConfig, model: TargetSelection | ActionDynamics) -> None:
         where = self.path or self.name
@@ -370,7 +393,7 @@ class HybridController:
     ) -> None:
         """Start afresh; the first decision is taken at the next ``act``."""
         if self.model is None or mask is None or self._next.shape[0] != state.batch:
-            self.model = make_decision_model(self.method, config)
+            self.model = make_decision_model(self.method, config, self.math)
             self._check(config, self.model)
             self._next = np.zeros(state.batch, dtype=np.int64)
             mask = np.ones(state.batch, dtype=bool)
@@ -395,24 +418,45 @@ class HybridController:
         return self.model.command(state, config, herder)
 
     def _actions(self, obs: np.ndarray, state: WorldState, herder: int) -> np.ndarray:
-        """(B, ...) actions by the decision rule: SB3's most likely action, or one drawn by
+        """(B, ...) actions by the decision rule: the most likely action, or one drawn by
         inverse transform (TS) or Box–Muller (AD, E2E) from the trial's own uniforms."""
-        import torch
-
-        with torch.no_grad():
+        if self.arithmetic == "portable":
+            out = self._portable_net()(obs)
             if self.decision == "argmax":
-                return self.policy.predict(obs, deterministic=True)[0]
-            dist = self.policy.get_distribution(torch.as_tensor(obs)).distribution
+                return np.argmax(out, 1) if self.method == "ts" else np.clip(out, -1.0, 1.0)
+            probs = softmax(out) if self.method == "ts" else None
+            if probs is None:
+                mean, std = out, self.math.exp(self._log_std())
+        else:
+            import torch
+
+            with torch.no_grad():
+                if self.decision == "argmax":
+                    return self.policy.predict(obs, deterministic=True)[0]
+                dist = self.policy.get_distribution(torch.as_tensor(obs)).distribution
+            probs = dist.probs.numpy().astype(np.float64) if self.method == "ts" else None
+            if probs is None:
+                mean = dist.mean.numpy().astype(np.float64)
+                std = dist.stddev.numpy().astype(np.float64)
         counter = state.frame.astype(np.int64) * 2 + herder
-        if self.method == "ts":
-            probs = dist.probs.numpy().astype(np.float64)
+        if probs is not None:
             u = uniform(state.seed, "agent_decision", counter, 1)
             return np.minimum((np.cumsum(probs, 1) < u).sum(1), probs.shape[1] - 1)
-        mean, std = dist.mean.numpy().astype(np.float64), dist.stddev.numpy().astype(np.float64)
         u = uniform(state.seed, "agent_decision", counter, 2 * mean.shape[1])
         k = mean.shape[1]
-        z = np.sqrt(-2.0 * np.log1p(-u[:, :k])) * np.cos(2.0 * np.pi * u[:, k:])
+        z = np.sqrt(-2.0 * self.math.log1p(-u[:, :k])) * self.math.cos(2.0 * np.pi * u[:, k:])
         return mean + std * z
+
+    def _portable_net(self) -> PortableMLP:
+        """The actor (hidden layers and action head) as a ``PortableMLP``, built once."""
+        if self._net is None:
+            self._net = PortableMLP.from_torch([*self.policy.mlp_extractor.policy_net,
+                                                self.policy.action_net])
+        return self._net
+
+    def _log_std(self) -> np.ndarray:
+        """(n,) the Gaussian's log standard deviations, float64 (AD, E2E)."""
+        return self.policy.log_std.detach().numpy().astype(np.float64)
 
 
 def _card_config(card: dict[str, Any]) -> TaskConfig:

@@ -206,19 +206,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from herding.record import read_trial
 
     trial = read_trial(args.file)
-    if args.check:
-        from policies.registry import make_described
-        from server.replay import compare_frames, rerun
-
-        result = compare_frames(trial, rerun(trial, make_described))
-        print(json.dumps(result, indent=1))
-        if result["identical"]:
-            print(f"{args.file}: the headless re-run gives the same {trial.frames} frames, bit "
-                  "for bit")
-            return 0
-        print(f"{args.file}: the re-run differs from frame {result['first_difference']} "
-              f"(largest gap {result['max_difference_m']:.3g} m)", file=sys.stderr)
-        return 1
+    if args.check or args.strict:
+        return _check_recording(args.file, trial, strict=args.strict or trial.commands is None)
     from server.app import ServerOptions, create_app
     from server.replay import ReplaySession
     from server.run import serve
@@ -238,6 +227,71 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         serve(app, args.host, args.port, banner=f"herding replay: {args.file} "
               f"({trial.frames} frames, outcome {trial.outcome.get('ended', trial.outcome)})")
     return 0
+
+
+def _check_recording(name: str, trial: Any, strict: bool) -> int:
+    """``herding replay --check`` (or ``--strict``): print the result as JSON and a line that
+    says it in words; 0 when it passes, 1 when not."""
+    from policies.registry import make_described
+    from server.replay import compare_frames, rerun, verify
+
+    if strict:
+        if trial.commands is None:
+            print(f"note: {name} holds no commands (not a live trial): checked by a "
+                  "closed-loop re-run", file=sys.stderr)
+        result = compare_frames(trial, rerun(trial, make_described))
+        print(json.dumps(result, indent=1))
+        if result["identical"]:
+            print(f"{name}: the closed-loop re-run gives the same {trial.frames} frames, bit "
+                  "for bit")
+            return 0
+        print(f"{name}: the closed-loop re-run differs from frame "
+              f"{result['first_difference']} (largest gap {result['max_difference_m']:.3g} m)"
+              + ("; it is bit for bit only on the platform that recorded it, and this one "
+                 "differs: use --check" if _platform_note(trial) else ""), file=sys.stderr)
+        return 1
+    from policies.netmath import describe_platform
+
+    result = verify(trial, make_described, describe_platform())
+    print(json.dumps(result, indent=1))
+    _platform_note(trial, result["platform_differs"])
+    world = result["world"]
+    if world["identical"]:
+        print(f"{name}: the world re-run from the recorded commands gives the same "
+              f"{trial.frames} frames, bit for bit")
+    else:
+        print(f"{name}: the world re-run from the recorded commands differs from frame "
+              f"{world['first_difference']} (largest gap {world['max_difference_m']:.3g} m)",
+              file=sys.stderr)
+    for d in result["decisions"]:
+        where = f"herder {d['herder']} ({d['driver']})"
+        if d["passes"]:
+            print(f"{name}: {where} re-decides every command within {result['tolerance']:g} "
+                  f"of its range (largest difference {d['max_difference']:.3g} m/s)")
+        else:
+            print(f"{name}: {where} differs beyond the tolerance at {d['over_tolerance']} of "
+                  f"{d['frames']} frames, first at frame {d['first_over']} (largest "
+                  f"{d['max_difference']:.3g} m/s)", file=sys.stderr)
+    return 0 if result["passes"] else 1
+
+
+def _platform_note(trial: Any, differ: list[str] | None = None) -> bool:
+    """Say on stderr which parts of the platform differ from the recording's; True if any."""
+    recorded = trial.meta.get("platform")
+    if recorded is None:
+        print("note: the recording does not say which platform made it (recorded before "
+              "issue 19)", file=sys.stderr)
+        return False
+    if differ is None:
+        from herding.machine import differences
+        from policies.netmath import describe_platform
+
+        differ = differences(recorded, describe_platform())
+    if differ:
+        print(f"note: recorded on another platform (differs in {', '.join(differ)}): the "
+              f"recording says {json.dumps({k: recorded.get(k) for k in differ})}",
+              file=sys.stderr)
+    return bool(differ)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -330,15 +384,23 @@ def register(sub: argparse._SubParsersAction) -> None:
     px.set_defaults(func=_cmd_proxy_config)
 
     rl = sub.add_parser(
-        "replay", help="play a recording back in the browser, or check it against a re-run",
+        "replay", help="play a recording back in the browser, or check it on this machine",
         description="Serve a page that plays the recorded trial in real time (Space plays and "
-        "pauses). With --check, run the trial again headless from its config and seed with the "
-        "recorded human inputs and agent, and say whether every frame is the same, bit for bit "
-        "(exit status 1 if not).",
+        "pauses). With --check, check the recording as any machine can: the world re-run from "
+        "the recorded commands must give every frame bit for bit, and each driver (the "
+        "person's recorded input events, the agent rebuilt from its description) must, fed "
+        "the recorded states, command what was recorded within a tolerance of 1e-6 of the "
+        "command's range; a driver beyond it is named with its first frame. With --strict, "
+        "run the trial again closed loop from its config and seed, the drivers steering, and "
+        "require every frame bit for bit: true on the platform that recorded it. Exit status "
+        "1 when the check fails.",
     )
     rl.add_argument("file", help="a recording (.jsonl or .jsonl.gz)")
-    rl.add_argument("--check", action="store_true", help="compare with a headless re-run; no "
-                    "server")
+    rl.add_argument("--check", action="store_true", help="check the recording (the world from "
+                    "its commands, the drivers' decisions); no server. A recording without "
+                    "commands (not a live trial) is checked as by --strict")
+    rl.add_argument("--strict", action="store_true", help="check by a closed-loop re-run, "
+                    "bit for bit (the platform that recorded it); no server")
     rl.add_argument("--host", default="127.0.0.1", help="interface (default 127.0.0.1)")
     rl.add_argument("--port", type=int, default=8000, help="port (default 8000)")
     rl.set_defaults(func=_cmd_replay)

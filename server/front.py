@@ -50,7 +50,7 @@ from dataclasses import dataclass
 from http import HTTPStatus
 
 from server.ids import WORKER_NAME
-from server.limits import MAX_BODY_BYTES, MAX_HEADER_BYTES
+from server.limits import ACCEPT_BURST, MAX_BODY_BYTES, MAX_HEADER_BYTES
 from server.plain import MESSAGES, plain_page
 
 __all__ = ["HEAD_TIMEOUT_S", "SESSION_PATHS", "Front", "Request", "Worker", "parse_head", "route"]
@@ -185,8 +185,10 @@ class Front:
 
     async def serve(self, sock: socket.socket, stopped: asyncio.Event) -> None:
         """Answer connections on the listening socket ``sock`` until ``stopped`` is set."""
+        # At most ACCEPT_BURST connections accepted per wake-up: their descriptors are open
+        # before the cap can refuse any, and the descriptor reserve holds one burst.
         server = await asyncio.start_server(self._connection, sock=sock,
-                                            limit=MAX_HEADER_BYTES)
+                                            limit=MAX_HEADER_BYTES, backlog=ACCEPT_BURST)
         async with server:
             await stopped.wait()
 

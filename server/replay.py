@@ -1,11 +1,16 @@
-"""Playing a recording back in the browser, and checking it against a headless re-run.
+"""Playing a recording back in the browser, and checking it on any machine.
 
 ``ReplaySession`` shows a recorded trial in real time in the same play page (Space plays and
-pauses; at the end, Space plays it again from the start). ``rerun`` runs the recorded trial
-again headless, from its config and seed, with the recorded human inputs
-(``policies.human.InputReplayController``) and the recorded agent partner, and
-``compare_frames`` says whether the frames are the same, bit for bit: the recording is a
-faithful replay when they are.
+pauses; at the end, Space plays it again from the start).
+
+Checking (``herding replay --check``): ``verify`` applies the replay contract of
+``herding.verify`` to a live recording: the world re-run from the recorded commands must give
+the same frames bit for bit (on any machine), and each driver, rebuilt from its recorded
+description (a person from their recorded input events, an agent by ``make_partner``), re-decides
+on the recorded states within ``herding.verify.TOLERANCE`` of the recorded commands.
+``rerun`` is the strict check (``--strict``): the trial run again headless, closed loop, from
+its config and seed, with the recorded human inputs and the recorded agent; ``compare_frames``
+says whether the frames are the same, bit for bit, which holds on the platform that recorded it.
 """
 
 from __future__ import annotations
@@ -20,17 +25,19 @@ import numpy as np
 from herding.config import TaskConfig
 from herding.drivers import Controller
 from herding.dynamics import containment
+from herding.machine import differences
 from herding.measures import inside
 from herding.outcome import classify_outcome
 from herding.record import Trial
 from herding.rollout import run
+from herding.verify import TOLERANCE, redecide, world_from_commands
 from herding.world import WorldState
 from policies.human import InputReplayController
 from server.clock import sleep_until
 from server.stage import Stage
 from server.states import SessionState
 
-__all__ = ["ReplaySession", "compare_frames", "rerun"]
+__all__ = ["ReplaySession", "compare_frames", "rerun", "verify"]
 
 
 def rerun(trial: Trial, make_partner: Callable[[dict[str, Any]], Controller]) -> Trial:
@@ -42,18 +49,7 @@ def rerun(trial: Trial, make_partner: Callable[[dict[str, Any]], Controller]) ->
     with the re-run's own completion time."""
     if trial.config is None or trial.seed is None:
         raise ValueError("only a simulated trial (with its config and seed) can be re-run")
-    drivers: list[Controller] = []
-    for h, d in enumerate(trial.drivers):
-        if d.get("name") == "human":
-            drivers.append(InputReplayController(e for e in trial.inputs if e.get("herder") == h))
-        else:
-            partner = make_partner(d)
-            now = getattr(partner, "describe", dict)().get("sha256")
-            if d.get("sha256") and now != d["sha256"]:
-                raise ValueError(f"herder {h} was {d['name']} with model sha256 "
-                                 f"{d['sha256'][:12]}…, but {d.get('path') or d['name']} is "
-                                 f"now {str(now)[:12]}…: the re-run would not be the same agent")
-            drivers.append(partner)
+    drivers = [_driver(trial, h, d, make_partner) for h, d in enumerate(trial.drivers)]
     out = run(trial.config, [trial.seed], drivers, max_frames=trial.frames - 1)
     n = out.herder_pos.shape[0]
     reason = trial.outcome.get("abort_reason")
@@ -64,6 +60,40 @@ def rerun(trial: Trial, make_partner: Callable[[dict[str, Any]], Controller]) ->
                  time_s=np.arange(n) * trial.config.dt, herder_pos=out.herder_pos[:, 0],
                  target_pos=out.target_pos[:, 0], herder_vel=out.herder_vel[:, 0],
                  target_vel=out.target_vel[:, 0], outcome={**outcome.to_dict(), "frames": n})
+
+
+def _driver(trial: Trial, herder: int, described: dict[str, Any],
+            make_partner: Callable[[dict[str, Any]], Controller]) -> Controller:
+    """The recorded driver of ``herder`` rebuilt: a person's recorded input events replayed,
+    or the agent ``make_partner(described)``, refused (ValueError) when its model file is no
+    longer the one recorded."""
+    if described.get("name") == "human":
+        return InputReplayController(e for e in trial.inputs if e.get("herder") == herder)
+    partner = make_partner(described)
+    now = getattr(partner, "describe", dict)().get("sha256")
+    if described.get("sha256") and now != described["sha256"]:
+        raise ValueError(f"herder {herder} was {described['name']} with model sha256 "
+                         f"{described['sha256'][:12]}…, but "
+                         f"{described.get('path') or described['name']} is now "
+                         f"{str(now)[:12]}…: the re-run would not be the same agent")
+    return partner
+
+
+def verify(trial: Trial, make_partner: Callable[[dict[str, Any]], Controller],
+           here: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The replay contract (``herding.verify``) on a live recording: the world from its
+    commands, every driver's decisions, and the platform it was recorded on against ``here``
+    (this machine's, ``policies.netmath.describe_platform``). ``passes``: the world is bit for
+    bit and every driver within the tolerance."""
+    world, states = world_from_commands(trial)
+    decisions = redecide(trial, states,
+                         lambda h, d: _driver(trial, h, d, make_partner))
+    recorded = trial.meta.get("platform")
+    return {"passes": world.identical and all(d.passes for d in decisions),
+            "world": world.to_dict(), "decisions": [d.to_dict() for d in decisions],
+            "tolerance": TOLERANCE,
+            "platform_differs": (None if recorded is None or here is None
+                                 else differences(recorded, here))}
 
 
 def compare_frames(recorded: Trial, rerun_trial: Trial) -> dict[str, Any]:

@@ -35,6 +35,7 @@ from herding.measures import inside
 from herding.rollout import TrialRunner
 from herding.world import reset
 from policies.human import ReleaseEvent
+from policies.netmath import describe_platform
 from server.clock import TrialClock
 from server.joining import new_code
 from server.protocol import Protocol, TrialPlan
@@ -358,6 +359,7 @@ class Session(Stage):
             "position": plan.describe(),
             "partner": plan.block.partner,
             "created_unix": time.time(),
+            "platform": describe_platform(),
         }
         trial = LiveTrial(plan, runner, described, recording_path(folder, self.id, plan), meta)
         if not self._take_slot():

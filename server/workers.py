@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from server.front import Front, Worker
-from server.limits import MAX_CONNECTIONS, connection_cap
+from server.limits import MAX_CONNECTIONS, connection_cap, limit_log_repeats
 from server.proxyconf import parse_upstream
 from server.run import bind, show_url
 from server.store import FolderLock, recover_partials
@@ -152,6 +152,7 @@ def run_front(count: int, remote: list[Worker], worker_argv: list[str], recordin
         raise ValueError(f"two workers share a name: {names}")
     front = Front([lw.worker for lw in local] + remote, token, trusted_proxies,
                   connection_cap(MAX_CONNECTIONS))
+    limit_log_repeats()  # a flood of bad requests or refused connections logs a few lines
     return asyncio.run(_main(front, local, remote, public, host, banner, experimenter,
                              open_path))
 

@@ -62,9 +62,10 @@ def test_recorded_params_rebuild_the_agent_and_legacy_hybrids_mean_no_delay():
     assert again.describe()["params"] == agent.describe()["params"]
     legacy = {"name": "ad", "path": "trained/ad.zip", "method": "ad", "sha256": "x"}
     assert recorded_params(legacy) == {"decision": "argmax", "delay_min_s": 0.0,
-                                       "delay_max_s": 0.0}
+                                       "delay_max_s": 0.0, "arithmetic": "native"}
     rebuilt = registry.make_described(legacy | {"path": agent.describe()["path"]})
     assert rebuilt.delay_s == (0.0, 0.0) and rebuilt.decision == "argmax"
+    assert rebuilt.arithmetic == "native"
     assert registry.make_described(agent.describe()).describe()["params"] == \
         agent.describe()["params"]
 

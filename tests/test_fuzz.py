@@ -81,7 +81,9 @@ def running(tmp_path_factory):
     with two sessions: one fuzzed, one played normally beside it."""
     tmp = tmp_path_factory.mktemp("fuzz")
     proto = tmp / "short.toml"
-    proto.write_text(PROTOCOL.format(partner="dpmp", trials=1, length=60.0))
+    # Trials far longer than the test: they end when it closes its players, not by a clock
+    # that a loaded machine could outrun.
+    proto.write_text(PROTOCOL.format(partner="dpmp", trials=1, length=3600.0))
     proc, base, _ = serve_in_subprocess(proto, tmp / "recordings")
     opts = SimpleNamespace(recordings=tmp / "recordings")
     try:
@@ -132,7 +134,7 @@ def test_every_bad_message_gets_a_clear_error_and_every_session_keeps_ticking(ru
         assert status["state"] == "running"
     for p in (quiet, fuzzed):
         p.close()
-    deadline = time.monotonic() + 10
+    deadline = time.monotonic() + 120  # the grace period, then the abort: wait for the files
     while len(list(opts.recordings.rglob("*.jsonl.gz"))) < 2 and time.monotonic() < deadline:
         time.sleep(0.1)
     worst = 0.0

@@ -114,6 +114,11 @@ def test_a_keyboard_trial_is_recorded_and_replays_bit_for_bit(short, tmp_path):
     again = rerun(trial, registry.make_described)
     assert compare_frames(trial, again)["identical"]
     assert cli.main(["replay", str(path), "--check"]) == 0
+    assert cli.main(["replay", str(path), "--strict"]) == 0
+    # the header says which platform made it: what can change an agent's last bits
+    assert trial.meta["platform"]["numpy"] == np.__version__
+    assert {"cpu", "cpu_flags", "numpy_simd", "blas", "kernel", "torch"} <= set(
+        trial.meta["platform"])
 
 
 def test_recordings_list_csv_download_and_no_escape(short):

@@ -159,6 +159,15 @@ def session_of(app, state: str | None = None, timeout_s: float = 60):
         time.sleep(0.02)
 
 
+def wait_until(condition, what: str, timeout_s: float = 120) -> None:
+    """Until ``condition()`` is true (polled), however loaded the machine; fails naming
+    ``what`` after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, f"{what} did not happen in {timeout_s} s"
+        time.sleep(0.02)
+
+
 def field_clear(page: Page) -> None:
     """The display and the panel leave the field (walls included) uncovered."""
     page.wait_for_function("window.herding.view && window.herding.view.height > 0",
@@ -307,7 +316,9 @@ def test_every_other_page_a_person_can_meet(browser, tmp_path):
 
 
 def test_a_reload_mid_trial_rejoins_the_running_trial(browser, tmp_path):
-    app = study_app(tmp_path, study_files(tmp_path, one_block(12.0)))
+    # A trial and a grace period far longer than a reload on a loaded machine; the test ends
+    # the trial itself once the reloaded page is back in it.
+    app = study_app(tmp_path, study_files(tmp_path, one_block(3600.0)), grace_s=600.0)
     with serving(app) as base:
         page = browser.new_page(viewport={"width": 1280, "height": 720})
         page.goto(link(base, "R1"))
@@ -315,19 +326,23 @@ def test_a_reload_mid_trial_rejoins_the_running_trial(browser, tmp_path):
         wait_state(page, "ready")
         page.keyboard.press("Space")
         session = session_of(app, "running")
+        frames_before = session.status().get("frame", 0)
         page.reload()
         status = wait_state(page, "running")
-        assert status["trial"] == 1
-        page.wait_for_function("window.herding.status.state === 'feedback'", timeout=60e3)
-        assert "stopped" not in page.inner_text("#herding-panel")
+        assert status["trial"] == 1 and status["frame"] > frames_before
+        assert session.state == "running" and session.recordings == []  # the same trial
+        session.close()  # ends the trial (kept, aborted: "the server shut down")
         page.close()
     (path,) = sorted((tmp_path / "recordings").rglob("*.jsonl.gz"))
-    assert read_trial(path).outcome["ended"] in ("time limit", "success")
-    assert session.recordings == [str(path)]
+    trial = read_trial(path)
+    assert trial.outcome["abort_reason"] == "the server shut down"
+    assert trial.frames > frames_before and session.recordings == [str(path)]
 
 
 def test_a_second_tab_takes_over_and_the_first_says_so(browser, tmp_path):
-    app = study_app(tmp_path, study_files(tmp_path, one_block(10.0)), grace_s=2.0)
+    # The trial is far longer than the test: it ends when the second tab goes, whatever the
+    # machine's load (a 10 s trial once ended before the key press arrived).
+    app = study_app(tmp_path, study_files(tmp_path, one_block(3600.0)), grace_s=2.0)
     with serving(app) as base:
         first = browser.new_page(viewport={"width": 1280, "height": 720})
         first.goto(link(base, "T1"))
@@ -343,12 +358,14 @@ def test_a_second_tab_takes_over_and_the_first_says_so(browser, tmp_path):
         shot(first, "taken-over")
         first.close()  # closing the old tab stops nothing
         second.keyboard.down("KeyD")
-        second.wait_for_function("window.herding.status.state === 'feedback'", timeout=60e3)
+        wait_until(lambda: "right" in session.seats[0].human.input.keys, "the key press")
         second.keyboard.up("KeyD")
-        second.close()
+        second.close()  # the second tab goes too: after the grace period the trial stops
+        wait_until(lambda: list((tmp_path / "recordings").rglob("*.jsonl.gz")), "the recording")
     (path,) = sorted((tmp_path / "recordings").rglob("*.jsonl.gz"))
     trial = read_trial(path)
-    assert trial.outcome["ended"] in ("time limit", "success")
+    assert trial.outcome["ended"] == "aborted" and "lost the connection" in \
+        trial.outcome["abort_reason"]
     assert session.recordings == [str(path)]
     assert any(e["kind"] == "key" and e["key"] == "right" for e in trial.inputs)
 

@@ -1,0 +1,151 @@
+"""The portable elementary functions and networks: accurate, and the same bits under any
+dispatch; the trained agents' portable decisions."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from herding import portable
+from herding.config import preset
+from herding.world import reset
+from policies.netmath import PortableMLP, dense, softmax
+
+RNG = np.random.default_rng(7)
+X = np.concatenate([RNG.normal(size=20000) * 3, RNG.uniform(-1e-9, 1e-9, 500),
+                    RNG.uniform(-30, 30, 5000), [0.0, -0.0, 1.0, -1.0, np.pi, -np.pi / 2]])
+Y = RNG.normal(size=X.size)
+
+
+def _ulps(a: np.ndarray, b: np.ndarray) -> float:
+    """The largest difference of a from b in units of b's last place."""
+    return float(np.max(np.abs(a - b) / np.spacing(np.maximum(np.abs(b), 1e-300))))
+
+
+@pytest.mark.parametrize("name, args, reference", [
+    ("sin", (X,), np.sin), ("cos", (X,), np.cos), ("tanh", (X,), np.tanh),
+    ("exp", (X,), np.exp), ("expm1", (X,), np.expm1), ("log", (np.abs(X) + 1e-300,), np.log),
+    ("log1p", (np.abs(X) - 0.999,), np.log1p), ("atan2", (X, Y), np.arctan2),
+    ("atan2", (Y * 1e-3, X), np.arctan2),
+])
+def test_each_function_is_within_a_few_units_in_the_last_place(name, args, reference):
+    ours = getattr(portable, name)(*args)
+    assert _ulps(ours, reference(*args)) <= 4.0
+
+
+def test_signs_zeros_and_limits_are_as_the_c_library_gives_them():
+    for y in (0.0, -0.0, 2.0, -2.0):
+        for x in (0.0, -0.0, 3.0, -3.0):
+            ours, ref = portable.atan2(y, x), np.arctan2(y, x)
+            assert ours == ref and np.signbit(ours) == np.signbit(ref), (y, x)
+    assert portable.atan2(1.0, 0.0) == np.pi / 2 and portable.atan2(1.0, -0.0) == np.pi / 2
+    t = portable.tanh(np.array([0.0, -0.0, 25.0, -25.0, 1e-20]))
+    assert list(t) == [0.0, 0.0, 1.0, -1.0, 1e-20] and np.signbit(t[1])
+    assert portable.exp(0.0) == 1.0 and portable.exp(800.0) == np.inf
+    assert portable.exp(-800.0) == 0.0 and portable.log(1.0) == 0.0
+    assert portable.log(0.0) == -np.inf and np.isnan(portable.log(-1.0))
+    assert portable.log1p(1e-300) == 1e-300
+    assert np.isnan(portable.sin(np.inf)) and np.isnan(portable.tanh(np.nan))
+
+
+_HASH = """
+import hashlib, numpy as np
+from herding import portable as P
+rng = np.random.default_rng(0); x = rng.normal(size=50000) * 4; y = rng.normal(size=x.size)
+parts = [P.sin(x), P.cos(x), P.tanh(x), P.exp(x), P.log1p(np.abs(x)), P.atan2(x, y),
+         np.tanh(x)]
+print(hashlib.sha256(b"".join(p.tobytes() for p in parts[:-1])).hexdigest(),
+      hashlib.sha256(parts[-1].tobytes()).hexdigest())
+"""
+
+
+def test_the_same_bits_with_every_simd_path_numpy_has():
+    try:
+        from numpy._core._multiarray_umath import __cpu_dispatch__
+    except ImportError:
+        from numpy.core._multiarray_umath import __cpu_dispatch__
+    results = []
+    for disabled in ("", " ".join(__cpu_dispatch__[1:]), " ".join(__cpu_dispatch__)):
+        env = {**os.environ, "NPY_DISABLE_CPU_FEATURES": disabled}
+        done = subprocess.run([sys.executable, "-c", _HASH], env=env, capture_output=True,
+                              text=True, timeout=120, check=True)
+        results.append(done.stdout.split())
+    assert len({ours for ours, _ in results}) == 1
+    # (numpy's own np.tanh is the reference that may differ: on x86 with AVX2 it does)
+
+
+def test_a_dense_layer_sums_in_an_order_that_does_not_depend_on_the_batch():
+    w, b = RNG.normal(size=(7, 13)), RNG.normal(size=7)
+    x = RNG.normal(size=(9, 13))
+    whole = dense(x, w, b)
+    for i in range(9):
+        assert np.array_equal(dense(x[i:i + 1], w, b)[0], whole[i])
+    assert np.allclose(whole, x @ w.T + b, rtol=1e-13, atol=1e-13)
+
+
+def test_a_portable_mlp_computes_what_torch_computes():
+    torch = pytest.importorskip("torch")
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Linear(12, 32), torch.nn.Tanh(), torch.nn.Linear(32, 32),
+                              torch.nn.Tanh(), torch.nn.Linear(32, 3)).double()
+    x = RNG.uniform(-1, 1, size=(50, 12))
+    ours = PortableMLP.from_torch(list(net))(x)
+    with torch.no_grad():
+        ref = net(torch.as_tensor(x)).numpy()
+    assert np.allclose(ours, ref, rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="ReLU"):
+        PortableMLP.from_torch([torch.nn.Linear(2, 2), torch.nn.ReLU()])
+    with pytest.raises(ValueError, match="shape"):
+        PortableMLP.from_torch(list(net))(x[:, :5])
+
+
+def test_softmax_sums_to_one_and_keeps_the_order():
+    logits = RNG.normal(size=(20, 4)) * 5
+    p = softmax(logits)
+    assert np.allclose(p.sum(1), 1.0) and np.array_equal(p.argmax(1), logits.argmax(1))
+
+
+@pytest.mark.parametrize("name", ["ts", "ad", "e2e", "ad-sampled", "ts-sampled"])
+def test_a_portable_agent_decides_as_its_torch_network_does_up_to_float32(name):
+    """The same network either way: where torch's float32 decision is not a near tie, the
+    portable float64 one is the same action to float32's precision; a world decided alone is
+    decided as in a batch."""
+    from policies import registry
+
+    config = preset("paper")
+    state = reset(config, list(range(40)))
+    native = registry.make(name, arithmetic="native")
+    ours = registry.make(name)
+    assert ours.describe()["params"]["arithmetic"] == "portable"
+    for c in (native, ours):
+        c.reset(state, config, 1)
+    obs = ours.model.observe(state, config, 1)
+    a, b = native._actions(obs, state, 1), ours._actions(obs, state, 1)
+    if name.startswith("ts"):
+        assert np.mean(a == b) >= 0.95
+    else:
+        assert np.allclose(a, b, atol=1e-5)
+    alone = ours._actions(obs[3:4], reset(config, [3]), 1)
+    assert np.array_equal(alone[0], b[3])
+
+
+def test_a_recording_without_the_arithmetic_is_rebuilt_native():
+    from policies.hybrid import recorded_params
+
+    assert recorded_params({"name": "ad"})["arithmetic"] == "native"
+    assert recorded_params({"name": "ad", "params": {"decision": "sampled", "delay_min_s": 0.3,
+                                                     "delay_max_s": 1.2}})["arithmetic"] == "native"
+    kept = {"decision": "argmax", "delay_min_s": 0.0, "delay_max_s": 0.0,
+            "arithmetic": "portable"}
+    assert recorded_params({"name": "ts", "params": kept}) == kept
+
+
+def test_an_unknown_arithmetic_is_a_clear_error():
+    from policies import registry
+
+    with pytest.raises(ValueError, match=r"arithmetic='fast'.*native, portable"):
+        registry.make("ad", arithmetic="fast")
