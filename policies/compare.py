@@ -102,6 +102,8 @@ C2ST_PERMUTATIONS = 100
 """Label permutations of the two-sample test (each runs the whole cross-validation again)."""
 C2ST_TOP = 8
 """Features listed per comparison, by univariate AUC's distance from 0.5."""
+PAIR_MARKERS = ("v", "^", "s", "D", "P", "X", "<", ">")
+"""Markers of the left-out expert pairs in ``plot_c2st``, in pair order."""
 
 
 @dataclass
@@ -671,8 +673,7 @@ def format_c2st(c2st: dict[str, Any]) -> list[str]:
                         _num(f["median_experts"]), _num(f["median_group"])]
                        for f in d["top_features"]])]
     pairs = c2st["per_pair"]
-    agents = sorted({a for row in pairs.values() for a in row["c2st"]},
-                    key=lambda a: next(i for i, r in enumerate(pairs.values()) if a in r["c2st"]))
+    agents = list(dict.fromkeys(a for row in pairs.values() for a in row["c2st"]))
     if not pairs or not agents:
         return lines
     rows = []
@@ -716,11 +717,13 @@ def format_c2st(c2st: dict[str, Any]) -> list[str]:
 def plot_c2st(c2st: dict[str, Any], path: str, title: str = "") -> None:
     """Left: each group's two-sample accuracy against the experts with its interval, the
     middle 95 % of its permuted accuracies (grey) and each left-out pair's accuracy (small
-    markers). Right: the univariate AUC of the most separating features per group."""
+    markers). Right: the most separating features per group (by univariate AUC, written
+    beside each bar), as the standardised difference of means."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
     tested = {n: d for n, d in c2st["against_experts"].items() if "skipped" not in d}
     fig, (left, right) = plt.subplots(1, 2, figsize=(13, 0.9 * max(4, len(tested) * 2) + 1.5),
@@ -736,21 +739,24 @@ def plot_c2st(c2st: dict[str, Any], path: str, title: str = "") -> None:
         left.errorbar([100 * d["accuracy"]], [i], color=colour, fmt="o", capsize=4,
                       xerr=[[100 * (d["accuracy"] - d["ci95"][0])],
                             [100 * (d["ci95"][1] - d["accuracy"])]])
-        for pair, row in c2st["per_pair"].items():
+        for k, row in enumerate(c2st["per_pair"].values()):
             held = row["c2st"].get(name)
             if held and "skipped" not in held:
-                left.plot(100 * held["accuracy"], i - 0.25, marker="v", ls="", color=colour,
-                          alpha=0.7, ms=6)
-                left.annotate(pair.replace("pair ", ""), (100 * held["accuracy"], i - 0.25),
-                              textcoords="offset points", xytext=(0, -10), ha="center",
-                              fontsize=7, color=colour)
+                left.plot(100 * held["accuracy"], i + 0.15 + 0.07 * k, ls="", color=colour,
+                          marker=PAIR_MARKERS[k % len(PAIR_MARKERS)], ms=5, alpha=0.8)
     left.axvline(50, color="black", lw=0.8, ls="--")
     left.set_yticks(range(len(names)), names)
     left.set_ylim(len(names) - 0.4, -0.7)
     left.set_xlim(0, 102)
     left.set_xlabel("balanced accuracy against the experts, % (50 = indistinguishable)")
-    left.set_title("circle: cross-validated [95%]; grey: permuted labels;\n"
-                   "▼: the expert pair (number) left out", fontsize=9)
+    left.set_title("circle: cross-validated [95%]; grey: the middle 95% of the permuted\n"
+                   "labels' accuracies; below: each expert pair left out", fontsize=9)
+    pair_handles = [Line2D([], [], ls="", color="0.3", ms=5,
+                           marker=PAIR_MARKERS[k % len(PAIR_MARKERS)], label=pair)
+                    for k, pair in enumerate(c2st["per_pair"])]
+    if pair_handles and names:
+        left.legend(handles=pair_handles, fontsize=7, loc="upper left", title="left out",
+                    title_fontsize=7)
     left.grid(alpha=0.3, axis="x")
     height = 0.8 / max(1, len(names))
     labels: list[str] = []
@@ -763,16 +769,23 @@ def plot_c2st(c2st: dict[str, Any], path: str, title: str = "") -> None:
         colour = "0.45" if name == "novices" else colours[i % len(colours)]
         feats = tested[name]["top_features"]
         right.barh([index[f["label"]] + (i - (len(names) - 1) / 2) * height for f in feats],
-                   [f["auc"] - 0.5 for f in feats], height=height, left=0.5, color=colour,
-                   label=name)
-    right.axvline(0.5, color="black", lw=0.8)
+                   [0.0 if f["cohens_d"] is None else f["cohens_d"] for f in feats],
+                   height=height, color=colour, label=name)
+        for f in feats:
+            if f["cohens_d"] is not None:
+                right.annotate(f"{f['auc']:.2f}", (f["cohens_d"], index[f["label"]]
+                                                   + (i - (len(names) - 1) / 2) * height),
+                               textcoords="offset points", va="center", fontsize=6,
+                               xytext=(3 if f["cohens_d"] >= 0 else -3, 0),
+                               ha="left" if f["cohens_d"] >= 0 else "right")
+    right.axvline(0, color="black", lw=0.8)
     right.set_yticks(range(len(labels)), labels, fontsize=7)
     right.invert_yaxis()
-    right.set_xlim(0, 1)
-    right.set_xlabel("univariate AUC = P(group > experts)")
-    right.set_title("the most separating features", fontsize=9)
+    right.set_xlabel("difference of means, group − experts, in pooled sds (Cohen's d)")
+    right.set_title("the most separating features (by univariate AUC, written beside each "
+                    "bar)", fontsize=9)
     if names:
-        right.legend(fontsize=8, loc="lower right")
+        right.legend(fontsize=8, loc="best")
     right.grid(alpha=0.3, axis="x")
     fig.suptitle(title or "Classifier two-sample tests against the experts", fontsize=11)
     fig.tight_layout()
