@@ -121,6 +121,12 @@ class Hyperparameters:
     curriculum: str = "default"
     """Which curricula: 'default' (``CURRICULA``) or 'paper' (``PAPER_CURRICULA``, §4.2 as
     written)."""
+    success_bootstrap: int = 0
+    """0: a success ends the episode as a terminal state (the paper, as far as it says). 1:
+    the learner bootstraps the value of the state reached at a success, as at a time-out (the
+    trial still ends). A variant, not the paper's: with the paper's reward (+0.01 a frame per
+    target inside) and γ = 0.99, ending at success forfeits that stream, worth more than the
+    10 s hold (``benchmarks/results/scratch_audit.md``)."""
     obs_scale: str = "stage"
     """Observations are positions ÷ the field's half-size and velocities ÷ their limits.
     'stage': the field of the running curriculum stage (so in AD's curriculum the same place
@@ -130,7 +136,7 @@ class Hyperparameters:
 
     def __post_init__(self) -> None:
         may_be_zero = {"ent_coef", "clone_worlds", "clone_epochs", "max_grad_norm",
-                       "normalize_reward", "value_clip"}
+                       "normalize_reward", "value_clip", "success_bootstrap"}
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name in CHOICES:
@@ -144,7 +150,7 @@ class Hyperparameters:
                 continue
             if not np.isfinite(v) or v < 0 or (v == 0 and f.name not in may_be_zero):
                 raise ValueError(f"hyperparameter {f.name}={v!r} must be positive and finite")
-        for name in ("normalize_reward", "value_clip"):
+        for name in ("normalize_reward", "value_clip", "success_bootstrap"):
             if getattr(self, name) not in (0, 1):
                 raise ValueError(f"hyperparameter {name}={getattr(self, name)!r}: 0 or 1")
 
@@ -628,7 +634,8 @@ def train(
     # scaled by a running estimate of the return's spread (training only; play is unchanged).
     # With normalize_reward=0 the wrapper passes the rewards through (it still keeps the
     # statistics, so checkpoints and resumes are the same either way).
-    env = VecNormalize(LengthMonitor(HerdingVecEnv(core)), norm_obs=False,
+    env = VecNormalize(LengthMonitor(HerdingVecEnv(core, bool(hp.success_bootstrap))),
+                       norm_obs=False,
                        norm_reward=bool(hp.normalize_reward), gamma=hp.gamma)
     schedules = _schedules(hp)
     grad_clip = hp.max_grad_norm or float("inf")  # 0: no clip (a clip at ∞ changes nothing)

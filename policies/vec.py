@@ -2,7 +2,9 @@
 
 Each row (herder of a world) is one of SB3's environments. Ended rows carry
 ``terminal_observation`` and ``TimeLimit.truncated`` in their info, as SB3 expects, and
-``success``; wrap it in SB3's ``VecMonitor`` for episode statistics.
+``success``; wrap it in SB3's ``VecMonitor`` for episode statistics. With
+``success_bootstraps`` a row that ended at success is reported as truncated too, so the learner
+bootstraps the value of the state it reached instead of counting the success terminal.
 """
 
 from __future__ import annotations
@@ -26,8 +28,9 @@ class HerdingVecEnv(VecEnv):
     (``policies.hybrid``: target selection or action dynamics).
     """
 
-    def __init__(self, core: BatchedHerding) -> None:
+    def __init__(self, core: BatchedHerding, success_bootstraps: bool = False) -> None:
         self.core = core
+        self.success_bootstraps = success_bootstraps
         self.render_mode = None
         self._actions: np.ndarray | None = None
         super().__init__(core.num_rows, core.observation_space, core.action_space)
@@ -64,7 +67,8 @@ class HerdingVecEnv(VecEnv):
         for row, final in r["terminal_obs"].items():
             infos[row] = {
                 "terminal_observation": final,
-                "TimeLimit.truncated": bool(r["truncated"][row]),
+                "TimeLimit.truncated": bool(r["truncated"][row] or (
+                    self.success_bootstraps and r["terminated"][row])),
                 "success": bool(r["success"][row]),
             }
         return r["obs"], r["reward"], dones, infos

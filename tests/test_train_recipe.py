@@ -120,6 +120,27 @@ def test_task_scaled_observations_keep_their_meaning_in_a_smaller_field():
         assert np.allclose(stage_obs[:, 0] * stage.half_width, own[:, 0], atol=1e-6)
 
 
+def test_success_can_bootstrap_like_a_time_out():
+    from policies.vec import HerdingVecEnv
+
+    quick = preset("paper", n_targets=2, spawn_half_x=0.03, spawn_half_y=0.03,
+                   success_hold_s=0.1)
+    for bootstraps in (False, True):  # two targets spawn inside: success after 0.1 s
+        core = BatchedHerding(quick, lambda c: make_decision_model("ts", c), 2, seed=0)
+        env = HerdingVecEnv(core, bootstraps)
+        env.reset()
+        for _ in range(3):
+            env.step_async(np.zeros(4, dtype=np.int64))
+            _, _, dones, infos = env.step_wait()
+            if dones.any():
+                break
+        ended = [i for i in infos if "terminal_observation" in i]
+        assert ended and all(i["success"] for i in ended)
+        assert all(i["TimeLimit.truncated"] is bootstraps for i in ended)
+    assert Hyperparameters().success_bootstrap == 0
+    assert paper_hyperparameters("ts").success_bootstrap == 0
+
+
 def _short_evaluations(monkeypatch):
     """Periodic and final evaluations of one 2-s trial, as tests/test_train_resume.py does."""
     evaluate = policies.train.evaluate_policy_success
