@@ -121,7 +121,14 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     for name in agents:
         if agents.count(name) > 1:
             raise ConfigError(f"--agents: {name!r} is named twice")
-    _check_agents(agents, "--agents", "agent")
+    _check_agents([a for a in agents if not compare.is_fitted_path(a)], "--agents", "agent")
+    for path in (a for a in agents if compare.is_fitted_path(a)):
+        from policies.fitted import read_model
+
+        read_model(path)  # a missing or malformed model file fails here, not later
+    if args.c2st:
+        compare.require_fit_extra("the classifier two-sample test (--c2st, on by default; "
+                                  "--no-c2st skips it)")
     for flag, value in (("--trials", args.trials), ("--bootstrap", args.bootstrap),
                         ("--c2st-repeats", args.c2st_repeats)):
         if value < 1:
@@ -355,7 +362,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "recordings (*.jsonl, *.jsonl.gz)")
     co.add_argument("--agents", default="dpmp,dpmp-coc,ts,ad",
                     help="comma-separated agents, each run as a pair with itself (default "
-                    "dpmp,dpmp-coc,ts,ad; also still or a path to a trained model .zip)")
+                    "dpmp,dpmp-coc,ts,ad; also still, a path to a trained model .zip or to a "
+                    "fitted herder .json of herding fit)")
     co.add_argument("--preset", default="lab-2020",
                     help="the agents' task; must match the experts' layout apart from the "
                     "speed limit and the start (default lab-2020)")

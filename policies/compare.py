@@ -35,11 +35,12 @@ import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from herding.config import TaskConfig
+from herding.config import ConfigError, TaskConfig
 from herding.files import atomic_write
 from herding.humans import human_group, lab_labels
 from herding.measures import (
@@ -74,10 +75,13 @@ __all__ = [
     "compare",
     "format_c2st",
     "format_report",
+    "is_fitted_path",
+    "make_agent",
     "measure_group",
     "pair_label",
     "plot_c2st",
     "plot_distributions",
+    "require_fit_extra",
     "run_agent",
     "start_state",
     "tests_against_experts",
@@ -176,6 +180,42 @@ def start_state(config: TaskConfig, seeds: np.ndarray, starts: Sequence[Trial]) 
     )
 
 
+FIT_EXTRA_HINT = ("install the fit extra (pip install -e '.[fit]', or pip install "
+                  "scikit-learn cma)")
+"""How to get the optional packages of ``herding fit`` and the two-sample test."""
+
+
+def require_fit_extra(what: str, modules: Sequence[str] = ("sklearn",)) -> None:
+    """Raise ConfigError naming the fit extra unless every module of ``modules`` imports;
+    ``what`` says what needs them (e.g. "the classifier two-sample test (--c2st)")."""
+    import importlib
+
+    missing = []
+    for module in modules:
+        try:
+            importlib.import_module(module)
+        except ImportError:
+            missing.append({"sklearn": "scikit-learn"}.get(module, module))
+    if missing:
+        raise ConfigError(f"{what} needs {' and '.join(missing)}, which is not installed: "
+                          f"{FIT_EXTRA_HINT}")
+
+
+def is_fitted_path(name: str) -> bool:
+    """Whether an agent name is a fitted herder model file (``policies.fitted``, .json)."""
+    return Path(name).suffix == ".json"
+
+
+def make_agent(name: str) -> Any:
+    """A controller by registry name, model-zip path, or fitted model file (.json; named by
+    the file's stem in its recordings)."""
+    if is_fitted_path(name):
+        from policies.fitted import load_fitted
+
+        return load_fitted(name, name=Path(name).stem)
+    return make(name)
+
+
 def run_agent(
     name: str,
     config: TaskConfig,
@@ -184,8 +224,8 @@ def run_agent(
     progress: Callable[[int, int], None] | None = None,
 ) -> tuple[list[Trial], list[dict[str, Any]]]:
     """Trials of the pair (name, name), world i from ``starts[i]`` with ``seeds[i]``, in one
-    batch; and the two controllers' descriptions."""
-    controllers = [make(name), make(name)]
+    batch; and the two controllers' descriptions. name: as ``make_agent`` takes it."""
+    controllers = [make_agent(name), make_agent(name)]
     drivers = [_describe(c) for c in controllers]
     seeds_arr = np.asarray(seeds)
     ro = run(config, seeds_arr, controllers, start=start_state(config, seeds_arr, starts),
@@ -488,9 +528,13 @@ def compare(
     log: called with a line for each stage; bar(label): a frames-progress callback per agent.
     c2st: run the classifier two-sample tests (``two_sample_tests``) with ``c2st_repeats``
     and ``c2st_permutations``; the report's "c2st" is None without.
-    Raises ValueError without expert trials or with a task that is not the experts'.
+    Raises ValueError without expert trials or with a task that is not the experts', and
+    ConfigError naming the fit extra when ``c2st`` is asked for without scikit-learn.
     """
     say = log or (lambda _line: None)
+    if c2st:
+        require_fit_extra("the classifier two-sample test (--c2st, on by default; --no-c2st "
+                          "skips it)")
     if trials < 1:
         raise ValueError(f"trials must be >= 1, got {trials}")
     if not agents:

@@ -51,15 +51,28 @@ from herding import kernels
 from herding.config import TaskConfig
 from herding.dynamics import step
 from herding.measures import MEASURES, pooled, trial_measures, wasserstein
+from herding.measures.features import FEATURES, trial_features
+from herding.measures.twosample import (
+    classifier_two_sample_test,
+    held_out_test,
+    univariate_auc,
+)
 from herding.record import Trial
 from herding.rollout import command
 from herding.world import WorldState
-from policies.compare import _split_humans, check_layout, measure_group, start_state
+from policies.compare import (
+    _split_humans,
+    check_layout,
+    measure_group,
+    pair_label,
+    start_state,
+)
 from policies.dpmp import DPMPCOC, DPMPParams
-from policies.fitted import model_document, write_model
+from policies.fitted import model_document, read_model, write_model
 from policies.sweep import add_ray_option, connect, map_jobs
 
-__all__ = ["PARAMETERS", "FitSettings", "Param", "add_arguments", "fit", "loss_terms", "run"]
+__all__ = ["LOSSES", "PARAMETERS", "SPACES", "WIDE", "FitSettings", "Param", "add_arguments",
+           "fit", "leave_pair_out", "loss_terms", "run", "score"]
 
 
 @dataclass(frozen=True)
@@ -104,7 +117,82 @@ PARAMETERS: tuple[Param, ...] = (
           "the selection heuristic's velocity look-ahead, s: 0 (the paper) to 1.5 (the lab's "
           "later controllers use 1)"),
 )
-"""What is fitted: DPMP/COC parameters, the start delay and the selection's look-ahead."""
+"""What is fitted (the ``shipped`` space, ``trained/human-fit.json``'s): DPMP/COC parameters,
+the start delay and the selection's look-ahead."""
+
+_WIDENED: dict[str, tuple[float, float, str]] = {
+    "omega_sr": (5.652, 30.0,
+                 "ω while searching & recovering, rad/s: from PNAS's 5.652 to 5.3×; the shipped "
+                 "fit ended at 15.8 of its 16 while the experts still gather twice as fast "
+                 "(median herder speed while gathering 0.30 against 0.16 m/s); 10 substeps of "
+                 "2 ms stay stable far beyond 30 (ω h ≪ 2)"),
+    "b_r": (1.0, 22.0,
+            "radial damping, s⁻¹: 0.1–2× PNAS's 10.9987; the shipped fit ended at its lower "
+            "edge (5.0): experts move twice as fast and accelerate 2.5× harder, which a less "
+            "damped (underdamped, overshooting) radial approach gives"),
+    "eps_r": (20.0, 400.0, "radial stiffness, s⁻²: 0.2–4× PNAS's 98.7 (the radial approach's "
+              "natural frequency √ε_r from 0.7 to 3.2 Hz)"),
+    "beta": (0.0, 0.5,
+             "Rayleigh coefficient: 0–3× PNAS's 0.1616; it damps the containment oscillation "
+             "at high θ̇ (the shipped fit's 0.45 leaves it at 0.27 m/s against the experts' "
+             "0.60; 0.05 gives 0.45 m/s): down to 0, where the van der Pol term alone bounds "
+             "the cycle"),
+    "gamma": (0.5, 20.0, "van der Pol coefficient: 0.07–3× PNAS's 7.22; it bounds the cycle's "
+              "amplitude (sweep), the experts sweep ±78° (median sweep 156°)"),
+    "r_c": (0.02, 0.1085,
+            "containment engages when the selected target is within r_c, m: from 0.02 (the "
+            "experts hold the targets at 3.0 cm from the centre, the shipped fit at 4.8) up "
+            "to the region's inside radius (0.096 + the target radius)"),
+    "alpha_b": (10.0, 400.0, "gain of b_θ on the target's distance, s⁻¹ m⁻¹: 0.12–5× PNAS's "
+                "80.6; how strongly the cycle grows (b_θ < 0) as the target nears the centre"),
+    "delta": (2.0, 100.0, "rate of the b_θ dynamics, s⁻¹: 0.09–4× PNAS's 23.1 (b_θ's time "
+              "constant from 10 ms to 0.5 s)"),
+    "omega_pref": (3.0, 10.0,
+                   "preferred containment ω, rad/s: 0.48–1.6 Hz around PNAS's 0.9 Hz; the "
+                   "experts' angular speed RMS while contained (5.2 rad/s) over their sweep "
+                   "(±78°) gives ≈ 5.4 rad/s for a sine"),
+    "alpha_c": (-2.0, 2.0, "coupling, linear coefficient: ±10× PNAS's −0.2, either sign; the "
+                "shipped fit ended at 0.44 of its 0.5"),
+    "beta_c": (0.0, 3.0, "coupling, coefficient on the squared phase difference: 0–15× PNAS's "
+               "0.2; the shipped fit ended at 0.96 of its 1.0"),
+    "noise": (0.0, 20.0,
+              "ξ_r, ξ_θ amplitude (motor noise, m/s² and rad/s² per frame): 0–20× PNAS's "
+              "U(−1, 1); the shipped fit ended at 2.6 of its 3 with a median acceleration of "
+              "1.5 m/s² against the experts' 3.4"),
+}
+
+WIDE: tuple[Param, ...] = tuple(
+    Param(p.name, *_WIDENED[p.name]) if p.name in _WIDENED else p for p in PARAMETERS
+) + (
+    Param("b_theta", 0.0, 30.0,
+          "initial angular damping b_θ, s⁻¹ ([inferred] 10.9987, not published): 0–2.7×; b_θ "
+          "then follows its own dynamics (rate δ), so it shapes the first approach only"),
+    Param("kappa_r", 0.1, 10.0,
+          "relaxation rate of the containment ω towards ω_pref, s⁻¹: 0.1–10× PNAS's 1 (how "
+          "fast a herder's frequency recovers after the coupling pulls it)"),
+)
+"""The ``wide`` space: every parameter of ``PARAMETERS``, the ranges widened where the data
+ask (where the shipped fit ended at an edge, or the experts lie beyond what a range allows;
+each reason says which), and the two COC parameters the shipped fit leaves at PNAS's values,
+b_θ's initial value and κ_r. The DPMP has no role split (both herders share one parameter
+set), so none is fitted."""
+
+SPACES: dict[str, tuple[Param, ...]] = {"shipped": PARAMETERS, "wide": WIDE}
+"""The parameter spaces ``herding fit --space`` chooses from."""
+
+LOSSES = ("measures", "measures+features", "measures+c2st")
+"""The fit's losses (``herding fit --loss``; module docstring)."""
+FEATURE_WEIGHT = 7.0
+"""The features' share of the loss: ``FEATURE_WEIGHT`` × the mean over the trial features of
+log2(1 + W1 / the experts' sd), so the features weigh like the 7 measures when each feature
+lies one experts' sd away."""
+FEATURE_EMPTY_SD = 10.0
+"""A feature the candidate gives no finite value scores as if it lay this many sds away."""
+C2ST_WEIGHT = 7.0
+"""The two-sample test's share of the loss: ``C2ST_WEIGHT`` × max(0, 2 (accuracy − ½)), so
+a candidate told apart every time adds 7 (the novices' measures loss)."""
+C2ST_LOSS_REPEATS = 3
+"""Fold assignments of the two-sample test inside the loss (no permutations)."""
 
 EMPTY_TERM = 5.0
 """A measure's loss term when the candidate gives it no sample at all (e.g. no contained
@@ -129,6 +217,16 @@ class FitSettings:
     sigma0: float = 0.2
     """CMA-ES's initial step, in units of each parameter's range."""
     seed: int = 0
+    space: str = "shipped"
+    """Which parameters are fitted, over which ranges (``SPACES``)."""
+    loss: str = "measures"
+    """What the fit minimises (``LOSSES``; module docstring)."""
+    holdout_pair: str = ""
+    """If set (e.g. "pair 9", ``policies.compare.pair_label``), the held-out trials are that
+    pair's and ``holdout`` is not used: the fit learns nothing of the pair it is scored on."""
+    start: str = ""
+    """A fitted model file (``policies.fitted``) whose parameters the search starts from
+    (clipped into the ranges); empty: the model's published values."""
 
     def check(self) -> None:
         for name in ("generations", "popsize", "trials", "score_trials"):
@@ -146,26 +244,49 @@ class FitSettings:
             raise ValueError(f"sigma0={self.sigma0!r}: must be in (0, 1]")
         if self.seed < 0:
             raise ValueError(f"seed={self.seed!r}: must be >= 0")
+        if self.space not in SPACES:
+            raise ValueError(f"space={self.space!r}: choose one of {list(SPACES)}")
+        if self.loss not in LOSSES:
+            raise ValueError(f"loss={self.loss!r}: choose one of {list(LOSSES)}")
+
+    @property
+    def parameters(self) -> tuple[Param, ...]:
+        """The fitted parameters (``SPACES[space]``)."""
+        return SPACES[self.space]
+
+    @property
+    def features(self) -> bool:
+        """Whether the loss needs the trial features."""
+        return self.loss != "measures"
 
 
 # ---------------------------------------------------------------------------- parameters
-def to_params(x: Sequence[float]) -> dict[str, float]:
+def to_params(x: Sequence[float], space: Sequence[Param] = PARAMETERS) -> dict[str, float]:
     """Search coordinates in [0, 1] (clipped) → parameter values."""
     out = {}
-    for p, v in zip(PARAMETERS, x, strict=True):
+    for p, v in zip(space, x, strict=True):
         out[p.name] = float(p.lo + min(max(float(v), 0.0), 1.0) * (p.hi - p.lo))
     return out
 
 
-def to_unit(params: dict[str, float]) -> list[float]:
+def to_unit(params: dict[str, float], space: Sequence[Param] = PARAMETERS) -> list[float]:
     """Parameter values → search coordinates in [0, 1] (values outside a range clipped)."""
-    return [min(max((params[p.name] - p.lo) / (p.hi - p.lo), 0.0), 1.0) for p in PARAMETERS]
+    return [min(max((params[p.name] - p.lo) / (p.hi - p.lo), 0.0), 1.0) for p in space]
 
 
-def start_params(model: str = "dpmp-coc") -> dict[str, float]:
-    """The model's published values of the fitted parameters (where the search starts)."""
+def start_params(model: str = "dpmp-coc", space: Sequence[Param] = PARAMETERS,
+                 start: str = "") -> dict[str, float]:
+    """Where the search starts: the model's published values of the fitted parameters, or
+    those of the fitted model file ``start`` (its model must be ``model``)."""
     base = DPMPCOC.default_params if model == "dpmp-coc" else DPMPParams()
-    return {p.name: float(getattr(base, p.name)) for p in PARAMETERS}
+    values = {p.name: float(getattr(base, p.name)) for p in space}
+    if start:
+        doc, _ = read_model(start)
+        if doc["model"] != model:
+            raise ValueError(f"--start {start}: a {doc['model']} model, not {model}")
+        values.update({p.name: float(doc["params"][p.name]) for p in space
+                       if p.name in doc["params"]})
+    return values
 
 
 # ---------------------------------------------------------------------------- simulation
@@ -217,24 +338,26 @@ def positions(config: TaskConfig, herders: Sequence[Any], state: WorldState
 
 
 def simulate(candidates: Sequence[dict[str, float]], settings: FitSettings, config: TaskConfig,
-             starts: Sequence[Trial], seeds: Sequence[int], ray_address: str | None = None
-             ) -> list[list[dict[str, np.ndarray]]]:
+             starts: Sequence[Trial], seeds: Sequence[int], ray_address: str | None = None,
+             features: bool = False) -> list[list[dict[str, np.ndarray]]]:
     """Per candidate, the measure samples of its trials: world i of each candidate starts at
     ``starts[i]`` with ``seeds[i]``. All candidates run in one batch; with ``ray_address``,
     each candidate is a Ray task on that cluster (``policies.sweep``), with the same samples
-    (a candidate's worlds are the ones it would have alone)."""
+    (a candidate's worlds are the ones it would have alone). features: each trial's samples
+    also hold "features", its trial features (``herding.measures.features``)."""
     start = start_state(config, np.asarray(seeds, dtype=np.int64), starts)
     if ray_address is None:
-        return _simulate_batch((list(candidates), settings, config, start))
-    jobs = [([c], settings, config, start) for c in candidates]
+        return _simulate_batch((list(candidates), settings, config, start, features))
+    jobs = [([c], settings, config, start, features) for c in candidates]
     return [block[0] for block in map_jobs(_simulate_batch, jobs, ray_address)]
 
 
-def _simulate_batch(job: tuple[list[dict[str, float]], FitSettings, TaskConfig, WorldState]
-                    ) -> list[list[dict[str, np.ndarray]]]:
-    """``simulate``'s batch, job = (candidates, settings, task, the n start worlds): every
-    candidate's herders on a copy of the start worlds, all in one batch."""
-    candidates, settings, config, start = job
+def _simulate_batch(job: tuple[list[dict[str, float]], FitSettings, TaskConfig, WorldState,
+                               bool]) -> list[list[dict[str, np.ndarray]]]:
+    """``simulate``'s batch, job = (candidates, settings, task, the n start worlds, whether
+    to take the trial features): every candidate's herders on a copy of the start worlds, all
+    in one batch."""
+    candidates, settings, config, start, with_features = job
     n = start.batch
     herders = [Population([DPMPCOC(cube=settings.cube, **c) for c in candidates], n)
                for _ in range(2)]
@@ -253,13 +376,19 @@ def _simulate_batch(job: tuple[list[dict[str, float]], FitSettings, TaskConfig, 
             # A failed trial's completion time is censored at the trial's length.
             s["completion_time"] = np.array([done * dt if done >= 0 else config.trial_length_s])
             s["success"] = np.array([float(done >= 0)])
+            if with_features:
+                s["features"] = trial_features(herder_pos[:frames, i], target_pos[:frames, i],
+                                               np.arange(frames) * dt, config,
+                                               done * dt if done >= 0 else None)
             samples.append(s)
         out.append(samples)
     return out
 
 
 def reference(experts: Sequence[Trial], novices: Sequence[Trial]) -> dict[str, Any]:
-    """The experts' pooled samples and the novice yardstick per measure."""
+    """The experts' pooled samples and the novice yardstick per measure; the experts' trial
+    features (trials, features), their sd per feature (over trials, NaN where fewer than two
+    are finite) and their pairs (``policies.compare.pair_label``)."""
     ex = measure_group("experts", "human", experts, [""] * len(experts))
     nov = measure_group("novices", "human", novices, [""] * len(novices))
     pools = {m.name: pooled(ex.of(m.name)) for m in MEASURES}
@@ -268,7 +397,13 @@ def reference(experts: Sequence[Trial], novices: Sequence[Trial]) -> dict[str, A
         if not math.isfinite(value) or value <= 0:
             raise ValueError(f"the novice–expert distance on {name} is {value}: no yardstick "
                              "(the novices or experts give that measure no sample)")
-    return {"pools": pools, "yardstick": yard}
+    sd = np.full(len(FEATURES), np.nan)
+    for j in range(len(FEATURES)):
+        col = ex.features[:, j][np.isfinite(ex.features[:, j])]
+        if col.size >= 2:
+            sd[j] = col.std(ddof=1)
+    return {"pools": pools, "yardstick": yard, "features": ex.features, "feature_sd": sd,
+            "units": list(ex.units)}
 
 
 def loss_terms(samples: Sequence[dict[str, np.ndarray]], ref: dict[str, Any]
@@ -282,21 +417,149 @@ def loss_terms(samples: Sequence[dict[str, np.ndarray]], ref: dict[str, Any]
     return terms
 
 
-def score(samples: Sequence[dict[str, np.ndarray]], ref: dict[str, Any]) -> dict[str, Any]:
-    """Loss, its terms, the raw W1 distances and the success rate of one candidate's trials."""
+def feature_terms(samples: Sequence[dict[str, np.ndarray]], ref: dict[str, Any]
+                  ) -> dict[str, float]:
+    """Per trial feature (the experts' sd defined and > 0), log2(1 + W1(candidate's trials,
+    experts' trials) / the experts' sd): 0 where the two agree, 1 one sd away
+    (``FEATURE_EMPTY_SD`` sds where the candidate gives no finite value)."""
+    x = np.array([s["features"] for s in samples]).reshape(len(samples), len(FEATURES))
+    out = {}
+    for j, f in enumerate(FEATURES):
+        sd = ref["feature_sd"][j]
+        if not (math.isfinite(sd) and sd > 0):
+            continue
+        e = ref["features"][:, j]
+        d = wasserstein(x[:, j][np.isfinite(x[:, j])], e[np.isfinite(e)])
+        out[f.name] = math.log2(1.0 + (d / sd if math.isfinite(d) else FEATURE_EMPTY_SD))
+    return out
+
+
+def _c2st_inputs(samples: Sequence[dict[str, np.ndarray]], ref: dict[str, Any],
+                 units: Sequence[str]) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """(features, labels, groups) of the experts (0, by pair) and a candidate's trials (1, by
+    ``units``, their starts)."""
+    x = np.vstack([ref["features"], np.array([s["features"] for s in samples])])
+    y = np.r_[np.zeros(len(ref["features"]), int), np.ones(len(samples), int)]
+    return x, y, [f"experts: {u}" for u in ref["units"]] + [f"agent: {u}" for u in units]
+
+
+def c2st_accuracy(samples: Sequence[dict[str, np.ndarray]], ref: dict[str, Any],
+                  units: Sequence[str], seed: int) -> float:
+    """The cross-validated balanced accuracy of the classifier two-sample test of the experts
+    against a candidate's trials (``herding.measures.twosample``; ``C2ST_LOSS_REPEATS`` fold
+    assignments from ``seed``, no permutations). units: per trial, its start."""
+    x, y, groups = _c2st_inputs(samples, ref, units)
+    return classifier_two_sample_test(x, y, groups, seed, C2ST_LOSS_REPEATS, 0,
+                                      bootstrap=1).accuracy
+
+
+def score(samples: Sequence[dict[str, np.ndarray]], ref: dict[str, Any],
+          loss: str = "measures", units: Sequence[str] = (), seed: int = 0) -> dict[str, Any]:
+    """Loss, its terms, the raw W1 distances and the success rate of one candidate's trials.
+
+    loss (``LOSSES``): "measures" sums the 7 measures' terms; "measures+features" adds
+    ``FEATURE_WEIGHT`` × the mean of ``feature_terms``; "measures+c2st" adds to that
+    ``C2ST_WEIGHT`` × max(0, 2 (accuracy − ½)), the accuracy from ``c2st_accuracy`` with
+    ``units`` and ``seed``. The features' losses need each trial's "features"."""
     terms = loss_terms(samples, ref)
     w1 = {m: terms[m] * ref["yardstick"][m] if terms[m] != EMPTY_TERM else None for m in terms}
-    return {"loss": float(sum(terms.values())), "terms": terms, "w1": w1,
-            "yardstick": ref["yardstick"],
-            "closer_than_novices": int(sum(v < 1.0 for v in terms.values())),
-            "success_rate": float(np.mean([s["success"][0] for s in samples]))}
+    out: dict[str, Any] = {
+        "loss": float(sum(terms.values())), "terms": terms, "w1": w1,
+        "yardstick": ref["yardstick"],
+        "closer_than_novices": int(sum(v < 1.0 for v in terms.values())),
+        "success_rate": float(np.mean([s["success"][0] for s in samples]))}
+    if loss != "measures":
+        feats = feature_terms(samples, ref)
+        out["feature_terms"] = feats
+        out["features_loss"] = FEATURE_WEIGHT * float(np.mean(list(feats.values())))
+        out["loss"] += out["features_loss"]
+    if loss == "measures+c2st":
+        accuracy = c2st_accuracy(samples, ref, units, seed)
+        out["c2st_accuracy"] = accuracy
+        out["c2st_loss"] = C2ST_WEIGHT * max(0.0, 2.0 * (accuracy - 0.5))
+        out["loss"] += out["c2st_loss"]
+    return out
+
+
+def loss_definition(loss: str) -> str:
+    """The loss in words, for the fit's summary and card."""
+    text = ("sum over the 7 measures of W1(agent, experts) / W1(novices, experts); failed "
+            "trials' completion times censored at the trial length; a measure with no sample "
+            f"scores {EMPTY_TERM}")
+    if loss != "measures":
+        text += (f"; plus {FEATURE_WEIGHT:g} × the mean over the {len(FEATURES)} trial features "
+                 "of log2(1 + W1(agent's trials, experts' trials) / the experts' sd)")
+    if loss == "measures+c2st":
+        text += (f"; plus {C2ST_WEIGHT:g} × max(0, 2 (accuracy − 0.5)) of the classifier "
+                 f"two-sample test against the experts ({C2ST_LOSS_REPEATS} fold assignments)")
+    return text
+
+
+SCORE_C2ST_PERMUTATIONS = 20
+"""Label permutations of the final cross-validated two-sample test on the fit's trials."""
+TOP_FEATURES = 6
+"""Features listed per held-out two-sample test."""
+
+
+def _median(values: np.ndarray) -> float | None:
+    finite = values[np.isfinite(values)]
+    return float(np.median(finite)) if finite.size else None
+
+
+def fit_two_sample(samples: Sequence[dict[str, np.ndarray]], ref: dict[str, Any],
+                   units: Sequence[str], seed: int) -> dict[str, Any]:
+    """The cross-validated two-sample test (``policies.compare.C2ST_REPEATS`` fold
+    assignments, ``SCORE_C2ST_PERMUTATIONS`` permutations) of the experts of ``ref`` against
+    a model's trials (``units``: their starts), with each feature's univariate AUC by name;
+    {"skipped": why} where it cannot run (fewer than 2 pairs)."""
+    from policies.compare import C2ST_REPEATS
+
+    x, y, groups = _c2st_inputs(samples, ref, units)
+    try:
+        result = classifier_two_sample_test(x, y, groups, seed, C2ST_REPEATS,
+                                            SCORE_C2ST_PERMUTATIONS)
+    except ValueError as exc:
+        return {"skipped": str(exc)}
+    out = result.to_dict()
+    out["auc"] = {f.name: v for f, v in zip(FEATURES, out["auc"], strict=True)}
+    return out
+
+
+def held_out_two_sample(fit_samples: Sequence[dict[str, np.ndarray]], ref_fit: dict[str, Any],
+                        held_samples: Sequence[dict[str, np.ndarray]], ref_held: dict[str, Any],
+                        held_units: Sequence[str], seed: int) -> dict[str, Any]:
+    """A classifier fitted on the fit's experts against the model's trials from their starts,
+    scored on the held-out experts against the model's trials from the held-out starts
+    (``herding.measures.twosample.held_out_test``); with the features that set the two apart
+    most on the held-out trials (univariate AUC, model > experts, farthest from ½)."""
+    x, y, _ = _c2st_inputs(fit_samples, ref_fit, [""] * len(fit_samples))
+    xt, yt, _ = _c2st_inputs(held_samples, ref_held, held_units)
+    units = [f"expert trial {i}" for i in range(len(ref_held["features"]))] + list(held_units)
+    out = held_out_test(x, y, xt, yt, units, seed).to_dict()
+    auc = univariate_auc(xt, yt)
+    order = sorted((j for j in range(len(FEATURES)) if math.isfinite(auc[j])),
+                   key=lambda j: (-abs(auc[j] - 0.5), j))
+    out["top_features"] = [
+        {"name": FEATURES[j].name, "auc": float(auc[j]),
+         "median_experts": _median(xt[yt == 0, j]), "median_model": _median(xt[yt == 1, j])}
+        for j in order[:TOP_FEATURES]]
+    return out
 
 
 # ---------------------------------------------------------------------------- the fit
-def split_experts(experts: Sequence[Trial], holdout: int, seed: int
+def split_experts(experts: Sequence[Trial], holdout: int, seed: int, pair: str = ""
                   ) -> tuple[list[Trial], list[Trial]]:
-    """(fit trials, held-out trials): ``holdout`` experts picked by the seed; both in file
-    order."""
+    """(fit trials, held-out trials): ``holdout`` experts picked by the seed, or with
+    ``pair`` (``policies.compare.pair_label``) that pair's trials; both in file order."""
+    if pair:
+        held_out = [t for t in experts if pair_label(t) == pair]
+        fit_on = [t for t in experts if pair_label(t) != pair]
+        if not held_out:
+            known = sorted({pair_label(t) for t in experts})
+            raise ValueError(f"no expert trials of {pair!r}; the pairs: {', '.join(known)}")
+        if not fit_on:
+            raise ValueError(f"all expert trials are of {pair!r}: none left to fit on")
+        return fit_on, held_out
     if holdout >= len(experts):
         raise ValueError(f"holdout={holdout}: only {len(experts)} expert trials; at least one "
                          "must remain to fit on")
@@ -340,6 +603,9 @@ def fit(
     OUT/fit-state.pkl (every generation), OUT/fit.json, OUT/human-fit.json and its card.
     Returns the fit's summary (what fit.json holds). ray_address: each generation's
     candidates run as Ray tasks on that cluster (``simulate``); the fit is the same."""
+    from policies.compare import require_fit_extra
+
+    require_fit_extra("herding fit", ("cma", "sklearn"))
     import cma
 
     say = log or (lambda _line: None)
@@ -353,16 +619,23 @@ def fit(
         raise ValueError("no novice trials among the humans: the loss needs the novice "
                          "yardstick")
     check_layout(config, experts)
-    fit_on, held_out = split_experts(experts, settings.holdout, settings.seed)
+    fit_on, held_out = split_experts(experts, settings.holdout, settings.seed,
+                                     settings.holdout_pair)
     ref_fit = reference(fit_on, novices)
+    space = settings.parameters
+    if settings.loss == "measures+c2st" and len(set(ref_fit["units"])) < 2:
+        raise ValueError("the two-sample test in the loss needs the fit's experts from at "
+                         f"least 2 pairs, got {sorted(set(ref_fit['units']))}")
     seeds = list(range(settings.seed, settings.seed + settings.trials))
     starts = [fit_on[i % len(fit_on)] for i in range(settings.trials)]
+    units = [f"start {_name(t)}" for t in starts]
     same = {k: v for k, v in dataclasses.asdict(settings).items() if k != "generations"}
     identity = {  # what a resumed fit must share (it may run more generations)
         "settings": same, "config": config.to_dict(),
         "experts_fit": [_name(t) for t in fit_on], "experts_held_out": [_name(t) for t in held_out],
         "novices": [_name(t) for t in novices],
-        "parameters": [dataclasses.asdict(p) for p in PARAMETERS],
+        "parameters": [dataclasses.asdict(p) for p in space],
+        "start_params": start_params(settings.model, space, settings.start),
     }
     key = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()
     out.mkdir(parents=True, exist_ok=True)
@@ -378,7 +651,7 @@ def fit(
         st["es"].opts["maxiter"] = settings.generations
         say(f"resuming at generation {st['generation']} of {settings.generations}")
     else:
-        x0 = to_unit(start_params(settings.model))
+        x0 = to_unit(identity["start_params"], space)
         es = cma.CMAEvolutionStrategy(x0, settings.sigma0, {
             "seed": settings.seed + 1, "popsize": settings.popsize, "bounds": [0.0, 1.0],
             "verbose": -9, "maxiter": settings.generations,
@@ -386,17 +659,20 @@ def fit(
         st = {"key": key, "es": es, "generation": 0, "history": [], "best": None,
               "wall_s": 0.0, "np_random": np.random.get_state()}  # noqa: NPY002
     es = st["es"]
-    say(f"fitting {len(PARAMETERS)} parameters of {settings.model} on {len(fit_on)} expert "
-        f"trials ({len(held_out)} held out), {len(novices)} novice trials as the yardstick; "
+    say(f"fitting {len(space)} parameters of {settings.model} ({settings.space} space, loss "
+        f"{settings.loss}) on {len(fit_on)} expert trials ({len(held_out)} held out"
+        + (f": {settings.holdout_pair}" if settings.holdout_pair else "")
+        + f"), {len(novices)} novice trials as the yardstick; "
         f"{settings.popsize} candidates × {settings.trials} trials a generation, "
         f"{settings.generations} generations; kernel {kernels.active()}; "
         f"load average {_load_average()}")
     while st["generation"] < settings.generations:
         t0 = time.perf_counter()
         xs = es.ask()
-        cands = [to_params(x) for x in xs]
-        results = [score(s, ref_fit) for s in simulate(cands, settings, config, starts, seeds,
-                                                       ray_address)]
+        cands = [to_params(x, space) for x in xs]
+        results = [score(s, ref_fit, settings.loss, units, settings.seed)
+                   for s in simulate(cands, settings, config, starts, seeds, ray_address,
+                                     settings.features)]
         losses = [r["loss"] for r in results]
         es.tell(xs, losses)
         k = int(np.argmin(losses))
@@ -424,45 +700,56 @@ def fit(
     n = settings.score_trials
     score_seeds = list(range(settings.seed + 100_000, settings.seed + 100_000 + n))
     fit_starts = [fit_on[i % len(fit_on)] for i in range(n)]
-    finalists = {"best": st["best"]["params"], "mean": to_params(es.mean)}
-    rescored = {k: score(r, ref_fit) for k, r in zip(
-        finalists, simulate(list(finalists.values()), settings, config, fit_starts,
-                            score_seeds, ray_address), strict=True)}
+    fit_units = [f"start {_name(t)}" for t in fit_starts]
+    finalists = {"best": st["best"]["params"], "mean": to_params(es.mean, space)}
+    fit_runs = simulate(list(finalists.values()), settings, config, fit_starts, score_seeds,
+                        ray_address, features=True)
+    rescored = {k: score(r, ref_fit, settings.loss, fit_units, settings.seed)
+                for k, r in zip(finalists, fit_runs, strict=True)}
     chosen = min(rescored, key=lambda k: rescored[k]["loss"])
     best = finalists[chosen]
+    chosen_runs = fit_runs[list(finalists).index(chosen)]
     scores = {"fit": rescored[chosen]}
     say(f"fresh seeds, the fit's trials: best candidate {rescored['best']['loss']:.3f}, "
         f"CMA-ES mean {rescored['mean']['loss']:.3f}: keeping the {chosen}")
+    scores["fit"]["c2st"] = fit_two_sample(chosen_runs, ref_fit, fit_units, settings.seed)
     if held_out:
         ref_held = reference(held_out, novices)
-        scores["held_out"] = score(simulate([best], settings, config,
-                                            [held_out[i % len(held_out)] for i in range(n)],
-                                            score_seeds, ray_address)[0], ref_held)
+        held_starts = [held_out[i % len(held_out)] for i in range(n)]
+        held_runs = simulate([best], settings, config, held_starts, score_seeds, ray_address,
+                             features=True)[0]
+        scores["held_out"] = score(held_runs, ref_held)
+        scores["held_out"]["c2st"] = held_out_two_sample(
+            chosen_runs, ref_fit, held_runs, ref_held,
+            [f"start {_name(t)}" for t in held_starts], settings.seed)
     score_wall = time.perf_counter() - t0
     wall = st["wall_s"] + score_wall
     say(f"score on the fit's trials: {scores['fit']['loss']:.3f}"
         + (f"; on the held-out trials: {scores['held_out']['loss']:.3f}" if held_out else "")
-        + f" (the novices: {len(MEASURES)}.0); fit {wall:.0f} s")
+        + f" (the novices: {len(MEASURES)}.0); two-sample accuracy "
+        + ("— (" + scores["fit"]["c2st"]["skipped"] + ")" if "skipped" in scores["fit"]["c2st"]
+           else f"{100 * scores['fit']['c2st']['accuracy']:.1f}%") + " on the fit's trials"
+        + (f", {100 * scores['held_out']['c2st']['accuracy']:.1f}% held out" if held_out
+           else "") + f"; fit {wall:.0f} s")
 
     doc = model_document(settings.model, {**dataclasses.asdict(DPMPCOC.default_params), **best},
                          settings.cube)
     sha = write_model(out / "human-fit.json", doc)
     summary = {
         "model": settings.model, "cube": settings.cube, "params": best,
-        "parameters": [dataclasses.asdict(p) for p in PARAMETERS],
-        "start_params": start_params(settings.model),
+        "parameters": identity["parameters"],
+        "start_params": identity["start_params"],
         "settings": dataclasses.asdict(settings), "config": config.to_dict(),
         "experts_fit": identity["experts_fit"], "experts_held_out": identity["experts_held_out"],
         "novices": identity["novices"],
         "seeds": {"fit": [seeds[0], seeds[-1]], "score": [score_seeds[0], score_seeds[-1]],
                   "cma": settings.seed + 1, "split": settings.seed},
-        "loss_definition": "sum over the 7 measures of W1(agent, experts) / W1(novices, "
-                           "experts); failed trials' completion times censored at the trial "
-                           f"length; a measure with no sample scores {EMPTY_TERM}",
+        "loss_definition": loss_definition(settings.loss),
         "best_during_fit": st["best"], "finalists": {k: {"params": finalists[k],
                                                           "fit_score": rescored[k]["loss"]}
                                                       for k in finalists},
         "chosen": chosen, "scores": scores, "history": st["history"],
+        "at_range_edge": at_range_edge({"fit": {"params": best}}, space),
         "wall_s": wall, "fit_wall_s": st["wall_s"], "score_wall_s": score_wall,
         "kernel": kernels.active(), "sha256": sha, "started_unix": started,
         "load_average_end": _load_average(),
@@ -470,11 +757,129 @@ def fit(
     (out / "fit.json").write_text(json.dumps(summary, indent=2) + "\n")
     card = {k: summary[k] for k in ("model", "cube", "params", "parameters", "settings",
                                     "experts_fit", "experts_held_out", "novices", "seeds",
-                                    "loss_definition", "scores", "wall_s", "kernel", "sha256")}
+                                    "loss_definition", "scores", "wall_s", "kernel", "sha256",
+                                    "at_range_edge")}
     card["generations_run"] = st["generation"]
     card.update(machine_record(summary))
     (out / "human-fit.card.json").write_text(json.dumps(card, indent=2) + "\n")
     return summary
+
+
+def expert_pairs(humans: Sequence[Trial]) -> list[str]:
+    """The expert pairs among ``humans`` (``policies.compare.pair_label``), by number."""
+    experts, _, _ = _split_humans(humans)
+    labels = {pair_label(t) for t in experts}
+    return sorted(labels, key=lambda label: (0, int(label.split()[1]), "")
+                  if label.startswith("pair ") and label.split()[1].isdigit()
+                  else (1, 0, label))
+
+
+def leave_pair_out(
+    humans: Sequence[Trial],
+    config: TaskConfig,
+    settings: FitSettings,
+    out: Path,
+    resume: bool = False,
+    log: Callable[[str], None] | None = None,
+    ray_address: str | None = None,
+) -> dict[str, Any]:
+    """Leave-one-pair-out cross-validation of the fit: per expert pair, ``fit`` with that
+    pair held out (``FitSettings.holdout_pair``; ``settings.holdout`` unused) in
+    OUT/pair-N/, and its scores on the held-out pair: the 7 measures' terms against that
+    pair (the novice yardstick measured against it too), how many are closer than the
+    novices, and the two-sample test of a classifier fitted on the other pairs (and the
+    model's trials from their starts) scoring the pair's trials against the model's from the
+    pair's starts. Writes OUT/lopo.json and OUT/lopo.txt; returns what lopo.json holds."""
+    say = log or (lambda _line: None)
+    pairs = expert_pairs(humans)
+    if len(pairs) < 2:
+        raise ValueError(f"leave-one-pair-out needs at least 2 expert pairs, got {pairs}")
+    out.mkdir(parents=True, exist_ok=True)
+    rows: dict[str, Any] = {}
+    wall = 0.0
+    for pair in pairs:
+        say(f"--- {pair} held out")
+        each = dataclasses.replace(settings, holdout_pair=pair)
+        summary = fit(humans, config, each, out / pair.replace(" ", "-"), resume=resume,
+                      log=log, ray_address=ray_address)
+        held = summary["scores"]["held_out"]
+        wall += summary["wall_s"]
+        rows[pair] = {
+            "experts_held_out": summary["experts_held_out"], "params": summary["params"],
+            "sha256": summary["sha256"], "fit_loss": summary["scores"]["fit"]["loss"],
+            "fit_c2st_accuracy": summary["scores"]["fit"]["c2st"].get("accuracy"),
+            "held_out": {k: held[k] for k in ("loss", "terms", "closer_than_novices",
+                                              "success_rate", "c2st")},
+            "wall_s": summary["wall_s"],
+        }
+    settings_dict = dataclasses.asdict(settings)
+    settings_dict.pop("holdout")
+    settings_dict.pop("holdout_pair")
+    result = {"settings": settings_dict, "config": config.to_dict(), "pairs": rows,
+              "at_range_edge": at_range_edge(rows, settings.parameters), "wall_s": wall}
+    (out / "lopo.json").write_text(json.dumps(result, indent=2) + "\n")
+    (out / "lopo.txt").write_text(format_lopo(result) + "\n")
+    return result
+
+
+EDGE = 0.02
+"""A fitted value within this fraction of its range from a bound is at the range's edge."""
+
+
+def at_range_edge(rows: dict[str, Any], space: Sequence[Param]) -> dict[str, list[str]]:
+    """Per parameter at an edge (``EDGE``) in any fit: "PAIR: lo|hi (value)" entries."""
+    out: dict[str, list[str]] = {}
+    for pair, row in rows.items():
+        for p in space:
+            v = row["params"][p.name]
+            u = (v - p.lo) / (p.hi - p.lo)
+            if u <= EDGE or u >= 1 - EDGE:
+                out.setdefault(p.name, []).append(
+                    f"{pair}: {'lo' if u <= EDGE else 'hi'} ({v:.4g})")
+    return out
+
+
+def format_lopo(result: dict[str, Any]) -> str:
+    """Leave-one-pair-out scores as text: per pair held out, its held-out loss, measures
+    closer than the novices, the held-out two-sample accuracy with its interval and hit
+    rates, and the features that give the model away most."""
+    s = result["settings"]
+    lines = [f"leave-one-pair-out fits ({s['space']} space, loss {s['loss']}, "
+             f"{s['generations']} generations × {s['popsize']} candidates × {s['trials']} "
+             f"trials, seed {s['seed']}); held-out scores: the 7 measures against the pair "
+             "(W1 over the novice-to-pair yardstick; novices: 7.0), the two-sample test of a "
+             "classifier fitted on the other pairs (balanced accuracy, 50% = chance)", ""]
+    head = ["pair", "trials", "loss", "closer", "accuracy [95%]", "hits (experts, model)",
+            "p", "success", "fit s"]
+    table = []
+    for pair, row in result["pairs"].items():
+        h = row["held_out"]
+        c = h["c2st"]
+        table.append([pair, str(len(row["experts_held_out"])), f"{h['loss']:.2f}",
+                      f"{h['closer_than_novices']}/{len(MEASURES)}",
+                      f"{100 * c['accuracy']:.1f}% [{100 * c['ci95'][0]:.0f}, "
+                      f"{100 * c['ci95'][1]:.0f}]",
+                      f"{100 * c['hit_rates'][0]:.0f}%, {100 * c['hit_rates'][1]:.0f}%",
+                      f"{c['p_permutation']:.3f}", f"{100 * h['success_rate']:.0f}%",
+                      f"{row['wall_s']:.0f}"])
+    widths = [max(len(r[i]) for r in [head, *table]) for i in range(len(head))]
+    for r in [head, *table]:
+        lines.append("  ".join(c.ljust(w) if i == 0 else c.rjust(w)
+                               for i, (c, w) in enumerate(zip(r, widths, strict=True))))
+    lines.append("")
+    for pair, row in result["pairs"].items():
+        feats = ", ".join(f"{f['name']} {_short(f['median_model'])} vs "
+                          f"{_short(f['median_experts'])} (AUC {f['auc']:.2f})"
+                          for f in row["held_out"]["c2st"]["top_features"])
+        lines.append(f"{pair}: model vs experts, most separating: {feats}")
+    edge = result["at_range_edge"]
+    lines += ["", "parameters at an edge of their range: " + (
+        "; ".join(f"{k} ({', '.join(v)})" for k, v in edge.items()) if edge else "none")]
+    return "\n".join(lines)
+
+
+def _short(value: float | None) -> str:
+    return "—" if value is None else f"{value:.3g}"
 
 
 def machine_record(summary: dict[str, Any]) -> dict[str, Any]:
@@ -517,6 +922,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"initial CMA-ES step per unit range (default {d.sigma0})")
     parser.add_argument("--seed", type=int, default=d.seed, help="seed of the split, the "
                         f"optimiser and the trials (default {d.seed})")
+    parser.add_argument("--space", default=d.space, choices=list(SPACES),
+                        help="the parameters fitted and their ranges: shipped (those of "
+                        "trained/human-fit.json) or wide (ranges widened where the data ask, "
+                        f"and b_theta, kappa_r; each reason in policies/fit.py) (default "
+                        f"{d.space})")
+    parser.add_argument("--loss", default=d.loss, choices=list(LOSSES),
+                        help="what is minimised: measures (the 7 measures over the novice "
+                        "yardstick), measures+features (and the 27 trial features' distances, "
+                        "speed and acceleration among them), measures+c2st (and the classifier "
+                        f"two-sample test's accuracy) (default {d.loss})")
+    parser.add_argument("--start", default=d.start, metavar="MODEL.json",
+                        help="start the search from this fitted model's parameters (default: "
+                        "the published values)")
+    held = parser.add_mutually_exclusive_group()
+    held.add_argument("--holdout-pair", type=int, metavar="N",
+                      help="hold out the trials of expert pair N (instead of --holdout trials)")
+    held.add_argument("--leave-pair-out", action="store_true",
+                      help="one fit per expert pair, each holding that pair out, in "
+                      "OUT/pair-N/; the held-out scores per pair in OUT/lopo.json and "
+                      "OUT/lopo.txt")
     parser.add_argument("--resume", action="store_true",
                         help="carry on from OUT/fit-state.pkl")
     add_ray_option(parser, "each generation's candidates")
@@ -529,7 +954,10 @@ def run(args: argparse.Namespace) -> int:
 
     settings = FitSettings(model=args.model, generations=args.generations,
                            popsize=args.popsize, trials=args.trials, holdout=args.holdout,
-                           score_trials=args.score_trials, sigma0=args.sigma0, seed=args.seed)
+                           score_trials=args.score_trials, sigma0=args.sigma0, seed=args.seed,
+                           space=args.space, loss=args.loss,
+                           holdout_pair="" if args.holdout_pair is None
+                           else f"pair {args.holdout_pair}", start=args.start)
     settings.check()
     folder = Path(args.humans)
     if not folder.is_dir():
@@ -545,9 +973,18 @@ def run(args: argparse.Namespace) -> int:
             changes[name] = json.loads(value)
         except json.JSONDecodeError:
             changes[name] = value
+    def say(line: str) -> None:
+        print(line, file=sys.stderr, flush=True)
+
+    if args.leave_pair_out:
+        lopo = leave_pair_out(humans, preset(args.preset, **changes), settings, out,
+                              resume=args.resume, log=say, ray_address=args.ray)
+        print(format_lopo(lopo))
+        print(f"wrote {out / 'lopo.json'}, {out / 'lopo.txt'} and a fit per pair in "
+              f"{out}/pair-N/ ({lopo['wall_s']:.0f} s)", file=sys.stderr)
+        return 0
     summary = fit(humans, preset(args.preset, **changes), settings, out, resume=args.resume,
-                  log=lambda line: print(line, file=sys.stderr, flush=True),
-                  ray_address=args.ray)
+                  log=say, ray_address=args.ray)
     labels = {m.name: m.label for m in MEASURES}
     print(f"{'measure':<34} {'fit trials':>10} {'held out':>10}   (W1 / novice yardstick)")
     for m in labels:
@@ -558,6 +995,10 @@ def run(args: argparse.Namespace) -> int:
     held_loss = "—" if held is None else f"{held['loss']:.3f}"
     print(f"{'loss (the novices: 7)':<34} {summary['scores']['fit']['loss']:>10.3f} "
           f"{held_loss:>10}")
+    fit_c2st = summary["scores"]["fit"]["c2st"]
+    held_c2st = "—" if held is None else f"{100 * held['c2st']['accuracy']:.1f}%"
+    fit_acc = "—" if "skipped" in fit_c2st else f"{100 * fit_c2st['accuracy']:.1f}%"
+    print(f"{'two-sample accuracy (50% = chance)':<34} {fit_acc:>10} {held_c2st:>10}")
     print(f"wrote {out / 'fit.json'}, {out / 'human-fit.json'} and {out / 'human-fit.card.json'}"
           f" ({summary['wall_s']:.0f} s)", file=sys.stderr)
     return 0

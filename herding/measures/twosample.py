@@ -167,7 +167,8 @@ class Classifier:
     deviation (a constant feature is only centred). The regression is scikit-learn's
     ``LogisticRegression`` (liblinear, C = ``CLASSIFIER_C``, intercept_scaling
     ``INTERCEPT_SCALING`` so that the intercept is all but unpenalised), the classes weighted
-    to count equally.
+    to count equally; its random_state is fixed, so fitting one never draws from numpy's
+    global generator (which a caller such as CMA-ES may be using).
     """
 
     def __init__(self, features: np.ndarray, labels: np.ndarray) -> None:
@@ -185,7 +186,8 @@ class Classifier:
         self.scale = np.where(sd > 0, sd, 1.0)
         self.model = LogisticRegression(C=CLASSIFIER_C, solver="liblinear",
                                         intercept_scaling=INTERCEPT_SCALING,
-                                        class_weight="balanced", max_iter=1000)
+                                        class_weight="balanced", max_iter=1000,
+                                        random_state=0)
         self.model.fit(self._standardise(x), np.asarray(labels))
 
     def _standardise(self, features: np.ndarray) -> np.ndarray:
