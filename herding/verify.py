@@ -34,11 +34,13 @@ from herding.world import WorldState, reset
 
 __all__ = ["TOLERANCE", "DecisionCheck", "WorldCheck", "redecide", "world_from_commands"]
 
-TOLERANCE = 1e-6
+TOLERANCE = 1e-5
 """The largest difference between a re-made and a recorded command that passes, as a fraction
-of the command's range (2 × herder_max_speed; 2e-6 m/s at 1 m/s): a thousand times what a
-last-bit difference of the portable agents' arithmetic gives, a thousandth of what a different
-decision gives."""
+of the command's range (2 × herder_max_speed: 2e-5 m/s at 1 m/s, which moves a herder 0.4 µm in
+a frame). Portable drivers re-decide to the bit; a torch float32 network recorded natively
+(every recording before issue 19) differs across CPUs by the rounding of its 128-term float32
+sums, about 1e-7 to 1e-6 of the range (1.9e-7 measured for the legacy ``ad`` recording, made on
+another machine); a different decision differs by 1e-2 and more."""
 
 
 @dataclass(frozen=True)

@@ -389,7 +389,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "pauses). With --check, check the recording as any machine can: the world re-run from "
         "the recorded commands must give every frame bit for bit, and each driver (the "
         "person's recorded input events, the agent rebuilt from its description) must, fed "
-        "the recorded states, command what was recorded within a tolerance of 1e-6 of the "
+        "the recorded states, command what was recorded within a tolerance of 1e-5 of the "
         "command's range; a driver beyond it is named with its first frame. With --strict, "
         "run the trial again closed loop from its config and seed, the drivers steering, and "
         "require every frame bit for bit: true on the platform that recorded it. Exit status "

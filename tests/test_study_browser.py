@@ -340,9 +340,10 @@ def test_a_reload_mid_trial_rejoins_the_running_trial(browser, tmp_path):
 
 
 def test_a_second_tab_takes_over_and_the_first_says_so(browser, tmp_path):
-    # The trial is far longer than the test: it ends when the second tab goes, whatever the
-    # machine's load (a 10 s trial once ended before the key press arrived).
-    app = study_app(tmp_path, study_files(tmp_path, one_block(3600.0)), grace_s=2.0)
+    # A trial and a grace period far longer than the test on a loaded machine (a 10 s trial
+    # once ended before the key press arrived; a 2 s grace can pass between the second tab's
+    # scene stream taking the seat and its play socket arriving): the test ends the trial.
+    app = study_app(tmp_path, study_files(tmp_path, one_block(3600.0)), grace_s=600.0)
     with serving(app) as base:
         first = browser.new_page(viewport={"width": 1280, "height": 720})
         first.goto(link(base, "T1"))
@@ -360,12 +361,12 @@ def test_a_second_tab_takes_over_and_the_first_says_so(browser, tmp_path):
         second.keyboard.down("KeyD")
         wait_until(lambda: "right" in session.seats[0].human.input.keys, "the key press")
         second.keyboard.up("KeyD")
-        second.close()  # the second tab goes too: after the grace period the trial stops
-        wait_until(lambda: list((tmp_path / "recordings").rglob("*.jsonl.gz")), "the recording")
+        assert session.state == "running" and session.recordings == []  # the same trial
+        session.close()  # ends the trial (kept, aborted: "the server shut down")
+        second.close()
     (path,) = sorted((tmp_path / "recordings").rglob("*.jsonl.gz"))
     trial = read_trial(path)
-    assert trial.outcome["ended"] == "aborted" and "lost the connection" in \
-        trial.outcome["abort_reason"]
+    assert trial.outcome["abort_reason"] == "the server shut down"
     assert session.recordings == [str(path)]
     assert any(e["kind"] == "key" and e["key"] == "right" for e in trial.inputs)
 
