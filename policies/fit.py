@@ -679,6 +679,8 @@ def fit(
         if st["best"] is None or losses[k] < st["best"]["loss"]:
             st["best"] = {"loss": losses[k], "params": cands[k], "generation": st["generation"],
                           "terms": results[k]["terms"], "success_rate": results[k]["success_rate"]}
+            st["best"].update({key: results[k][key] for key in ("features_loss", "c2st_accuracy")
+                               if key in results[k]})
         st["generation"] += 1
         wall = time.perf_counter() - t0
         st["wall_s"] += wall
@@ -688,8 +690,11 @@ def fit(
                               "load": _load_average()})
         st["np_random"] = np.random.get_state()  # noqa: NPY002
         _atomic_pickle(state_path, st)
+        accuracy = results[k].get("c2st_accuracy")
         say(f"generation {st['generation']:>3}/{settings.generations}: best {losses[k]:.3f} "
-            f"(success {100 * results[k]['success_rate']:.0f}%), median "
+            f"(success {100 * results[k]['success_rate']:.0f}%"
+            + ("" if accuracy is None else f", two-sample accuracy {100 * accuracy:.0f}%")
+            + "), median "
             f"{np.median(losses):.3f}, best so far {st['best']['loss']:.3f}, σ {es.sigma:.3f}, "
             f"{wall:.1f} s")
 

@@ -144,7 +144,10 @@ def test_a_wide_c2st_fit_is_reproducible_and_scores_the_held_out_pair(humans: Pa
     trials = read_human_dir(humans)
     settings = dataclasses.replace(TINY, space="wide", loss="measures+c2st",
                                    holdout_pair="pair 9")
-    a = fit(trials, CONFIG, settings, tmp_path / "a")
+    lines: list[str] = []
+    a = fit(trials, CONFIG, settings, tmp_path / "a", log=lines.append)
+    assert any("two-sample accuracy" in line for line in lines if line.startswith("generation"))
+    assert 0 <= a["best_during_fit"]["c2st_accuracy"] <= 1
     b = fit(trials, CONFIG, settings, tmp_path / "b")
     assert (tmp_path / "a" / "human-fit.json").read_bytes() == \
         (tmp_path / "b" / "human-fit.json").read_bytes()
