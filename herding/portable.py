@@ -31,17 +31,21 @@ from typing import NamedTuple
 
 import numpy as np
 
+from herding import kernels
+
 __all__ = [
     "NATIVE",
     "PORTABLE",
     "Math",
     "atan2",
     "cos",
+    "cos_scalar",
     "exp",
     "expm1",
     "log",
     "log1p",
     "sin",
+    "sin_scalar",
     "tanh",
 ]
 
@@ -248,3 +252,43 @@ NATIVE = Math("native", np.sin, np.cos, np.arctan2, np.exp, np.log1p, np.tanh)
 """numpy's functions: the C library's or numpy's SIMD code, as the machine dispatches."""
 PORTABLE = Math("portable", sin, cos, atan2, exp, log1p, tanh)
 """This module's functions: the same bits on every machine."""
+
+
+# ------------------------------------------------------------------ scalar kernels (numba)
+# The same operations in the same order on one float, for compiled loops (``herding.kernels``:
+# no fastmath, so no fused multiply-add): bit for bit the array functions above.
+@kernels.jit
+def _horner_scalar(z: float, coefficients: tuple[float, ...]) -> float:
+    n = len(coefficients)
+    acc = coefficients[n - 1]
+    for i in range(n - 2, -1, -1):
+        acc = acc * z + coefficients[i]
+    return acc
+
+
+@kernels.jit
+def _sin_cos_scalar(x: float) -> tuple[float, float, float]:
+    n = np.rint(x * _TWO_OVER_PI)
+    r = (((x - n * _PIO2_1) - n * _PIO2_2) - n * _PIO2_3) - n * _PIO2_3T
+    z = r * r
+    s = r + (r * z) * _horner_scalar(z, _SIN_C)
+    c = 1.0 + z * _horner_scalar(z, _COS_C)
+    return s, c, n - 4.0 * np.floor(n / 4.0)  # n mod 4, exact for these integers
+
+
+@kernels.jit
+def sin_scalar(x: float) -> float:
+    """``sin`` of one float (compiled with the kernels)."""
+    if not np.isfinite(x):
+        return np.nan
+    s, c, q = _sin_cos_scalar(x)
+    return s if q == 0.0 else c if q == 1.0 else -s if q == 2.0 else -c
+
+
+@kernels.jit
+def cos_scalar(x: float) -> float:
+    """``cos`` of one float (compiled with the kernels)."""
+    if not np.isfinite(x):
+        return np.nan
+    s, c, q = _sin_cos_scalar(x)
+    return c if q == 0.0 else -s if q == 1.0 else -c if q == 2.0 else s

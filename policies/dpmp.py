@@ -31,6 +31,7 @@ import numpy as np
 from herding import kernels
 from herding.config import TaskConfig
 from herding.frames import SIGN, cartesian, polar
+from herding.portable import NATIVE, PORTABLE
 from herding.rng import uniform
 from herding.world import WorldState
 from policies import fast  # noqa: F401 (registers the compiled kernels and their warm-up)
@@ -114,7 +115,11 @@ class DPMP:
     One instance drives one herder slot across a batch. Parameters: ``DPMPParams`` fields as
     keyword arguments (e.g. ``DPMP(omega_sr=5.652)``). ``select``: who picks the target,
     select(state, config, herder, lookahead_s) → (B,) indices; default the S&R heuristic
-    (the DRL target-selection agent puts its network here).
+    (the DRL target-selection agent puts its network here). ``arithmetic``: where its angles
+    and their sines come from: ``"native"`` (numpy's arctan2, sin and cos, as the CPU
+    dispatches them: what every figure and recording before issue 19 used, and still the
+    default) or ``"portable"`` (``herding.portable``: the same trial, bit for bit, on every
+    machine); recorded in ``describe`` (absent in older recordings: native).
     """
 
     name: ClassVar[str] = "dpmp"
@@ -122,7 +127,12 @@ class DPMP:
     cube: str = "product"
     """How θ̇³ is computed (see ``DPMPCOC``); the simplified model multiplies."""
 
-    def __init__(self, select: Selector | None = None, **params: Any) -> None:
+    def __init__(self, select: Selector | None = None, arithmetic: str = "native",
+                 **params: Any) -> None:
+        if arithmetic not in ("native", "portable"):
+            raise ValueError(f"arithmetic={arithmetic!r}: choose native or portable")
+        self.arithmetic = arithmetic
+        self.math = PORTABLE if arithmetic == "portable" else NATIVE
         self.select = select or select_target
         known = {f.name for f in fields(DPMPParams)}
         unknown = sorted(set(params) - known)
@@ -133,8 +143,8 @@ class DPMP:
         self._kernel_params: np.ndarray | None = None
 
     def describe(self) -> dict[str, Any]:
-        """Name and parameters, for recordings and summaries."""
-        return {"name": self.name, "params": asdict(self.params)}
+        """Name, parameters and arithmetic, for recordings and summaries."""
+        return {"name": self.name, "params": asdict(self.params), "arithmetic": self.arithmetic}
 
     # ------------------------------------------------------------------ per-world memory
     _KEYS: ClassVar[tuple[str, ...]] = ("r", "th", "rd", "thd", "b", "om", "ix", "iy", "delay")
@@ -151,7 +161,7 @@ class DPMP:
         x, y = self._relative(state.herder_pos[:, herder], config, herder)
         u = uniform(state.seed, "dpmp_delay", herder, 1)[:, 0]
         delay_s = p.delay_min_s + (p.delay_max_s - p.delay_min_s) * u
-        r, th = polar(x, y)
+        r, th = polar(x, y, self.math)
         fresh = {
             "r": r, "th": th, "rd": 0.0, "thd": 0.0,
             "b": p.b_theta, "om": p.omega_pref, "ix": x, "iy": y,
@@ -218,7 +228,7 @@ class DPMP:
         waiting = state.frame < s["delay"]
         rest = waiting | ~np.isfinite(s["rd"] + s["thd"])
         sync = off | rest
-        r_a, th_a = polar(x, y)
+        r_a, th_a = polar(x, y, self.math)
         s["r"] = np.where(sync, r_a, s["r"])
         s["th"] = np.where(sync, th_a, s["th"])
         s["rd"] = np.where(rest, 0.0, s["rd"])
@@ -231,10 +241,10 @@ class DPMP:
         qx, qy = self._relative(state.herder_pos[:, partner], config, partner)
         qv = state.herder_vel[:, partner] * SIGN[partner]
         xi = (2.0 * uniform(state.seed, "dpmp_noise", 2 * state.frame + herder, 2) - 1.0) * p.noise
-        r_t, th_t = polar(tx, ty)
+        r_t, th_t = polar(tx, ty, self.math)
         env = {
             "r_t": r_t, "th_t": th_t,
-            "th_j": np.arctan2(qx, -qy),  # the partner's angle about its own side
+            "th_j": self.math.atan2(qx, -qy),  # the partner's angle about its own side
             "thd_j": (qx * qv[:, 1] - qy * qv[:, 0]) / np.maximum(qx * qx + qy * qy, 1e-6),
             "xi_r": xi[:, 0], "xi_th": xi[:, 1],
         }
@@ -252,7 +262,7 @@ class DPMP:
         r = np.maximum(s["r"], 0.0)
         th = np.pi - np.mod(np.pi - s["th"], 2.0 * np.pi)  # wrap into (−π, π]
         s["r"], s["th"] = r, th
-        ix, iy = cartesian(r, th)
+        ix, iy = cartesian(r, th, self.math)
         s["ix"] = np.where(waiting, x, ix)
         s["iy"] = np.where(waiting, y, iy)
         sg = SIGN[herder] / config.dt
@@ -285,7 +295,7 @@ class DPMPCOC(DPMP):
     CUBES: ClassVar[tuple[str, ...]] = ("power", "product")
 
     def __init__(self, select: Selector | None = None, cube: str = "product",
-                 **params: Any) -> None:
+                 arithmetic: str = "native", **params: Any) -> None:
         """cube: how the Rayleigh term's θ̇³ is computed. 'product' (the default): θ̇·θ̇·θ̇,
         plain IEEE arithmetic, the same bits on every machine and in the compiled kernel, and
         about 3× faster there at batch 4096. 'power': numpy's ``θ̇ ** 3``, which on x86 with
@@ -297,8 +307,11 @@ class DPMPCOC(DPMP):
         (``describe``), not of the machine."""
         if cube not in self.CUBES:
             raise ValueError(f"cube={cube!r}: choose one of {self.CUBES}")
+        if cube == "power" and arithmetic == "portable":
+            raise ValueError("cube='power' is numpy's pow, which differs between machines: "
+                             "portable arithmetic computes θ̇³ as a product (cube='product')")
         self.cube = cube
-        super().__init__(select, **params)
+        super().__init__(select, arithmetic, **params)
 
     def describe(self) -> dict[str, Any]:
         """Name, parameters and the θ̇³ arithmetic ('cube'; absent in old recordings: power)."""

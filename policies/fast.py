@@ -3,7 +3,9 @@
 Bit for bit the numpy code of ``policies.dpmp`` and ``policies.selection``: the same
 operations in the same order, per world. numpy's ``arctan2`` and ``power`` (SIMD code on
 AVX-512 that differs from the C library in the last bit) stay numpy calls between the
-compiled parts: the angles of one frame are taken in one ``arctan2`` call, and the full
+compiled parts (``herding.portable.atan2`` under portable arithmetic, whose sin and cos are
+compiled here as ``herding.portable``'s scalar kernels): the angles of one frame are taken in
+one ``arctan2`` call, and the full
 model's θ̇³ under cube='power' is one ``power`` call per substep (under cube='product' it is
 θ̇·θ̇·θ̇ in both paths, and all substeps are one compiled loop).
 """
@@ -16,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from herding.kernels import ensure, jit, on_warm_up, uniform_row
+from herding.portable import cos_scalar, sin_scalar
 from herding.rng import STREAMS
 
 __all__ = ["dpmp_act", "select"]
@@ -195,8 +198,9 @@ def _coc_substeps(p, h, substeps, r, th, rd, thd, b, om, env):
 
 
 @jit
-def _finish(rel, frame, sgdt, r, th, ix, iy, delay, cmd):
-    """Clamp r, wrap θ into (−π, π], the intended position and the command (m/s, world)."""
+def _finish(rel, frame, sgdt, r, th, ix, iy, delay, cmd, portable):
+    """Clamp r, wrap θ into (−π, π], the intended position and the command (m/s, world);
+    portable: sin and cos from ``herding.portable`` rather than the C library."""
     two_pi = 2.0 * np.pi
     for w in range(r.shape[0]):
         rw = r[w]
@@ -211,8 +215,12 @@ def _finish(rel, frame, sgdt, r, th, ix, iy, delay, cmd):
         tw = np.pi - m
         r[w] = rw
         th[w] = tw
-        gx = rw * math.sin(tw)
-        gy = -rw * math.cos(tw)
+        if portable:
+            gx = rw * sin_scalar(tw)
+            gy = -rw * cos_scalar(tw)
+        else:
+            gx = rw * math.sin(tw)
+            gy = -rw * math.cos(tw)
         x, y = rel[0, w], rel[1, w]
         if frame[w] < delay[w]:
             gx, gy = x, y
@@ -257,7 +265,7 @@ def dpmp_act(model: Any, state: Any, config: Any, herder: int, k: np.ndarray,
     frame = np.ascontiguousarray(state.frame)
     _perceive(hp, np.ascontiguousarray(state.target_pos), np.ascontiguousarray(k, np.int64),
               herder, sg, sgp, region_x, region_y, rel, num, den)
-    ang = np.arctan2(num, den)
+    ang = model.math.atan2(num, den)
     env = np.empty((6, b))
     _prepare(rel, ang, np.ascontiguousarray(state.herder_vel), frame,
              np.ascontiguousarray(state.seed), herder,
@@ -277,7 +285,7 @@ def dpmp_act(model: Any, state: Any, config: Any, herder: int, k: np.ndarray,
                          s["om"], env)
     cmd = np.empty((b, 2))
     _finish(rel, frame, float(SIGN[herder] / config.dt), s["r"], s["th"], s["ix"],
-            s["iy"], s["delay"], cmd)
+            s["iy"], s["delay"], cmd, model.arithmetic == "portable")
     return cmd
 
 
@@ -289,7 +297,7 @@ def _warm_dpmp() -> None:
 
     config = TaskConfig()
     state = _blank(config)
-    for model in (DPMP(), DPMPCOC(), DPMPCOC(cube="product")):
+    for model in (DPMP(), DPMPCOC(), DPMPCOC(cube="power"), DPMPCOC(arithmetic="portable")):
         for herder in (0, 1):
             model.reset(state, config, herder)
             model.act(state, config, herder)

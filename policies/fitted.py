@@ -129,7 +129,8 @@ def ts_fit(path: str | Path = SHIPPED, **overrides: Any) -> Any:
         reset(state, config, herder, mask)
         model = hybrid.model
         if fresh and model is not None:
-            mover = _build(doc, overrides, select=lambda s, c, h, look: model.choice)
+            mover = _build(doc, {"arithmetic": hybrid.arithmetic, **overrides},
+                           select=lambda s, c, h, look: model.choice)
             mover.reset(state, config, herder)
             model.mover = mover
 

@@ -34,10 +34,10 @@ controller (evaluation, co-play, the partner of another learner). Two documented
   a recording made before they were recorded (issue 13) ran by argmax with no delay
   (``recorded_params``).
 - **arithmetic** ``arithmetic``: ``"portable"`` (the default: the network in float64 by
-  ``policies.netmath.PortableMLP`` and AD's polar displacement and the sampled draws by
-  ``herding.portable``, so a decision is the same bits on every machine) or ``"native"``
-  (SB3's float32 torch network and numpy's functions, as the CPU dispatches them: what every
-  recording made before issue 19 used, and what training uses).
+  ``policies.netmath.PortableMLP``, and AD's polar displacement, TS's DPMP mover and the
+  sampled draws by ``herding.portable``, so a decision is the same bits on every machine) or
+  ``"native"`` (SB3's float32 torch network and numpy's functions, as the CPU dispatches them:
+  what every recording made before issue 19 used, and what training uses).
 """
 
 from __future__ import annotations
@@ -110,11 +110,13 @@ class TargetSelection:
 
     def __init__(self, config: TaskConfig, math: Math = NATIVE, **dpmp_params: Any) -> None:
         d = 4 * (2 + config.n_targets)
-        self.math = math  # its decision is a target index: no elementary function
+        self.math = math
+        """The mover's angles and sines (its decision, a target index, needs none)."""
         self.observation_space = gym.spaces.Box(-1.0, 1.0, (d,), np.float32)
         self.action_space = gym.spaces.Discrete(config.n_targets)
         self.choice = np.zeros(0, dtype=np.int64)
-        self.mover = DPMP(select=lambda state, cfg, h, look: self.choice, **dpmp_params)
+        self.mover = DPMP(select=lambda state, cfg, h, look: self.choice,
+                          arithmetic=math.name, **dpmp_params)
 
     def reset(self, state: WorldState, config: TaskConfig, herder: int, mask: np.ndarray) -> None:
         """Restart the DPMP; until the first decision the heuristic's target is pursued."""

@@ -89,18 +89,21 @@ def make(name: str, **params: Any) -> Controller:
 def make_described(described: dict[str, Any]) -> Controller:
     """The controller a recording's driver description names: by its registry name where it
     has one (``ts-fit`` carries the path of the network it wraps), else by its model's path,
-    with the description's choices that change its arithmetic (``dpmp-coc``'s ``cube``; a
-    description without one was made with 'power') and a trained network's decision rule and
-    start delay (``policies.hybrid.recorded_params``). What a re-run of a recording needs if a
-    model's default arithmetic ever changes."""
+    with the description's choices that change its arithmetic (a DPMP's ``arithmetic``, absent
+    before issue 19: native; ``dpmp-coc``'s ``cube``, absent: 'power') and a trained network's
+    decision rule, start delay and arithmetic (``policies.hybrid.recorded_params``). What a
+    re-run of a recording needs if a model's default arithmetic ever changes."""
     name = described["name"]
     path = described.get("path")
     if name not in REGISTRY or (path and Path(path).stem == name):
         name = path or name  # a network loaded from its file (a shipped one, or any zip)
-    if name == "dpmp-coc":
-        return make(name, cube=described.get("cube", "power"))
-    if "method" in described:  # a trained network: its decision rule and start delay
+    if "method" in described:  # a trained network: its decision rule, delay, arithmetic
         from policies.hybrid import recorded_params
 
         return make(name, **recorded_params(described))
+    if name in ("dpmp", "dpmp-coc", "human-fit"):  # a DPMP: where its angles come from
+        arithmetic = {"arithmetic": described.get("arithmetic", "native")}
+        if name == "dpmp-coc":
+            return make(name, cube=described.get("cube", "power"), **arithmetic)
+        return make(name, **arithmetic)
     return make(name)

@@ -73,6 +73,9 @@ def test_physics_step_is_the_numpy_step_bit_for_bit(cfg):
     ("paper", ("dpmp-coc", "dpmp-coc"), {"cube": "product"}),
     ("lab-2020", ("dpmp-coc", "dpmp-coc"), {"cube": "product", "lookahead_s": 1.0}),
     ("pnas-exp1", ("dpmp-coc", "dpmp"), {}),
+    ("paper", ("dpmp", "dpmp-coc"), {"arithmetic": "portable"}),
+    ("lab-2020", ("dpmp-coc", "dpmp-coc"), {"arithmetic": "portable", "lookahead_s": 1.0}),
+    ("paper", ("ts", "human-fit"), {"arithmetic": "portable"}),
 ])
 def test_dpmp_trials_are_the_numpy_trials_bit_for_bit(task, pair, params):
     cfg = preset(task, trial_length_s=12.0)
@@ -112,6 +115,15 @@ def test_a_description_rebuilds_its_arithmetic():
     assert make_described({"name": "dpmp-coc"}).cube == "power"  # recordings before the choice
     assert make_described({"name": "dpmp-coc", "cube": "product"}).cube == "product"
     assert make_described(make("dpmp").describe()).name == "dpmp"
+    assert make_described({"name": "dpmp"}).arithmetic == "native"  # before issue 19
+    for name in ("dpmp", "dpmp-coc", "human-fit"):
+        portable = make(name, arithmetic="portable")
+        assert portable.describe()["arithmetic"] == "portable"
+        assert make_described(portable.describe()).arithmetic == "portable"
+    with pytest.raises(ValueError, match="portable arithmetic computes"):
+        make("dpmp-coc", cube="power", arithmetic="portable")
+    with pytest.raises(ValueError, match="arithmetic='exact'"):
+        make("dpmp", arithmetic="exact")
 
 
 def test_use_rejects_unknown_kernels():

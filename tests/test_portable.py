@@ -149,3 +149,47 @@ def test_an_unknown_arithmetic_is_a_clear_error():
 
     with pytest.raises(ValueError, match=r"arithmetic='fast'.*native, portable"):
         registry.make("ad", arithmetic="fast")
+
+
+_TRIAL = """
+import hashlib
+from herding import kernels
+from herding.config import preset
+from herding.rollout import run
+from policies import registry
+cfg = preset("paper", trial_length_s=8.0)
+pair = [registry.make("dpmp-coc", arithmetic="portable"), registry.make("ts")]
+out = run(cfg, [3, 4], pair)
+print(kernels.active(), hashlib.sha256(out.herder_pos.tobytes() + out.target_pos.tobytes())
+      .hexdigest())
+"""
+
+
+def test_a_portable_trial_is_the_same_under_every_dispatch_and_kernel():
+    """A portable DPMP beside a portable TS: the same frames whatever numpy, torch and the
+    kernel path dispatch to."""
+    try:
+        from numpy._core._multiarray_umath import __cpu_dispatch__
+    except ImportError:
+        from numpy.core._multiarray_umath import __cpu_dispatch__
+    variants = [{"HERDING_KERNEL": "numpy"},
+                {"HERDING_KERNEL": "numpy", "NPY_DISABLE_CPU_FEATURES": " ".join(__cpu_dispatch__),
+                 "ATEN_CPU_CAPABILITY": "default"}]
+    try:
+        import numba  # noqa: F401
+
+        variants.append({"HERDING_KERNEL": "numba",
+                         "NPY_DISABLE_CPU_FEATURES": " ".join(__cpu_dispatch__[1:])})
+    except ImportError:
+        pass
+    hashes = set()
+    for v in variants:
+        env = {k: x for k, x in os.environ.items()
+               if k not in ("NPY_DISABLE_CPU_FEATURES", "ATEN_CPU_CAPABILITY", "HERDING_KERNEL")}
+        done = subprocess.run([sys.executable, "-c", _TRIAL], env={**env, **v},
+                              capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stderr[-2000:]
+        kernel, digest = done.stdout.split()[-2:]
+        assert kernel == v["HERDING_KERNEL"]
+        hashes.add(digest)
+    assert len(hashes) == 1

@@ -24,10 +24,11 @@ KEPT = sorted(DATA.glob("*.jsonl.gz"))
 PORTABLE = [p for p in KEPT if p.name.startswith("v19-")]
 """Made since issue 19: with the platform in the header and the trained networks' portable
 arithmetic."""
-EXACT = {"human", "ad", "e2e"}
-"""Drivers whose every operation is portable (a person's input, AD and E2E in portable
-arithmetic): their re-decided commands are the recorded ones, bit for bit, on any machine.
-TS moves by a DPMP, which keeps numpy's arctan2 and sin/cos (see the README)."""
+EXACT = {"human", "ts", "ad", "e2e"}
+"""Drivers whose every operation is portable (a person's input, the trained agents in portable
+arithmetic, TS's DPMP mover included): their re-decided commands are the recorded ones, bit for
+bit, on any machine. ``human-fit`` is a DPMP in native arithmetic (the default: see the
+README)."""
 
 
 def test_the_kept_recordings_are_there():
