@@ -5,8 +5,8 @@ side by side in one run.
 One decision = the observation, the network and the decision model's command (TS: the target;
 AD: the polar displacement; E2E: the velocity), as ``HybridController.act`` makes it at a due
 frame. Timed for a batch of one world (a co-play session) and of 64 (evaluation), median of
-``--repeats`` timings of ``--calls`` decisions each, in µs per decision. Also the portable
-elementary functions against numpy's, per call on a batch of one.
+``--repeats`` timings of ``--calls`` decisions each, in µs of the process's CPU time per
+decision. Also the portable elementary functions against numpy's, per call on a batch of one.
 
     .venv/bin/python benchmarks/decision_cost.py [--out benchmarks/results/decision_cost]
 
@@ -32,14 +32,16 @@ from policies import registry
 
 
 def _time(fn, calls: int, repeats: int) -> float:
-    """Median over ``repeats`` of the mean time of ``calls`` calls of fn(), µs."""
+    """Median over ``repeats`` of the mean CPU time of ``calls`` calls of fn(), µs: the
+    process's own CPU time (``time.process_time``), which other work on the machine distorts
+    far less than the wall clock (torch and numpy run single-threaded here: see ``main``)."""
     fn()
     samples = []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t = time.process_time()
         for _ in range(calls):
             fn()
-        samples.append((time.perf_counter() - t) / calls * 1e6)
+        samples.append((time.process_time() - t) / calls * 1e6)
     return statistics.median(samples)
 
 
@@ -83,10 +85,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=7, help="timings per figure (default 7)")
     ap.add_argument("--out", type=Path, help="write OUT.json and OUT.txt")
     args = ap.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(1)  # a decision's CPU time, not several threads' sum
     load = os.getloadavg()[0]
     lines = [f"load average at the start: {load:.2f}" + ("" if load < 0.5 else
                                                           "  (NOT a quiet machine)"),
-             "", "agent  batch  native µs  portable µs  portable/native"]
+             "", "CPU µs per decision", "agent  batch  native µs  portable µs  portable/native"]
     decisions = decision_costs(args.calls, args.repeats)
     for r in decisions:
         lines.append(f"{r['agent']:<5}  {r['batch']:>5}  {r['native']:>9.1f}  "

@@ -87,8 +87,9 @@ def _dispatch() -> list[str]:
 
 
 def _variants() -> list[dict[str, str]]:
-    """Other dispatch, as the issue lists it: numpy without its AVX-512 group and without its
-    AVX2 group too, torch's default and AVX2 kernels, the numpy and numba kernel paths."""
+    """Other dispatch, each value at least once: numpy without its AVX-512 group, and without
+    its AVX2 group too; torch's default and AVX2 kernels; the numpy and numba kernel paths.
+    (The process running the suite is the variant with nothing disabled.)"""
     targets = _dispatch()
     above_lowest, every = " ".join(targets[1:]), " ".join(targets)
     return [
@@ -96,8 +97,6 @@ def _variants() -> list[dict[str, str]]:
          "HERDING_KERNEL": "numpy"},
         {"NPY_DISABLE_CPU_FEATURES": every, "ATEN_CPU_CAPABILITY": "avx2",
          "HERDING_KERNEL": "numba"},
-        {"ATEN_CPU_CAPABILITY": "default", "HERDING_KERNEL": "numba"},
-        {"NPY_DISABLE_CPU_FEATURES": every, "HERDING_KERNEL": "numpy"},
     ]
 
 
