@@ -10,8 +10,10 @@ an agent's decision is the same, bit for bit, on any x86-64 or arm64 machine; it
 torch's float32 result by about 1e-7 (float32's rounding), which changes decisions only where
 torch's would have been a near tie.
 
-Cost, measured by ``benchmarks/decision_cost.py``: about 0.1 ms per decision of a 2 × 128
-network on a batch of one, against about 0.1 ms for SB3's ``predict``.
+Cost (``benchmarks/decision_cost.py``, CPU time, taken on a loaded machine): for one world
+(a co-play session) a whole decision costs about what SB3's ``predict`` path costs (0.7–1.0 ×);
+for 64 worlds at once about 5 × more (the products are a (64, 128, 128) array, where torch
+calls one matrix product).
 """
 
 from __future__ import annotations
