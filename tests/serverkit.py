@@ -44,6 +44,10 @@ set = { trial_length_s = 1.0 }
 
 
 TOKEN = "experimenter-secret"
+WAIT_S = 120.0
+"""How long a player waits for a message before the test fails, s: the wait ends at the
+message itself, so this only bounds a failure, and is long enough for a machine whose cores
+are loaded twice over (a countdown once took more than 20 s to reach "running" there)."""
 """The experimenter's token of the test servers."""
 
 
@@ -150,8 +154,8 @@ class Player:
     def key(self, key: str, down: bool) -> None:
         self.send({"type": "key", "key": key, "down": down, "t": time.time() * 1e3})
 
-    def wait(self, pred: Callable[[dict[str, Any]], bool], timeout: float = 20) -> dict:
-        """The first message (from now on) for which pred holds."""
+    def wait(self, pred: Callable[[dict[str, Any]], bool], timeout: float = WAIT_S) -> dict:
+        """The first message (from now on) for which pred holds; fails after ``timeout`` s."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             try:
@@ -163,11 +167,11 @@ class Player:
                 return msg
         raise AssertionError(f"no such message within {timeout} s; last: {self.messages[-3:]}")
 
-    def state(self, state: str, timeout: float = 20) -> dict:
+    def state(self, state: str, timeout: float = WAIT_S) -> dict:
         return self.wait(lambda m: m.get("type") == "status" and m.get("state") == state,
                          timeout)
 
-    def finish(self, timeout: float = 20) -> dict:
+    def finish(self, timeout: float = WAIT_S) -> dict:
         """Play to the end: the last trial's outcome is shown (state "feedback" with
         ``last``), and going on from it ends the session. Returns that feedback status."""
         shown = self.wait(lambda m: m.get("type") == "status" and m.get("state") == "feedback"
