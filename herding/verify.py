@@ -32,7 +32,8 @@ from herding.dynamics import clean_command, step
 from herding.record import Trial
 from herding.world import WorldState, reset
 
-__all__ = ["TOLERANCE", "DecisionCheck", "WorldCheck", "redecide", "world_from_commands"]
+__all__ = ["TOLERANCE", "DecisionCheck", "WorldCheck", "position_differences", "redecide",
+           "world_from_commands"]
 
 TOLERANCE = 1e-5
 """The largest difference between a re-made and a recorded command that passes, as a fraction
@@ -108,13 +109,23 @@ def world_from_commands(trial: Trial) -> tuple[WorldCheck, list[WorldState]]:
     for k in range(1, trial.frames):
         state = step(state, commands[k][None], config)
         states.append(state)
-    a = np.concatenate([trial.herder_pos, trial.target_pos], 1)
-    b = np.concatenate([np.stack([s.herder_pos[0] for s in states]),
-                        np.stack([s.target_pos[0] for s in states])], 1)
-    same = np.all(a == b, axis=(1, 2))
+    same, first, gap = position_differences(
+        (trial.herder_pos, trial.target_pos),
+        (np.stack([s.herder_pos[0] for s in states]), np.stack([s.target_pos[0] for s in states])))
+    return WorldCheck(trial.frames, same, first, gap), states
+
+
+def position_differences(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray],
+                         ) -> tuple[bool, int | None, float]:
+    """Two runs' (herder_pos (F, 2, 2), target_pos (F, T, 2)) compared over their common
+    frames, bit for bit: (every position equal, the first frame that differs or None, the
+    largest position difference, m)."""
+    n = min(a[0].shape[0], b[0].shape[0])
+    x = np.concatenate([a[0][:n], a[1][:n]], 1)
+    y = np.concatenate([b[0][:n], b[1][:n]], 1)
+    same = np.all(x == y, axis=(1, 2))
     first = None if same.all() else int(np.argmin(same))
-    return WorldCheck(trial.frames, bool(same.all()), first,
-                      float(np.max(np.abs(a - b)))), states
+    return bool(same.all()), first, float(np.max(np.abs(x - y)))
 
 
 def redecide(trial: Trial, states: list[WorldState],

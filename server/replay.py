@@ -30,7 +30,7 @@ from herding.measures import inside
 from herding.outcome import classify_outcome
 from herding.record import Trial
 from herding.rollout import run
-from herding.verify import TOLERANCE, redecide, world_from_commands
+from herding.verify import TOLERANCE, position_differences, redecide, world_from_commands
 from herding.world import WorldState
 from policies.human import InputReplayController
 from server.clock import sleep_until
@@ -98,14 +98,11 @@ def verify(trial: Trial, make_partner: Callable[[dict[str, Any]], Controller],
 
 def compare_frames(recorded: Trial, rerun_trial: Trial) -> dict[str, Any]:
     """Frames compared bit for bit: how many, the first that differs, the largest gap (m)."""
-    n = min(recorded.frames, rerun_trial.frames)
-    a = np.concatenate([recorded.herder_pos[:n], recorded.target_pos[:n]], 1)
-    b = np.concatenate([rerun_trial.herder_pos[:n], rerun_trial.target_pos[:n]], 1)
-    same = np.all(a == b, axis=(1, 2))
-    first = int(np.argmin(same)) if not same.all() else None
+    same, first, gap = position_differences((recorded.herder_pos, recorded.target_pos),
+                                            (rerun_trial.herder_pos, rerun_trial.target_pos))
     return {"frames_recorded": recorded.frames, "frames_rerun": rerun_trial.frames,
-            "identical": bool(same.all()) and recorded.frames == rerun_trial.frames,
-            "first_difference": first, "max_difference_m": float(np.max(np.abs(a - b)))}
+            "identical": same and recorded.frames == rerun_trial.frames,
+            "first_difference": first, "max_difference_m": gap}
 
 
 def _hold_counts(target_pos: np.ndarray, config: TaskConfig) -> np.ndarray:
