@@ -16,8 +16,6 @@ its page comes back to the study link when they are played.
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import logging
 import os
@@ -36,6 +34,7 @@ from starlette.background import BackgroundTask
 from server.api import Problem
 from server.auth import experimenter
 from server.coplay import CoPlay
+from server.export import PLATFORM_IDS, answers_csv
 from server.pages import WEB
 from server.plain import plain_page
 from server.protocol import NAME_PATTERN, PICTURES, Protocol
@@ -48,11 +47,6 @@ from server.visit import StudyVisit, VisitRecord, Visits
 __all__ = ["PLATFORM_IDS", "Studies", "attach", "router", "study_link"]
 
 log = logging.getLogger("herding.server")
-
-PLATFORM_IDS = ("STUDY_ID", "SESSION_ID")
-"""A crowd platform's link parameters kept with the visit (besides the participant's id,
-``PROLIFIC_PID``)."""
-
 
 def study_link(name: str, participant: str) -> str:
     """The participant's study link (a path on this server)."""
@@ -343,26 +337,6 @@ def api_studies(state: StudiesDep) -> list[StudyInfo]:
                  "trials_played": len(r.played), "completed_unix": r.completed_unix}
                 for r in _records(state, p.name)])
         for p in state.state.options.protocols]
-
-
-ANSWER_COLUMNS = ("participant", "study", "block", "question", "answer", "consent",
-                  "completed_unix", *PLATFORM_IDS)
-"""The columns of a study's ``answers.csv``."""
-
-
-def answers_csv(records: list[VisitRecord]) -> str:
-    """Every answer of every visit, one row each (a visit with none still has a row)."""
-    out = io.StringIO()
-    writer = csv.DictWriter(out, fieldnames=ANSWER_COLUMNS)
-    writer.writeheader()
-    for r in records:
-        base = {"participant": r.participant, "study": r.study, "consent": r.consent,
-                "completed_unix": r.completed_unix, **r.platform}
-        rows = [{**base, "block": block, "question": q, "answer": a}
-                for block, answers in r.answers.items() for q, a in answers.items()]
-        for row in rows or [base]:
-            writer.writerow(row)
-    return out.getvalue()
 
 
 @router.get("/api/studies/{name}/export.zip", dependencies=[Depends(experimenter)],
