@@ -48,6 +48,7 @@ __all__ = ["PLATFORM_IDS", "Studies", "attach", "router", "study_link"]
 
 log = logging.getLogger("herding.server")
 
+
 def study_link(name: str, participant: str) -> str:
     """The participant's study link (a path on this server)."""
     return f"/study/{name}?" + urllib.parse.urlencode({"participant": participant})
