@@ -7,6 +7,9 @@ valid deflate stream that only lacks its last block and trailer. ``salvage_parti
 those bytes as they are, closes the member (an empty final block, then the CRC-32 and length of
 what it holds), and appends a second gzip member holding the end line
 ``{"end": {"success": false, ..., "ended": "incomplete", "abort_reason": ...}, "frames": F}``.
+A stream that was closed without an end line (as ``RecordingWriter.abandon`` leaves it) keeps
+all of its deflate data; its trailer is written anew from what was read (the file's own may be
+cut off, wholly or in part).
 gzip readers read concatenated members as one stream, so the result reads as a normal
 recording (``herding.record.read_trial``). It costs one decompression of the file (no JSON
 parsing, no compression): a 60,000-frame trial in a fraction of a second, where reading and
@@ -109,9 +112,9 @@ def _scan(raw: bytes) -> tuple[_Cut | None, bytes, bool, bool]:
         size += len(text)
         crc = zlib.crc32(text, crc)
         tail = (tail + text[-len(_END):])[-(len(_END) - 1):]
-        if inflate.eof:  # a finished member: all of it is good
+        if inflate.eof:  # a finished member: all of its deflate data is good
             best = _Cut()
-            best.offset = len(raw) - len(inflate.unused_data)
+            best.offset = len(raw) - len(inflate.unused_data)  # its trailer is written anew
             best.size, best.crc, best.frames = size, crc, frames
             break
         if not probe or not tail.endswith(b"\n"):
@@ -166,7 +169,10 @@ def salvage_partial(source: str | os.PathLike[str], dest: str | os.PathLike[str]
         with open(dest, "xb") as out:
             out.write(memoryview(raw)[:cut.offset])
             if not finished:
-                out.write(_LAST_BLOCK + struct.pack("<II", cut.crc, cut.size & 0xFFFFFFFF))
+                out.write(_LAST_BLOCK)
+            # the member's trailer: that of a closed stream (as abandon() leaves it) may be
+            # cut off too, so it is always written from what was read
+            out.write(struct.pack("<II", cut.crc, cut.size & 0xFFFFFFFF))
             out.write(gzip.compress(_end_line(cut.frames, why, note), compresslevel=1,
                                     mtime=0))
             out.flush()

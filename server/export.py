@@ -1,13 +1,27 @@
-"""A study's answers as CSV, for the experimenter's export (``answers.csv`` in the zip)."""
+"""The experimenter's CSV tables (``answers.csv``, ``recordings.csv``), safe to open in a
+spreadsheet.
+
+A spreadsheet reads a cell that starts with ``=``, ``+``, ``-``, ``@``, a tab or a carriage
+return as a formula (``=HYPERLINK(...)``, ``+cmd|...``, ``@SUM(...)``, ``-2+3``), and any text
+a participant types or a link carries (an answer, ``STUDY_ID``, a participant id such as
+``-2-3``) could be one. Every text cell that starts so is written with a ``'`` before it
+(OWASP's rule for CSV injection), so it reads as the text it is; numbers are written as they
+are (a number's digits are no formula). The CSV is for reading; the raw values stay, unchanged,
+in the JSON beside it: each visit's ``visits/PARTICIPANT.json`` in the study's export (and
+``RECORDINGS/PARTICIPANT/visit-STUDY.json``), and each recording's header and end line.
+"""
 
 from __future__ import annotations
 
 import csv
 import io
+from collections.abc import Iterable, Mapping
+from typing import Any, Literal
 
 from server.visit import VisitRecord
 
-__all__ = ["ANSWER_COLUMNS", "PLATFORM_IDS", "answers_csv"]
+__all__ = ["ANSWER_COLUMNS", "FORMULA_STARTS", "PLATFORM_IDS", "answers_csv", "csv_table",
+           "neutral"]
 
 PLATFORM_IDS = ("STUDY_ID", "SESSION_ID")
 """A crowd platform's link parameters kept with the visit (besides the participant's id,
@@ -17,17 +31,38 @@ ANSWER_COLUMNS = ("participant", "study", "block", "question", "answer", "consen
                   "completed_unix", *PLATFORM_IDS)
 """The columns of a study's ``answers.csv``."""
 
+FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
+"""First characters that make a spreadsheet read a cell as a formula."""
+
+
+def neutral(value: Any) -> Any:
+    """``value`` as a CSV cell a spreadsheet shows as text: a string that starts with one of
+    ``FORMULA_STARTS`` gets a ``'`` before it; anything else is returned as it is."""
+    if isinstance(value, str) and value.startswith(FORMULA_STARTS):
+        return "'" + value
+    return value
+
+
+def csv_table(columns: Iterable[str], rows: Iterable[Mapping[str, Any]],
+              extra: Literal["raise", "ignore"] = "raise") -> str:
+    """CSV text: a header of ``columns``, then one line per row, every cell ``neutral``.
+    extra: what to do with a row's keys that are not columns (``csv.DictWriter``'s
+    ``extrasaction``)."""
+    out = io.StringIO()
+    writer = csv.DictWriter(out, fieldnames=list(columns), extrasaction=extra)
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({key: neutral(value) for key, value in row.items()})
+    return out.getvalue()
+
 
 def answers_csv(records: list[VisitRecord]) -> str:
-    """Every answer of every visit, one row each (a visit with none still has a row)."""
-    out = io.StringIO()
-    writer = csv.DictWriter(out, fieldnames=ANSWER_COLUMNS)
-    writer.writeheader()
+    """Every answer of every visit, one row each (a visit with none still has a row), cells
+    ``neutral`` (the raw answers are in the visit records)."""
+    rows = []
     for r in records:
         base = {"participant": r.participant, "study": r.study, "consent": r.consent,
                 "completed_unix": r.completed_unix, **r.platform}
-        rows = [{**base, "block": block, "question": q, "answer": a}
-                for block, answers in r.answers.items() for q, a in answers.items()]
-        for row in rows or [base]:
-            writer.writerow(row)
-    return out.getvalue()
+        rows += [{**base, "block": block, "question": q, "answer": a}
+                 for block, answers in r.answers.items() for q, a in answers.items()] or [base]
+    return csv_table(ANSWER_COLUMNS, rows)

@@ -14,7 +14,6 @@ counterbalancing), kept in ``participants.json`` in the same folder.
 
 from __future__ import annotations
 
-import csv
 import errno
 import fcntl
 import gzip
@@ -29,6 +28,7 @@ from typing import Any
 from herding.files import atomic_write_json, fsync_folder
 from herding.record import RecordingError
 from herding.salvage import salvage_partial
+from server.export import csv_table
 
 __all__ = [
     "CSV_COLUMNS",
@@ -365,10 +365,8 @@ def list_recordings(folder: Path) -> list[dict[str, Any]]:
 
 
 def recordings_csv(rows: list[dict[str, Any]]) -> str:
-    """The recordings table as CSV text."""
-    out = io.StringIO()
-    writer = csv.DictWriter(out, fieldnames=CSV_COLUMNS, extrasaction="ignore")
-    writer.writeheader()
-    for row in rows:
-        writer.writerow({**row, "participants": ";".join(row.get("participants") or [])})
-    return out.getvalue()
+    """The recordings table as CSV text, its cells safe in a spreadsheet
+    (``server.export.neutral``; the raw values are in the recordings)."""
+    return csv_table(CSV_COLUMNS, ({**row, "participants": ";".join(row.get("participants")
+                                                                     or [])} for row in rows),
+                     extra="ignore")
