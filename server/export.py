@@ -16,9 +16,10 @@ from __future__ import annotations
 import csv
 import io
 from collections.abc import Iterable, Mapping
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
-from server.visit import VisitRecord
+if TYPE_CHECKING:  # only named: the store imports this module, and visits may use the store
+    from server.visit import VisitRecord
 
 __all__ = ["ANSWER_COLUMNS", "FORMULA_STARTS", "PLATFORM_IDS", "answers_csv", "csv_table",
            "neutral"]
