@@ -4,7 +4,8 @@ and ``tests/test_fuzz.py`` checks the answers against it).
 Participants: ``POST /api/join`` (a second person joins by code, paced per client), and the
 study routes of ``server.study``. The experimenter, with the token: ``GET /api/options`` (what
 the start page's quick play offers), ``POST /api/sessions`` (start a run: quick play, or a
-protocol without its visit), ``GET /api/sessions``, ``GET /api/sessions/{id}``,
+protocol without its visit, which goes on where it stopped: ``RunRequest``),
+``GET /api/sessions``, ``GET /api/sessions/{id}``,
 ``GET /api/recordings`` (JSON, or ``?format=csv``), ``GET /api/recordings/{path}`` (download)
 and ``GET /api/protocols``. No CORS headers are sent: other sites' pages cannot read any of it.
 """
@@ -22,6 +23,7 @@ from server.auth import experimenter
 from server.coplay import CoPlay, coplay
 from server.messages import JoinRequest, SessionRequest
 from server.ratelimit import paced
+from server.session import ProtocolRun, Session
 from server.store import list_recordings, recording_path, recordings_csv
 
 __all__ = ["router"]
@@ -62,13 +64,37 @@ class Options(BaseModel):
     protocols: list[ProtocolOption]
 
 
+class RunRequest(SessionRequest):
+    """``POST /api/sessions``: a participant starts a run, with a protocol or a partner.
+
+    A run of a protocol is identified by the protocol and the participant. Started again,
+    after a restart of the server too, it goes on at the participant's first trial never
+    started (kept in ``RECORDINGS/PARTICIPANT/run-PROTOCOL.json``,
+    ``server.session.ProtocolRun``): a trial counts as played from before its first frame,
+    however it ended (a trial cut off by a crash too), unless the protocol plays a stopped
+    trial again (``interrupted = "repeat"``); so no seed of an unfinished run is played twice.
+    A run whose every trial was played, or one started with ``restart``, starts afresh from
+    its first trial (the earlier trials stay recorded, and listed in the run's record once
+    the new run's first trial starts). Each request makes a new session: two sessions of one
+    run live at once each play the trials that were still to play when it was made, so a
+    run is started once at a time. Quick play (a partner) always starts afresh."""
+
+    restart: bool = False
+    """Start the protocol's run afresh at its first trial instead of going on with it."""
+
+
 class NewSession(BaseModel):
-    """A participant's new run: seat 0's key and link, and the code for a second person."""
+    """A participant's run: seat 0's key and link, the code for a second person, and the
+    trial the session starts at."""
 
     id: str
     key: str
     code: str | None
     play_url: str
+    trial: int
+    """The trial the session plays first (1 for a run that starts afresh), of ``of``."""
+    of: int
+    """The trials of the participant's run."""
 
 
 class Joined(BaseModel):
@@ -181,12 +207,33 @@ def api_protocols(state: State) -> list[ProtocolInfo]:
 
 @router.post("/sessions", status_code=201, dependencies=[*staff, Depends(paced)],
              responses=_refusals(401, 404, 422, 429, 503))
-def api_new_session(req: SessionRequest, state: State, request: Request) -> NewSession:
-    """Start a participant's run."""
-    session = state.new_session(req, request.client.host if request.client else "")
+def api_new_session(req: RunRequest, state: State, request: Request) -> NewSession:
+    """Start a participant's run, or go on with it (``RunRequest``)."""
+    client = request.client.host if request.client else ""
+    if req.protocol and not req.partner:
+        session = _protocol_run(req, state, client)
+    else:
+        session = state.new_session(req, client)
     key = session.seats[0].key
     return NewSession(id=session.id, key=key, code=session.code if session.two_people else None,
-                      play_url=f"/play/{session.id}?seat=0&key={key}")
+                      play_url=f"/play/{session.id}?seat=0&key={key}",
+                      trial=session.plan[0].index + 1, of=session.plan[0].total)
+
+
+def _protocol_run(req: RunRequest, state: CoPlay, client: str) -> Session:
+    """A new session of the participant's run of the protocol ``req`` names, from its first
+    trial not yet played (``RunRequest``; 404: no such protocol; 503: its record cannot be
+    read)."""
+    protocol = state.protocol(req.protocol or "")
+    number = state.participants.number(protocol.name, req.participant)
+    run = ProtocolRun(state.options.recordings, protocol, req.participant, number,
+                      restart=req.restart)
+    try:
+        plan = run.to_play()
+    except OSError as err:
+        raise HTTPException(503, f"the run cannot go on: {err}") from None
+    return state.add_session(lambda: Session(protocol, req.participant, number, state.settings,
+                                             plan=plan, hooks=run), client)
 
 
 @router.post("/join", dependencies=[Depends(paced)], responses=_refusals(404, 409, 422, 429))

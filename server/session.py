@@ -16,6 +16,12 @@ older one is told and closed), and a page that goes away mid-trial (a reload, a 
 has ``GRACE_S`` to come back before the trial is stopped. A stopped trial is then played
 again or skipped, as the protocol says (``interrupted``), and the people are told which. Every
 trial's outcome is shown, the last one's too, before the session is done.
+
+A run of a protocol started with ``POST /api/sessions`` (not a study's visit) keeps which of
+its trials were played in ``RECORDINGS/PARTICIPANT/run-PROTOCOL.json`` (``ProtocolRun``, the
+session's ``TrialHooks``), as a visit does in its record: each trial counts as played from
+before its first frame, so a run started again after a restart goes on at its first trial
+never started, and no seed is played twice.
 """
 
 from __future__ import annotations
@@ -29,8 +35,11 @@ from pathlib import Path
 from typing import Any
 from typing import Protocol as Interface
 
+from pydantic import BaseModel, Field
+
 from herding.config import TaskConfig
 from herding.drivers import Controller
+from herding.files import atomic_write
 from herding.measures import inside
 from herding.rollout import TrialRunner
 from herding.world import reset
@@ -41,10 +50,11 @@ from server.joining import new_code
 from server.protocol import Protocol, TrialPlan
 from server.stage import Stage
 from server.states import PLAYING, TRANSITIONS, SessionState
-from server.store import check_writable
+from server.store import check_writable, locked
 from server.trial import LiveTrial, recording_path, trial_drivers
+from server.visit import TrialEntry
 
-__all__ = ["GRACE_S", "Session", "SessionSettings", "TrialHooks"]
+__all__ = ["GRACE_S", "ProtocolRun", "RunRecord", "Session", "SessionSettings", "TrialHooks"]
 
 log = logging.getLogger("herding.server")
 
@@ -474,3 +484,96 @@ class Session(Stage):
         log.info("session %s: trial %d/%d %s (%s)", self.id[:6], plan.index + 1,
                  len(self.plan), outcome["ended"], trial.path.name)
         self.broadcast_status()
+
+
+class RunRecord(BaseModel):
+    """``RECORDINGS/PARTICIPANT/run-PROTOCOL.json``: the trials of one participant's run of a
+    protocol started with ``POST /api/sessions``."""
+
+    protocol: str
+    participant: str
+    trials: list[TrialEntry] = Field(default_factory=list)
+    """The trials of the run that started, in order (one stopped and played again is listed
+    each time it started)."""
+    earlier: list[TrialEntry] = Field(default_factory=list)
+    """The trials of the runs before the run was last started afresh (``restart``)."""
+    restarted_unix: list[float] = Field(default_factory=list)
+    """When the run was started afresh, s since the epoch."""
+
+    @property
+    def played(self) -> set[int]:
+        """Plan indices that count as played (started, and not to be played again)."""
+        return {t.index for t in self.trials if not t.again}
+
+
+class ProtocolRun:
+    """One participant's run of a protocol, kept on disk: the ``TrialHooks`` of its session.
+
+    Its record (``RunRecord``) is read and rewritten, atomically, holding its lock
+    (``server.store.locked``: no two writers, on two workers too, lose each other's trials)
+    at each trial's start, before the first frame, and at its end; a trial that started
+    counts as played (unless it is to be played again). A session of the run plays the
+    trials that were still to play when it was made (``to_play``)."""
+
+    def __init__(self, recordings: Path, protocol: Protocol, participant: str, number: int,
+                 restart: bool = False) -> None:
+        """number: the participant's number in the protocol (their plan); restart: start
+        the run afresh (its earlier trials move to the record's ``earlier`` when the first
+        trial of the new run starts)."""
+        self.path = recordings / participant / f"run-{protocol.name}.json"
+        self.protocol = protocol
+        self.participant = participant
+        self.plan = protocol.plan(number)
+        self.fresh = restart
+        """Whether the record's trials are still to be moved to ``earlier``."""
+
+    def load(self) -> RunRecord:
+        """The run's record (empty if it never started a trial; OSError if unreadable)."""
+        try:
+            return RunRecord.model_validate_json(self.path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            return RunRecord(protocol=self.protocol.name, participant=self.participant)
+        except ValueError as err:  # pydantic's ValidationError is one
+            raise OSError(f"{self.path}: unreadable run record: {err}") from None
+
+    def to_play(self) -> list[TrialPlan]:
+        """The trials of the participant's plan a new session of the run plays, in order:
+        those still to play; all of them for a run whose every trial was played, which then
+        starts afresh, as one asked to (``restart``) does. OSError if the record is
+        unreadable."""
+        if not self.fresh:
+            played = self.load().played
+            left = [p for p in self.plan if p.index not in played]
+            if left:
+                return left
+            self.fresh = True
+        return list(self.plan)
+
+    def started(self, plan: TrialPlan) -> None:
+        """Persist the trial as played before its first frame (OSError if it cannot be)."""
+        with locked(self.path):
+            record = self.load()
+            if self.fresh:
+                record.earlier += record.trials
+                record.trials = []
+                record.restarted_unix.append(time.time())
+            record.trials.append(TrialEntry(index=plan.index, seed=plan.seed,
+                                            block=plan.block.name, started_unix=time.time()))
+            atomic_write(self.path, record.model_dump_json(indent=1))
+            self.fresh = False
+
+    def ended(self, plan: TrialPlan, outcome: dict[str, Any], again: bool) -> None:
+        """Persist how the trial ended; a record that cannot be written is logged (the
+        trial then stays played, even one to be played again)."""
+        try:
+            with locked(self.path):
+                record = self.load()
+                entry = next((t for t in reversed(record.trials) if t.index == plan.index),
+                             None)
+                if entry is None:  # another session of the run started it afresh meanwhile
+                    return
+                entry.ended = outcome.get("ended")
+                entry.again = again
+                atomic_write(self.path, record.model_dump_json(indent=1))
+        except OSError as err:
+            log.error("%s: trial %d's end not recorded: %s", self.path, plan.index + 1, err)

@@ -22,6 +22,8 @@ import json
 import os
 import shutil
 import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +39,7 @@ __all__ = [
     "Participants",
     "check_writable",
     "list_recordings",
+    "locked",
     "recording_path",
     "recordings_csv",
     "recover_partial",
@@ -54,10 +57,21 @@ for good), "incomplete" (cut off by a crash; recovered, or not yet), or "recordi
 written now). ``participants``: every person who drove a herder (``;`` between them in CSV)."""
 
 
+@contextmanager
+def locked(path: Path) -> Iterator[None]:
+    """Hold ``path``'s lock (an exclusive ``flock`` on ``path`` + ``.lock``, waited for) for
+    the block: the workers of one server, and the threads of one, change the file ``path``
+    one at a time (read, change, write atomically) while each holds it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(path.name + ".lock"), "a") as guard:
+        fcntl.flock(guard, fcntl.LOCK_EX)  # released when the file closes
+        yield
+
+
 class Participants:
     """Numbers participants 0, 1, 2, ... per protocol, in order of first arrival (persisted).
-    The workers of one server share the register: each change is made holding an ``flock``
-    on ``participants.json.lock``, so two processes never change it at once."""
+    The workers of one server share the register: each change is made holding its lock
+    (``locked``), so two processes never change it at once."""
 
     def __init__(self, folder: Path) -> None:
         self.path = folder / "participants.json"
@@ -76,8 +90,7 @@ class Participants:
 
     def number(self, protocol: str, participant: str) -> int:
         """The participant's number within the protocol (a returning participant keeps it)."""
-        with self._lock, open(self.path.with_name(self.path.name + ".lock"), "a") as guard:
-            fcntl.flock(guard, fcntl.LOCK_EX)  # released when the file closes
+        with self._lock, locked(self.path):
             data = self._load()
             seen = data.setdefault(protocol, [])
             if participant not in seen:

@@ -9,6 +9,7 @@ import gzip
 import io
 import shutil
 import subprocess
+from typing import Any
 
 import numpy as np
 import pytest
@@ -16,8 +17,10 @@ import pytest
 from herding.record import RecordingWriter, read_partial_trial, read_trial
 from herding.salvage import salvage_partial
 from server.export import FORMULA_STARTS, answers_csv
+from server.session import RunRecord
 from server.store import list_recordings, recordings_csv, recover_partials
 from server.visit import VisitRecord
+from tests.serverkit import PROTOCOL, TOKEN, Player, options, request, server, start_session
 
 # ------------------------------------------------------------------ 5: CSV cells
 
@@ -135,3 +138,56 @@ def test_the_servers_recovery_publishes_an_abandoned_trial_readable(tmp_path, pa
     assert done[tmp_path / "P1" / "a.jsonl.gz"] == "recovered 200 frames, marked incomplete"
     for path in done:
         _readable(path)
+
+
+# ------------------------------------------------------------------ 9: protocol runs
+
+RUN = PROTOCOL.format(partner="dpmp", trials=2, length=3600.0)
+"""Two trials that never end by themselves (each is cut off by the server's restart)."""
+
+
+def _run(base: str, **body: Any) -> tuple[int, dict[str, Any]]:
+    return request(base, "/api/sessions", {"participant": "P1", "protocol": "short", **body},
+                   token=TOKEN, timeout=60)
+
+
+def _play_until_restart(base: str, session: dict[str, Any]) -> None:
+    """Start the session's trial and leave it running (the server's stop cuts it off)."""
+    player = Player(base, session)
+    player.state("ready")
+    player.send({"type": "start"})
+    player.state("running")
+    player.close()
+
+
+def test_a_protocol_run_goes_on_after_a_restart(tmp_path):
+    """Finding 9: a protocol run started with ``POST /api/sessions`` whose trial 1 a restart
+    cut off goes on, with a fresh app on the same folder, at trial 2 (its seed, not trial 1's
+    again); once every trial was played it starts afresh, and ``restart`` starts it afresh
+    at once; the run's record keeps the earlier trials. Before, every start began at
+    trial 1."""
+    opts = options(tmp_path, [RUN])
+    with server(opts) as base:
+        first = start_session(base, protocol="short")
+        assert (first["trial"], first["of"]) == (1, 2)
+        _play_until_restart(base, first)
+    with server(options(tmp_path, [RUN])) as base:
+        status, second = _run(base)
+        assert status == 201 and (second["trial"], second["of"]) == (2, 2), second
+        _play_until_restart(base, second)
+        assert request(base, f"/api/sessions/{second['id']}", token=TOKEN)[1]["trial"] == 2
+    with server(options(tmp_path, [RUN])) as base:
+        status, again = _run(base)  # every trial played: afresh
+        assert status == 201 and again["trial"] == 1
+        _play_until_restart(base, again)
+    with server(options(tmp_path, [RUN])) as base:
+        status, restarted = _run(base, restart=True)
+        assert status == 201 and restarted["trial"] == 1
+        _play_until_restart(base, restarted)
+    rows = list_recordings(opts.recordings)
+    assert [(r["trial"], r["seed"], r["status"]) for r in rows] == [
+        (1, 11, "aborted"), (2, 12, "aborted"), (1, 11, "aborted"), (1, 11, "aborted")]
+    record = RunRecord.model_validate_json(
+        (opts.recordings / "P1" / "run-short.json").read_text(encoding="utf-8"))
+    assert [t.seed for t in record.earlier] == [11, 12, 11]
+    assert [t.seed for t in record.trials] == [11] and len(record.restarted_unix) == 2
