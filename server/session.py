@@ -68,7 +68,8 @@ is stopped (a reload takes 1 to 3 s)."""
 
 
 class TrialHooks(Interface):
-    """What a study's visit (``server.visit``) hears of its trials, to keep its position."""
+    """What a study's visit (``server.visit``), or a protocol's run (``ProtocolRun``), hears
+    of its trials, to keep its position."""
 
     def started(self, plan: TrialPlan) -> None:
         """The trial is about to record its first frame (its seed counts as played)."""
