@@ -529,10 +529,11 @@ class ProtocolRun:
         """Whether the record's trials are still to be moved to ``earlier``."""
 
     def load(self) -> RunRecord:
-        """The run's record (empty if it never started a trial; OSError if unreadable)."""
+        """The run's record (empty if it never started a trial, or there is no folder it could
+        be in; OSError if unreadable)."""
         try:
             return RunRecord.model_validate_json(self.path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
+        except (FileNotFoundError, NotADirectoryError):  # a trial would be refused: no folder
             return RunRecord(protocol=self.protocol.name, participant=self.participant)
         except ValueError as err:  # pydantic's ValidationError is one
             raise OSError(f"{self.path}: unreadable run record: {err}") from None
