@@ -9,6 +9,12 @@ a participant types or a link carries (an answer, ``STUDY_ID``, a participant id
 are (a number's digits are no formula). The CSV is for reading; the raw values stay, unchanged,
 in the JSON beside it: each visit's ``visits/PARTICIPANT.json`` in the study's export (and
 ``RECORDINGS/PARTICIPANT/visit-STUDY.json``), and each recording's header and end line.
+
+Participant ids that start with ``-`` (the only formula character their pattern,
+``[A-Za-z0-9_-]``, allows) are accepted, not refused: the rule here makes every cell safe
+whatever put it there (an answer, a link's parameter, a file name), so refusing them would add
+no safety to the tables, and would turn away a participant whose platform's ids look so; the
+id stays as given in the folder names and the JSON, and reads ``'-2-3`` in the CSV only.
 """
 
 from __future__ import annotations
