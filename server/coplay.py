@@ -15,7 +15,10 @@ What one client, or many, can hold (finding 2 of issue 12):
 
 So however many addresses make sessions, a burst of them locks a real participant out for
 ``UNSTARTED_S`` at most. Sessions that ran a trial are closed when nobody has been connected
-for ``IDLE_S`` and room is needed, or once they are done and nobody is connected.
+for ``IDLE_S`` and room is needed, or once they are done and nobody is connected. A study's
+sessions (made for its visits, ``server.study``) count against their participant's address
+like any other, and one between trials (``BETWEEN_TRIALS``) that nobody has been connected to
+for ``UNJOINED_S`` is closed, a session that ran trials too: its visit resumes from the disk.
 """
 
 from __future__ import annotations
@@ -42,9 +45,10 @@ from server.session import GRACE_S, Session, SessionSettings
 from server.stage import EXPIRED, Stage
 from server.states import SessionState
 from server.store import FolderLock, Participants, check_writable, recover_partials
+from server.visit import StudyVisit
 
-__all__ = ["IDLE_S", "MAX_SESSIONS", "SWEEP_S", "UNJOINED_S", "UNSTARTED_PER_CLIENT",
-           "UNSTARTED_S", "CoPlay", "ServerOptions", "coplay"]
+__all__ = ["BETWEEN_TRIALS", "IDLE_S", "MAX_SESSIONS", "SWEEP_S", "UNJOINED_S",
+           "UNSTARTED_PER_CLIENT", "UNSTARTED_S", "CoPlay", "ServerOptions", "coplay"]
 
 log = logging.getLogger("herding.server")
 
@@ -61,7 +65,12 @@ UNSTARTED_S = 600.0
 when a new participant needs its place, even with its page open."""
 UNSTARTED_PER_CLIENT = 4
 """Sessions whose first trial has not started that one client address may hold at once
-(``herding serve --unstarted-per-client`` changes it)."""
+(``herding serve --unstarted-per-client`` changes it); as many new study visits may be made
+from one address in ``UNSTARTED_S`` (``server.study``)."""
+BETWEEN_TRIALS = (SessionState.WAITING, SessionState.READY, SessionState.FEEDBACK)
+"""A study's session in one of these states that nobody has been connected to for
+``UNJOINED_S`` is closed (a visit's session that ran trials included): the visit is on disk,
+and its study link resumes it with a new session."""
 SWEEP_S = 5.0
 """How often expired sessions are looked for, s (also on every new session)."""
 
@@ -173,6 +182,9 @@ class CoPlay:
             return None
         if s.state == SessionState.DONE or (need_room and now - s.last_activity > IDLE_S):
             return "over"
+        if isinstance(s.hooks, StudyVisit) and s.state in BETWEEN_TRIALS \
+                and now - s.last_activity > UNJOINED_S:
+            return "over"  # a study's: its visit is on disk, and its link makes a new one
         return None
 
     def load(self) -> dict[str, int | str]:

@@ -4,7 +4,8 @@ end page and the experimenter's page. The files are in ``web/``.
 - ``GET /``: the start page (join a partner by code; with the experimenter's ``?token=``, quick
   play), or, under ``herding replay``, straight to the replay. Studies have their own links
   (``server.study``).
-- ``GET /play/{session}?seat=0|1&key=K``: the play page (each seat has its own key).
+- ``GET /play/{session}?seat=0|1&key=K``: the play page (each seat has its own key; a study's
+  block opens only in the browser that holds the visit, ``server.visit``).
 - ``GET /watch/{session}`` (experimenter): the same view without input.
 - ``GET /experimenter`` (experimenter): live sessions and recordings; ``GET /end``.
 """
@@ -17,11 +18,13 @@ from typing import Annotated, Any
 
 import viser
 from fastapi import APIRouter, Depends, Request
-from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse
+from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse, Response
 
 from server.assets import web_dir
 from server.auth import Seated, experimenter, seated
 from server.coplay import CoPlay, coplay
+from server.plain import MESSAGES, plain_page
+from server.visit import ELSEWHERE, StudyVisit, cookie_name, study_link
 
 __all__ = ["VISER_CLIENT", "WEB", "router"]
 
@@ -52,6 +55,22 @@ def _viser_page(request: Request, path: str, viser_path: str,
                                      '<script src="/web/play.js"></script>\n', 1))
 
 
+def _not_the_visits_browser(request: Request, visit: StudyVisit) -> Response | None:
+    """None if this browser holds the visit whose block a play page plays; else what it
+    gets: a plain 403 (another browser holds it), a way back to the study link (the visit
+    has ended), or a plain 503 (its record cannot be read)."""
+    try:
+        visit.reload()
+    except OSError:
+        return plain_page(503, *MESSAGES[503])
+    record = visit.record
+    if not visit.owned_by(request.cookies.get(cookie_name(record.study, record.participant))):
+        return plain_page(403, "This game is open in another browser", ELSEWHERE)
+    if record.stopped is not None:
+        return RedirectResponse(study_link(record.study, record.participant), status_code=303)
+    return None
+
+
 @router.get("/", response_model=None)
 def start_page(state: Annotated[CoPlay, Depends(coplay)]) -> FileResponse | RedirectResponse:
     if state.front is not None:
@@ -79,6 +98,11 @@ def experimenter_page() -> FileResponse:
 @router.get("/play/{sid}", response_class=HTMLResponse)
 def play_page(request: Request, place: Annotated[Seated, Depends(seated)]) -> Any:
     session, seat = place
+    hooks = getattr(session, "hooks", None)
+    if seat == 0 and isinstance(hooks, StudyVisit):  # a study's block: the visit's browser
+        refusal = _not_the_visits_browser(request, hooks)
+        if refusal is not None:
+            return refusal
     key = session.seats[seat].key
     return _viser_page(request, f"/play/{session.id}", f"/viser/{session.id}/{seat}?key={key}",
                        seat=seat)

@@ -27,10 +27,13 @@ A protocol may also describe a participant's whole visit (``server/protocols/stu
     consent = "consent.md"              # Markdown or HTML, beside the protocol file
     instructions = ["instructions-1.md", "instructions-2.md"]   # one page each; pictures allowed
     debrief = "debrief.md"
-    completion_code = "C1A2B3C4"        # shown at the end ...
+    completion_code = "C1A2B3C4"        # shown at the end (or "per-participant": each gets
+                                        # a code of their own, kept in their visit record) ...
     redirect = "https://app.prolific.com/submissions/complete?cc=C1A2B3C4"   # ... and/or gone to
     interrupted = "skip"                # a trial whose participant stayed away longer than the
                                         # grace period: "skip" it, or "repeat" it (same seed)
+    max_interrupted = 2                 # (default 2) one more such trial ends the visit, with
+                                        # no completion code; 0: the first one does
 
     [[block.question]]                  # asked after the block it follows
     id = "humanlike"
@@ -45,6 +48,10 @@ A protocol may also describe a participant's whole visit (``server/protocols/stu
     text = "Anything else about your partner?"
     kind = "text"                       # free text, at most 2000 characters
     required = false
+
+A completion code is shown (and the redirect offered) only once every trial of the
+participant's plan was played, an interrupted one counting as the protocol says: skipped, or
+played again; a visit with more than ``max_interrupted`` interrupted trials ends without it.
 
 ``order = "counterbalanced"`` rotates the non-practice blocks by a balanced Latin square over
 participants: the n-th participant (counted from 0, in order of first arrival) gets row
@@ -72,6 +79,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from herding.config import PRESETS, ConfigError, TaskConfig, preset
 
 __all__ = [
+    "MAX_INTERRUPTED",
+    "PER_PARTICIPANT",
     "Block",
     "Protocol",
     "ProtocolError",
@@ -91,6 +100,12 @@ MAX_ANSWER_CHARS = 2000
 """The longest free-text answer, characters."""
 PICTURES = (".png", ".jpg", ".jpeg", ".gif", ".svg", ".webp")
 """The picture files a study's pages may show (beside the protocol file)."""
+PER_PARTICIPANT = "per-participant"
+"""``completion_code = "per-participant"``: each participant gets a code of their own (10
+random hex digits, kept in their visit record), instead of one code for everyone."""
+MAX_INTERRUPTED = 2
+"""The default ``max_interrupted``: interrupted trials a visit may have; one more ends it
+without the completion code."""
 
 
 class ProtocolError(ValueError):
@@ -176,6 +191,9 @@ class Visit:
     completion_code: str | None = None
     redirect: str | None = None
     interrupted: Literal["repeat", "skip"] = "skip"
+    max_interrupted: int = MAX_INTERRUPTED
+    """Trials stopped because the participant stayed away that a visit may have; one more
+    ends it without the completion code."""
     folder: Path | None = None
     """The protocol file's folder: the pages' pictures are served from it."""
     files: tuple[str, ...] = ()
@@ -300,6 +318,7 @@ class ProtocolTable(BaseModel):
     redirect: Annotated[str, Field(pattern=r"^https://[^\s<>\"']+$", max_length=2000)] | None \
         = None
     interrupted: Literal["repeat", "skip"] = "skip"
+    max_interrupted: Annotated[int, Field(ge=0, le=MAX_TRIALS)] = MAX_INTERRUPTED
     block: Annotated[list[BlockTable], Field(min_length=1)]
 
 
@@ -411,7 +430,7 @@ def _visit(raw: ProtocolTable, source: str) -> Visit:
     pages = tuple(served(p) or "" for p in pages)
     files = tuple(n for n in (raw.consent, *raw.instructions, raw.debrief) if n)
     return Visit(consent, pages, debrief, raw.completion_code, raw.redirect, raw.interrupted,
-                 folder, files)
+                 raw.max_interrupted, folder, files)
 
 
 def parse_protocol(data: dict[str, Any], source: str,

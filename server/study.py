@@ -6,62 +6,116 @@
 - ``GET /study/{name}/files/{picture}``: a picture of the study's pages (beside the protocol).
 - ``POST /api/study/{name}/visit``: start or resume the visit; its current step.
 - ``POST /api/study/{name}/consent``, ``POST /api/study/{name}/next``: answer a step.
-- The experimenter (token): ``GET /api/studies`` (each study's links and visits) and
+- The experimenter (token): ``GET /api/studies`` (each study's links and visits),
   ``GET /api/studies/{name}/export.zip`` (recordings, visits, answers.csv, the protocol with
-  its pages, the participant register).
+  its pages, the participant register) and ``POST /api/studies/{name}/visits/{id}/release``
+  (a visit's browser let go).
 
 A play step starts (or finds) the live session that plays the block's remaining trials, and
 its page comes back to the study link when they are played.
+
+Every step is on disk before it is answered: a record that cannot be written (a full disk) is
+a 507 (503 for another failure) with a sentence the visit page shows, and nothing moves on.
+A visit is its browser's: the first answer gives the browser a secret in a cookie
+(``server.visit``), and a second browser with the same id is told (403) to contact the
+experimenter, who can release it. The cookie, rather than a token the page keeps in its
+storage: it is HttpOnly, so no script on the page (the study's own pages are HTML the
+experimenter wrote) can read it; it reaches the play page with no script to carry it; and
+it outlives the tab (a closed tab, a browser restarted). Only its hash is kept. New visits
+count against their address as sessions do: at most ``unstarted_per_client`` in
+``UNSTARTED_S`` from one address (then 429), and their sessions against its sessions not yet
+started.
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
 import logging
+import math
 import os
 import re
 import tempfile
+import threading
+import time
 import urllib.parse
 import zipfile
+from collections import deque
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Depends, HTTPException, Request
+from fastapi import APIRouter, Depends, HTTPException, Request, Response
 from fastapi.responses import FileResponse
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.background import BackgroundTask
 
 from server.api import Problem
 from server.auth import experimenter
-from server.coplay import CoPlay
+from server.coplay import UNSTARTED_S, CoPlay
 from server.export import PLATFORM_IDS, answers_csv
 from server.pages import WEB
 from server.plain import plain_page
-from server.protocol import NAME_PATTERN, PICTURES, Protocol
-from server.ratelimit import paced
+from server.protocol import NAME_PATTERN, PER_PARTICIPANT, PICTURES, Protocol
+from server.ratelimit import MAX_CLIENTS, paced
 from server.session import Session
 from server.states import SessionState
 from server.store import list_recordings, recordings_csv
-from server.visit import StudyVisit, VisitRecord, Visits
+from server.visit import (
+    ELSEWHERE,
+    SECRET,
+    VISIT_COOKIE_S,
+    StudyVisit,
+    VisitRecord,
+    Visits,
+    cookie_name,
+    new_secret,
+    secret_hash,
+    study_link,
+)
 
 __all__ = ["PLATFORM_IDS", "Studies", "attach", "router", "study_link"]
 
 log = logging.getLogger("herding.server")
 
 
-def study_link(name: str, participant: str) -> str:
-    """The participant's study link (a path on this server)."""
-    return f"/study/{name}?" + urllib.parse.urlencode({"participant": participant})
+DISK_FAILED = ("Your progress could not be saved on the server (its disk is full or failing), "
+               "so this step was not taken; everything before it is kept. Please tell the "
+               "experimenter, then try again in a few minutes.")
+"""What a participant is told when their visit's record cannot be written or read."""
+NO_COOKIES = ("This study needs a cookie to keep your place: allow cookies for this site, then "
+              "reload this page.")
+"""What a participant is told whose browser does not keep the visit's cookie."""
+
+
+@contextlib.contextmanager
+def _disk() -> Iterator[None]:
+    """Turn a visit record that cannot be written or read (OSError) into a refusal in plain
+    words: 507 for a full disk, 503 otherwise; never a 200, never a bare 500."""
+    try:
+        yield
+    except OSError as err:
+        log.error("a visit record could not be saved or read: %s", err)
+        full = err.errno in (errno.ENOSPC, errno.EDQUOT)
+        raise HTTPException(507 if full else 503, DISK_FAILED) from None
 
 
 class Studies:
-    """The visits of this server's studies, and the sessions playing their blocks."""
+    """The visits of this server's studies, and the sessions playing their blocks. A visit's
+    record on disk is the truth: every request reads it afresh (``server.visit``)."""
 
     def __init__(self, state: CoPlay) -> None:
         self.state = state
         self.store = Visits(state.options.recordings)
-        self.visits: dict[tuple[str, str], StudyVisit] = {}
         self.sessions: dict[tuple[str, str], Session] = {}
+        """The session last made for each visit, by (study, participant)."""
+        self.arrivals: dict[str, deque[float]] = {}
+        """When each client address made its recent new visits, monotonic s."""
+        self._making = threading.Lock()
+        """Guards the sessions (never taken with the visit records held: a session's thread
+        takes those while a closing session is waited for)."""
+        self._arrivals_lock = threading.Lock()
 
     def protocol(self, name: str) -> Protocol:
         """The study ``name`` (404 if this server does not run it)."""
@@ -70,45 +124,89 @@ class Studies:
                 return p
         raise HTTPException(404, "no such study")
 
-    def visit(self, protocol: Protocol, participant: str, platform: dict[str, str] | None = None,
-              create: bool = False) -> StudyVisit:
-        """The participant's visit (404 if they never came, unless ``create``)."""
-        key = (protocol.name, participant)
-        with self.store.lock:
-            if key in self.visits:
-                return self.visits[key]
+    def open(self, protocol: Protocol, participant: str) -> StudyVisit:
+        """The participant's visit as the disk has it (404 if they never came; OSError if
+        its record cannot be read)."""
+        with self.store.held():
+            record = self.store.load(protocol.name, participant)
+        if record is None:
+            raise HTTPException(404, "this visit has not started: open your study link again")
+        return StudyVisit(protocol, record, self.store)
+
+    def arrive(self, protocol: Protocol, participant: str, platform: dict[str, str],
+               secret: str, client: str) -> StudyVisit:
+        """The visit the browser holding ``secret`` opens from the address ``client``: made
+        if the participant never came (429 past the address's new visits), resumed if it is
+        this browser's, taken by this browser if it is bound to none where consent was given
+        (released by the experimenter), opened afresh where another browser declined, and
+        refused (403) where another browser holds it. Saved before it is answered."""
+        with self.store.held():
             record = self.store.load(protocol.name, participant)
             if record is None:
-                if not create:
-                    raise HTTPException(404, "this visit has not started")
+                self._arrival(client)
                 record = VisitRecord(study=protocol.name, participant=participant,
-                                     platform=platform or {})
-                if not protocol.visit.consent:
-                    record.number = self.state.participants.number(protocol.name, participant)
+                                     platform=platform)
             visit = StudyVisit(protocol, record, self.store)
-            if record.consent != "declined":
-                visit.settle()
-            self.visits[key] = visit
-            return visit
+            with visit.change() as record:
+                if not visit.owned_by(secret):
+                    if record.consent == "declined":  # that browser's decline, not this one's
+                        visit.record = record = VisitRecord(
+                            study=protocol.name, participant=participant, platform=platform,
+                            created_unix=record.created_unix, declined=record.declined)
+                    elif record.owner is not None:
+                        raise HTTPException(403, ELSEWHERE)
+                    if record.consent == "accepted" or not protocol.visit.consent:
+                        record.owner = secret_hash(secret)
+                        if record.number is None:
+                            record.number = self.state.participants.number(protocol.name,
+                                                                           participant)
+        return visit
 
-    def consent(self, visit: StudyVisit, accept: bool) -> None:
-        """Accept (the participant gets their number) or decline (only that is kept)."""
-        with self.store.lock:
-            record = visit.record
+    def _arrival(self, client: str) -> None:
+        """Count a new visit from the address ``client``: 429 when it has made
+        ``unstarted_per_client`` of them in the last ``UNSTARTED_S`` (as many as the sessions
+        not yet started it may hold; ``herding serve --unstarted-per-client`` raises both)."""
+        cap = self.state.options.unstarted_per_client
+        now = time.monotonic()
+        with self._arrivals_lock:
+            if client not in self.arrivals and len(self.arrivals) >= MAX_CLIENTS:
+                for host, times in list(self.arrivals.items()):
+                    if not times or now - times[-1] > UNSTARTED_S:
+                        del self.arrivals[host]
+            times = self.arrivals.setdefault(client, deque())
+            while times and now - times[0] > UNSTARTED_S:
+                times.popleft()
+            if len(times) >= cap:
+                wait = math.ceil((UNSTARTED_S - (now - times[0])) / 60)
+                raise HTTPException(429, f"{len(times)} new visits were started from your "
+                                    f"network in the last {UNSTARTED_S / 60:g} minutes (at "
+                                    f"most {cap}): please try again in {wait} minutes, or "
+                                    "tell the experimenter")
+            times.append(now)
+
+    def consent(self, visit: StudyVisit, accept: bool, secret: str | None) -> None:
+        """Accept (the participant gets their number, and the visit is bound to this
+        browser) or decline (only that is kept, bound to this browser); saved first. 403 for
+        a visit another browser holds, or a browser without the cookie; 409 if consent was
+        answered."""
+        with visit.change() as record:
+            if record.owner is not None and not visit.owned_by(secret):
+                raise HTTPException(403, ELSEWHERE)
             if visit.step.kind != "consent" or record.consent is not None:
                 raise HTTPException(409, "consent was already answered")
+            if secret is None:
+                raise HTTPException(403, NO_COOKIES)
             if accept:
                 record.consent = "accepted"
+                record.owner = secret_hash(secret)
                 record.number = self.state.participants.number(record.study, record.participant)
-                fresh = StudyVisit(visit.protocol, record, self.store)  # its plan by number
                 record.step += 1
-                fresh.settle()
-                self.visits[(record.study, record.participant)] = fresh
+                visit._settle()
             else:
-                declined = VisitRecord(study=record.study, participant=record.participant,
-                                       consent="declined", created_unix=record.created_unix)
-                self.store.save(declined)
-                visit.record = declined
+                visit.record = VisitRecord(study=record.study, participant=record.participant,
+                                           consent="declined", created_unix=record.created_unix,
+                                           owner=secret_hash(secret),
+                                           declined=record.declined + 1)
 
     def live(self, visit: StudyVisit) -> Session | None:
         """The session still playing (or showing the outcome of) the visit's current block."""
@@ -119,20 +217,23 @@ class Studies:
             return live
         return None
 
-    def session(self, visit: StudyVisit) -> Session:
-        """The live session playing the visit's current block (made if there is none)."""
-        live = self.live(visit)
-        if live is not None:
-            return live
-        key = (visit.record.study, visit.record.participant)
-        trials = visit.block_trials(visit.step.item)
-        record = visit.record
-        session = self.state.add_session(lambda: Session(
-            visit.protocol, record.participant, record.number or 0, self.state.settings,
-            plan=trials, hooks=visit, after=study_link(record.study, record.participant)),
-            client=f"study {record.study} {record.participant}")  # its own, not an address
-        self.sessions[key] = session
-        return session
+    def session(self, visit: StudyVisit, client: str) -> Session:
+        """The live session playing the visit's current block, made (counted against the
+        address ``client``, as every session is) if there is none."""
+        with self._making:
+            live = self.live(visit)
+            if live is not None:
+                return live
+            key = (visit.record.study, visit.record.participant)
+            trials = visit.block_trials(visit.step.item)
+            record = visit.record
+            session = self.state.add_session(lambda: Session(
+                visit.protocol, record.participant, record.number or 0, self.state.settings,
+                plan=trials, hooks=visit, after=study_link(record.study, record.participant)),
+                client=client)
+            visit.session = session
+            self.sessions[key] = session
+            return session
 
 
 def _refusals(*codes: int) -> dict[int | str, dict[str, Any]]:
@@ -218,7 +319,8 @@ class QuestionView(BaseModel):
 class StepView(BaseModel):
     """Where the visit stands, and what its page shows."""
 
-    kind: Literal["consent", "page", "play", "questions", "debrief", "complete", "declined"]
+    kind: Literal["consent", "page", "play", "questions", "debrief", "complete", "declined",
+                  "stopped"]
     step: int
     steps: int
     page: int | None = None
@@ -229,15 +331,21 @@ class StepView(BaseModel):
     play_url: str | None = None
     completion_code: str | None = None
     redirect: str | None = None
+    message: str | None = None
+    """Why the visit ended without its completion code ("stopped")."""
 
 
-def _view(state: Studies, visit: StudyVisit) -> StepView:
+def _view(state: Studies, visit: StudyVisit, client: str) -> StepView:
+    """What the visit's page shows now (a block played to its end since the last look is
+    passed, and saved, first)."""
+    if visit.record.consent != "declined" and state.live(visit) is None:
+        visit.settle()
     record, protocol = visit.record, visit.protocol
     steps = len(visit.steps)
     if record.consent == "declined":
         return StepView(kind="declined", step=record.step, steps=steps)
-    if state.live(visit) is None:  # a block played to its end since the last look
-        visit.settle()
+    if record.stopped is not None:
+        return StepView(kind="stopped", step=record.step, steps=steps, message=record.stopped)
     step = visit.step
     out = StepView(kind=step.kind, step=record.step, steps=steps)
     if step.kind == "consent":
@@ -253,44 +361,88 @@ def _view(state: Studies, visit: StudyVisit) -> StepView:
                                       low=q.low, high=q.high, required=q.required)
                          for q in block.questions]
     elif step.kind == "play":
-        session = state.session(visit)
+        session = state.session(visit, client)
         key = session.seats[0].key
         back = study_link(record.study, record.participant)
         out.play_url = f"/play/{session.id}?" + urllib.parse.urlencode(
             {"seat": 0, "key": key, "back": back})
-    else:
-        out.completion_code = protocol.visit.completion_code
+    else:  # complete: the disk says so (``settle`` wrote it)
+        code = protocol.visit.completion_code
+        out.completion_code = record.completion_code if code == PER_PARTICIPANT else code
         out.redirect = protocol.visit.redirect
     return out
 
 
+def _secret(request: Request, name: str, participant: str) -> str | None:
+    """The secret the browser holds for this visit (its cookie), if it holds a well-formed
+    one."""
+    value = request.cookies.get(cookie_name(name, participant), "")
+    return value if SECRET.fullmatch(value) else None
+
+
+def _cookie(request: Request, name: str, participant: str, secret: str) -> str:
+    """The ``Set-Cookie`` value that gives the browser its secret for the visit: HttpOnly (no
+    script of a page, the study's own pages included, can read it), SameSite=Strict (no
+    other site can make the browser send it), for every path (the visit's steps and its
+    play page), Secure over HTTPS, kept ``VISIT_COOKIE_S``."""
+    out = Response()
+    out.set_cookie(cookie_name(name, participant), secret, max_age=VISIT_COOKIE_S, path="/",
+                   secure=request.url.scheme == "https", httponly=True, samesite="strict")
+    return out.headers["set-cookie"]
+
+
+def _client(request: Request) -> str:
+    """The client's address (the front's or a trusted proxy's ``X-Forwarded-For``)."""
+    return request.client.host if request.client else "?"
+
+
 @router.post("/api/study/{name}/visit", dependencies=[Depends(paced)],
-             responses=_refusals(404, 422, 429, 503))
-def api_visit(name: str, req: VisitRequest, state: StudiesDep) -> StepView:
-    """Start or resume the participant's visit; where it stands."""
+             responses=_refusals(403, 404, 422, 429, 503, 507))
+def api_visit(name: str, req: VisitRequest, request: Request, response: Response,
+              state: StudiesDep) -> StepView:
+    """Start or resume the participant's visit in this browser (which gets, or keeps, the
+    visit's cookie); where it stands. 403 if another browser holds it."""
     protocol = state.protocol(name)
     platform = {k: v for k, v in req.platform.items() if k in PLATFORM_IDS}
-    return _view(state, state.visit(protocol, req.participant, platform, create=True))
+    secret = _secret(request, name, req.participant) or new_secret()
+    cookie = _cookie(request, name, req.participant, secret)
+    client = _client(request)
+    with _disk():
+        visit = state.arrive(protocol, req.participant, platform, secret, client)
+        try:
+            view = _view(state, visit, client)
+        except HTTPException as err:  # the visit is this browser's all the same
+            raise HTTPException(err.status_code, err.detail,
+                                {**(err.headers or {}), "set-cookie": cookie}) from None
+    response.headers["set-cookie"] = cookie
+    return view
 
 
-@router.post("/api/study/{name}/consent", responses=_refusals(404, 409, 422, 503))
-def api_consent(name: str, req: ConsentRequest, state: StudiesDep) -> StepView:
-    """Accept or decline the consent."""
-    visit = state.visit(state.protocol(name), req.participant)
-    state.consent(visit, req.accept)
-    return _view(state, state.visit(state.protocol(name), req.participant))
+@router.post("/api/study/{name}/consent", responses=_refusals(403, 404, 409, 422, 503, 507))
+def api_consent(name: str, req: ConsentRequest, request: Request,
+                state: StudiesDep) -> StepView:
+    """Accept or decline the consent (the visit is then this browser's)."""
+    protocol = state.protocol(name)
+    with _disk():
+        visit = state.open(protocol, req.participant)
+        state.consent(visit, req.accept, _secret(request, name, req.participant))
+        return _view(state, visit, _client(request))
 
 
-@router.post("/api/study/{name}/next", responses=_refusals(404, 422, 503))
-def api_next(name: str, req: NextRequest, state: StudiesDep) -> StepView:
+@router.post("/api/study/{name}/next", responses=_refusals(403, 404, 422, 503, 507))
+def api_next(name: str, req: NextRequest, request: Request, state: StudiesDep) -> StepView:
     """Step ``step`` is done (an instruction page read, a questionnaire answered, the
-    debrief read): the next one."""
-    visit = state.visit(state.protocol(name), req.participant)
-    try:
-        visit.go_on(req.step, req.answers)
-    except ValueError as err:
-        raise HTTPException(422, str(err)) from None
-    return _view(state, visit)
+    debrief read): the next one. 403 if another browser holds the visit."""
+    protocol = state.protocol(name)
+    with _disk():
+        visit = state.open(protocol, req.participant)
+        try:
+            visit.go_on(req.step, req.answers, _secret(request, name, req.participant))
+        except PermissionError:
+            raise HTTPException(403, ELSEWHERE) from None
+        except ValueError as err:
+            raise HTTPException(422, str(err)) from None
+        return _view(state, visit, _client(request))
 
 
 def attach(app: Any, state: CoPlay) -> None:
@@ -334,10 +486,34 @@ def api_studies(state: StudiesDep) -> list[StudyInfo]:
         name=p.name, description=p.description, link=study_link(p.name, "ID"),
         prolific_link=f"/study/{p.name}?PROLIFIC_PID={{{{%PROLIFIC_PID%}}}}"
         "&STUDY_ID={{%STUDY_ID%}}&SESSION_ID={{%SESSION_ID%}}",
-        visits=[{"participant": r.participant, "consent": r.consent, "step": r.step,
-                 "trials_played": len(r.played), "completed_unix": r.completed_unix}
-                for r in _records(state, p.name)])
+        visits=[_summary(r) for r in _records(state, p.name)])
         for p in state.state.options.protocols]
+
+
+def _summary(r: VisitRecord) -> dict[str, Any]:
+    """A visit as the experimenter's list shows it: consent, step, trials played,
+    completion, whether a browser holds it (``bound``), and why it stopped, if it did."""
+    return {"participant": r.participant, "consent": r.consent, "step": r.step,
+            "trials_played": len(r.played), "completed_unix": r.completed_unix,
+            "bound": r.owner is not None, "stopped": r.stopped}
+
+
+@router.post("/api/studies/{name}/visits/{participant}/release",
+             dependencies=[Depends(experimenter)], responses=_refusals(401, 404, 503, 507))
+def api_release(name: str, participant: str, state: StudiesDep) -> dict[str, Any]:
+    """Release the visit from the browser that holds it (a participant who changed browser
+    or device, and asked): the next browser to open its study link takes it, and goes on
+    where it stands. Its summary, as ``GET /api/studies`` lists it."""
+    protocol = state.protocol(name)
+    if not NAME_PATTERN.match(participant):
+        raise HTTPException(404, "no such participant")
+    with _disk():
+        visit = state.open(protocol, participant)
+        with visit.change() as record:
+            record.owner = None
+            record.released.append(time.time())
+    log.info("study %s: visit of %s released from its browser", name, participant)
+    return _summary(visit.record)
 
 
 @router.get("/api/studies/{name}/export.zip", dependencies=[Depends(experimenter)],

@@ -5,17 +5,38 @@ A visit is a list of steps made from the protocol (``steps``): ``consent`` (acce
 decline), one ``page`` per instruction page, for each block (in the participant's order) a
 ``play`` step and, where the block has questions, a ``questions`` step, then ``debrief`` and
 ``complete``. Where a visit stands is kept in ``RECORDINGS/PARTICIPANT/visit-STUDY.json``
-(``VisitRecord``), rewritten atomically (a temporary file, fsync, rename) at every step, at
-every trial's start, before its first frame is recorded, and at its end. So after a crash the
-same study link resumes at the first trial never started, and no seed is played twice (a trial
-cut off by the crash counts as played). A declined consent records only the decline.
+(``VisitRecord``). The file is the truth: every change reads it afresh, holding
+``Visits.held`` (a lock of this process's threads and an ``flock`` shared with the other
+workers on the folder), changes that copy, and writes it atomically (a temporary file, fsync,
+rename) before anything is acknowledged: at consent, at every instruction page, answer and
+the debrief, at every trial's start (before its first frame is recorded) and at its end. A
+write that fails leaves both the file and the visit in memory as they were (``StudyVisit.
+change``). So after a crash the same study link resumes where the disk says, at the first
+trial never started, and no seed is played twice (a trial cut off by the crash counts as
+played). A declined consent records only the decline.
+
+A visit belongs to one browser (``owner``): the SHA-256 of a secret the server gave that
+browser in a cookie (``cookie_name``). It is bound when consent is given (at the first visit
+for a study without a consent step); before that, and after a decline, there is nothing of a
+participant to protect, so any browser with the link may open it. The experimenter can
+release a bound visit, and the next browser to open the link takes it.
+
+A trial stopped because the participant's page stayed away longer than the grace period is
+*interrupted*: the protocol's ``interrupted`` says whether it is skipped or played again, and
+after ``max_interrupted`` of them the visit ends (``stopped``) without the completion code.
 """
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import json
+import re
+import secrets
 import threading
 import time
+import urllib.parse
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -23,11 +44,49 @@ from typing import Any, Literal
 from pydantic import BaseModel, Field, ValidationError
 
 from herding.files import atomic_write
-from server.protocol import Protocol, TrialPlan
+from server.protocol import PER_PARTICIPANT, Protocol, TrialPlan
+from server.stage import EXPIRED, Stage
+from server.store import locked
 
-__all__ = ["Step", "StudyVisit", "TrialEntry", "VisitRecord", "Visits", "steps", "visit_path"]
+__all__ = ["ELSEWHERE", "SECRET", "VISIT_COOKIE_S", "Step", "StudyVisit", "TrialEntry",
+           "VisitRecord", "Visits", "cookie_name", "new_secret", "secret_hash", "steps",
+           "study_link", "visit_path"]
 
 StepKind = Literal["consent", "page", "play", "questions", "debrief", "complete"]
+
+VISIT_COOKIE_S = 90 * 24 * 3600
+"""How long a browser keeps its visit's cookie, s (a study link resumes for that long)."""
+SECRET = re.compile(r"[A-Za-z0-9_-]{43}")
+"""A visit's secret as the server makes it (32 random bytes, URL-safe base64)."""
+ELSEWHERE = ("This study was started in another browser or on another device, and your "
+             "progress is kept there. To go on here, contact the experimenter and give them "
+             "your participant id: they can move your visit to this browser.")
+"""What a browser is told that opens a visit another browser holds."""
+LOST_SEAT_0 = "lost the connection to seat 0"
+"""How ``server.session`` begins the abort reason of a trial stopped because the participant's
+page (seat 0) stayed away longer than the grace period: an interrupted trial."""
+
+
+def study_link(name: str, participant: str) -> str:
+    """The participant's study link (a path on this server)."""
+    return f"/study/{name}?" + urllib.parse.urlencode({"participant": participant})
+
+
+def new_secret() -> str:
+    """A visit's new secret for a browser (``SECRET``)."""
+    return secrets.token_urlsafe(32)
+
+
+def secret_hash(secret: str) -> str:
+    """What the visit record keeps of a browser's secret: its SHA-256, hex."""
+    return hashlib.sha256(secret.encode("ascii")).hexdigest()
+
+
+def cookie_name(study: str, participant: str) -> str:
+    """The name of the cookie that holds the browser's secret for this visit: one per study
+    and participant, so that several participants can take part on one lab computer."""
+    digest = hashlib.sha256(f"{study}/{participant}".encode()).hexdigest()[:16]
+    return f"herding-visit-{digest}"
 
 
 @dataclass(frozen=True)
@@ -65,6 +124,9 @@ class TrialEntry(BaseModel):
     ended: str | None = None
     again: bool = False
     """It was stopped and is played again (``interrupted = "repeat"``)."""
+    interrupted: bool = False
+    """It was stopped because the participant's page stayed away longer than the grace
+    period (it counts towards the protocol's ``max_interrupted``)."""
 
 
 class VisitRecord(BaseModel):
@@ -83,6 +145,20 @@ class VisitRecord(BaseModel):
     """Each questionnaire's answers, by block name then question id."""
     created_unix: float = Field(default_factory=time.time)
     completed_unix: float | None = None
+    completion_code: str | None = None
+    """The participant's own completion code (``completion_code = "per-participant"``), made
+    in the same write that completes the visit."""
+    owner: str | None = None
+    """The SHA-256 (hex) of the secret of the browser the visit is bound to, or None while
+    it is bound to none (before consent, after a decline, after the experimenter released
+    it)."""
+    declined: int = 0
+    """How often consent was declined (a browser that declined, then another that opened the
+    link again: the decline was that browser's)."""
+    released: list[float] = Field(default_factory=list)
+    """When the experimenter released the visit from its browser, s since the epoch."""
+    stopped: str | None = None
+    """Why the visit ended without its completion code (too many interrupted trials)."""
 
     @property
     def played(self) -> set[int]:
@@ -96,11 +172,33 @@ def visit_path(recordings: Path, study: str, participant: str) -> Path:
 
 
 class Visits:
-    """The visit records of a recordings folder, read and written one at a time."""
+    """The visit records of a recordings folder, read and written one change at a time."""
 
     def __init__(self, recordings: Path) -> None:
         self.recordings = recordings
         self.lock = threading.RLock()
+        self._depth = 0
+        """How deep this process's holder is in ``held`` (the flock is taken once)."""
+
+    @contextlib.contextmanager
+    def held(self) -> Iterator[None]:
+        """Hold the folder's visit records: no other thread of this process, and no other
+        process on the folder (a worker of the same server), changes one meanwhile
+        (``flock`` on ``RECORDINGS/.visits.lock``). Re-entrant within a thread."""
+        with self.lock:
+            if self._depth:
+                self._depth += 1
+                try:
+                    yield
+                finally:
+                    self._depth -= 1
+                return
+            with locked(self.recordings / ".visits"):
+                self._depth = 1
+                try:
+                    yield
+                finally:
+                    self._depth = 0
 
     def load(self, study: str, participant: str) -> VisitRecord | None:
         """The participant's record, or None if they never came (OSError if unreadable)."""
@@ -113,22 +211,43 @@ class Visits:
             raise OSError(f"{path}: unreadable visit record: {err}") from None
 
     def save(self, record: VisitRecord) -> None:
-        """Write the record atomically."""
+        """Write the record atomically (OSError if it cannot be: the file stays as it was)."""
         with self.lock:
             atomic_write(visit_path(self.recordings, record.study, record.participant),
                          record.model_dump_json(indent=1))
 
 
 class StudyVisit:
-    """One participant's visit: the protocol, their plan and steps, and their record. It is
-    the ``server.session.TrialHooks`` of the sessions that play its blocks."""
+    """One participant's visit: the protocol, their plan and steps, and their record (as the
+    disk has it). It is the ``server.session.TrialHooks`` of the session that plays its
+    current block."""
 
     def __init__(self, protocol: Protocol, record: VisitRecord, store: Visits) -> None:
         self.protocol = protocol
         self.record = record
         self.store = store
-        self.plan = protocol.plan(record.number or 0)
-        self.steps = steps(protocol, self.plan)
+        self.session: Stage | None = None
+        """The session playing the visit's current block, if one is (its pages are closed
+        when the visit stops)."""
+        self._plan: tuple[int, list[TrialPlan], list[Step]] | None = None
+
+    def _made(self) -> tuple[int, list[TrialPlan], list[Step]]:
+        """The plan and the steps of the participant's number (made again when it changes)."""
+        number = self.record.number or 0
+        if self._plan is None or self._plan[0] != number:
+            plan = self.protocol.plan(number)
+            self._plan = (number, plan, steps(self.protocol, plan))
+        return self._plan
+
+    @property
+    def plan(self) -> list[TrialPlan]:
+        """The participant's trials (by their number; number 0 until consent gives one)."""
+        return self._made()[1]
+
+    @property
+    def steps(self) -> list[Step]:
+        """The visit's steps."""
+        return self._made()[2]
 
     @property
     def step(self) -> Step:
@@ -140,27 +259,67 @@ class StudyVisit:
         played = self.record.played
         return [p for p in self.plan if p.block_position == position and p.index not in played]
 
+    def owned_by(self, secret: str | None) -> bool:
+        """Whether the browser holding ``secret`` is the one the visit is bound to."""
+        owner = self.record.owner
+        return owner is not None and secret is not None and SECRET.fullmatch(secret) is not None \
+            and secrets.compare_digest(owner, secret_hash(secret))
+
+    def reload(self) -> None:
+        """Read the record again from the disk (OSError if it cannot be read)."""
+        with self.store.held():
+            record = self.store.load(self.record.study, self.record.participant)
+        if record is not None:
+            self.record = record
+
+    @contextlib.contextmanager
+    def change(self) -> Iterator[VisitRecord]:
+        """Change the record as the disk has it now (``self.record``, which the block may
+        also replace), holding the records: on leaving, it is written (if it changed, or was
+        never written) before anything else happens. If the block raises, or the write fails
+        (OSError), the visit is left as the disk has it, in memory too."""
+        with self.store.held():
+            disk = self.store.load(self.record.study, self.record.participant)
+            saved = disk is not None
+            before = disk if disk is not None else self.record
+            self.record = before.model_copy(deep=True)
+            try:
+                yield self.record
+                if not saved or self.record != before:
+                    self.store.save(self.record)
+            except BaseException:
+                self.record = before
+                raise
+
     def settle(self) -> None:
         """Move past a play step whose trials are all played (and mark the visit complete
-        on reaching its end); the record is saved if it changed (or was never saved)."""
-        with self.store.lock:
-            before = self.record.model_dump()
-            while self.step.kind == "play" and not self.block_trials(self.step.item):
-                self.record.step += 1
-            if self.step.kind == "complete" and self.record.completed_unix is None:
-                self.record.completed_unix = time.time()
-            if self.record.model_dump() != before or not visit_path(
-                    self.store.recordings, self.record.study, self.record.participant).exists():
-                self.store.save(self.record)
+        on reaching its end), writing it if that changed it."""
+        with self.change():
+            self._settle()
 
-    def go_on(self, step: int, answers: dict[str, Any] | None = None) -> None:
+    def _settle(self) -> None:
+        """``settle`` inside ``change``."""
+        record = self.record
+        if record.stopped is not None:
+            return
+        while self.step.kind == "play" and not self.block_trials(self.step.item):
+            record.step += 1
+        if self.step.kind == "complete" and record.completed_unix is None:
+            record.completed_unix = time.time()
+            if self.protocol.visit.completion_code == PER_PARTICIPANT:
+                record.completion_code = secrets.token_hex(5).upper()
+
+    def go_on(self, step: int, answers: dict[str, Any] | None, secret: str | None) -> None:
         """Finish step ``step`` (it must be the current one; ValueError otherwise): read a
-        page, or answer a questionnaire (ValueError naming the question in plain words)."""
-        with self.store.lock:
-            if step != self.record.step:
+        page, or answer a questionnaire (ValueError naming the question in plain words), in
+        the browser holding ``secret`` (PermissionError unless the visit is bound to it)."""
+        with self.change() as record:
+            if not self.owned_by(secret):
+                raise PermissionError("this visit is another browser's")
+            if step != record.step:
                 raise ValueError("this page was already answered; the study has moved on")
             now = self.step
-            if now.kind in ("consent", "play", "complete"):
+            if now.kind in ("consent", "play", "complete") or record.stopped is not None:
                 raise ValueError("this step cannot be passed this way")
             if now.kind == "questions":
                 block = next(p.block for p in self.plan if p.block_position == now.item)
@@ -168,26 +327,37 @@ class StudyVisit:
                 unknown = set(given) - {q.id for q in block.questions}
                 if unknown:
                     raise ValueError(f"no such question: {', '.join(sorted(unknown))}")
-                self.record.answers[block.name] = {q.id: q.check(given.get(q.id))
-                                                   for q in block.questions}
-            self.record.step += 1
-            self.settle()
+                record.answers[block.name] = {q.id: q.check(given.get(q.id))
+                                              for q in block.questions}
+            record.step += 1
+            self._settle()
 
     # ------------------------------------------------------------- TrialHooks
     def started(self, plan: TrialPlan) -> None:
-        """Persist the trial as played before its first frame (OSError if it cannot be)."""
-        with self.store.lock:
-            if plan.index in self.record.played:
+        """Persist the trial as played before its first frame (OSError if it cannot be;
+        RuntimeError if it was played already, or the visit has ended)."""
+        with self.change() as record:
+            if record.stopped is not None:
+                raise RuntimeError(f"the study has ended for you: {record.stopped}")
+            if plan.index in record.played:
                 raise RuntimeError(f"trial {plan.index + 1} was played already")
-            self.record.trials.append(TrialEntry(index=plan.index, seed=plan.seed,
-                                                 block=plan.block.name,
-                                                 started_unix=time.time()))
-            self.store.save(self.record)
+            record.trials.append(TrialEntry(index=plan.index, seed=plan.seed,
+                                            block=plan.block.name, started_unix=time.time()))
 
     def ended(self, plan: TrialPlan, outcome: dict[str, Any], again: bool) -> None:
-        """Persist how the trial ended."""
-        with self.store.lock:
-            entry = next(t for t in reversed(self.record.trials) if t.index == plan.index)
+        """Persist how the trial ended; past the protocol's ``max_interrupted`` interrupted
+        trials, the visit stops (without its code) and the session's pages go back to the
+        study link, which says so."""
+        limit = self.protocol.visit.max_interrupted
+        with self.change() as record:
+            entry = next(t for t in reversed(record.trials) if t.index == plan.index)
             entry.ended = outcome.get("ended")
             entry.again = again
-            self.store.save(self.record)
+            entry.interrupted = str(outcome.get("abort_reason") or "").startswith(LOST_SEAT_0)
+            count = sum(t.interrupted for t in record.trials)
+            if count > limit and record.stopped is None:
+                record.stopped = (f"{count} trials were stopped because your page was away "
+                                  f"too long (at most {limit} may be)")
+        if record.stopped is not None and self.session is not None:
+            self.session.end_links(EXPIRED, "The study has ended. Going back to the study "
+                                   "page…")

@@ -31,6 +31,7 @@ from tests.serverkit import (
     server,
     start_session,
 )
+from tests.test_visits import Browser
 
 HTML = {"Accept": "text/html,application/xhtml+xml"}
 
@@ -267,11 +268,12 @@ set = {{ trial_length_s = 0.4 }}
 '''
 
 
+BROWSER = Browser()
+"""The participants' browser (a visit is the browser's that consented: it keeps the cookie)."""
+
+
 def visit(base: str, body: dict, action: str = "visit", pid: str = "PP1") -> dict:
-    status, view = request(base, f"/api/study/visit/{action}", {"participant": pid, **body},
-                           timeout=60)  # a first session may compile the world's kernels
-    assert status == 200, view
-    return view
+    return BROWSER.step(base, action, pid, "visit", **body)
 
 
 def play_block(base: str, view: dict) -> None:
@@ -309,14 +311,14 @@ def test_a_whole_visit_over_the_api_with_answers_and_the_export(tmp_path):
         view = visit(base, {})
         assert view["kind"] == "questions" and [q["id"] for q in view["questions"]] == [
             "humanlike", "comments"]
-        status, err = request(base, "/api/study/visit/next", {
+        status, err = BROWSER.post(base, "/api/study/visit/next", {
             "participant": "PP1", "step": view["step"], "answers": {"humanlike": 9}})
         assert status == 422 and "1 to 7" in err["detail"]
         view = visit(base, {"step": view["step"], "answers": {"humanlike": 6,
                                                               "comments": "quick"}}, "next")
         assert view["kind"] == "debrief"
-        status, _ = request(base, "/api/study/visit/next", {"participant": "PP1",
-                                                             "step": view["step"] - 1})
+        status, _ = BROWSER.post(base, "/api/study/visit/next", {"participant": "PP1",
+                                                                  "step": view["step"] - 1})
         assert status == 422  # a step answered twice is refused
         view = visit(base, {"step": view["step"]}, "next")
         assert view["kind"] == "complete" and view["completion_code"] == "CODE123"
@@ -351,13 +353,13 @@ def test_a_declined_consent_records_only_the_decline(tmp_path):
         view = visit(base, {"accept": False}, "consent", pid="PP2")
         assert view["kind"] == "declined"
         assert visit(base, {}, pid="PP2")["kind"] == "declined"
-        status, _ = request(base, "/api/study/visit/consent", {"participant": "PP2",
-                                                                "accept": True})
+        status, _ = BROWSER.post(base, "/api/study/visit/consent", {"participant": "PP2",
+                                                                     "accept": True})
         assert status == 409
     record = json.loads((opts.recordings / "PP2" / "visit-visit.json").read_text())
     assert {k: v for k, v in record.items() if v not in (None, [], {}, 0)} == {
-        "study": "visit", "participant": "PP2", "consent": "declined",
-        "created_unix": record["created_unix"]}
+        "study": "visit", "participant": "PP2", "consent": "declined", "declined": 1,
+        "created_unix": record["created_unix"], "owner": record["owner"]}
     assert not (opts.recordings / "participants.json").exists()
     assert not list(opts.recordings.rglob("*.jsonl.gz"))
 

@@ -1,6 +1,7 @@
 """A participant's visit end to end in headless Chromium (Debian's ``chromium``, driven by
 playwright): the whole visit, a declined consent, the last trial's outcome, a reload and a
-second tab mid-trial, a server killed and restarted, and viser's panel and camera out of the
+second tab mid-trial (and a second browser, told the visit is not its own), a server killed
+and restarted, and viser's panel and camera out of the
 participant's reach. Every page is saved as a screenshot at 1280×720 and 1920×1080 under
 ``runs/screens/`` (not committed).
 
@@ -292,7 +293,7 @@ def test_every_other_page_a_person_can_meet(browser, tmp_path):
             page.goto(base + "/play/nothing?seat=0&key=x")
             assert "This link is not valid" in page.inner_text("h1")
             shot(page, "link-not-valid")
-            page.goto(link(base, "W1"))
+            page.goto(link(base, f"W{size[0]}"))  # each page is a browser of its own
             page.wait_for_url("**/play/**", timeout=60e3)
             wait_state(page, "ready")
             watch = browser.new_page(viewport={"width": size[0], "height": size[1]})
@@ -345,25 +346,32 @@ def test_a_second_tab_takes_over_and_the_first_says_so(browser, tmp_path):
     # scene stream taking the seat and its play socket arriving): the test ends the trial.
     app = study_app(tmp_path, study_files(tmp_path, one_block(3600.0)), grace_s=600.0)
     with serving(app) as base:
-        first = browser.new_page(viewport={"width": 1280, "height": 720})
+        tabs = browser.new_context(viewport={"width": 1280, "height": 720})  # one browser
+        first = tabs.new_page()
         first.goto(link(base, "T1"))
         first.wait_for_url("**/play/**", timeout=60e3)
         wait_state(first, "ready")
         first.keyboard.press("Space")
         session = session_of(app, "running")
-        second = browser.new_page(viewport={"width": 1280, "height": 720})
-        second.goto(link(base, "T1"))  # the same study link, in another tab
+        second = tabs.new_page()  # the same study link, in another tab
+        second.goto(link(base, "T1"))
         second.wait_for_url("**/play/**", timeout=60e3, wait_until="commit")
         wait_state(second, "running")
         first.wait_for_selector("text=opened in another tab", timeout=30e3)
         shot(first, "taken-over")
+        elsewhere = browser.new_page(viewport={"width": 1280, "height": 720})
+        elsewhere.goto(link(base, "T1"))  # another browser: the visit is not its
+        elsewhere.wait_for_selector("text=contact the experimenter", timeout=60e3)
+        assert "open elsewhere" in elsewhere.inner_text("h1") and "/play/" not in elsewhere.url
+        shot(elsewhere, "open-elsewhere")
+        elsewhere.close()
         first.close()  # closing the old tab stops nothing
         second.keyboard.down("KeyD")
         wait_until(lambda: "right" in session.seats[0].human.input.keys, "the key press")
         second.keyboard.up("KeyD")
         assert session.state == "running" and session.recordings == []  # the same trial
         session.close()  # ends the trial (kept, aborted: "the server shut down")
-        second.close()
+        tabs.close()
     (path,) = sorted((tmp_path / "recordings").rglob("*.jsonl.gz"))
     trial = read_trial(path)
     assert trial.outcome["abort_reason"] == "the server shut down"
