@@ -60,7 +60,9 @@ SECRET = re.compile(r"[A-Za-z0-9_-]{43}")
 """A visit's secret as the server makes it (32 random bytes, URL-safe base64)."""
 ELSEWHERE = ("This study was started in another browser or on another device, and your "
              "progress is kept there. To go on here, contact the experimenter and give them "
-             "your participant id: they can move your visit to this browser.")
+             "your participant id: they can move your visit to this browser. (If you have "
+             "not used another browser, this one may be refusing cookies: allow them for "
+             "this site, then tell the experimenter.)")
 """What a browser is told that opens a visit another browser holds."""
 LOST_SEAT_0 = "lost the connection to seat 0"
 """How ``server.session`` begins the abort reason of a trial stopped because the participant's

@@ -362,7 +362,8 @@ def test_a_second_tab_takes_over_and_the_first_says_so(browser, tmp_path):
         elsewhere = browser.new_page(viewport={"width": 1280, "height": 720})
         elsewhere.goto(link(base, "T1"))  # another browser: the visit is not its
         elsewhere.wait_for_selector("text=contact the experimenter", timeout=60e3)
-        assert "open elsewhere" in elsewhere.inner_text("h1") and "/play/" not in elsewhere.url
+        assert "cannot go on in this browser" in elsewhere.inner_text("h1")
+        assert "/play/" not in elsewhere.url
         shot(elsewhere, "open-elsewhere")
         elsewhere.close()
         first.close()  # closing the old tab stops nothing
