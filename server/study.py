@@ -150,9 +150,7 @@ class Studies:
             with visit.change() as record:
                 if not visit.owned_by(secret):
                     if record.consent == "declined":  # that browser's decline, not this one's
-                        visit.record = record = VisitRecord(
-                            study=protocol.name, participant=participant, platform=platform,
-                            created_unix=record.created_unix, declined=record.declined)
+                        visit.record = record = _reopened(record, platform)
                     elif record.owner is not None:
                         raise HTTPException(403, ELSEWHERE)
                     if record.consent == "accepted" or not protocol.visit.consent:
@@ -186,10 +184,12 @@ class Studies:
 
     def consent(self, visit: StudyVisit, accept: bool, secret: str | None) -> None:
         """Accept (the participant gets their number, and the visit is bound to this
-        browser) or decline (only that is kept, bound to this browser); saved first. 403 for
-        a visit another browser holds, or a browser without the cookie; 409 if consent was
-        answered."""
+        browser) or decline (only that is kept, bound to this browser); saved first. A visit
+        another browser declined is this browser's to answer afresh. 403 for a visit another
+        browser holds, or a browser without the cookie; 409 if consent was answered."""
         with visit.change() as record:
+            if record.consent == "declined" and not visit.owned_by(secret):
+                visit.record = record = _reopened(record, record.platform)
             if record.owner is not None and not visit.owned_by(secret):
                 raise HTTPException(403, ELSEWHERE)
             if visit.step.kind != "consent" or record.consent is not None:
@@ -234,6 +234,14 @@ class Studies:
             visit.session = session
             self.sessions[key] = session
             return session
+
+
+def _reopened(declined: VisitRecord, platform: dict[str, str]) -> VisitRecord:
+    """A visit another browser declined, opened afresh for this one (at its consent, bound
+    to no browser yet; the declines are counted)."""
+    return VisitRecord(study=declined.study, participant=declined.participant,
+                       platform=platform, created_unix=declined.created_unix,
+                       declined=declined.declined)
 
 
 def _refusals(*codes: int) -> dict[int | str, dict[str, Any]]:

@@ -261,9 +261,10 @@ def test_a_visit_is_its_browsers_and_the_experimenter_releases_it(tmp_path):
         assert squatter.step(base, "consent", "P2", accept=False)["kind"] == "declined"
         assert squatter.step(base, "visit", "P2")["kind"] == "declined"
         assert real.step(base, "visit", "P2")["kind"] == "consent"
+        squatter.step(base, "consent", "P2", accept=False)  # again, while the owner reads
         assert real.step(base, "consent", "P2", accept=True)["kind"] == "page"
         assert squatter.post(base, "/api/study/s/visit", {"participant": "P2"})[0] == 403
-        assert on_disk(tmp_path, "P2")["declined"] == 1
+        assert on_disk(tmp_path, "P2")["declined"] == 2
         # the Prolific link is a page, and keeps its parameters for the visit
         assert real.get(base + "/study/s?PROLIFIC_PID=P3&STUDY_ID=S9&SESSION_ID=X9")[0] == 200
 
