@@ -4,7 +4,8 @@ The routes, by concern: the pages (``server.pages``), the REST API (``server.api
 and watch websockets (``server.sockets``) and the viser relay (``server.relay``); ``/web`` serves
 the pages' files. Who may do what is in ``server.auth``, the rate limits in
 ``server.ratelimit``, the server's state (its sessions) in ``server.coplay``; the studies'
-links and visits in ``server.study``. A page a browser is refused is a plain page
+links and visits in ``server.study`` (a worker of several answers only its own participants'
+visits: ``server.owners``). A page a browser is refused is a plain page
 (``server.plain``). The API's description (``/openapi.json``, and the ``/docs`` and
 ``/redoc`` pages that show it) is the experimenter's, like the data it describes: it needs the
 token.
@@ -25,6 +26,7 @@ from fastapi.staticfiles import StaticFiles
 from server import api, pages, relay, sockets, study
 from server.auth import experimenter
 from server.coplay import SWEEP_S, CoPlay, ServerOptions
+from server.owners import VisitOwners
 from server.plain import plain_refusal
 from server.ratelimit import ClientBuckets
 
@@ -57,6 +59,8 @@ def create_app(options: ServerOptions) -> FastAPI:
     for router in (pages.router, api.router, sockets.router, relay.router, _docs(app)):
         app.include_router(router)
     study.attach(app, coplay)
+    if options.worker:  # one of several workers: it answers only its own participants' visits
+        app.add_middleware(VisitOwners, worker=options.worker, token=options.token)
     return app
 
 

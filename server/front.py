@@ -21,26 +21,33 @@ request                                                     goes to
 ``GET /api/sessions`` (the experimenter's list)             every worker; the lists joined
 ``POST /api/join`` (a join code)                            each worker in turn, until one
                                                             knows the code
-``/study/NAME?participant=ID``, ``POST /api/study/NAME/..``  the participant's worker (a hash
-                                                            of their id: one worker per visit)
+``/study/NAME?participant=ID``, ``POST /api/study/NAME/..``,  the participant's worker (a hash
+``/api/studies/NAME/visits/ID/..`` (the experimenter's)     of their id: one worker per visit,
+                                                            ``server.owners``)
 anything else (pages, files, recordings, studies, export)   any worker that is up (they share
                                                             the recordings folder)
 ==========================================================  ====================================
 
-Connections are spliced byte for byte once routed (a websocket upgrade included); every other
-request is sent on with ``Connection: close``, so that a browser's next request is routed
-afresh. The front bounds what a client can hold, as a worker does (``server.limits``): a
-request head within ``HEAD_TIMEOUT_S`` and ``MAX_HEADER_BYTES``, a body it reads within
-``MAX_BODY_BYTES``, at most ``max_connections`` connections. It tells the workers the client's
-address in ``X-Forwarded-For`` (replacing any the client sent, unless the connection comes
-from a trusted proxy).
+The front parses each request head as its workers do (h11, which uvicorn uses) and more
+strictly: a head that two parsers could read differently (a bare LF or CR, a folded line, a
+NUL, a repeated Content-Length or Host, any Transfer-Encoding, a path with ``.`` or ``..``
+segments) is refused, and the paths are routed as the worker will see them (percent-decoded,
+as uvicorn does). The worker gets a head written anew from what the front parsed, never the
+client's bytes, with the request's body (read whole by the front) and ``Connection: close``;
+then only the worker's answer is copied back. Bytes a client sends after its request (a
+pipelined second request) never reach a worker: the connection closes after the first answer,
+which says so. A websocket upgrade is spliced both ways once routed. The front bounds what a
+client can hold, as a worker does (``server.limits``): a request head within
+``HEAD_TIMEOUT_S`` and ``MAX_HEADER_BYTES``, a body within ``MAX_BODY_BYTES``, at most
+``max_connections`` connections (below the file-descriptor limit). It tells the workers the
+client's address in ``X-Forwarded-For`` (replacing any the client sent, unless the connection
+comes from a trusted proxy).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import hashlib
 import json
 import logging
 import re
@@ -49,11 +56,23 @@ import urllib.parse
 from dataclasses import dataclass
 from http import HTTPStatus
 
+import h11
+
 from server.ids import WORKER_NAME
 from server.limits import ACCEPT_BURST, MAX_BODY_BYTES, MAX_HEADER_BYTES
+from server.owners import (
+    STUDY_PAGE,
+    VISIT_PATH,
+    VISIT_STEP,
+    WORKERS_HEADER,
+    owner,
+    participant_of_body,
+    participant_of_query,
+)
 from server.plain import MESSAGES, plain_page
 
-__all__ = ["HEAD_TIMEOUT_S", "SESSION_PATHS", "Front", "Request", "Worker", "parse_head", "route"]
+__all__ = ["HEAD_TIMEOUT_S", "SESSION_PATHS", "Front", "HeadLines", "Request", "Worker",
+           "frame", "head_end", "parse_head", "route"]
 
 log = logging.getLogger("herding.server")
 
@@ -68,15 +87,16 @@ SESSION_PATHS = "play|watch|ws/play|ws/watch|viser|api/sessions"
 """The path prefixes whose next part is a session id (``/play/ID``, ``/viser/ID/0``, ...)."""
 SESSION_PATH = re.compile(rf"/(?:{SESSION_PATHS})/({WORKER_NAME.pattern})\.")
 """A path naming a session of a worker; group 1 is the worker's name."""
-STUDY_API = re.compile(r"/api/study/[^/]+/(?:visit|consent|next)")
-"""The visit's steps: their JSON body names the participant."""
-_TOKEN = re.compile(r"[!#$%&'*+.^_`|~0-9A-Za-z-]+")
+_TOKEN = re.compile(rb"[!#$%&'*+.^_`|~0-9A-Za-z-]+")
 _HOP = {"connection", "keep-alive", "proxy-connection", "te", "trailer", "upgrade",
-        "transfer-encoding"}
-"""Hop-by-hop headers: never sent on as they came (``transfer-encoding`` is refused)."""
+        "transfer-encoding", "expect"}
+"""Hop-by-hop headers: never sent on as they came (``transfer-encoding`` is refused; the front
+reads every body itself, so it answers ``Expect: 100-continue`` here)."""
 _FORWARDED = {"x-forwarded-for", "x-forwarded-proto", "x-forwarded-host", "forwarded"}
-_READ_HERE = {"expect"}
-"""Headers of a request whose body the front reads itself: answered here, not sent on."""
+_CONTROL = re.compile(rb"[\x00-\x08\x0a-\x1f\x7f]")
+"""Control bytes a request head may not hold (a tab may be between words of a value)."""
+_ONCE = ("content-length", "host")
+"""Headers a request may have at most once (a repeated one is read differently by parsers)."""
 
 
 @dataclass
@@ -101,7 +121,18 @@ class Request:
 
     @property
     def path(self) -> str:
-        return urllib.parse.urlsplit(self.target).path
+        """The path as the worker sees it: percent-decoded, as uvicorn decodes it."""
+        return urllib.parse.unquote(self.target.partition("?")[0])
+
+    @property
+    def query(self) -> str:
+        return self.target.partition("?")[2]
+
+    @property
+    def content_length(self) -> int:
+        """The body's length, bytes (0 without a Content-Length: a request has no body
+        then)."""
+        return int(self.header("content-length") or "0")
 
     def header(self, name: str) -> str | None:
         """The first value of header ``name`` (any case), or None."""
@@ -123,31 +154,110 @@ class BadRequest(ValueError):
         self.status = status
 
 
+class HeadLines:
+    """A request head taken line by line, as the front reads one: every line ends in CRLF
+    and holds no other CR or LF (h11 ends a line at a bare LF too, so a header value holding
+    one would be two requests to a worker) and no other control byte than a tab, within
+    ``MAX_HEADER_BYTES``."""
+
+    def __init__(self) -> None:
+        self.lines: list[bytes] = []
+        self.size = 0
+        """Bytes taken, with the line ends."""
+
+    def add(self, line: bytes) -> bool:
+        """Take the next line (with its end); whether it is the blank line that ends the
+        head. BadRequest: 431 beyond ``MAX_HEADER_BYTES``, 400 for a line that is not
+        clean."""
+        self.size += len(line)
+        if self.size > MAX_HEADER_BYTES:
+            raise BadRequest(431, "the request's headers are too large")
+        if not line.endswith(b"\r\n") or b"\r" in line[:-2] or b"\n" in line[:-2]:
+            raise BadRequest(400, "a line of the request head does not end in CRLF")
+        if _CONTROL.search(line, 0, len(line) - 2):
+            raise BadRequest(400, "a control byte (such as NUL) in the request head")
+        self.lines.append(line)
+        return line == b"\r\n"
+
+    @property
+    def head(self) -> bytes:
+        return b"".join(self.lines)
+
+
+def head_end(data: bytes) -> int | None:
+    """Where the request head at the start of ``data`` ends (the offset just after its blank
+    line), or None if it has not all come; BadRequest as ``HeadLines.add``."""
+    lines = HeadLines()
+    start = 0
+    while end := data.find(b"\n", start) + 1:
+        if lines.add(data[start:end]):
+            return end
+        start = end
+    if lines.size + len(data) - start > MAX_HEADER_BYTES:
+        raise BadRequest(431, "the request's headers are too large")
+    return None
+
+
+def frame(data: bytes) -> tuple[Request, int] | None:
+    """The request at the start of ``data`` and where it ends (its head and the body its
+    Content-Length gives), or None if it has not all come; BadRequest if the front refuses
+    it. The front reads each request so (``Front``); h11 must agree (tests/test_front.py)."""
+    end = head_end(data)
+    if end is None:
+        return None
+    request = parse_head(data[:end])
+    total = end + request.content_length
+    return (request, total) if len(data) >= total else None
+
+
 def parse_head(head: bytes) -> Request:
-    """The request in ``head`` (its bytes up to and with the blank line); BadRequest (400) if
-    it is not a well-formed HTTP/1 request head."""
-    lines = head.decode("latin-1").split("\r\n")
-    parts = lines[0].split(" ")
-    if (len(parts) != 3 or not _TOKEN.fullmatch(parts[0]) or not parts[1].startswith("/")
-            or parts[2] not in ("HTTP/1.0", "HTTP/1.1")):
+    """The request in ``head`` (its bytes up to and with the blank line), parsed by h11 as a
+    worker parses it; BadRequest (400) if it is not a well-formed HTTP/1 request head or one
+    that parsers could read differently (see the module docstring), 411 if it has a
+    Transfer-Encoding (the front takes a body only with a Content-Length)."""
+    if head_end(head) != len(head):
+        raise BadRequest(400, "not one request head")
+    lines = head[:-2].split(b"\r\n")[:-1]
+    if not lines or not lines[0]:
         raise BadRequest(400, "not an HTTP/1 request line")
-    headers = []
+    seen: dict[bytes, int] = {}
     for line in lines[1:]:
-        if not line:
-            continue
-        name, colon, value = line.partition(":")
+        if line[:1] in (b" ", b"\t"):
+            raise BadRequest(400, "a folded header line")
+        name, colon, value = line.partition(b":")
         if not colon or not _TOKEN.fullmatch(name):
             raise BadRequest(400, "a malformed header line")
-        headers.append((name, value.strip()))
-    request = Request(parts[0], parts[1], parts[2], headers)
-    if request.header("transfer-encoding") is not None:
+        low = name.lower()
+        seen[low] = seen.get(low, 0) + 1
+        if low == b"content-length" and b"," in value:
+            raise BadRequest(400, "a Content-Length with more than one value")
+    for name in _ONCE:
+        if seen.get(name.encode(), 0) > 1:
+            raise BadRequest(400, f"more than one {name} header")
+    if seen.get(b"transfer-encoding"):
         raise BadRequest(411, "send the request body with a Content-Length")
+    conn = h11.Connection(h11.SERVER, max_incomplete_event_size=MAX_HEADER_BYTES)
+    conn.receive_data(head)
+    try:
+        event = conn.next_event()
+    except h11.RemoteProtocolError:
+        raise BadRequest(400, "not a well-formed HTTP/1 request head") from None
+    if not isinstance(event, h11.Request) or event.http_version not in (b"1.0", b"1.1") \
+            or not event.target.startswith(b"/") or not event.target.isascii():
+        raise BadRequest(400, "not an HTTP/1 request line")
+    request = Request(event.method.decode("ascii"), event.target.decode("ascii"),
+                      f"HTTP/{event.http_version.decode('ascii')}",
+                      [(k.decode("latin-1"), v.decode("latin-1"))
+                       for k, v in event.headers.raw_items()])
+    if any(part in (".", "..") for part in request.path.split("/")):
+        raise BadRequest(400, "a path with . or .. segments")
     return request
 
 
 def route(request: Request) -> tuple[str, str | None]:
     """Where ``request`` goes: ("worker", NAME), or ("place" | "gather" | "join" | "visit" |
-    "study" | "any", None); see the module's table."""
+    "study" | "any", None); see the module's table. It goes by the path as the worker will
+    see it (``Request.path``)."""
     path, method = request.path, request.method
     if m := SESSION_PATH.match(path):
         return "worker", m.group(1)
@@ -155,9 +265,9 @@ def route(request: Request) -> tuple[str, str | None]:
         return ("place" if method == "POST" else "gather"), None
     if path == "/api/join" and method == "POST":
         return "join", None
-    if method == "POST" and STUDY_API.fullmatch(path):
+    if (method == "POST" and VISIT_STEP.fullmatch(path)) or VISIT_PATH.fullmatch(path):
         return "visit", None
-    if method == "GET" and path.startswith("/study/") and path.count("/") == 2:
+    if method == "GET" and STUDY_PAGE.fullmatch(path):
         return "study", None
     return "any", None
 
@@ -201,8 +311,7 @@ class Front:
                 await self._reply(writer, 503, "the server is full; try again in a minute")
                 return
             try:
-                head = await asyncio.wait_for(reader.readuntil(b"\r\n\r\n"), HEAD_TIMEOUT_S)
-                request = parse_head(head)
+                request = parse_head(await asyncio.wait_for(_read_head(reader), HEAD_TIMEOUT_S))
                 await self._dispatch(request, peer, reader, writer)
             except (asyncio.IncompleteReadError, TimeoutError, OSError):
                 return  # the client went away, was too slow, or the worker's socket failed
@@ -218,38 +327,41 @@ class Front:
 
     async def _dispatch(self, request: Request, peer: str, reader: asyncio.StreamReader,
                         writer: asyncio.StreamWriter) -> None:
+        """Send ``request`` (its body read first; a websocket's connection spliced after it)
+        where ``route`` says."""
         kind, name = route(request)
-        head = self._head_for_worker(request, kind, peer)
+        if request.upgrade and request.content_length:
+            raise BadRequest(400, "a websocket request with a body")
+        body = b"" if request.upgrade else await self._body(request, reader, writer)
+        head = self._head_for_worker(request, peer)
+        if kind == "gather":
+            await self._gather(head, body, writer)
+            return
+        if kind == "join":
+            await self._join(head, body, writer)
+            return
         if kind == "worker":
             worker = self.workers.get(name or "") or self._any()
-            await self._splice(worker, head, b"", reader, writer)
-        elif kind == "any":
-            await self._splice(self._any(), head, b"", reader, writer)
         elif kind == "study":
-            query = urllib.parse.parse_qs(urllib.parse.urlsplit(request.target).query)
-            who = (query.get("participant") or query.get("PROLIFIC_PID") or [""])[0]
-            await self._splice(self._of(who), head, b"", reader, writer)
-        elif kind == "gather":
-            await self._gather(head, writer)
-        else:  # place, join, visit: the front reads the body first
-            body = await self._body(request, reader, writer)
-            if kind == "place":
-                await self._splice(await self._least_loaded(), head, body, reader, writer)
-            elif kind == "visit":
-                await self._splice(self._of(_participant(body)), head, body, reader, writer)
-            else:
-                await self._join(head, body, writer)
+            worker = self._of(participant_of_query(request.query))
+        elif kind == "visit":
+            named = VISIT_PATH.fullmatch(request.path)
+            worker = self._of(named.group(1) if named else participant_of_body(body))
+        elif kind == "place":
+            worker = await self._least_loaded()
+        else:
+            worker = self._any()
+        await self._splice(worker, head, body, reader if request.upgrade else None, writer)
 
-    def _head_for_worker(self, request: Request, kind: str, peer: str) -> bytes:
-        """The request head as the worker gets it (``kind``: its ``route``): hop-by-hop
-        headers dropped, the client's address in ``X-Forwarded-For``, one request per
-        connection (or the upgrade)."""
+    def _head_for_worker(self, request: Request, peer: str) -> bytes:
+        """The request head as the worker gets it, written anew from what was parsed:
+        hop-by-hop headers dropped, the client's address in ``X-Forwarded-For``, one request
+        per connection (or the upgrade)."""
         keep_forwarded = peer in self.trusted
         lines = [f"{request.method} {request.target} {request.version}"]
         for k, v in request.headers:
             low = k.lower()
-            if low in _HOP or (low in _FORWARDED and not keep_forwarded) or (
-                    low in _READ_HERE and kind in ("place", "join", "visit")):
+            if low in _HOP or (low in _FORWARDED and not keep_forwarded):
                 continue
             lines.append(f"{k}: {v}")
         if not (keep_forwarded and request.header("x-forwarded-for")):
@@ -264,12 +376,7 @@ class Front:
                     writer: asyncio.StreamWriter) -> bytes:
         """The request's body (BadRequest: too large, or not sent in time); a client that
         waits to be told to send it (``Expect: 100-continue``) is told."""
-        try:
-            length = int(request.header("content-length") or "0")
-        except ValueError:
-            raise BadRequest(400, "a malformed Content-Length") from None
-        if length < 0:
-            raise BadRequest(400, "a malformed Content-Length")
+        length = request.content_length  # h11 checked it is digits
         if length > MAX_BODY_BYTES:
             raise BadRequest(413, "the request's body is too large")
         if (request.header("expect") or "").lower() == "100-continue" and length:
@@ -296,16 +403,18 @@ class Front:
         down, e.g. being started again)."""
         if not participant:
             return self._any()
-        digest = hashlib.sha256(participant.encode("utf-8", "replace")).digest()
-        worker = self.order[int.from_bytes(digest[:8], "big") % len(self.order)]
+        worker = self.workers[owner(participant, [w.name for w in self.order])]
         if not worker.up:
             raise BadRequest(503, f"worker {worker.name} is starting again")
         return worker
 
     async def load(self, worker: Worker) -> dict[str, object] | None:
-        """The worker's ``/api/load`` answer, or None if it does not give one."""
+        """The worker's ``/api/load`` answer, or None if it does not give one. The probe
+        tells the worker the workers' order (``server.owners``)."""
+        names = ",".join(w.name for w in self.order)
         head = (f"GET /api/load HTTP/1.1\r\nHost: front\r\nAuthorization: Bearer "
-                f"{self.token}\r\nConnection: close\r\n\r\n").encode("latin-1")
+                f"{self.token}\r\n{WORKERS_HEADER}: {names}\r\nConnection: close\r\n\r\n"
+                ).encode("latin-1")
         status, _, body = await self._exchange(worker, head, b"")
         if status != 200:
             return None
@@ -333,17 +442,17 @@ class Front:
         self._next = self.order.index(choice) + 1
         return choice
 
-    async def _gather(self, head: bytes, writer: asyncio.StreamWriter) -> None:
+    async def _gather(self, head: bytes, body: bytes, writer: asyncio.StreamWriter) -> None:
         """Every up worker's answer joined into one list (the first refusal, if one refuses)."""
         rows: list[object] = []
         for w in self._up():
-            status, raw, body = await self._exchange(w, head, b"")
+            status, raw, answer = await self._exchange(w, head, body)
             if status == 0:
                 continue  # it went down since: its sessions are gone
             if status != 200:
                 writer.write(raw)
                 return
-            rows += json.loads(body)
+            rows += json.loads(answer)
         data = json.dumps(rows).encode()
         writer.write((f"{_status_line(200)}\r\nContent-Type: application/json\r\n"
                       f"Content-Length: {len(data)}\r\nConnection: close\r\n\r\n"
@@ -396,8 +505,10 @@ class Front:
         return status, raw, rest
 
     async def _splice(self, worker: Worker, head: bytes, body: bytes,
-                      reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        """Send the request to ``worker``, then copy bytes both ways until it closes."""
+                      reader: asyncio.StreamReader | None,
+                      writer: asyncio.StreamWriter) -> None:
+        """Send the request to ``worker``, then copy its answer back until it closes; with
+        ``reader`` (a websocket), the client's bytes to the worker meanwhile."""
         try:
             up_r, up_w = await asyncio.wait_for(
                 asyncio.open_connection(worker.host, worker.port), WORKER_TIMEOUT_S)
@@ -405,11 +516,13 @@ class Front:
             log.warning("worker %s cannot be reached", worker.name)
             raise BadRequest(503, f"worker {worker.name} cannot be reached") from None
         up_w.write(head + body)
-        to_worker = asyncio.ensure_future(_copy(reader, up_w, half_close=True))
+        to_worker = None if reader is None else asyncio.ensure_future(
+            _copy(reader, up_w, half_close=True))
         try:
             await _copy(up_r, writer, half_close=False)
         finally:
-            to_worker.cancel()
+            if to_worker is not None:
+                to_worker.cancel()
             up_w.close()
 
     async def _reply(self, writer: asyncio.StreamWriter, status: int, text: str) -> None:
@@ -444,15 +557,13 @@ async def _read_all(src: asyncio.StreamReader) -> bytes:
     return bytes(out)
 
 
-def _participant(body: bytes) -> str:
-    """The participant a visit step's JSON body names ("" if it names none: the worker it
-    goes to then refuses it)."""
-    try:
-        data = json.loads(body)
-    except ValueError:
-        return ""
-    who = data.get("participant") if isinstance(data, dict) else None
-    return who if isinstance(who, str) else ""
+async def _read_head(reader: asyncio.StreamReader) -> bytes:
+    """A request head from ``reader``, line by line (``HeadLines``): a bad line is refused as
+    it comes, and nothing after the blank line is read."""
+    lines = HeadLines()
+    while not lines.add(await reader.readuntil(b"\n")):
+        pass
+    return lines.head
 
 
 def _unchunk(data: bytes) -> bytes:

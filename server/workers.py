@@ -11,7 +11,7 @@ its session ids) before it answers; the other workers go on. A worker dies with 
 recording in the folder (a lone server's, or those of workers that died with an earlier
 front), holding the folder alone for that moment. Remote workers (``--remote NAME=URL``, run
 by hand or by the host's service manager as ``herding serve --worker-name NAME``) are
-checked every ``CHECK_S`` and used while they answer.
+checked every ``4 × CHECK_S`` and used while they answer.
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ log = logging.getLogger("herding.server")
 READY_S = 300.0
 """How long a worker may take to start (load its agents, recover its recordings), s."""
 CHECK_S = 0.5
-"""How often the front looks at its workers, s (a remote one that is down: every 4 ×)."""
+"""How often the front looks at its local workers, s (its remote ones: every 4 ×)."""
 QUICK_DEATH_S = 30.0
 """A worker that dies this soon after it started, s, three times in a row, is not started
 again (something is wrong with it, not with a trial): the others go on."""
@@ -95,7 +95,8 @@ async def _answers(front: Front, w: Worker) -> bool:
 
 async def _watch(front: Front, local: list[LocalWorker], remote: list[Worker],
                  stopped: asyncio.Event) -> None:
-    """Start dead local workers again; check remote ones that are down."""
+    """Start dead local workers again; check remote ones (each probe tells a worker the
+    workers' order, ``server.owners``)."""
     tick = 0
     while not stopped.is_set():
         await asyncio.sleep(CHECK_S)
@@ -117,9 +118,10 @@ async def _watch(front: Front, local: list[LocalWorker], remote: list[Worker],
             lw.start()
             if await _wait_ready(front, lw.worker, lw):
                 log.warning("worker %s is up again", lw.worker.name)
-        if tick % 4 == 0:
+        if tick % 4 == 0:  # every remote one: one started again learns its place at once
             for w in remote:
-                if not w.up and await _answers(front, w):
+                was_up = w.up
+                if await _answers(front, w) and not was_up:
                     log.warning("remote worker %s answers again", w.name)
 
 
