@@ -60,6 +60,7 @@ from herding.rng import uniform
 from herding.world import WorldState
 from policies.dpmp import DPMP
 from policies.netmath import ARITHMETICS, PortableMLP, softmax
+from policies.sb3zip import Actor, Unsupported, read_actor
 from policies.selection import select_target
 
 __all__ = [
@@ -307,8 +308,10 @@ class HybridController:
     """A trained TS, AD or E2E network driving one herder slot, as an ordinary controller.
 
     ``HybridController.load(path)`` reads a model zip with its card beside it (or the name of a
-    shipped agent, 'ts', 'ad' or 'e2e'); the constructor takes an SB3 policy already in memory
-    (as training's periodic evaluation does). ``decision``: 'argmax' or 'sampled';
+    shipped agent, 'ts', 'ad' or 'e2e'): in portable arithmetic only its actor's weights,
+    without torch or SB3 (``policies.sb3zip``), else the SB3 policy. The constructor takes
+    an SB3 policy already in memory (as training's periodic evaluation does) or an
+    ``Actor``. ``decision``: 'argmax' or 'sampled';
     ``delay_min_s``/``delay_max_s``: the start delay, s (default: the method's,
     ``START_DELAY_S``); ``arithmetic``: 'portable' or 'native'. See the module docstring.
     """
@@ -329,6 +332,8 @@ class HybridController:
         if not 0 <= lo <= hi:
             raise ValueError(f"start delay must satisfy 0 <= delay_min_s <= delay_max_s, "
                              f"got {lo!r}, {hi!r}")
+        if isinstance(policy, Actor) and arithmetic != "portable":
+            raise ValueError("an Actor read without torch decides in portable arithmetic only")
         self.policy = policy
         self.method = method
         self.name = name
@@ -356,21 +361,28 @@ class HybridController:
             raise ModelError(f"{card_path(p)}: unknown method {method!r}")
         if expect_method is not None and method != expect_method:
             raise ModelError(f"{p}: a {method!r} model, not {expect_method!r}")
-        try:
-            from stable_baselines3 import PPO
-
-            policy = PPO.load(p, device="cpu").policy
-        except Exception as err:  # a corrupt zip raises many kinds of error
-            raise ModelError(f"{p}: cannot load the model ({type(err).__name__}: {err})") from None
-        expected = make_decision_model(method, _card_config(card)).observation_space.shape
-        if policy.observation_space.shape != expected:
-            raise ModelError(f"{p}: the network reads {policy.observation_space.shape} values, "
-                             f"a {method!r} model for {card['n_targets']} targets reads {expected}")
-        policy.set_training_mode(False)
         name = str(path) if str(path) in METHODS else p.stem
         unknown = sorted(set(options) - set(OPTIONS))
         if unknown:
             raise TypeError(f"{name} takes {', '.join(OPTIONS)}, not {', '.join(unknown)}")
+        policy: Any = None
+        try:
+            if options.get("arithmetic", "portable") == "portable":
+                try:
+                    policy = read_actor(p)
+                except Unsupported:
+                    pass  # another network: SB3 reads it
+            if policy is None:
+                from stable_baselines3 import PPO
+
+                policy = PPO.load(p, device="cpu").policy
+                policy.set_training_mode(False)
+        except Exception as err:  # a corrupt zip raises many kinds of error
+            raise ModelError(f"{p}: cannot load the model ({type(err).__name__}: {err})") from None
+        expected = make_decision_model(method, _card_config(card)).observation_space.shape
+        if _observations(policy) != expected:
+            raise ModelError(f"{p}: the network reads {_observations(policy)} values, "
+                             f"a {method!r} model for {card['n_targets']} targets reads {expected}")
         return cls(policy, method, name, card, p, **options)
 
     def describe(self) -> dict[str, Any]:
@@ -384,9 +396,9 @@ class HybridController:
 
     def _check(self, config: TaskConfig, model: TargetSelection | ActionDynamics) -> None:
         where = self.path or self.name
-        if self.policy.observation_space.shape != model.observation_space.shape:
+        if _observations(self.policy) != model.observation_space.shape:
             raise ModelError(
-                f"{where}: the network reads {self.policy.observation_space.shape} observations, "
+                f"{where}: the network reads {_observations(self.policy)} observations, "
                 f"the task gives {model.observation_space.shape} ({config.n_targets} targets)"
             )
 
@@ -452,13 +464,23 @@ class HybridController:
     def _portable_net(self) -> PortableMLP:
         """The actor (hidden layers and action head) as a ``PortableMLP``, built once."""
         if self._net is None:
-            self._net = PortableMLP.from_torch([*self.policy.mlp_extractor.policy_net,
-                                                self.policy.action_net])
+            self._net = (self.policy.net if isinstance(self.policy, Actor) else
+                         PortableMLP.from_torch([*self.policy.mlp_extractor.policy_net,
+                                                 self.policy.action_net]))
         return self._net
 
     def _log_std(self) -> np.ndarray:
         """(n,) the Gaussian's log standard deviations, float64 (AD, E2E)."""
+        if isinstance(self.policy, Actor):
+            return self.policy.log_std
         return self.policy.log_std.detach().numpy().astype(np.float64)
+
+
+def _observations(policy: Any) -> tuple[int, ...]:
+    """The shape of one observation the network reads (an SB3 policy or an ``Actor``)."""
+    if isinstance(policy, Actor):
+        return (policy.observations,)
+    return tuple(policy.observation_space.shape)
 
 
 def _card_config(card: dict[str, Any]) -> TaskConfig:

@@ -44,11 +44,11 @@ set = { trial_length_s = 1.0 }
 
 
 TOKEN = "experimenter-secret"
+"""The experimenter's token of the test servers."""
 WAIT_S = 120.0
 """How long a player waits for a message before the test fails, s: the wait ends at the
 message itself, so this only bounds a failure, and is long enough for a machine whose cores
 are loaded twice over (a countdown once took more than 20 s to reach "running" there)."""
-"""The experimenter's token of the test servers."""
 
 
 def check_partner(name: str) -> None:
@@ -192,3 +192,12 @@ def start_session(base: str, **body: Any) -> dict[str, Any]:
                            timeout=60)
     assert status == 201, data
     return data
+
+
+def wait_until(condition: Callable[[], bool], what: str, timeout_s: float = WAIT_S) -> None:
+    """Until ``condition()`` is true (polled every 20 ms), however loaded the machine; fails
+    naming ``what`` after ``timeout_s`` seconds."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, f"{what} did not happen in {timeout_s} s"
+        time.sleep(0.02)

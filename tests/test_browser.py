@@ -17,7 +17,7 @@ from herding.record import read_trial
 from server.app import create_app
 from server.run import serving
 from server.scene import camera_centre_y
-from tests.serverkit import HUMAN_PROTOCOL, PROTOCOL, options, start_session
+from tests.serverkit import HUMAN_PROTOCOL, PROTOCOL, WAIT_S, options, start_session, wait_until
 
 CHROMIUM = Path("/usr/bin/chromium")
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
@@ -143,9 +143,10 @@ def test_a_person_plays_with_an_agent_and_the_trial_is_recorded(browser, tmp_pat
 
 
 def test_two_people_play_together_in_two_pages(browser, tmp_path):
-    # two pages drawing WebGL in software share 2 cores: each page reacts slowly, so the
-    # trial is long enough for the keys to arrive while it runs
-    opts = options(tmp_path, [HUMAN_PROTOCOL.replace("1.0", "12.0")], countdown_s=0.5)
+    # Two pages drawing WebGL in software share 2 cores and react slowly, the more so on a
+    # loaded machine (a 12 s trial once ended before the key releases arrived): the trial is
+    # far longer than the test, which waits on each key reaching the server and then ends it.
+    opts = options(tmp_path, [HUMAN_PROTOCOL.replace("1.0", "3600.0")], countdown_s=0.5)
     app = create_app(opts)
     with serving(app) as base:
         first = browser.new_page(viewport=VIEWPORT)
@@ -165,15 +166,19 @@ def test_two_people_play_together_in_two_pages(browser, tmp_path):
         first.keyboard.press("Space")
         first.wait_for_function("window.herding.status.ready.includes(0)")
         second.keyboard.press("Space")
-        wait_running(app)
+        wait_running(app, timeout_s=WAIT_S)
+        (session,) = app.state.coplay.sessions.values()
+        held = [lambda h=h: session.seats[h].human.input.keys for h in (0, 1)]
         first.keyboard.down("KeyS")     # herder 0 (bottom) goes down to its wall...
         second.keyboard.down("KeyW")    # ...and herder 1 (top) up to its own
-        time.sleep(0.8)
+        wait_until(lambda: "down" in held[0]() and "up" in held[1](), "both key presses")
+        pressed = session.status()["frame"]
+        wait_until(lambda: session.status()["frame"] > pressed + 30, "0.6 s more of the trial")
         first.keyboard.up("KeyS")
         second.keyboard.up("KeyW")
-        go_on_at_the_end(first)  # one person going on ends it for both
+        wait_until(lambda: not held[0]() and not held[1](), "both key releases")
+        session.close()  # ends the trial (kept, aborted: "the server shut down")
         for page in (first, second):
-            page.wait_for_url("**/end", timeout=30e3)
             page.close()
 
     (path,) = sorted(opts.recordings.rglob("*.jsonl.gz"))

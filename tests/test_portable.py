@@ -182,14 +182,63 @@ def test_a_portable_trial_is_the_same_under_every_dispatch_and_kernel():
                          "NPY_DISABLE_CPU_FEATURES": " ".join(__cpu_dispatch__[1:])})
     except ImportError:
         pass
+    env = {k: x for k, x in os.environ.items()
+           if k not in ("NPY_DISABLE_CPU_FEATURES", "ATEN_CPU_CAPABILITY", "HERDING_KERNEL")}
+    running = [subprocess.Popen([sys.executable, "-c", _TRIAL], env={**env, **v}, text=True,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+               for v in variants]  # side by side: each spends most of its time importing
     hashes = set()
-    for v in variants:
-        env = {k: x for k, x in os.environ.items()
-               if k not in ("NPY_DISABLE_CPU_FEATURES", "ATEN_CPU_CAPABILITY", "HERDING_KERNEL")}
-        done = subprocess.run([sys.executable, "-c", _TRIAL], env={**env, **v},
-                              capture_output=True, text=True, timeout=600)
-        assert done.returncode == 0, done.stderr[-2000:]
-        kernel, digest = done.stdout.split()[-2:]
+    for v, proc in zip(variants, running, strict=True):
+        out, err = proc.communicate(timeout=600)
+        assert proc.returncode == 0, err[-2000:]
+        kernel, digest = out.split()[-2:]
         assert kernel == v["HERDING_KERNEL"]
         hashes.add(digest)
     assert len(hashes) == 1
+
+
+@pytest.mark.parametrize("name", ["ts", "ad", "e2e"])
+def test_a_shipped_agent_is_read_without_torch_into_torchs_own_weights(name):
+    from policies.hybrid import HybridController
+    from policies.sb3zip import read_actor
+
+    actor = read_actor(HybridController.load(name).path)
+    through_torch = HybridController.load(name, arithmetic="native")
+    assert not isinstance(through_torch.policy, type(actor))  # SB3's policy
+    for ours, theirs in zip(actor.net.layers, through_torch._portable_net().layers, strict=True):
+        assert ours[2] == theirs[2]
+        assert np.array_equal(ours[0], theirs[0]) and np.array_equal(ours[1], theirs[1])
+    if name == "ts":
+        assert actor.log_std is None
+    else:
+        assert np.array_equal(actor.log_std, through_torch._log_std())
+
+
+def test_loading_an_agent_to_decide_portably_imports_neither_torch_nor_sb3():
+    code = ("import sys\nfrom policies import registry\n"
+            "for name in ('ts', 'ad', 'e2e'):\n    registry.make(name)\n"
+            "print(sorted(m for m in ('torch', 'stable_baselines3') if m in sys.modules))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.split()[-1] == "[]"
+
+
+def test_a_model_file_cannot_make_the_reader_run_code(tmp_path):
+    import io
+    import pickle
+    import zipfile
+
+    from policies.sb3zip import Unsupported, state_dict
+
+    class Evil:
+        def __reduce__(self):
+            return (os.system, ("echo pwned > " + str(tmp_path / "ran"),))
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        z.writestr("archive/data.pkl", pickle.dumps({"w": Evil()}, protocol=2))
+        z.writestr("archive/byteorder", "little")
+    with pytest.raises(Unsupported, match="system"):
+        state_dict(buf.getvalue())
+    assert not (tmp_path / "ran").exists()

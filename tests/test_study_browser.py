@@ -2,8 +2,10 @@
 playwright): the whole visit, a declined consent, the last trial's outcome, a reload and a
 second tab mid-trial (and a second browser, told the visit is not its own), a server killed
 and restarted, and viser's panel and camera out of the
-participant's reach. Every page is saved as a screenshot at 1280×720 and 1920×1080 under
-``runs/screens/`` (not committed).
+participant's reach, at 1280×720 and 1920×1080. With ``HERDING_SCREENS=1`` every page is
+also saved as a screenshot under ``runs/screens/`` (not committed), to look at; a screenshot of
+a page drawing WebGL in software can take over 30 s on a loaded machine, so the suite takes
+none by default.
 
 Skipped where no Chromium is installed, except in CI (``CI=true``), where it must run. The
 pages draw WebGL in software here: the tests wait on the server's state and the pages' own,
@@ -29,7 +31,7 @@ from server.app import create_app
 from server.run import serving
 from server.scene import camera_centre_y
 from server.store import list_recordings
-from tests.serverkit import TOKEN, options
+from tests.serverkit import TOKEN, options, wait_until
 from tests.test_browser import CHROMIUM, FLAGS
 
 if not CHROMIUM.exists() or not __import__("importlib").util.find_spec("playwright"):
@@ -54,7 +56,9 @@ def browser():
 
 
 def shot(page: Page, name: str) -> None:
-    """Save the page as runs/screens/NAME-WxH.png."""
+    """Save the page as runs/screens/NAME-WxH.png, when ``HERDING_SCREENS=1``."""
+    if os.environ.get("HERDING_SCREENS") != "1":
+        return
     SCREENS.mkdir(parents=True, exist_ok=True)
     size = page.viewport_size
     page.screenshot(path=str(SCREENS / f"{name}-{size['width']}x{size['height']}.png"))
@@ -157,15 +161,6 @@ def session_of(app, state: str | None = None, timeout_s: float = 60):
         if live:
             return live[-1]
         assert time.monotonic() < deadline, f"no session reached {state}"
-        time.sleep(0.02)
-
-
-def wait_until(condition, what: str, timeout_s: float = 120) -> None:
-    """Until ``condition()`` is true (polled), however loaded the machine; fails naming
-    ``what`` after ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        assert time.monotonic() < deadline, f"{what} did not happen in {timeout_s} s"
         time.sleep(0.02)
 
 

@@ -22,7 +22,9 @@ from policies.train import (
 
 SHORT = preset("paper", trial_length_s=2.0, success_hold_s=1.0)
 TINY = Hyperparameters(worlds=8, n_steps=16, batch_size=128, n_epochs=1, eval_every=0.5,
-                       eval_trials=2, checkpoint_every=0.5)
+                       eval_trials=2, checkpoint_every=0.5, clone_worlds=2, clone_epochs=1)
+"""A tiny run that still clones its demonstrator first (2 trials, 1 epoch: the default 96
+trials and 20 epochs took over a minute a method)."""
 
 
 def _core(method, worlds=4, config=None):
@@ -259,9 +261,12 @@ def test_ship_ranks_by_the_rule_then_by_fewer_steps():
 
 
 def test_ship_chooses_by_the_rule_copies_the_zip_and_writes_the_card(tiny_models, tmp_path,
-                                                                      capsys):
+                                                                      capsys, monkeypatch):
     from policies.ship import rank
     from server.cli import main
+
+    # the rule and the card are under test, not the task: 2 s trials, not the paper's 120 s
+    monkeypatch.setattr("policies.ship._task", lambda card: SHORT)
 
     out, _ = tiny_models
     run = out / "ts"
