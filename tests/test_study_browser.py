@@ -43,6 +43,8 @@ if not CHROMIUM.exists() or not __import__("importlib").util.find_spec("playwrig
 from playwright.sync_api import Page, sync_playwright
 
 SCREENS = Path(__file__).resolve().parents[1] / "runs" / "screens"
+SHOTS = os.environ.get("HERDING_SCREENS") == "1"
+"""Whether the pages are saved as screenshots (``HERDING_SCREENS=1``)."""
 SIZES = [(1280, 720), (1920, 1080)]
 DONE_URL = "https://example.org/complete?cc=HERD42"
 
@@ -57,7 +59,7 @@ def browser():
 
 def shot(page: Page, name: str) -> None:
     """Save the page as runs/screens/NAME-WxH.png, when ``HERDING_SCREENS=1``."""
-    if os.environ.get("HERDING_SCREENS") != "1":
+    if not SHOTS:
         return
     SCREENS.mkdir(parents=True, exist_ok=True)
     size = page.viewport_size
@@ -296,14 +298,14 @@ def test_every_other_page_a_person_can_meet(browser, tmp_path):
             watch.goto(base + f"/watch/{sid}?token={TOKEN}&fixedDpr=0.25")
             watch.wait_for_function("window.herding && window.herding.status", timeout=60e3)
             session = app.state.coplay.sessions[sid]
-            deadline = time.monotonic() + 30
-            while abs(session.viewer_aspect - size[0] / size[1]) > 0.05:
-                assert time.monotonic() < deadline, session.viewer_aspect
-                time.sleep(0.05)
+            aspect = size[0] / size[1]
+            wait_until(lambda s=session, a=aspect: abs(s.viewer_aspect - a) <= 0.05,
+                       "the watch page's aspect reaching the server")
             assert "orange: the agent (dpmp)" in watch.inner_text("#herding-hud")
             watch.wait_for_function("document.querySelector('canvas') !== null")
-            watch.wait_for_timeout(1500)  # for the picture only: viser fades its scene in
-            shot(watch, "watch")
+            if SHOTS:
+                watch.wait_for_timeout(1500)  # for the picture only: viser fades its scene in
+                shot(watch, "watch")
             page.goto(base + f"/experimenter?token={TOKEN}")
             page.wait_for_selector("#studies tbody tr")
             shot(page, "experimenter")
