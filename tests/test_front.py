@@ -333,7 +333,7 @@ def test_pipelined_requests_to_a_real_worker_answer_the_first(front):
     the second after ``Connection: close``). Now the first is answered every time."""
     base, _ = front
     two = _head("GET / HTTP/1.1", "Host: x") * 2  # the start page, twice
-    for _ in range(20):  # before: 400 in 3 of 12 tries here
+    for _ in range(20):  # before: 400 in 4 of 12 tries here
         answer = _exchange(base, two)
         assert answer.startswith(b"HTTP/1.1 200 ") and answer.count(b"HTTP/1.1 ") == 1, \
             answer[:200]
@@ -370,28 +370,42 @@ def _h11_ends(data: bytes) -> tuple[list[tuple[int, h11.Request]], bool]:
     return out, False
 
 
-_LINE_ENDS = st.sampled_from([b"\r\n"] * 6 + [b"\n", b"\r", b"\r\r\n", b"\n\r"])
-_NAMES = st.sampled_from([b"Host", b"Content-Length", b"content-length", b"Transfer-Encoding",
-                          b"X-A", b"Connection", b"X B", b"", b" Host", b"Host ", b"X\x00"])
-_VALUES = st.sampled_from([b"x", b"0", b"3", b"5", b" 3 ", b"3, 3", b"+3", b"-1", b"chunked",
-                           b"close", b"a\nb", b"a\rb", b"\tv", b"a\x00b", b"", b"\xe9"])
-_LINES = st.sampled_from([b"GET / HTTP/1.1", b"POST /api/study/s/%76isit HTTP/1.1",
-                          b"GET /a?b HTTP/1.0", b"GET  / HTTP/1.1", b"GET / HTTP/1.2",
-                          b"GET * HTTP/1.1", b"G(T / HTTP/1.1", b"GET / HTTP/1.1 ", b"",
-                          b"GET http://h/ HTTP/1.1", b"GET /x/../y HTTP/1.1"])
+def _mostly(good: list[bytes], bad: list[bytes], weight: int = 12) -> st.SearchStrategy[bytes]:
+    """One of ``good`` (each ``weight`` times as likely) or of ``bad``."""
+    return st.sampled_from(good * weight + bad)
+
+
+_LINE_ENDS = _mostly([b"\r\n"], [b"\n", b"\r", b"\r\r\n", b"\n\r"], 150)
+_NAMES = _mostly([b"X-A", b"Connection", b"Accept", b"X-Forwarded-For"],
+                 [b"Transfer-Encoding", b"content-length", b"Host", b"X B", b"", b"Host ",
+                  b"X\x00"], 8)
+_VALUES = _mostly([b"x", b"0", b"3", b" 3 ", b"close", b"keep-alive", b"a b", b""],
+                  [b"3, 3", b"+3", b"-1", b"chunked", b"a\nb", b"a\rb", b"\tv", b"a\x00b",
+                   b"\xe9", b"a\x01b"], 8)
+_LINES = _mostly([b"GET / HTTP/1.1", b"POST /api/study/s/%76isit HTTP/1.1", b"GET /a?b HTTP/1.0",
+                  b"GET /%zz%2e/x HTTP/1.1"],
+                 [b"GET  / HTTP/1.1", b"GET / HTTP/1.2", b"GET * HTTP/1.1", b"G(T / HTTP/1.1",
+                  b"GET / HTTP/1.1 ", b"", b"GET http://h/ HTTP/1.1", b"GET /x/../y HTTP/1.1"], 4)
 
 
 @st.composite
 def _requests(draw: st.DrawFn) -> bytes:
-    """Bytes that look like one request, or a few, with what parsers disagree on mixed in."""
+    """Bytes that look like one request, or a few (a body as long as the Content-Length
+    says, or not), with what parsers disagree on mixed in now and then."""
     out = b""
     for _ in range(draw(st.integers(1, 3))):
         out += draw(_LINES) + draw(_LINE_ENDS)
-        for _ in range(draw(st.integers(0, 4))):
-            fold = draw(st.sampled_from([b""] * 8 + [b" ", b"\t"]))
+        if draw(_mostly([True], [False], 9)):
+            out += b"Host: x" + draw(_LINE_ENDS)
+        body = draw(st.binary(max_size=6))
+        if body or draw(st.booleans()):
+            length = len(body) + draw(_mostly([0], [-1, 1, 5], 4))
+            out += b"Content-Length: %d" % length + draw(_LINE_ENDS)
+        for _ in range(draw(st.integers(0, 3))):
+            fold = draw(_mostly([b""], [b" ", b"\t"], 30))
             out += fold + draw(_NAMES) + b":" + draw(_VALUES) + draw(_LINE_ENDS)
-        out += draw(_LINE_ENDS) + draw(st.binary(max_size=8))
-    if draw(st.booleans()):  # and one byte anywhere
+        out += draw(_LINE_ENDS) + body
+    if draw(_mostly([False], [True], 7)):  # and one byte anywhere
         at = draw(st.integers(0, len(out)))
         out = out[:at] + draw(st.binary(min_size=1, max_size=1)) + out[at:]
     return out
