@@ -20,6 +20,11 @@ File format, version 1: UTF-8 JSON Lines, gzip-compressed when the file name end
   each with optional "t_page" (the page's clock, ms) and "arrive_s" (arrival on the trial's
   clock, s); and "state" (keys, pointer, stick, device: the held input at the start). They are
   made by ``policies.human``, and every read checks their shape;
+- interleaved likewise, optional (live trials since the pings): the page's measured round
+  trips, ``{"rtt": {"k": k, "person": p, "ms": ms}}`` (person p's round trip to the server,
+  ms, measured on the server's clock and written before frame k + 1, ``RTT_FIELDS``); a trial
+  with any ends with their summary in its end line (``rtt_summary``: ``rtt_median_ms``,
+  ``rtt_p95_ms``, ``rtt_pings``);
 - last line: ``{"end": {"success": bool, "completion_time_s": float | null, "frames": F, ...},
   "frames": F}``.
 
@@ -54,11 +59,14 @@ from herding.rollout import Rollout
 __all__ = [
     "FORMAT",
     "FORMAT_VERSION",
+    "MAX_RTT_MS",
+    "RTT_FIELDS",
     "RecordingError",
     "RecordingWriter",
     "Trial",
     "read_partial_trial",
     "read_trial",
+    "rtt_summary",
     "trial_from_rollout",
     "write_trial",
 ]
@@ -195,6 +203,47 @@ def _check_event(event: Any) -> None:
                          "both null")
 
 
+MAX_RTT_MS = 60_000.0
+"""The largest round trip a recording holds, ms (a longer one is no measure of a link)."""
+RTT_FIELDS = ("k", "person", "ms")
+"""The fields of a recorded round trip, in order."""
+
+
+def _check_rtts(rtts: Any, frames: int) -> None:
+    """Raise ValueError unless rtts is a list of round trips (``RTT_FIELDS``: "k" a frame
+    0 .. F − 1 in order, "person" 0 or 1, "ms" a time in 0 .. ``MAX_RTT_MS``)."""
+    if not isinstance(rtts, list):
+        raise ValueError(f"rtt must be a list, got {type(rtts).__name__}")
+    last = 0
+    for rtt in rtts:
+        if not isinstance(rtt, dict) or tuple(rtt) != RTT_FIELDS:
+            raise ValueError(f"round trip {rtt!r}: must hold exactly {', '.join(RTT_FIELDS)}")
+        k, person, ms = rtt["k"], rtt["person"], rtt["ms"]
+        if not isinstance(k, int) or isinstance(k, bool) or not last <= k < frames:
+            raise ValueError(f"round trip {rtt!r}: 'k' must be a frame in order, "
+                             f"{last} .. {frames - 1}")
+        if person not in (0, 1) or isinstance(person, bool):
+            raise ValueError(f"round trip {rtt!r}: 'person' must be 0 or 1")
+        if not (_is_number(ms) and _finite(ms) and 0 <= ms <= MAX_RTT_MS):
+            raise ValueError(f"round trip {rtt!r}: 'ms' must be a time in 0 .. "
+                             f"{MAX_RTT_MS:g} ms")
+        last = k
+
+
+def rtt_summary(rtts: list[dict[str, Any]]) -> dict[str, Any]:
+    """The end line's summary of a trial's round trips: ``rtt_median_ms`` and
+    ``rtt_p95_ms`` (ms, 0.1 ms apart) of the person whose link was slowest (the larger median,
+    and the larger p95, of each person's own), and ``rtt_pings`` (how many in all); {} for
+    none."""
+    if not rtts:
+        return {}
+    people = {r["person"] for r in rtts}
+    each = [np.array([r["ms"] for r in rtts if r["person"] == p], dtype=float) for p in people]
+    return {"rtt_median_ms": round(max(float(np.median(a)) for a in each), 1),
+            "rtt_p95_ms": round(max(float(np.percentile(a, 95)) for a in each), 1),
+            "rtt_pings": len(rtts)}
+
+
 def _check_inputs(inputs: Any, frames: int) -> None:
     """Raise ValueError unless inputs is a list of valid events (``_check_event``) whose "k"
     are frames 0 .. F − 1 in order."""
@@ -245,6 +294,8 @@ class Trial:
     inputs: the human input events, each a JSON-native dict of the shape the module docstring
     gives, with "k" (the frame whose tick applied it, 0 .. F − 1), "herder" and "kind"; in the
     order they were applied.
+    rtt: the people's round trips to the server (``RTT_FIELDS``), in the order measured; [] for
+    trials recorded without them.
     outcome: at least "success" (bool), "completion_time_s" (s, or None) and "frames" (F).
     meta: free-form JSON-native details (source, creation time, ...).
 
@@ -262,6 +313,7 @@ class Trial:
     commands: np.ndarray | None = None
     tick_s: np.ndarray | None = None
     inputs: list[dict[str, Any]] = field(default_factory=list)
+    rtt: list[dict[str, Any]] = field(default_factory=list)
     outcome: dict[str, Any]
     meta: dict[str, Any] = field(default_factory=dict)
 
@@ -296,6 +348,7 @@ class Trial:
             arrays["commands"] = _array(self.commands, "commands", (f, 2, 2))
             arrays["tick_s"] = _array(self.tick_s, "tick_s", (f, 2))
         _check_inputs(self.inputs, f)
+        _check_rtts(self.rtt, f)
         for name, arr in arrays.items():
             object.__setattr__(self, name, arr)
         _check_outcome(self.outcome, f)
@@ -407,6 +460,7 @@ class RecordingWriter:
         self._velocities: bool | None = None
         self._live: bool | None = None
         self._last_k = 0
+        self._rtts: list[dict[str, Any]] = []
         self._last_t = -math.inf
         self._open = True
         self._raw = open(self.partial_path, "xb")  # closed by close() or __exit__
@@ -480,6 +534,19 @@ class RecordingWriter:
         self._write(_dumps({"in": event}), flush=False)  # goes out with its frame
         self._last_k = k
 
+    def add_rtt(self, k: int, person: int, ms: float) -> None:
+        """Write one round trip of ``person``'s page to the server, ``ms``; ``k`` must be the
+        last frame written, as an input's (``add_input``)."""
+        if not self._open:
+            raise RuntimeError(f"{self.path}: the writer is closed")
+        rtt = {"k": k, "person": person, "ms": ms}
+        if self.frames == 0 or k != self.frames - 1:
+            raise ValueError(f"round trip {rtt!r}: 'k' must be the last frame written "
+                             f"({self.frames - 1})")
+        _check_rtts([*self._rtts[-1:], rtt], self.frames)
+        self._write(_dumps({"rtt": rtt}), flush=False)
+        self._rtts.append(rtt)
+
     def _release(self) -> None:
         """Finish the stream, flush and fsync it and close the partial file."""
         self._open = False
@@ -499,7 +566,7 @@ class RecordingWriter:
             raise RuntimeError(f"{self.path}: the writer is closed")
         if self.frames == 0:
             raise ValueError(f"{self.path}: a trial needs at least one frame")
-        end = {"frames": self.frames, **outcome}
+        end = {"frames": self.frames, **outcome, **rtt_summary(self._rtts)}
         _check_outcome(end, self.frames)
         self._write(_dumps({"end": end, "frames": self.frames}))
         self._release()
@@ -554,6 +621,8 @@ def write_trial(path: str | os.PathLike[str], trial: Trial) -> Path:
         live = trial.commands is not None and trial.tick_s is not None
         inputs = iter(trial.inputs)
         event = next(inputs, None)
+        rtts = iter(trial.rtt)
+        rtt = next(rtts, None)
         for k in range(trial.frames):
             writer.append(
                 trial.time_s[k],
@@ -567,6 +636,9 @@ def write_trial(path: str | os.PathLike[str], trial: Trial) -> Path:
             while event is not None and event["k"] == k:
                 writer.add_input(event)
                 event = next(inputs, None)
+            while rtt is not None and rtt["k"] == k:
+                writer.add_rtt(k, rtt["person"], rtt["ms"])
+                rtt = next(rtts, None)
         return writer.close(trial.outcome)
     except BaseException:
         writer._discard()
@@ -736,6 +808,21 @@ def _input_line(obj: dict[str, Any], frames: int) -> dict[str, Any]:
     return obj["in"]
 
 
+def _rtt_line(obj: dict[str, Any], frames: int,
+              before: list[dict[str, Any]]) -> dict[str, Any]:
+    """The round trip of an rtt line, which must follow the frame its "k" names (``before``:
+    the round trip read before it, if any)."""
+    if set(obj) != {"rtt"}:
+        raise _Fault('a round-trip line must hold exactly "rtt"')
+    try:
+        _check_rtts([*before, obj["rtt"]], frames)
+    except ValueError as e:
+        raise _Fault(str(e)) from None
+    if obj["rtt"]["k"] != frames - 1:
+        raise _Fault(f"round trip for frame {obj['rtt']['k']} after frame {frames - 1}")
+    return obj["rtt"]
+
+
 def read_trial(path: str | os.PathLike[str]) -> Trial:
     """Read and validate a recording (gzip when the name ends in .gz).
 
@@ -757,6 +844,7 @@ def _read(path: Path, partial: bool) -> Trial:
     header: tuple[TaskConfig | None, Any, Any, Any] | None = None
     rows: list[_Row] = []
     inputs: list[dict[str, Any]] = []
+    rtts: list[dict[str, Any]] = []
     end: dict[str, Any] | None = None
     n = 0
     cut: str | None = None
@@ -773,6 +861,8 @@ def _read(path: Path, partial: bool) -> Trial:
                         end = _end_line(obj, len(rows))
                     elif "in" in obj:
                         inputs.append(_input_line(obj, len(rows)))
+                    elif "rtt" in obj:
+                        rtts.append(_rtt_line(obj, len(rows), rtts[-1:]))
                     else:
                         n_targets = header[0].n_targets if header[0] is not None else None
                         rows.append(_frame_line(obj, len(rows), rows[-1] if rows else None,
@@ -798,6 +888,7 @@ def _read(path: Path, partial: bool) -> Trial:
         cut_off = Outcome(False, None, "incomplete", f"the recording was cut off ({why})")
         end = {**cut_off.to_dict(), "frames": len(rows)}
         inputs = [e for e in inputs if e["k"] < len(rows)]
+        rtts = [r for r in rtts if r["k"] < len(rows)]
     config, seed, drivers, meta = header
     velocities = bool(rows) and rows[0].hv is not None
     live = bool(rows) and rows[0].c is not None
@@ -814,6 +905,7 @@ def _read(path: Path, partial: bool) -> Trial:
             commands=np.array([r.c for r in rows]) if live else None,
             tick_s=np.array([r.ts for r in rows]) if live else None,
             inputs=inputs,
+            rtt=rtts,
             outcome=end,
             meta=meta,
         )

@@ -156,6 +156,14 @@ class Recording(BaseModel):
     ended: str | None
     abort_reason: str | None
     frames: int | None
+    fell_behind: bool | None = None
+    ticks_behind: int | None = None
+    tick_lateness_p99_ms: float | None = None
+    tick_lateness_max_ms: float | None = None
+    schedule_lost_s: float | None = None
+    rtt_median_ms: float | None = None
+    rtt_p95_ms: float | None = None
+    rtt_pings: int | None = None
     bytes: int
     modified_unix: float
 

@@ -11,7 +11,14 @@ with a ``"type"``:
 | ``gamepad`` | ``x``, ``y`` (stick, −1..1, right/up positive), ``t`` | the stick moved |
 | ``release`` | ``t`` | everything let go (the page lost focus) |
 | ``start`` | | start the trial, or go on after feedback |
-| ``ping`` | ``t`` | answered with ``pong`` carrying the same ``t`` |
+| ``ping`` | ``t`` | answered with ``pong`` carrying the same ``t`` (and an ``id``, see below) |
+| ``echo`` | ``id`` | a pong's ``id`` sent straight back: the server times the round trip |
+
+A play page pings once a second. The server's ``pong`` to a seat's ping carries, at most
+``server.sockets.RTT_EVERY_S`` apart, a fresh random ``id``; the page echoes it at once, and
+the server takes the round trip on its own clock (pong queued → echo arrived), so a page can
+make its link look slower (by waiting) but never faster. During a trial each round trip is
+recorded (``herding.record``).
 
 ``t`` is the page's clock when the event happened, ms (``performance.timeOrigin +
 performance.now()``). An input message's ``to_event(arrival_s)`` makes its typed event
@@ -109,16 +116,23 @@ class Ping(_Message):
     t: _Finite
 
 
+class Echo(_Message):
+    type: Literal["echo"]
+    id: Annotated[str, Field(pattern=r"^[0-9a-f]{16}$")]
+
+
 INPUT_MESSAGES = (Key, Pointer, Gamepad, Release)
 """The messages that are input events (each has ``to_event``)."""
 
 ClientMessage = Annotated[
-    Hello | Key | Pointer | Gamepad | Release | Start | Ping, Field(discriminator="type")
+    Hello | Key | Pointer | Gamepad | Release | Start | Ping | Echo,
+    Field(discriminator="type")
 ]
 _ADAPTER: TypeAdapter[ClientMessage] = TypeAdapter(ClientMessage)
 
 
-def parse_client_message(text: str) -> Hello | Key | Pointer | Gamepad | Release | Start | Ping:
+def parse_client_message(text: str) -> (Hello | Key | Pointer | Gamepad | Release | Start
+                                        | Ping | Echo):
     """One validated message from its JSON text; pydantic.ValidationError if it is not one."""
     return _ADAPTER.validate_json(text)
 

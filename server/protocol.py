@@ -34,6 +34,10 @@ A protocol may also describe a participant's whole visit (``server/protocols/stu
                                         # grace period: "skip" it, or "repeat" it (same seed)
     max_interrupted = 2                 # (default 2) one more such trial ends the visit, with
                                         # no completion code; 0: the first one does
+    max_rtt_ms = 150                    # (default: none, no check) before the consent, the
+                                        # visit page measures the round trip to the server
+                                        # for about 5 s; a median over this, ms, turns the
+                                        # participant away (told why, and to return the study)
 
     [[block.question]]                  # asked after the block it follows
     id = "humanlike"
@@ -198,6 +202,9 @@ class Visit:
     """The protocol file's folder: the pages' pictures are served from it."""
     files: tuple[str, ...] = ()
     """The page files as named in the protocol (exported with the study's data)."""
+    max_rtt_ms: float | None = None
+    """The slowest median round trip to the server, ms, a visit's connection check (before
+    its consent) lets through; None: no check."""
 
 
 @dataclass(frozen=True)
@@ -319,6 +326,7 @@ class ProtocolTable(BaseModel):
         = None
     interrupted: Literal["repeat", "skip"] = "skip"
     max_interrupted: Annotated[int, Field(ge=0, le=MAX_TRIALS)] = MAX_INTERRUPTED
+    max_rtt_ms: Annotated[float, Field(gt=0, le=10_000, allow_inf_nan=False)] | None = None
     block: Annotated[list[BlockTable], Field(min_length=1)]
 
 
@@ -430,7 +438,7 @@ def _visit(raw: ProtocolTable, source: str) -> Visit:
     pages = tuple(served(p) or "" for p in pages)
     files = tuple(n for n in (raw.consent, *raw.instructions, raw.debrief) if n)
     return Visit(consent, pages, debrief, raw.completion_code, raw.redirect, raw.interrupted,
-                 raw.max_interrupted, folder, files)
+                 raw.max_interrupted, folder, files, raw.max_rtt_ms)
 
 
 def parse_protocol(data: dict[str, Any], source: str,

@@ -141,6 +141,8 @@ class Session(Stage):
         self._world = reset(self.config, [self.plan[0].seed])
         self._partners: dict[str, Controller] = {}
         self._abort: str | None = None
+        self._trial: LiveTrial | None = None
+        """The trial running now, if one is (its round trips are recorded)."""
         self._away: dict[int, float] = {}
         """Seats whose page went away mid-trial: until when they may come back, monotonic s."""
         self._wake = threading.Event()
@@ -202,6 +204,12 @@ class Session(Stage):
                 self.notice = None
         self._wake.set()
         self.broadcast_status()
+
+    def note_rtt(self, seat: int, ms: float) -> None:
+        """A round trip of ``seat``'s page to the server, ms: recorded if a trial runs."""
+        trial = self._trial
+        if trial is not None:
+            trial.note_rtt(seat, ms)
 
     def press_start(self, seat: int) -> None:
         """A person asked to go on (start the trial, or continue after feedback)."""
@@ -429,6 +437,7 @@ class Session(Stage):
             if self.hooks is not None:  # its seed counts as played before a frame exists
                 self.hooks.started(plan)
             self.writing = trial.start()
+            self._trial = trial
             self._abort = None
             self._go(S.RUNNING)
         self.broadcast_status()
@@ -453,6 +462,7 @@ class Session(Stage):
             self._abort = f"server error: {type(err).__name__}: {err}"
         if self._abort is None and not trial.runner.done:  # stopped between ticks
             self._abort = "the server shut down"
+        self._trial = None
         outcome, error = trial.finish(self._abort, clock.summary())
         if error is not None:
             failed = True

@@ -9,6 +9,12 @@
 - ``WS /ws/watch/{session}?token=T``: the experimenter's watch page; status out, its pings
   answered and its view's shape (``hello``) fitted, and nothing else it sends is acted on.
 
+A play page's ping is answered with a pong that carries, at most every ``RTT_EVERY_S``, a
+random ``id`` (``RoundTrips``); the page's ``echo`` of it gives the round trip on the server's
+clock, which a running trial records for the seat (``Session.note_rtt``). An echo of an id
+this socket never gave, or gave already, is bad input; one later than ``RTT_TIMEOUT_S`` is
+dropped.
+
 Bad input (not JSON, unknown ``type``, wrong types, NaN, out of range, larger than
 ``MAX_MESSAGE_BYTES``, binary, or more than ``RATE_LIMIT`` messages/s for the seat, whichever
 of its sockets they come from) is answered with an ``{"type": "error"}`` message (at most
@@ -21,6 +27,8 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
+import secrets
 import time
 from typing import Annotated, Any
 
@@ -34,7 +42,7 @@ from server.ratelimit import RATE_LIMIT
 from server.session import Session
 from server.stage import REPLACED, REPLACED_TEXT, Stage, page_tab
 
-__all__ = ["MAX_MESSAGE_BYTES", "router"]
+__all__ = ["MAX_MESSAGE_BYTES", "RTT_EVERY_S", "RTT_TIMEOUT_S", "RoundTrips", "router"]
 
 log = logging.getLogger("herding.server")
 
@@ -42,6 +50,42 @@ MAX_MESSAGE_BYTES = 1024
 """Largest play-socket message accepted, bytes; the largest valid one is under 150."""
 
 router = APIRouter()
+
+RTT_EVERY_S = 0.5
+"""A page's round trips are timed at most this often, s (its page pings once a second)."""
+RTT_TIMEOUT_S = 10.0
+"""An echo later than this, s, is no round trip: dropped."""
+_RTT_PENDING = 4
+"""Ids a page may leave unanswered; a newer one forgets the oldest."""
+
+
+class RoundTrips:
+    """One page's round trips, timed on the server's clock (``time.perf_counter``): an id
+    given out (``give``), echoed back (``answer``). The page cannot make a round trip shorter
+    than it was: an id is random, answered once, and timed from when the server gave it."""
+
+    def __init__(self) -> None:
+        self.pending: dict[str, float] = {}
+        """Ids given and not yet echoed: when each was given, s."""
+        self.last = -math.inf
+
+    def give(self, now: float) -> str | None:
+        """A fresh id to time, given at ``now`` (s), or None within ``RTT_EVERY_S`` of the
+        last one."""
+        if now - self.last < RTT_EVERY_S:
+            return None
+        self.last = now
+        rid = secrets.token_hex(8)
+        self.pending[rid] = now
+        while len(self.pending) > _RTT_PENDING:
+            self.pending.pop(next(iter(self.pending)))
+        return rid
+
+    def answer(self, rid: str, now: float) -> float | None:
+        """The round trip of the id ``rid`` echoed at ``now`` (s), ms; None if it is later
+        than ``RTT_TIMEOUT_S``; KeyError for an id not given (or answered already)."""
+        ms = (now - self.pending.pop(rid)) * 1e3
+        return ms if ms <= RTT_TIMEOUT_S * 1e3 else None
 
 
 class _Outbox:
@@ -166,6 +210,7 @@ async def _play(ws: WebSocket, session: Stage, seat: int) -> None:
     session.connect(seat, send)
     human = session.seats[seat].human
     takes_input = isinstance(session, Session)  # a replay has no one to steer
+    trips = RoundTrips()
     try:
         while True:
             raw = await ws.receive()
@@ -197,7 +242,16 @@ async def _play(ws: WebSocket, session: Stage, seat: int) -> None:
                 session.set_aspect(seat, msg.aspect)
                 put({**session.status(), "seat": seat})
             elif msg.type == "ping":
-                put({"type": "pong", "t": msg.t})
+                rid = trips.give(time.perf_counter()) if takes_input else None
+                put({"type": "pong", "t": msg.t, **({"id": rid} if rid else {})})
+            elif msg.type == "echo":
+                try:
+                    ms = trips.answer(msg.id, time.perf_counter())
+                except KeyError:
+                    reject("an echo of an id this page was not given, or echoed already")
+                    continue
+                if ms is not None and isinstance(session, Session):
+                    session.note_rtt(seat, ms)
     except WebSocketDisconnect:
         pass
     finally:

@@ -49,12 +49,19 @@ __all__ = [
 CSV_COLUMNS = (
     "path", "status", "participant", "participants", "session", "protocol", "block", "trial",
     "of", "practice", "partner", "partner_sha256", "seed", "success", "completion_time_s",
-    "ended", "abort_reason", "frames", "bytes", "modified_unix",
+    "ended", "abort_reason", "frames", "fell_behind", "ticks_behind", "tick_lateness_p99_ms",
+    "tick_lateness_max_ms", "schedule_lost_s", "rtt_median_ms", "rtt_p95_ms", "rtt_pings",
+    "bytes", "modified_unix",
 )
 """The columns of the experimenter's recordings table (CSV and JSON). ``status``: "complete"
 (the trial ran to its end: success or the time limit), "aborted" (stopped, e.g. a person left
 for good), "incomplete" (cut off by a crash; recovered, or not yet), or "recording" (being
-written now). ``participants``: every person who drove a herder (``;`` between them in CSV)."""
+written now). ``participants``: every person who drove a herder (``;`` between them in CSV).
+The data-quality flags come from the end line (empty where it lacks them, as a recording being
+written, or one older than the flag, does): ``fell_behind`` (a tick ran more than one period
+late, or the schedule moved on), ``ticks_behind``, the tick lateness p99 and max (ms),
+``schedule_lost_s`` (s the schedule moved on), and the slowest person's round trip to the
+server, median and p95 (ms), over ``rtt_pings`` round trips (``herding.record.rtt_summary``)."""
 
 
 @contextmanager
@@ -328,7 +335,9 @@ def _summary(folder: Path, path: Path) -> dict[str, Any]:
     position = meta.get("position", {}) if isinstance(meta, dict) else {}
     partner = next((d for d in drivers if isinstance(d, dict) and d.get("name") != "human"),
                    {"name": "human"} if drivers else {})
-    outcome = end["end"] if end else {}
+    outcome = end["end"] if end and isinstance(end["end"], dict) else {}
+    lateness = outcome.get("tick_lateness_ms")
+    lateness = lateness if isinstance(lateness, dict) else {}
     ended = outcome.get("ended")
     people = meta.get("participants")
     if not isinstance(people, list):  # recordings before the list was kept
@@ -354,6 +363,14 @@ def _summary(folder: Path, path: Path) -> dict[str, Any]:
         "ended": ended,
         "abort_reason": outcome.get("abort_reason"),
         "frames": outcome.get("frames"),
+        "fell_behind": outcome.get("fell_behind"),
+        "ticks_behind": outcome.get("ticks_behind"),
+        "tick_lateness_p99_ms": lateness.get("p99"),
+        "tick_lateness_max_ms": lateness.get("max"),
+        "schedule_lost_s": outcome.get("schedule_lost_s"),
+        "rtt_median_ms": outcome.get("rtt_median_ms"),
+        "rtt_p95_ms": outcome.get("rtt_p95_ms"),
+        "rtt_pings": outcome.get("rtt_pings"),
         "bytes": stat.st_size,
         "modified_unix": stat.st_mtime,
     }

@@ -60,6 +60,7 @@ from server.plain import plain_page
 from server.protocol import NAME_PATTERN, PER_PARTICIPANT, PICTURES, Protocol
 from server.ratelimit import MAX_CLIENTS, paced
 from server.session import Session
+from server.sockets import RTT_EVERY_S, RTT_TIMEOUT_S, RoundTrips
 from server.states import SessionState
 from server.store import list_recordings, recordings_csv
 from server.visit import (
@@ -84,6 +85,10 @@ DISK_FAILED = ("Your progress could not be saved on the server (its disk is full
                "so this step was not taken; everything before it is kept. Please tell the "
                "experimenter, then try again in a few minutes.")
 """What a participant is told when their visit's record cannot be written or read."""
+CHECK_PINGS = 10
+"""Round trips a connection check times, at most ``RTT_EVERY_S`` apart: about 5 s."""
+MAX_CHECKING = 1000
+"""Connection checks this worker keeps going at once; a newer one forgets the oldest."""
 NO_COOKIES = ("This study needs a cookie to keep your place: allow cookies for this site, then "
               "reload this page.")
 """What a participant is told whose browser does not keep the visit's cookie."""
@@ -116,6 +121,10 @@ class Studies:
         """Guards the sessions (never taken with the visit records held: a session's thread
         takes those while a closing session is waited for)."""
         self._arrivals_lock = threading.Lock()
+        self.checking: dict[tuple[str, str], tuple[RoundTrips, list[float]]] = {}
+        """The connection checks under way, by (study, participant): their ids given out
+        and the round trips timed so far, ms."""
+        self._checking_lock = threading.Lock()
 
     def protocol(self, name: str) -> Protocol:
         """The study ``name`` (404 if this server does not run it)."""
@@ -194,6 +203,8 @@ class Studies:
                 raise HTTPException(403, ELSEWHERE)
             if visit.step.kind != "consent" or record.consent is not None:
                 raise HTTPException(409, "consent was already answered")
+            if visit.needs_check:
+                raise HTTPException(409, "the connection check comes first")
             if secret is None:
                 raise HTTPException(403, NO_COOKIES)
             if accept:
@@ -207,6 +218,38 @@ class Studies:
                                            consent="declined", created_unix=record.created_unix,
                                            owner=secret_hash(secret),
                                            declined=record.declined + 1)
+
+    def check(self, visit: StudyVisit, echo: str | None, now: float) -> ConnectionView:
+        """One request of the visit page's connection check, arrived at ``now``
+        (``time.perf_counter``, s): the echo of an id given earlier is a round trip (one
+        later than ``RTT_TIMEOUT_S`` counts as that long; an id not given counts as
+        nothing); after ``CHECK_PINGS`` of them the check is written to the visit record
+        (``StudyVisit.checked``) and answered; before, a new id to echo at once, or none and
+        how long to wait, ms. 409 if the visit needs no check."""
+        if not visit.needs_check:
+            raise HTTPException(409, "this visit needs no connection check now")
+        key = (visit.record.study, visit.record.participant)
+        with self._checking_lock:
+            trips, rtts = self.checking.pop(key, None) or (RoundTrips(), [])
+            if echo is not None and echo in trips.pending:
+                ms = trips.answer(echo, now)
+                rtts.append(RTT_TIMEOUT_S * 1e3 if ms is None else ms)
+            if len(rtts) < CHECK_PINGS:
+                self.checking[key] = (trips, rtts)
+                while len(self.checking) > MAX_CHECKING:
+                    self.checking.pop(next(iter(self.checking)))
+                rid = trips.give(now)
+                wait = 0.0 if rid else (RTT_EVERY_S - (now - trips.last)) * 1e3
+                return ConnectionView(id=rid, wait_ms=round(max(0.0, wait), 1),
+                                      pings=len(rtts), of=CHECK_PINGS)
+        try:
+            done = visit.checked(rtts)
+        except ValueError as err:  # another page's check passed meanwhile
+            raise HTTPException(409, str(err)) from None
+        log.info("study %s: %s's connection: median %.0f ms (limit %g): %s", key[0], key[1],
+                 done.median_ms, done.limit_ms, "passed" if done.passed else "turned away")
+        return ConnectionView(done=True, passed=done.passed, median_ms=done.median_ms,
+                              limit_ms=done.limit_ms, pings=len(rtts), of=CHECK_PINGS)
 
     def live(self, visit: StudyVisit) -> Session | None:
         """The session still playing (or showing the outcome of) the visit's current block."""
@@ -312,6 +355,31 @@ class NextRequest(BaseModel):
     answers: dict[_Id, int | str | None] = Field(default_factory=dict, max_length=50)
 
 
+class ConnectionRequest(BaseModel):
+    """``POST /api/study/{name}/connection``: a step of the connection check, with the echo
+    of the id the last answer gave (at once), if it gave one."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    participant: _Id
+    echo: Annotated[str, Field(pattern=r"^[0-9a-f]{16}$")] | None = None
+
+
+class ConnectionView(BaseModel):
+    """The connection check's answer: an id to echo at once (or none, and how long to wait
+    before asking again, ms), or, once ``done``, whether it passed."""
+
+    id: str | None = None
+    wait_ms: float = 0.0
+    pings: int
+    """Round trips timed so far, of ``of``."""
+    of: int
+    done: bool = False
+    passed: bool | None = None
+    median_ms: float | None = None
+    limit_ms: float | None = None
+
+
 class QuestionView(BaseModel):
     """A question as the page shows it."""
 
@@ -327,8 +395,8 @@ class QuestionView(BaseModel):
 class StepView(BaseModel):
     """Where the visit stands, and what its page shows."""
 
-    kind: Literal["consent", "page", "play", "questions", "debrief", "complete", "declined",
-                  "stopped"]
+    kind: Literal["connection", "consent", "page", "play", "questions", "debrief", "complete",
+                  "declined", "stopped"]
     step: int
     steps: int
     page: int | None = None
@@ -341,6 +409,11 @@ class StepView(BaseModel):
     redirect: str | None = None
     message: str | None = None
     """Why the visit ended without its completion code ("stopped")."""
+    limit_ms: float | None = None
+    """The connection check's limit, ms ("connection")."""
+    median_ms: float | None = None
+    """The median round trip, ms, of the last connection check, which turned the participant
+    away ("connection"; None before the first check)."""
 
 
 def _view(state: Studies, visit: StudyVisit, client: str) -> StepView:
@@ -354,6 +427,11 @@ def _view(state: Studies, visit: StudyVisit, client: str) -> StepView:
         return StepView(kind="declined", step=record.step, steps=steps)
     if record.stopped is not None:
         return StepView(kind="stopped", step=record.step, steps=steps, message=record.stopped)
+    if visit.needs_check:
+        last = record.connection[-1] if record.connection else None
+        return StepView(kind="connection", step=record.step, steps=steps,
+                        limit_ms=protocol.visit.max_rtt_ms,
+                        median_ms=last.median_ms if last else None)
     step = visit.step
     out = StepView(kind=step.kind, step=record.step, steps=steps)
     if step.kind == "consent":
@@ -451,6 +529,20 @@ def api_next(name: str, req: NextRequest, request: Request, state: StudiesDep) -
         except ValueError as err:
             raise HTTPException(422, str(err)) from None
         return _view(state, visit, _client(request))
+
+
+@router.post("/api/study/{name}/connection", responses=_refusals(404, 409, 422, 503, 507))
+def api_connection(name: str, req: ConnectionRequest, state: StudiesDep) -> ConnectionView:
+    """A step of the connection check before the consent (a study with ``max_rtt_ms``): the
+    page echoes each id at once, and the server times the round trips on its own clock
+    (``Studies.check``). 404 for a study without the check, or a visit never started; 409 if
+    the visit needs no check now."""
+    now = time.perf_counter()
+    protocol = state.protocol(name)
+    if protocol.visit.max_rtt_ms is None:
+        raise HTTPException(404, "this study has no connection check")
+    with _disk():
+        return state.check(state.open(protocol, req.participant), req.echo, now)
 
 
 def attach(app: Any, state: CoPlay) -> None:

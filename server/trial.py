@@ -10,6 +10,7 @@ when it starts and ends; the clock (``server.clock``) when each tick runs.
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -90,6 +91,23 @@ class LiveTrial:
         self.writer: RecordingWriter | None = None
         self.write_error: OSError | None = None
         """Why the recording could not be written (e.g. the disk filled), once it could not."""
+        self._rtts: list[tuple[int, float]] = []
+        """Round trips (person, ms) measured since the last tick, to record with its frame."""
+        self._rtt_lock = threading.Lock()
+
+    def note_rtt(self, person: int, ms: float) -> None:
+        """A round trip of ``person``'s page, ms (from the network's thread): recorded by
+        the next tick."""
+        with self._rtt_lock:
+            self._rtts.append((person, ms))
+
+    def _write_rtts(self, k: int) -> None:
+        """Record the round trips noted since the last time, with frame ``k``."""
+        assert self.writer is not None
+        with self._rtt_lock:
+            rtts, self._rtts = self._rtts, []
+        for person, ms in rtts:
+            self.writer.add_rtt(k, person, ms)
 
     @property
     def world(self) -> WorldState:
@@ -118,6 +136,7 @@ class LiveTrial:
             for h, human in self.humans:
                 for event in human.drain():
                     self.writer.add_input(event.to_record(k, h, origin))
+            self._write_rtts(k)
             world, cmd = self.runner.tick()
             self.writer.append((k + 1) * self.runner.config.dt, world.herder_pos[0],
                                world.target_pos[0], world.herder_vel[0], world.target_vel[0],
@@ -140,7 +159,8 @@ class LiveTrial:
         assert self.writer is not None
         outcome = {**self.runner.outcome(abort_reason).to_dict(), **timing}
         if self.write_error is None:
-            try:
+            try:  # the round trips timed since the last tick go with the last frame
+                self._write_rtts(self.writer.frames - 1)
                 self.writer.close(outcome)
                 return outcome, None
             except OSError as err:

@@ -21,6 +21,12 @@ for a study without a consent step); before that, and after a decline, there is 
 participant to protect, so any browser with the link may open it. The experimenter can
 release a bound visit, and the next browser to open the link takes it.
 
+A study with ``max_rtt_ms`` checks the participant's connection before its consent (or its
+first step, without one): the visit page's round trips to the server, timed on the server's
+clock (``server.study``), are kept in the record (``connection``, each check written before
+it is answered), and a median over the limit turns the participant away; the visit goes on
+only once a check passed (``StudyVisit.needs_check``).
+
 A trial stopped because the participant's page stayed away longer than the grace period is
 *interrupted*: the protocol's ``interrupted`` says whether it is skipped or played again, and
 after ``max_interrupted`` of them the visit ends (``stopped``) without the completion code.
@@ -41,6 +47,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
 from pydantic import BaseModel, Field, ValidationError
 
 from herding.files import atomic_write
@@ -48,7 +55,8 @@ from server.protocol import PER_PARTICIPANT, Protocol, TrialPlan
 from server.stage import EXPIRED, Stage
 from server.store import locked
 
-__all__ = ["ELSEWHERE", "SECRET", "VISIT_COOKIE_S", "Step", "StudyVisit", "TrialEntry",
+__all__ = ["ELSEWHERE", "MAX_CHECKS", "SECRET", "VISIT_COOKIE_S", "ConnectionCheck", "Step",
+           "StudyVisit", "TrialEntry",
            "VisitRecord", "Visits", "cookie_name", "new_secret", "secret_hash", "steps",
            "study_link", "visit_path"]
 
@@ -131,6 +139,24 @@ class TrialEntry(BaseModel):
     period (it counts towards the protocol's ``max_interrupted``)."""
 
 
+MAX_CHECKS = 20
+"""Connection checks a visit record keeps (the latest ones)."""
+
+
+class ConnectionCheck(BaseModel):
+    """One connection check of the visit page: its round trips to the server, ms."""
+
+    checked_unix: float
+    rtt_ms: list[float]
+    """Each round trip, in order, ms (on the server's clock)."""
+    median_ms: float
+    p95_ms: float
+    limit_ms: float
+    """The protocol's ``max_rtt_ms`` then."""
+    passed: bool
+    """Whether the median was within the limit."""
+
+
 class VisitRecord(BaseModel):
     """``visit-STUDY.json``: where one participant's visit to a study stands."""
 
@@ -161,6 +187,8 @@ class VisitRecord(BaseModel):
     """When the experimenter released the visit from its browser, s since the epoch."""
     stopped: str | None = None
     """Why the visit ended without its completion code (too many interrupted trials)."""
+    connection: list[ConnectionCheck] = Field(default_factory=list)
+    """The connection checks before the consent (the latest ``MAX_CHECKS``), in order."""
 
     @property
     def played(self) -> set[int]:
@@ -261,6 +289,31 @@ class StudyVisit:
         played = self.record.played
         return [p for p in self.plan if p.block_position == position and p.index not in played]
 
+    @property
+    def needs_check(self) -> bool:
+        """Whether the visit waits for a connection check that passes: the protocol sets
+        ``max_rtt_ms``, none passed, and the visit has not begun (no consent answered, no
+        step taken)."""
+        r = self.record
+        return self.protocol.visit.max_rtt_ms is not None and r.consent is None \
+            and r.step == 0 and not r.trials and not any(c.passed for c in r.connection)
+
+    def checked(self, rtt_ms: list[float]) -> ConnectionCheck:
+        """Keep a connection check of these round trips (ms), written before it returns
+        (OSError if it cannot be); ValueError if the visit needs none."""
+        limit = self.protocol.visit.max_rtt_ms
+        with self.change() as record:
+            if limit is None or not self.needs_check:
+                raise ValueError("this visit needs no connection check now")
+            median = float(np.median(rtt_ms))
+            check = ConnectionCheck(checked_unix=time.time(),
+                                    rtt_ms=[round(x, 1) for x in rtt_ms],
+                                    median_ms=round(median, 1),
+                                    p95_ms=round(float(np.percentile(rtt_ms, 95)), 1),
+                                    limit_ms=limit, passed=median <= limit)
+            record.connection = [*record.connection, check][-MAX_CHECKS:]
+        return check
+
     def owned_by(self, secret: str | None) -> bool:
         """Whether the browser holding ``secret`` is the one the visit is bound to."""
         owner = self.record.owner
@@ -318,6 +371,8 @@ class StudyVisit:
         with self.change() as record:
             if not self.owned_by(secret):
                 raise PermissionError("this visit is another browser's")
+            if self.needs_check:
+                raise ValueError("the connection check comes first: reload this page")
             if step != record.step:
                 raise ValueError("this page was already answered; the study has moved on")
             now = self.step

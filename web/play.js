@@ -6,6 +6,8 @@
 // display and the message panel from the server's status. A lost connection is retried on its
 // own; a page whose seat was opened in another tab stops, and says so; a link that no longer
 // opens a session goes back to the study link it came from (?back=), or says so in plain words.
+// It pings once a second; the server's pong may carry an id, echoed at once, by which the
+// server times the round trip on its own clock (and records it in a running trial).
 (function () {
   "use strict";
   const params = new URLSearchParams(location.search);
@@ -39,6 +41,7 @@
     seat, tab, status: null, view: null, connected: false, sent: 0, errors: [], ended: null,
     heldCodes: new Set(), heldDirections: new Set(),
     pointerDown: false, stick: [0, 0], lastPong: null, gone: false, retries: 0,
+    rtt: null, pongs: 0,  // the last round trip as this page timed it, ms; pongs received
   };
   window.herding = state;  // for the experimenter's console and the browser tests
 
@@ -274,7 +277,12 @@
       const msg = JSON.parse(ev.data);
       if (msg.type === "status") { state.status = msg; render(); }
       else if (msg.type === "view") state.view = msg;
-      else if (msg.type === "pong") state.lastPong = msg;
+      else if (msg.type === "pong") {
+        if (msg.id) send({ type: "echo", id: msg.id });  // at once: the server times it
+        state.lastPong = msg;
+        state.pongs += 1;
+        state.rtt = stamp() - msg.t;
+      }
       else if (msg.type === "error") { state.errors.push(msg.message); console.warn("herding:", msg.message); }
       else if (msg.type === "ended") { state.ended = msg.message; render(); }
     };
@@ -295,5 +303,6 @@
   }
   addEventListener("resize", reportView);
   setInterval(reportView, 500);  // the canvas appears, and docked panels change its size
+  setInterval(() => send({ type: "ping", t: stamp() }), 1000);
   connect();
 })();
