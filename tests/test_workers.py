@@ -52,8 +52,8 @@ def test_request_heads_are_parsed_and_routed_by_the_session_id():
     }
     for line, where in cases.items():
         assert route(parse_head(head(line, "Host: x"))) == where, line
-    r = parse_head(head("GET /ws/play/w1.a HTTP/1.1", "Connection: keep-alive, Upgrade",
-                        "Upgrade: WebSocket"))
+    r = parse_head(head("GET /ws/play/w1.a HTTP/1.1", "Host: x",
+                        "Connection: keep-alive, Upgrade", "Upgrade: WebSocket"))
     assert r.upgrade and r.header("UPGRADE") == "WebSocket"
     for bad in ("GET /x", "GET x HTTP/1.1", "G(T / HTTP/1.1", "GET / HTTP/2"):
         with pytest.raises(BadRequest):
