@@ -5,6 +5,9 @@
   they are (after a reload, a closed tab, or a server restart).
 - ``GET /study/{name}/files/{picture}``: a picture of the study's pages (beside the protocol).
 - ``POST /api/study/{name}/visit``: start or resume the visit; its current step.
+- ``POST /api/study/{name}/connection``: the connection check before the consent of a study
+  with ``max_rtt_ms`` (``Studies.check``): ``CHECK_PINGS`` round trips, timed on the server's
+  clock, the result written to the visit record before it is answered.
 - ``POST /api/study/{name}/consent``, ``POST /api/study/{name}/next``: answer a step.
 - The experimenter (token): ``GET /api/studies`` (each study's links and visits),
   ``GET /api/studies/{name}/export.zip`` (recordings, visits, answers.csv, the protocol with
@@ -592,10 +595,15 @@ def api_studies(state: StudiesDep) -> list[StudyInfo]:
 
 def _summary(r: VisitRecord) -> dict[str, Any]:
     """A visit as the experimenter's list shows it: consent, step, trials played,
-    completion, whether a browser holds it (``bound``), and why it stopped, if it did."""
+    completion, whether a browser holds it (``bound``), why it stopped, if it did, and its
+    last connection check (``connection``: median and limit, ms, and whether it passed), if
+    it had one."""
+    last = r.connection[-1] if r.connection else None
     return {"participant": r.participant, "consent": r.consent, "step": r.step,
             "trials_played": len(r.played), "completed_unix": r.completed_unix,
-            "bound": r.owner is not None, "stopped": r.stopped}
+            "bound": r.owner is not None, "stopped": r.stopped,
+            "connection": None if last is None else {
+                "median_ms": last.median_ms, "limit_ms": last.limit_ms, "passed": last.passed}}
 
 
 @router.post("/api/studies/{name}/visits/{participant}/release",

@@ -103,6 +103,8 @@ class DelayingProxy:
         try:
             await asyncio.gather(self._pipe(reader, up_writer), self._pipe(up_reader, writer),
                                  return_exceptions=True)
+        except asyncio.CancelledError:  # the proxy stops: its connections end with it
+            pass
         finally:
             for w in (writer, up_writer):
                 w.close()
