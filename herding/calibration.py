@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 
@@ -159,9 +159,12 @@ def calibrate(
         seeds = base_seed + i * seeds_per_trial + np.arange(seeds_per_trial)
         replay = [ReplayController(trial.herder_pos[k:, h]) for h in range(2)]
         roll = run(config, seeds, replay, start=replay_start(trial, config, seeds, k))
+        # run records the frames by default (record=True): the arrays are there.
+        target_pos = cast(np.ndarray, roll.target_pos)
+        herder_pos = cast(np.ndarray, roll.herder_pos)
         for b in range(seeds_per_trial):
             simulated.append(target_speeds(
-                roll.target_pos[:, b], roll.herder_pos[:, b], time_s, config.dt))
+                target_pos[:, b], herder_pos[:, b], time_s, config.dt))
         recorded.append(target_speeds(trial.target_pos[k:], trial.herder_pos[k:], time_s,
                                       config.dt))
     sim, rec = speed_statistics(simulated), speed_statistics(recorded)

@@ -33,7 +33,7 @@ def progress_bar(label: str, unit: str = "frame") -> Callable[[int, int], None]:
     reaches ``total``."""
     from tqdm import tqdm
 
-    bar: tqdm | None = None
+    bar: tqdm[Any] | None = None
 
     def show(done: int, total: int) -> None:
         nonlocal bar
@@ -109,7 +109,7 @@ def _cmd_presets(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``presets`` and ``calibrate`` to the ``herding`` command's subparsers ``sub``."""
     pr = sub.add_parser(
         "presets", help="list the task presets and their values",

@@ -8,6 +8,8 @@ herder's own side (−y in its own frame) and θ increasing counter-clockwise, i
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 
 from herding.portable import NATIVE, Math
@@ -20,7 +22,7 @@ SIGN = np.array([1.0, -1.0])
 
 def own_frame(vec: np.ndarray, herder: int) -> np.ndarray:
     """World positions or velocities (..., 2) seen by ``herder`` (0 or 1). Its own inverse."""
-    return vec * SIGN[herder]
+    return cast(np.ndarray, vec * SIGN[herder])
 
 
 def polar(dx: np.ndarray, dy: np.ndarray,

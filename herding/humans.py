@@ -343,7 +343,7 @@ def read_human_dir(path: str | os.PathLike[str]) -> list[Trial]:
 def human_group(trial: Trial) -> str | None:
     """'expert' or 'novice' when both drivers are people of that group (``HUMAN_GROUPS``, by
     the drivers' "type"), None for any other pair (agents, mixed pairs, no type)."""
-    groups = {HUMAN_GROUPS.get(d.get("type")) for d in trial.drivers}
+    groups = {HUMAN_GROUPS.get(d.get("type", "")) for d in trial.drivers}
     return groups.pop() if len(groups) == 1 else None
 
 

@@ -23,12 +23,16 @@ from __future__ import annotations
 import importlib.util
 import os
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from functools import lru_cache
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from herding.config import TaskConfig
+    from herding.world import WorldState
 
 __all__ = ["KERNELS", "active", "available", "physics_step", "use"]
 
@@ -85,7 +89,10 @@ def use(name: str) -> Iterator[None]:
         _active = before
 
 
-def jit(fn: Any) -> Any:
+_Kernel = TypeVar("_Kernel", bound=Callable[..., Any])
+
+
+def jit(fn: _Kernel) -> _Kernel:
     """Mark ``fn`` as a kernel: ``ensure`` compiles it with numba.njit, with the settings
     that keep numpy's bits (no fastmath), and puts the compiled function in its place."""
     _KERNELS.append((fn.__module__, fn.__name__, fn))
@@ -187,7 +194,10 @@ def _clip(vx: float, vy: float, limit: float, limit_sq: float) -> tuple[float, f
 
 
 @jit
-def _physics(tp, tv, tf, hp, hv, cmd, frame, hold, sf, done, seed, orders, sizes, p, flags):
+def _physics(tp: np.ndarray, tv: np.ndarray, tf: np.ndarray, hp: np.ndarray, hv: np.ndarray,
+             cmd: np.ndarray, frame: np.ndarray, hold: np.ndarray, sf: np.ndarray,
+             done: np.ndarray, seed: np.ndarray, orders: np.ndarray, sizes: np.ndarray,
+             p: np.ndarray, flags: np.ndarray) -> tuple[np.ndarray, ...]:
     """One step of every world (``herding.dynamics.step``); returns the new arrays."""
     (dt, vmax_h, lim_hx, lim_hy, dc, dc_sq, g_rep, f_rep, amp, f_walk, gain, vmax_t,
      diameter, d_sq, lim_tx, lim_ty, region_x, region_y, inside_sq) = (
@@ -361,7 +371,7 @@ def _physics_constants(config: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray,
     return p, flags, orders, sizes
 
 
-def physics_step(state: Any, command: np.ndarray, config: Any) -> Any:
+def physics_step(state: WorldState, command: np.ndarray, config: TaskConfig) -> WorldState:
     """``herding.dynamics.step`` by the compiled kernel (the caller checks the dtypes)."""
     from herding.world import WorldState
 

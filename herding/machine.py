@@ -49,9 +49,10 @@ def _cpu() -> tuple[str, list[str]]:
 
 def _numpy_simd() -> dict[str, Any]:
     try:
-        from numpy._core import _multiarray_umath as um
+        # numpy's stubs do not declare this private module (numpy >= 2).
+        from numpy._core import _multiarray_umath as um  # type: ignore[attr-defined]
     except ImportError:  # numpy 1.x
-        from numpy.core import _multiarray_umath as um  # type: ignore[no-redef]
+        from numpy.core import _multiarray_umath as um
     found = [name for name in um.__cpu_dispatch__ if um.__cpu_features__.get(name)]
     return {"baseline": list(um.__cpu_baseline__), "found": found,
             "disabled": os.environ.get("NPY_DISABLE_CPU_FEATURES", "")}

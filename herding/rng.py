@@ -8,6 +8,9 @@ is a vectorised uint64 operation, so a batch needs no per-world Python loop.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import cast
+
 import numpy as np
 
 __all__ = ["STREAMS", "as_seeds", "uniform"]
@@ -34,10 +37,10 @@ def _mix(z: np.ndarray) -> np.ndarray:
     """SplitMix64 finaliser on uint64 values (wrapping arithmetic)."""
     z = (z ^ (z >> _S30)) * _M1
     z = (z ^ (z >> _S27)) * _M2
-    return z ^ (z >> _S31)
+    return cast(np.ndarray, z ^ (z >> _S31))
 
 
-def as_seeds(seeds: int | np.ndarray | list[int]) -> np.ndarray:
+def as_seeds(seeds: int | np.ndarray | Sequence[int]) -> np.ndarray:
     """Seeds as a 1-D uint64 array; negative or non-integer seeds raise ValueError."""
     arr = np.atleast_1d(np.asarray(seeds))
     if arr.ndim != 1 or arr.size == 0:

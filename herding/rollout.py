@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -84,7 +85,9 @@ class TrialRunner:
 
     def reset(self) -> WorldState:
         """Start the trials afresh: the start state, and every controller reset to it."""
-        self.state = self._start if self._start is not None else reset(self.config, self._seeds)
+        # __init__ holds that exactly one of the seeds and the start state is given.
+        seeds = cast("int | np.ndarray | Sequence[int]", self._seeds)
+        self.state = self._start if self._start is not None else reset(self.config, seeds)
         for h, c in enumerate(self.controllers):
             c.reset(self.state, self.config, h)
         return self.state

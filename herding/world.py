@@ -6,7 +6,9 @@ random stream, so a world's spawn does not depend on the batch it is in.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
+from typing import cast
 
 import numpy as np
 
@@ -60,7 +62,7 @@ def _overlaps(pos: np.ndarray, min_dist: float) -> np.ndarray:
     d2 = d[..., 0] ** 2 + d[..., 1] ** 2
     t = pos.shape[-2]
     d2 = d2 + np.eye(t) * 1e9
-    return np.any(d2 < min_dist**2, axis=(-1, -2))
+    return cast(np.ndarray, np.any(d2 < min_dist**2, axis=(-1, -2)))
 
 
 def _spawn_targets(config: TaskConfig, seeds: np.ndarray) -> np.ndarray:
@@ -80,7 +82,7 @@ def _spawn_targets(config: TaskConfig, seeds: np.ndarray) -> np.ndarray:
     # First candidate without overlap; if none (a crowded spawn area), the last one, which the
     # contact solver then separates on the first steps.
     pick = np.where(ok.any(1), ok.argmax(1), _SPAWN_ROUNDS - 1)
-    return cand[np.arange(b), pick]
+    return cast(np.ndarray, cand[np.arange(b), pick])
 
 
 def _blank(config: TaskConfig) -> WorldState:
@@ -96,7 +98,7 @@ def _blank(config: TaskConfig) -> WorldState:
     )
 
 
-def reset(config: TaskConfig, seeds: int | np.ndarray | list[int]) -> WorldState:
+def reset(config: TaskConfig, seeds: int | np.ndarray | Sequence[int]) -> WorldState:
     """The start of one trial per seed: targets at rest at their spawn, herders at their start.
 
     Herder 0 starts at (0, −herder_start_y), herder 1 at (0, +herder_start_y); the targets

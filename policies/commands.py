@@ -308,7 +308,7 @@ def _cmd_ship(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add eval, compare, train, reproduce, ship and fit to the ``herding`` command's
     subparsers."""
     ev = sub.add_parser(

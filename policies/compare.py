@@ -322,7 +322,8 @@ def _group_report(g: Group) -> dict[str, Any]:
     }
 
 
-def _distances(groups: list[Group], replicates: int, seed: int) -> tuple[dict, dict]:
+def _distances(groups: list[Group], replicates: int, seed: int
+               ) -> tuple[dict[str, Any], dict[str, Any]]:
     """Per measure: each group's W1 from the experts (groups[0]) with its interval, and for
     each pair of agents the paired-bootstrap difference of their distances."""
     rng = np.random.default_rng(seed)
@@ -409,7 +410,8 @@ def _top_features(auc: Sequence[float], experts: Group, g: Group) -> list[dict[s
     return rows
 
 
-def _pair_distances(ref: list[dict[str, np.ndarray]], others: list[tuple[str, list]],
+def _pair_distances(ref: list[dict[str, np.ndarray]],
+                    others: list[tuple[str, list[dict[str, np.ndarray]]]],
                     replicates: int, rng: np.random.Generator) -> dict[str, Any]:
     """Per measure, each of ``others`` (name, trials' samples) W1 from ``ref`` (one pair's
     trials) with its bootstrap interval."""
@@ -439,7 +441,8 @@ def _leave_one_pair_out(groups: Sequence[Group], seed: int, replicates: int,
         e_in = np.array([p == pair for p in experts.pairs])
         ref = [s for s, keep in zip(experts.samples, e_in, strict=True) if keep]
         row: dict[str, Any] = {"experts": int(e_in.sum()), "c2st": {}, "agent_trials": {}}
-        others: list[tuple[str, list]] = [(g.name, g.samples) for g in novices]
+        others: list[tuple[str, list[dict[str, np.ndarray]]]] = [
+            (g.name, g.samples) for g in novices]
         for g in agents:
             a_in = np.array([p == pair for p in g.pairs])
             row["agent_trials"][g.name] = int(a_in.sum())
@@ -635,9 +638,11 @@ def format_report(report: dict[str, Any]) -> str:
     lines += ["", *_table(["group", "trials", "success"],
                           [[g["name"], str(g["n_trials"]), f"{100 * g['success_rate']:.1f}%"]
                            for g in groups])]
-    for title, cell in (("median", lambda d: _num(d["median"])),
-                        ("mean ± sd", lambda d: "—" if d["mean"] is None
-                         else f"{_num(d['mean'])} ± {_num(d['sd'])}")):
+    cells: tuple[tuple[str, Callable[[dict[str, Any]], str]], ...] = (
+        ("median", lambda d: _num(d["median"])),
+        ("mean ± sd", lambda d: "—" if d["mean"] is None
+         else f"{_num(d['mean'])} ± {_num(d['sd'])}"))
+    for title, cell in cells:
         lines += ["", f"{title} of each measure", *_table(
             ["measure", *[g["name"] for g in groups]],
             [[labels[m], *[cell(g["summary"][m]) for g in groups]] for m in labels])]
@@ -851,7 +856,7 @@ def plot_distributions(groups: Sequence[Group], path: str, title: str = "") -> N
     fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 2.9 * rows))
     flat = np.atleast_1d(axes).ravel()
     colours = iter(plt.rcParams["axes.prop_cycle"].by_key()["color"])
-    style = {}
+    style: dict[str, dict[str, Any]] = {}
     for g in groups:
         if g.name == "experts":
             style[g.name] = {"color": "black", "lw": 2.2}

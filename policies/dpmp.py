@@ -122,7 +122,7 @@ class DPMP:
     machine); recorded in ``describe`` (absent in older recordings: native).
     """
 
-    name: ClassVar[str] = "dpmp"
+    name: str = "dpmp"
     default_params: ClassVar[DPMPParams] = DPMPParams()
     cube: str = "product"
     """How θ̇³ is computed (see ``DPMPCOC``); the simplified model multiplies."""
@@ -290,7 +290,7 @@ class DPMPCOC(DPMP):
     for far targets and one explicit step of 0.02 s would be unstable.
     """
 
-    name: ClassVar[str] = "dpmp-coc"
+    name: str = "dpmp-coc"
     default_params: ClassVar[DPMPParams] = DPMPParams(substeps=10)
     CUBES: ClassVar[tuple[str, ...]] = ("power", "product")
 

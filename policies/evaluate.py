@@ -14,7 +14,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -91,7 +91,7 @@ class PairResult:
     @property
     def times(self) -> np.ndarray:
         """Completion times of the successful trials, s."""
-        return self.completion_time_s[self.success]
+        return cast(np.ndarray, self.completion_time_s[self.success])
 
     @property
     def mean_osc(self) -> float:
@@ -293,7 +293,8 @@ def boxplot(results: Sequence[PairResult], path: str, title: str = "") -> None:
     top = max([r.config.trial_length_s for r in results])
     ax.set_ylim(0, top * 1.12)
     for p, r in zip(pos, results, strict=True):
-        ax.text(p, top * 1.04, f"{100 * r.success_rate:.1f}% success", ha="center", fontsize=9)
+        ax.text(float(p), top * 1.04, f"{100 * r.success_rate:.1f}% success", ha="center",
+                fontsize=9)
     ax.set_ylabel("completion time of successful trials (s)")
     ax.set_title(title or "Completion time by pair")
     fig.tight_layout()

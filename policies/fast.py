@@ -27,7 +27,8 @@ _NOISE = np.uint64(STREAMS["dpmp_noise"])
 
 
 @jit
-def _select(tp, tv, hp, herder, look, use_look, region_x, region_y, out):
+def _select(tp: np.ndarray, tv: np.ndarray, hp: np.ndarray, herder: int, look: float,
+            use_look: bool, region_x: float, region_y: float, out: np.ndarray) -> None:
     b, t = tp.shape[0], tp.shape[1]
     other = 1 - herder
     for w in range(b):
@@ -70,7 +71,9 @@ def select(state: Any, config: Any, herder: int, lookahead_s: float) -> np.ndarr
 
 
 @jit
-def _perceive(hp, tp, k, herder, sg, sgp, region_x, region_y, rel, num, den):
+def _perceive(hp: np.ndarray, tp: np.ndarray, k: np.ndarray, herder: int, sg: float,
+              sgp: float, region_x: float, region_y: float, rel: np.ndarray, num: np.ndarray,
+              den: np.ndarray) -> None:
     """Own-frame offsets of the herder, its target and its partner (rel: x, y, tx, ty, qx,
     qy), and the arguments of their angles (num, den: arctan2(num, den))."""
     partner = 1 - herder
@@ -87,8 +90,10 @@ def _perceive(hp, tp, k, herder, sg, sgp, region_x, region_y, rel, num, den):
 
 
 @jit
-def _prepare(rel, ang, hv, frame, seed, herder, sgp, tol_sq, noise,
-             r, th, rd, thd, ix, iy, delay, env):
+def _prepare(rel: np.ndarray, ang: np.ndarray, hv: np.ndarray, frame: np.ndarray,
+             seed: np.ndarray, herder: int, sgp: float, tol_sq: float, noise: float,
+             r: np.ndarray, th: np.ndarray, rd: np.ndarray, thd: np.ndarray, ix: np.ndarray,
+             iy: np.ndarray, delay: np.ndarray, env: np.ndarray) -> None:
     """Re-synchronise and rest (``DPMP.act``'s first part); env: r_T, θ_T, θ_j, θ̇_j, ξ_r, ξ_θ."""
     partner = 1 - herder
     u = np.empty(2)
@@ -117,7 +122,9 @@ def _prepare(rel, ang, hv, frame, seed, herder, sgp, tol_sq, noise,
 
 
 @jit
-def _simple_substeps(p, h, substeps, r, th, rd, thd, b, om, env):
+def _simple_substeps(p: np.ndarray, h: float, substeps: int, r: np.ndarray, th: np.ndarray,
+                     rd: np.ndarray, thd: np.ndarray, b: np.ndarray, om: np.ndarray,
+                     env: np.ndarray) -> None:
     """``DPMP._accelerations`` and the Euler steps of the simplified model, per world."""
     b_r, eps_r, r_min, beta, gamma, om2 = p[0], p[1], p[2], p[3], p[4], p[5]
     for w in range(r.shape[0]):
@@ -136,7 +143,9 @@ def _simple_substeps(p, h, substeps, r, th, rd, thd, b, om, env):
 
 
 @jit
-def _coc_substep(p, h, r, th, rd, thd, b, om, env, cube):
+def _coc_substep(p: np.ndarray, h: float, r: np.ndarray, th: np.ndarray, rd: np.ndarray,
+                 thd: np.ndarray, b: np.ndarray, om: np.ndarray, env: np.ndarray,
+                 cube: np.ndarray) -> None:
     """One substep of ``DPMPCOC._accelerations`` and Euler, per world; cube = θ̇³ (numpy)."""
     (b_r, eps_r, r_min, beta, gamma, omega_sr, r_c, rcm, alpha_c, beta_c, delta, alpha_b,
      kappa_r, kappa_c, omega_pref) = (p[0], p[1], p[2], p[3], p[4], p[6], p[7], p[8], p[9],
@@ -166,7 +175,9 @@ def _coc_substep(p, h, r, th, rd, thd, b, om, env, cube):
 
 
 @jit
-def _coc_substeps(p, h, substeps, r, th, rd, thd, b, om, env):
+def _coc_substeps(p: np.ndarray, h: float, substeps: int, r: np.ndarray, th: np.ndarray,
+                  rd: np.ndarray, thd: np.ndarray, b: np.ndarray, om: np.ndarray,
+                  env: np.ndarray) -> None:
     """All substeps of the full model with θ̇³ = θ̇·θ̇·θ̇ (cube='product'), per world."""
     (b_r, eps_r, r_min, beta, gamma, omega_sr, r_c, rcm, alpha_c, beta_c, delta, alpha_b,
      kappa_r, kappa_c, omega_pref) = (p[0], p[1], p[2], p[3], p[4], p[6], p[7], p[8], p[9],
@@ -198,7 +209,9 @@ def _coc_substeps(p, h, substeps, r, th, rd, thd, b, om, env):
 
 
 @jit
-def _finish(rel, frame, sgdt, r, th, ix, iy, delay, cmd, portable):
+def _finish(rel: np.ndarray, frame: np.ndarray, sgdt: float, r: np.ndarray, th: np.ndarray,
+            ix: np.ndarray, iy: np.ndarray, delay: np.ndarray, cmd: np.ndarray,
+            portable: bool) -> None:
     """Clamp r, wrap θ into (−π, π], the intended position and the command (m/s, world);
     portable: sin and cos from ``herding.portable`` rather than the C library."""
     two_pi = 2.0 * np.pi

@@ -43,7 +43,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -359,7 +359,8 @@ def _simulate_batch(job: tuple[list[dict[str, float]], FitSettings, TaskConfig, 
     in one batch."""
     candidates, settings, config, start, with_features = job
     n = start.batch
-    herders = [Population([DPMPCOC(cube=settings.cube, **c) for c in candidates], n)
+    herders = [Population([DPMPCOC(cube=settings.cube, **cast(dict[str, Any], c))
+                           for c in candidates], n)
                for _ in range(2)]
     worlds = WorldState(**{f.name: np.concatenate([getattr(start, f.name)] * len(candidates))
                            for f in fields(WorldState)})
@@ -630,7 +631,7 @@ def fit(
     starts = [fit_on[i % len(fit_on)] for i in range(settings.trials)]
     units = [f"start {_name(t)}" for t in starts]
     same = {k: v for k, v in dataclasses.asdict(settings).items() if k != "generations"}
-    identity = {  # what a resumed fit must share (it may run more generations)
+    identity: dict[str, Any] = {  # what a resumed fit must share (it may run more generations)
         "settings": same, "config": config.to_dict(),
         "experts_fit": [_name(t) for t in fit_on], "experts_held_out": [_name(t) for t in held_out],
         "novices": [_name(t) for t in novices],

@@ -19,13 +19,16 @@ import json
 from dataclasses import fields
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
 from herding.config import TaskConfig
 from herding.world import WorldState
 from policies.dpmp import DPMP, DPMPCOC, DPMPParams
+
+if TYPE_CHECKING:
+    from policies.hybrid import HybridController, TargetSelection
 
 __all__ = ["FORMAT", "SHIPPED", "FittedError", "load_fitted", "read_model", "ts_fit",
            "write_model"]
@@ -111,7 +114,7 @@ def load_fitted(path: str | Path = SHIPPED, name: str = "human-fit",
     return ctrl
 
 
-def ts_fit(path: str | Path = SHIPPED, **overrides: Any) -> Any:
+def ts_fit(path: str | Path = SHIPPED, **overrides: Any) -> HybridController:
     """The shipped TS network choosing the target every 0.3 s, the fitted DPMP moving.
     ``overrides``: the network's options (``policies.hybrid.OPTIONS``: its decision rule,
     start delay, arithmetic) and DPMP parameters on top of the fitted ones."""
@@ -127,7 +130,7 @@ def ts_fit(path: str | Path = SHIPPED, **overrides: Any) -> Any:
                      mask: np.ndarray | None = None) -> None:
         fresh = hybrid.model is None or mask is None or hybrid._next.shape[0] != state.batch
         reset(state, config, herder, mask)
-        model = hybrid.model
+        model = cast("TargetSelection | None", hybrid.model)  # a TS network's
         if fresh and model is not None:
             mover = _build(doc, {"arithmetic": hybrid.arithmetic, **overrides},
                            select=lambda s, c, h, look: model.choice)

@@ -191,10 +191,10 @@ def from_record(line: dict[str, Any]) -> InputEvent:
 class InputState:
     """What one person holds right now: keys, pointer, stick, and which device steers."""
 
-    keys: set[str] = field(default_factory=set)
+    keys: set[Direction] = field(default_factory=set)
     pointer: tuple[float, float] | None = None
     stick: tuple[float, float] = (0.0, 0.0)
-    device: str = "keyboard"
+    device: Device = "keyboard"
 
     def apply(self, event: InputEvent) -> None:
         """Fold one event into the state (see the module docstring for the kinds)."""

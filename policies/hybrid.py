@@ -47,7 +47,7 @@ import json
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
 import gymnasium as gym
 import numpy as np
@@ -100,7 +100,7 @@ def _row_blocks(state: WorldState, config: TaskConfig, herder: int) -> np.ndarra
     """(B, 2 + T, 4) own-frame [x, y, vx, vy] rows (self, partner, targets), scaled to ±1."""
     high = observation_bounds(config)[1]
     obs = observe(state, config, herder) / high
-    return obs.reshape(state.batch, -1, 4)
+    return cast(np.ndarray, obs.reshape(state.batch, -1, 4))
 
 
 class TargetSelection:
@@ -113,8 +113,8 @@ class TargetSelection:
         d = 4 * (2 + config.n_targets)
         self.math = math
         """The mover's angles and sines (its decision, a target index, needs none)."""
-        self.observation_space = gym.spaces.Box(-1.0, 1.0, (d,), np.float32)
-        self.action_space = gym.spaces.Discrete(config.n_targets)
+        self.observation_space: gym.spaces.Box = gym.spaces.Box(-1.0, 1.0, (d,), np.float32)
+        self.action_space: gym.spaces.Space[Any] = gym.spaces.Discrete(config.n_targets)
         self.choice = np.zeros(0, dtype=np.int64)
         self.mover = DPMP(select=lambda state, cfg, h, look: self.choice,
                           arithmetic=math.name, **dpmp_params)
@@ -163,8 +163,8 @@ class ActionDynamics:
     def __init__(self, config: TaskConfig, math: Math = NATIVE) -> None:
         self.math = math
         """The atan2, sin and cos of the polar displacement."""
-        self.observation_space = gym.spaces.Box(-1.0, 1.0, (12,), np.float32)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.observation_space: gym.spaces.Box = gym.spaces.Box(-1.0, 1.0, (12,), np.float32)
+        self.action_space: gym.spaces.Space[Any] = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.velocity = np.zeros((0, 2))
 
     def reset(self, state: WorldState, config: TaskConfig, herder: int, mask: np.ndarray) -> None:
@@ -213,8 +213,8 @@ class EndToEnd:
     def __init__(self, config: TaskConfig, math: Math = NATIVE) -> None:
         d = 4 * (2 + config.n_targets)
         self.math = math  # its decision is a scaled velocity: no elementary function
-        self.observation_space = gym.spaces.Box(-1.0, 1.0, (d,), np.float32)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.observation_space: gym.spaces.Box = gym.spaces.Box(-1.0, 1.0, (d,), np.float32)
+        self.action_space: gym.spaces.Space[Any] = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.velocity = np.zeros((0, 2))
 
     def reset(self, state: WorldState, config: TaskConfig, herder: int, mask: np.ndarray) -> None:
@@ -243,7 +243,8 @@ class EndToEnd:
         return self.velocity
 
 
-METHODS: dict[str, type] = {"ts": TargetSelection, "ad": ActionDynamics, "e2e": EndToEnd}
+METHODS: dict[str, type[TargetSelection | ActionDynamics | EndToEnd]] = {
+    "ts": TargetSelection, "ad": ActionDynamics, "e2e": EndToEnd}
 
 DECISIONS = ("argmax", "sampled")
 """The decision rules of a trained network (see the module docstring)."""
@@ -293,7 +294,7 @@ def _load_card(model_path: Path) -> dict[str, Any]:
     if not path.exists():
         raise ModelError(f"{model_path}: its model card {path.name} is missing")
     try:
-        card = json.loads(path.read_text())
+        card: dict[str, Any] = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as err:
         raise ModelError(f"{path}: not a readable model card ({err})") from None
     for key in ("method", "n_targets", "sha256"):
@@ -394,7 +395,8 @@ class HybridController:
                 "params": {"decision": self.decision, "delay_min_s": self.delay_s[0],
                            "delay_max_s": self.delay_s[1], "arithmetic": self.arithmetic}}
 
-    def _check(self, config: TaskConfig, model: TargetSelection | ActionDynamics) -> None:
+    def _check(self, config: TaskConfig,
+               model: TargetSelection | ActionDynamics | EndToEnd) -> None:
         where = self.path or self.name
         if _observations(self.policy) != model.observation_space.shape:
             raise ModelError(
@@ -437,7 +439,8 @@ class HybridController:
         if self.arithmetic == "portable":
             out = self._portable_net()(obs)
             if self.decision == "argmax":
-                return np.argmax(out, 1) if self.method == "ts" else np.clip(out, -1.0, 1.0)
+                return cast(np.ndarray, np.argmax(out, 1) if self.method == "ts"
+                            else np.clip(out, -1.0, 1.0))
             probs = softmax(out) if self.method == "ts" else None
             if probs is None:
                 mean, std = out, self.math.exp(self._log_std())
@@ -446,7 +449,7 @@ class HybridController:
 
             with torch.no_grad():
                 if self.decision == "argmax":
-                    return self.policy.predict(obs, deterministic=True)[0]
+                    return cast(np.ndarray, self.policy.predict(obs, deterministic=True)[0])
                 dist = self.policy.get_distribution(torch.as_tensor(obs)).distribution
             probs = dist.probs.numpy().astype(np.float64) if self.method == "ts" else None
             if probs is None:
@@ -455,11 +458,12 @@ class HybridController:
         counter = state.frame.astype(np.int64) * 2 + herder
         if probs is not None:
             u = uniform(state.seed, "agent_decision", counter, 1)
-            return np.minimum((np.cumsum(probs, 1) < u).sum(1), probs.shape[1] - 1)
+            return cast(
+                np.ndarray, np.minimum((np.cumsum(probs, 1) < u).sum(1), probs.shape[1] - 1))
         u = uniform(state.seed, "agent_decision", counter, 2 * mean.shape[1])
         k = mean.shape[1]
         z = np.sqrt(-2.0 * self.math.log1p(-u[:, :k])) * self.math.cos(2.0 * np.pi * u[:, k:])
-        return mean + std * z
+        return cast(np.ndarray, mean + std * z)
 
     def _portable_net(self) -> PortableMLP:
         """The actor (hidden layers and action head) as a ``PortableMLP``, built once."""
@@ -472,8 +476,8 @@ class HybridController:
     def _log_std(self) -> np.ndarray:
         """(n,) the Gaussian's log standard deviations, float64 (AD, E2E)."""
         if isinstance(self.policy, Actor):
-            return self.policy.log_std
-        return self.policy.log_std.detach().numpy().astype(np.float64)
+            return cast(np.ndarray, self.policy.log_std)  # None only for TS, which has none
+        return cast(np.ndarray, self.policy.log_std.detach().numpy().astype(np.float64))
 
 
 def _observations(policy: Any) -> tuple[int, ...]:

@@ -22,7 +22,7 @@ import importlib.util
 import os
 from collections.abc import Sequence
 from functools import lru_cache
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -51,7 +51,7 @@ def dense(x: np.ndarray, weight: np.ndarray, bias: np.ndarray) -> np.ndarray:
     """x (B, K) @ weight.T (J, K) + bias (J,), float64, in a fixed order: the products, their
     pairwise sum over K, then the bias."""
     products = x[:, :, None] * weight.T[None]  # (B, K, J), each correctly rounded
-    return _pairwise_sum(products) + bias
+    return cast(np.ndarray, _pairwise_sum(products) + bias)
 
 
 class PortableMLP:
@@ -78,7 +78,7 @@ class PortableMLP:
     @property
     def inputs(self) -> int:
         """Values per input row."""
-        return self.layers[0][0].shape[1]
+        return cast(int, self.layers[0][0].shape[1])
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """(B, inputs) → (B, outputs), float64."""
@@ -120,7 +120,7 @@ def softmax(logits: np.ndarray) -> np.ndarray:
     right."""
     z = portable.exp(logits - logits.max(1, keepdims=True))
     total = np.cumsum(z, 1)[:, -1:]  # an accumulation: strictly left to right
-    return z / total
+    return cast(np.ndarray, z / total)
 
 
 def describe_platform() -> dict[str, Any]:

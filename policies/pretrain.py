@@ -16,7 +16,7 @@ see (rewards divided by the spread of the return, as ``VecNormalize`` does).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -59,8 +59,8 @@ def seek_goal(state: WorldState, config: TaskConfig, herder: int,
     k = select_target(state, config, herder)
     r_t, th_t = _polar_of(state.target_pos[np.arange(state.batch), k], config, herder)
     lim = ActionDynamics.limits
-    return np.clip(np.stack([(r_t + r_min - r) / lim.max_dr, (th_t - th) / lim.max_dtheta], -1),
-                   -1.0, 1.0)
+    return cast(np.ndarray, np.clip(
+        np.stack([(r_t + r_min - r) / lim.max_dr, (th_t - th) / lim.max_dtheta], -1), -1.0, 1.0))
 
 
 def _ad_demonstrations(config: TaskConfig, worlds: int, gamma: float
@@ -74,7 +74,7 @@ def _ad_demonstrations(config: TaskConfig, worlds: int, gamma: float
     first = np.ones(2 * worlds, dtype=bool)  # rows still in their first trial
     rec_obs, rec_act, rec_rew, rec_live = [], [], [], []
     while first.any():
-        state = core.state
+        state = cast(WorldState, core.state)  # set by reset()
         act = np.empty((2 * worlds, 2))
         for h in (0, 1):
             act[h::2] = seek_goal(state, config, h)

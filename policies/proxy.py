@@ -29,7 +29,7 @@ import json
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -59,7 +59,7 @@ def _backward(pos: np.ndarray, frames: int, dt: float) -> np.ndarray:
     the first frame at rest), from positions (n, ..., 2) in m sampled every ``dt`` s."""
     past = np.concatenate([np.repeat(pos[:1], frames, 0), pos[:-frames]])
     span = np.minimum(np.arange(len(pos)), frames).reshape((-1,) + (1,) * (pos.ndim - 1))
-    return (pos - past) / (np.maximum(span, 1) * dt)
+    return cast(np.ndarray, (pos - past) / (np.maximum(span, 1) * dt))
 
 
 def _state(trial: Trial, config: TaskConfig, velocity_window: int = 1) -> WorldState:
@@ -237,7 +237,7 @@ class HumanProxy:
         obs = observe(state, config, herder) / observation_bounds(config)[1]
         with torch.no_grad():
             a = self.net(torch.as_tensor(obs)).numpy().astype(np.float64)
-        return a * config.herder_max_speed * SIGN[herder]
+        return cast(np.ndarray, a * config.herder_max_speed * SIGN[herder])
 
 
 def human_proxy(**params: Any) -> HumanProxy:

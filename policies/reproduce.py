@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import tempfile
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -166,5 +167,5 @@ def _figures(results: dict[str, list[PairResult]], out: Path) -> None:
         ax.set_ylabel(ylabel)
         ax.set_title(f"Fig. 3: {ylabel} by method")
         fig.tight_layout()
-        atomic_write(out / name, lambda tmp, fig=fig: fig.savefig(tmp, dpi=120))
+        atomic_write(out / name, partial(fig.savefig, dpi=120))
         plt.close(fig)

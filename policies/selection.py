@@ -9,6 +9,8 @@ runs compiled (``policies.fast``).
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 
 from herding import kernels
@@ -37,4 +39,4 @@ def select_target(
     r = (x - config.region_x) ** 2 + (y - config.region_y) ** 2
     mine = d_me < d_other
     farthest_mine = np.argmax(np.where(mine, r, -1.0), 1)
-    return np.where(mine.any(1), farthest_mine, np.argmin(d_me, 1))
+    return cast(np.ndarray, np.where(mine.any(1), farthest_mine, np.argmin(d_me, 1)))

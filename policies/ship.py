@@ -129,7 +129,8 @@ def candidates(run: Path, min_steps: int = 0,
             found.append(Candidate(path, json.loads(card.read_text())))
         except json.JSONDecodeError as err:
             raise ValueError(f"{card}: not a readable model card ({err})") from None
-    methods = sorted({c.card.get("method") for c in found})
+    # key=str: a card without a method gives None, which does not compare with a name.
+    methods = sorted({c.card.get("method") for c in found}, key=str)
     if len(methods) > 1:
         raise ValueError(f"{run}: models of several methods ({', '.join(map(str, methods))})")
     kept = [c for c in found if c.steps >= min_steps]

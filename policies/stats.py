@@ -51,7 +51,7 @@ def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
-def _log_choose(n: int, k: int) -> float:
+def _log_choose(n: int, k: int | np.integer[Any]) -> float:
     return math.lgamma(n + 1) - math.lgamma(k + 1) - math.lgamma(n - k + 1)
 
 
@@ -107,7 +107,8 @@ def _magnitude(delta: float) -> str | None:
             else "large")
 
 
-def compare_success(a: Sequence[bool], b: Sequence[bool]) -> dict[str, Any]:
+def compare_success(a: Sequence[bool] | np.ndarray, b: Sequence[bool] | np.ndarray
+                    ) -> dict[str, Any]:
     """Success of a against b: the rates, their difference with its 95 % interval, Fisher's
     p."""
     k1, n1, k2, n2 = int(np.sum(a)), len(a), int(np.sum(b)), len(b)
@@ -116,7 +117,8 @@ def compare_success(a: Sequence[bool], b: Sequence[bool]) -> dict[str, Any]:
             "p_fisher": fisher_exact(k1, n1, k2, n2), "n": [n1, n2]}
 
 
-def compare_values(a: Sequence[float], b: Sequence[float], seed: int = 0) -> dict[str, Any]:
+def compare_values(a: Sequence[float] | np.ndarray, b: Sequence[float] | np.ndarray,
+                   seed: int = 0) -> dict[str, Any]:
     """One measure of a against b (NaNs dropped): medians, their difference, Cliff's delta
     with its magnitude, the permutation p."""
     a = np.asarray(a, float)

@@ -28,7 +28,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
-from typing import Any, get_type_hints
+from typing import Any, cast, get_type_hints
 
 import gymnasium
 import numpy as np
@@ -40,7 +40,7 @@ from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
 from herding.config import TaskConfig, preset
-from herding.envs.batched import BatchedHerding
+from herding.envs.batched import BatchedHerding, DecisionModel
 from herding.files import atomic_write, atomic_write_json
 from herding.world import WorldState
 from policies.hybrid import METHODS, HybridController, card_path, file_sha256, make_decision_model
@@ -300,7 +300,8 @@ def _paper_ad_stages() -> list[tuple[float, dict[str, Any]]]:
     changes.setdefault(7.5 / 25, {}).update({"repulsion_distance": 0.16, "random_scale": 0.5})
     changes[10 / 25].update({"n_targets": 3, "repulsion_distance": 0.12, "random_scale": 1.0})
     changes.setdefault(15 / 25, {}).update({"n_targets": 4})
-    stages, fields_at = [], {}
+    stages: list[tuple[float, dict[str, Any]]] = []
+    fields_at: dict[str, Any] = {}
     for at in sorted(changes):  # each stage holds every field, as CURRICULA's do
         fields_at = {**fields_at, **changes[at]}
         stages.append((round(at, 6), dict(fields_at)))
@@ -389,7 +390,8 @@ class Curriculum(BaseCallback):
         if i != self.stage:
             if self.stage >= 0:  # the first stage is the task the env was built with
                 cfg = curriculum_config(self.method, fraction, curriculum=self.curriculum)
-                self.training_env.set_config(cfg)
+                # The VecNormalize and LengthMonitor wrappers pass it on to HerdingVecEnv.
+                cast(Any, self.training_env).set_config(cfg)
             self.stage = i
             self.log(f"curriculum stage {i} at step {self.num_timesteps:,}: "
                      f"{curricula(self.curriculum)[self.method][i][1]}")
@@ -443,8 +445,9 @@ class EntropySchedule(BaseCallback):
         self.schedule, self.total = schedule, total
 
     def _set(self) -> None:
-        self.model.ent_coef = self.schedule(1.0 - self.num_timesteps / self.total)
-        self.logger.record("train/ent_coef", self.model.ent_coef)
+        model = cast(PPO, self.model)  # the run's PPO
+        model.ent_coef = self.schedule(1.0 - self.num_timesteps / self.total)
+        self.logger.record("train/ent_coef", model.ent_coef)
 
     def _on_training_start(self) -> None:
         self._set()
@@ -461,7 +464,7 @@ class TaskScaled:
     task) instead of the field being played, which a curriculum stage may have shrunk
     (``Hyperparameters.obs_scale='task'``); everything else is ``inner``'s."""
 
-    def __init__(self, inner: Any, scale: TaskConfig) -> None:
+    def __init__(self, inner: DecisionModel, scale: TaskConfig) -> None:
         self.inner, self.scale = inner, scale
         self.frames_per_decision = inner.frames_per_decision
         self.observation_space, self.action_space = inner.observation_space, inner.action_space
@@ -652,7 +655,7 @@ def train(
         except (OSError, EOFError, pickle.UnpicklingError) as e:
             # Older versions could leave a checkpoint without (whole) statistics: measure afresh.
             log(f"reward statistics {stats.name} cannot be read ({e}); measuring them afresh")
-            obs = env.reset()
+            obs: Any = env.reset()  # an array; env.step types it as any VecEnvObs
             for _ in range(hp.n_steps):
                 obs, *_ = env.step(model.predict(obs)[0])
         log(f"reward scale: return spread {float(np.sqrt(env.ret_rms.var)):.3f}")
@@ -682,7 +685,8 @@ def train(
         (the final evaluation) for the final model; a checkpoint's card says "checkpoint"."""
         wall = time.perf_counter() - t0
         card = run_card(method, int(model.num_timesteps), seed, hp, history,
-                        _lengths_tail(env.venv, 0.025), wall, time.process_time() - cpu0,
+                        _lengths_tail(cast(LengthMonitor, env.venv), 0.025), wall,
+                        time.process_time() - cpu0,
                         (model.num_timesteps - done_before) / max(wall, 1e-9), path, recipe)
         if final is None:
             card["checkpoint"] = True
@@ -751,7 +755,8 @@ def _earlier_card(out: Path, method: str, resumed_from: Path) -> dict[str, Any] 
     (checkpoints written before they had cards) the final model's card, else None."""
     for path in (card_path(resumed_from), card_path(out / f"{method}.zip")):
         if path.exists():
-            return json.loads(path.read_text())
+            card: dict[str, Any] = json.loads(path.read_text())
+            return card
     return None
 
 
@@ -819,7 +824,7 @@ def _typed(name: str, kind: type, value: Any) -> int | float | str:
     if isinstance(value, bool) or not isinstance(value, int | float) or (
             kind is int and not isinstance(value, int)):
         raise wrong
-    return kind(value)
+    return cast("int | float | str", kind(value))
 
 
 def override(hp: Hyperparameters, **changes: Any) -> Hyperparameters:
@@ -831,4 +836,5 @@ def override(hp: Hyperparameters, **changes: Any) -> Hyperparameters:
         raise ValueError(f"unknown hyperparameter(s): {', '.join(unknown)}; known: "
                          f"{', '.join(f.name for f in fields(hp))}")
     types = get_type_hints(Hyperparameters)
-    return replace(hp, **{k: _typed(k, types[k], v) for k, v in changes.items()})
+    typed: dict[str, Any] = {k: _typed(k, types[k], v) for k, v in changes.items()}
+    return replace(hp, **typed)

@@ -35,7 +35,7 @@ class DecisionModel(Protocol):
 
     frames_per_decision: int
     observation_space: gym.spaces.Box
-    action_space: gym.spaces.Space
+    action_space: gym.spaces.Space[Any]
 
     def reset(self, state: WorldState, config: TaskConfig, herder: int, mask: np.ndarray) -> None:
         """Start afresh in the worlds where ``mask`` (B,) is true."""
@@ -58,7 +58,7 @@ def per_row(x: np.ndarray) -> np.ndarray:
     return np.repeat(x, 2)
 
 
-class StepResult(dict):
+class StepResult(dict[str, Any]):
     """What ``BatchedHerding.step`` returns: obs, reward, terminated, truncated (per row),
     terminal_obs (rows that ended → their final observation) and success (per row)."""
 
@@ -101,7 +101,7 @@ class BatchedHerding:
         return self.models[0].observation_space
 
     @property
-    def action_space(self) -> gym.spaces.Space:
+    def action_space(self) -> gym.spaces.Space[Any]:
         """One row's action space."""
         return self.models[0].action_space
 

@@ -33,7 +33,8 @@ AGENTS = ("herder_0", "herder_1")
 """Agent names; "herder_h" drives herder slot h (0 = bottom, 1 = top)."""
 
 
-class HerdingParallelEnv(ParallelEnv[str, np.ndarray, np.ndarray]):
+# pettingzoo ships no types (ParallelEnv is Any to the checker).
+class HerdingParallelEnv(ParallelEnv[str, np.ndarray, np.ndarray]):  # type: ignore[misc]
     """The herding task (MODEL.md §1) with both herders driven by learners, stepped together.
 
     ## Description

@@ -100,7 +100,8 @@ class HerdingEnv(gym.Env[np.ndarray, np.ndarray]):
     None (there is no renderer; the browser shell draws the world).
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+    # A class attribute, which gymnasium.Env declares as an instance variable.
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}  # type: ignore[misc]
 
     def __init__(
         self,

@@ -33,6 +33,7 @@ are taken every ``SAMPLE_HOP_S`` (neighbouring frames say nearly the same thing)
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
@@ -84,7 +85,7 @@ MEASURES: tuple[Measure, ...] = (
 def herder_speed(herder_pos: np.ndarray, time_s: np.ndarray) -> np.ndarray:
     """(F − 1, 2) speed of each herder from frame k − 1 to k, m/s."""
     step = np.linalg.norm(np.diff(np.asarray(herder_pos, dtype=np.float64), axis=0), axis=-1)
-    return step / np.diff(np.asarray(time_s, dtype=np.float64))[:, None]
+    return cast(np.ndarray, step / np.diff(np.asarray(time_s, dtype=np.float64))[:, None])
 
 
 def pursued_targets(
@@ -163,7 +164,7 @@ def angular_sweep(
     frames = frames[frames % hop == 0]
     starts = np.clip(frames - w // 2, 0, n - w)
     windows = sliding_window_view(theta, w, axis=0)[starts]  # (S, 2, w)
-    return np.degrees(windows.max(-1) - windows.min(-1))
+    return cast(np.ndarray, np.degrees(windows.max(-1) - windows.min(-1)))
 
 
 def herder_separation(herder_pos: np.ndarray, config: TaskConfig) -> np.ndarray:
@@ -171,7 +172,7 @@ def herder_separation(herder_pos: np.ndarray, config: TaskConfig) -> np.ndarray:
     rel = np.asarray(herder_pos, dtype=np.float64) - np.array([config.region_x, config.region_y])
     angle = np.arctan2(rel[..., 1], rel[..., 0])  # (F, 2)
     diff = np.abs(angle[:, 0] - angle[:, 1])
-    return np.degrees(np.minimum(diff, 2.0 * np.pi - diff))
+    return cast(np.ndarray, np.degrees(np.minimum(diff, 2.0 * np.pi - diff)))
 
 
 def label_agreement(pursued: np.ndarray, labels: np.ndarray) -> tuple[int, int]:

@@ -9,6 +9,8 @@ Hann-tapered, zero-padded), is above a threshold (0.5 Hz); averaged over both he
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
@@ -36,7 +38,7 @@ def inside(target_pos: np.ndarray, config: TaskConfig) -> np.ndarray:
     """(..., T) True where a target at ``target_pos`` (..., T, 2), m, counts as inside."""
     dx = target_pos[..., 0] - config.region_x
     dy = target_pos[..., 1] - config.region_y
-    return dx * dx + dy * dy <= config.inside_radius**2
+    return cast(np.ndarray, dx * dx + dy * dy <= config.inside_radius**2)
 
 
 def frame_reward(target_pos: np.ndarray, config: TaskConfig) -> np.ndarray:
@@ -49,7 +51,7 @@ def frame_reward(target_pos: np.ndarray, config: TaskConfig) -> np.ndarray:
     dy = target_pos[..., 1] - config.region_y
     dist = np.sqrt(dx * dx + dy * dy)
     ins = dist * dist <= config.inside_radius**2
-    return np.sum(np.where(ins, 0.01, -0.01 * dist), -1)
+    return cast(np.ndarray, np.sum(np.where(ins, 0.01, -0.01 * dist), -1))
 
 
 def _valid(length: np.ndarray, n_frames: int) -> np.ndarray:
@@ -67,7 +69,7 @@ def containment_fraction(
     """
     allin = np.all(inside(target_pos, config), -1)
     valid = _valid(length, target_pos.shape[0])
-    return np.sum(allin & valid, 0) / np.maximum(length, 1)
+    return cast(np.ndarray, np.sum(allin & valid, 0) / np.maximum(length, 1))
 
 
 def herder_angles(herder_pos: np.ndarray, config: TaskConfig) -> np.ndarray:
@@ -113,7 +115,7 @@ def oscillating(
     osc = (peak > threshold_hz) & (power[..., 1:].max(-1) > 0)
     # Frame k uses the window starting nearest to k − w/2.
     nearest = np.clip(np.rint((np.arange(n_frames) - w / 2) / hop), 0, len(starts) - 1)
-    return osc[nearest.astype(int)]
+    return cast(np.ndarray, osc[nearest.astype(int)])
 
 
 def osc_fraction(

@@ -18,6 +18,7 @@ a heading) are NaN; the classifier fills them from its training data.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -132,7 +133,7 @@ def _mean(values: np.ndarray) -> float:
 
 def _wrap(angle: np.ndarray) -> np.ndarray:
     """Angles (rad) wrapped into [−π, π)."""
-    return (angle + np.pi) % (2.0 * np.pi) - np.pi
+    return cast(np.ndarray, (angle + np.pi) % (2.0 * np.pi) - np.pi)
 
 
 def trial_features(

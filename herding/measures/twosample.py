@@ -31,7 +31,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -105,7 +105,7 @@ class HeldOut:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
 
-def _check(features: np.ndarray, labels: np.ndarray, groups: Sequence[Any]
+def _check(features: np.ndarray, labels: np.ndarray, groups: Sequence[Any] | np.ndarray
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(features (n, d) float, labels (n,) int 0/1, group codes (n,) int); ValueError if bad."""
     x = np.asarray(features, dtype=np.float64)
@@ -130,7 +130,7 @@ def _group_labels(y: np.ndarray, codes: np.ndarray) -> np.ndarray:
     return out
 
 
-def grouped_folds(labels: np.ndarray, groups: Sequence[Any], folds: int,
+def grouped_folds(labels: np.ndarray, groups: Sequence[Any] | np.ndarray, folds: int,
                   rng: np.random.Generator) -> list[np.ndarray]:
     """The test indices of each fold: every group in one fold, both classes in every fold.
 
@@ -192,11 +192,11 @@ class Classifier:
 
     def _standardise(self, features: np.ndarray) -> np.ndarray:
         x = np.asarray(features, dtype=np.float64)
-        return (np.where(np.isfinite(x), x, self.fill) - self.mean) / self.scale
+        return cast(np.ndarray, (np.where(np.isfinite(x), x, self.fill) - self.mean) / self.scale)
 
     def predict(self, features: np.ndarray) -> np.ndarray:
         """(n,) the predicted class (0 or 1) of each row of ``features`` (n, d)."""
-        return self.model.predict(self._standardise(features)).astype(int)
+        return cast(np.ndarray, self.model.predict(self._standardise(features)).astype(int))
 
 
 def fit_classifier(features: np.ndarray, labels: np.ndarray) -> Classifier:
