@@ -1,0 +1,112 @@
+"""What benchmarks/attack20.py (issue 20's attack tried again on its fixes) found still open.
+
+A JSON body holding ``NaN`` or ``Infinity`` (Python's ``json.loads`` accepts both), or a
+lone surrogate (``"\\ud800"``), is a 422 for the routes' models, but the 422's answer quotes
+the input, which Starlette's JSON encoder (``allow_nan=False``, then UTF-8) cannot write:
+the participant's page, a visit step or the experimenter's ``POST /api/sessions`` get a
+bare ``500 Internal Server Error`` (text/plain), and the worker logs a traceback for each
+(300 such requests through the front: 860 log lines, 55 KB, past the log's rate limit).
+The rule: "never a bare 500".
+
+One address can hold every connection the front allows (no per-address cap): with the
+front's ``max_connections`` idle connections from 127.0.0.1 (each reopened when the front
+closes it after ``HEAD_TIMEOUT_S``), a participant from any other address gets 503.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import http.client
+import socket
+import threading
+import urllib.error
+import urllib.request
+
+import pytest
+from fastapi import FastAPI
+from fastapi.responses import PlainTextResponse
+
+from server.app import create_app
+from server.front import Front, Worker
+from server.run import serving
+from tests.serverkit import TOKEN, options, wait_until
+
+STUDY = '''name = "s"
+completion_code = "C"
+
+[[block]]
+name = "main"
+partner = "still"
+trials = 1
+seed = 1
+set = { trial_length_s = 1.0 }
+'''
+
+
+def _post(base: str, path: str, raw: bytes) -> tuple[int, str]:
+    """(status, content type) of a POST of the bytes ``raw`` as JSON."""
+    req = urllib.request.Request(base + path, data=raw, headers={
+        "Content-Type": "application/json", "Authorization": f"Bearer {TOKEN}"})
+    try:
+        with urllib.request.urlopen(req, timeout=30) as r:
+            return r.status, r.headers.get("content-type", "")
+    except urllib.error.HTTPError as err:
+        return err.code, err.headers.get("content-type", "")
+
+
+@pytest.mark.xfail(strict=True, reason="issue 20 again (attack20): a JSON body with NaN, "
+                   "Infinity or a lone surrogate gets a bare 500 (the 422's answer quotes "
+                   "the input, which Starlette's encoder refuses); it should be a 422 in "
+                   "plain words")
+def test_a_body_with_nan_or_infinity_is_refused_not_a_bare_500(tmp_path):
+    opts = options(tmp_path, [STUDY], partners=["still"])
+    with serving(create_app(opts)) as base:
+        got = [_post(base, path, raw) for path, raw in (
+            ("/api/study/s/visit", b'{"participant": NaN}'),
+            ("/api/study/s/next", b'{"participant": "P1", "step": Infinity}'),
+            ("/api/sessions", b'{"participant": "P1", "trials": -Infinity}'),
+            ("/api/study/s/visit", b'{"participant": "\\ud800"}'),  # a lone surrogate
+        )]
+    assert all(status == 422 and "json" in kind for status, kind in got), got
+
+
+@pytest.mark.xfail(strict=True, reason="issue 20 again (attack20): one address's idle "
+                   "connections fill the front's cap and every other address gets 503 (no "
+                   "per-address connection cap)")
+def test_one_address_cannot_hold_every_connection_of_the_front():
+    app = FastAPI()
+    app.add_api_route("/", lambda: PlainTextResponse("ok"))
+    with serving(app) as base:
+        worker = Worker("w1", "127.0.0.1", int(base.rstrip("/").rsplit(":", 1)[1]), up=True)
+        front = Front([worker], TOKEN, max_connections=8)
+        sock = socket.create_server(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+        loop_box: list[tuple[asyncio.AbstractEventLoop, asyncio.Event]] = []
+        started = threading.Event()
+
+        async def main() -> None:
+            loop_box.append((asyncio.get_running_loop(), asyncio.Event()))
+            started.set()
+            await front.serve(sock, loop_box[0][1])
+
+        thread = threading.Thread(target=asyncio.run, args=(main(),), daemon=True)
+        thread.start()
+        assert started.wait(30)
+        idle = []
+        try:
+            for _ in range(8):  # one at a time, each counted before the next
+                idle.append(socket.create_connection(("127.0.0.1", port), timeout=10))
+                wait_until(lambda: front.open >= len(idle), "the front took the connection")
+            conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10,
+                                              source_address=("127.0.0.2", 0))
+            conn.request("GET", "/")
+            status = conn.getresponse().status
+            conn.close()
+        finally:
+            for s in idle:
+                s.close()
+            loop, stopped = loop_box[0]
+            loop.call_soon_threadsafe(stopped.set)
+            thread.join(30)
+            sock.close()
+    assert status == 200  # another address is answered; the one holding 8 is the one refused
