@@ -42,12 +42,12 @@ import json
 import math
 import os
 import zlib
-from collections.abc import Iterator
+from collections.abc import Generator
 from contextlib import closing, suppress
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from types import TracebackType
-from typing import Any, NamedTuple, NoReturn
+from typing import Any, NamedTuple, NoReturn, cast
 
 import numpy as np
 
@@ -623,15 +623,20 @@ def write_trial(path: str | os.PathLike[str], trial: Trial) -> Path:
         event = next(inputs, None)
         rtts = iter(trial.rtt)
         rtt = next(rtts, None)
+        # indexed only where ``vel`` and ``live`` say they are there
+        herder_vel = cast(np.ndarray, trial.herder_vel)
+        target_vel = cast(np.ndarray, trial.target_vel)
+        commands = cast(np.ndarray, trial.commands)
+        tick_s = cast(np.ndarray, trial.tick_s)
         for k in range(trial.frames):
             writer.append(
                 trial.time_s[k],
                 trial.herder_pos[k],
                 trial.target_pos[k],
-                trial.herder_vel[k] if vel else None,
-                trial.target_vel[k] if vel else None,
-                trial.commands[k] if live else None,
-                tuple(trial.tick_s[k]) if live else None,
+                herder_vel[k] if vel else None,
+                target_vel[k] if vel else None,
+                commands[k] if live else None,
+                tuple(tick_s[k]) if live else None,
             )
             while event is not None and event["k"] == k:
                 writer.add_input(event)
@@ -655,7 +660,7 @@ def _reject_constant(name: str) -> NoReturn:
     raise _Fault(f"non-finite number {name}")
 
 
-def _lines(path: Path) -> Iterator[tuple[int, str]]:
+def _lines(path: Path) -> Generator[tuple[int, str], None, None]:
     """(line number, text) of each line; unreadable or broken gzip data → RecordingError."""
     gz = ".gz" in path.suffixes  # x.jsonl.gz, and its x.jsonl.gz.partial while written
     n = 0
@@ -733,7 +738,7 @@ def _end_line(obj: dict[str, Any], frames: int) -> dict[str, Any]:
         _check_outcome(obj["end"], frames)
     except ValueError as e:
         raise _Fault(str(e)) from None
-    return obj["end"]
+    return cast(dict[str, Any], obj["end"])
 
 
 class _Row(NamedTuple):
@@ -805,7 +810,7 @@ def _input_line(obj: dict[str, Any], frames: int) -> dict[str, Any]:
         raise _Fault(str(e)) from None
     if obj["in"]["k"] != frames - 1:
         raise _Fault(f"input event for frame {obj['in']['k']} after frame {frames - 1}")
-    return obj["in"]
+    return cast(dict[str, Any], obj["in"])
 
 
 def _rtt_line(obj: dict[str, Any], frames: int,
@@ -820,7 +825,7 @@ def _rtt_line(obj: dict[str, Any], frames: int,
         raise _Fault(str(e)) from None
     if obj["rtt"]["k"] != frames - 1:
         raise _Fault(f"round trip for frame {obj['rtt']['k']} after frame {frames - 1}")
-    return obj["rtt"]
+    return cast(dict[str, Any], obj["rtt"])
 
 
 def read_trial(path: str | os.PathLike[str]) -> Trial:
@@ -889,6 +894,7 @@ def _read(path: Path, partial: bool) -> Trial:
         end = {**cut_off.to_dict(), "frames": len(rows)}
         inputs = [e for e in inputs if e["k"] < len(rows)]
         rtts = [r for r in rtts if r["k"] < len(rows)]
+    assert end is not None  # the end line, or the cut-off outcome made above
     config, seed, drivers, meta = header
     velocities = bool(rows) and rows[0].hv is not None
     live = bool(rows) and rows[0].c is not None
