@@ -19,6 +19,7 @@ import urllib.parse
 from collections.abc import AsyncIterator
 
 from fastapi import APIRouter, Depends, FastAPI, HTTPException
+from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
@@ -27,7 +28,7 @@ from server import api, pages, relay, sockets, study
 from server.auth import experimenter
 from server.coplay import SWEEP_S, CoPlay, ServerOptions
 from server.owners import VisitOwners
-from server.plain import plain_refusal
+from server.plain import invalid_request, plain_refusal
 from server.ratelimit import ClientBuckets
 
 __all__ = ["ServerOptions", "create_app"]
@@ -56,6 +57,7 @@ def create_app(options: ServerOptions) -> FastAPI:
     app.state.buckets = ClientBuckets()
     app.mount("/web", StaticFiles(directory=pages.WEB), name="web")
     app.add_exception_handler(HTTPException, plain_refusal)
+    app.add_exception_handler(RequestValidationError, invalid_request)
     for router in (pages.router, api.router, sockets.router, relay.router, _docs(app)):
         app.include_router(router)
     study.attach(app, coplay)

@@ -39,7 +39,8 @@ pipelined second request) never reach a worker: the connection closes after the 
 which says so. A websocket upgrade is spliced both ways once routed. The front bounds what a
 client can hold, as a worker does (``server.limits``): a request head within
 ``HEAD_TIMEOUT_S`` and ``MAX_HEADER_BYTES``, a body within ``MAX_BODY_BYTES``, at most
-``max_connections`` connections (below the file-descriptor limit). It tells the workers the
+``max_connections`` connections (below the file-descriptor limit), of which one client address
+holds at most ``address_cap`` (a trusted proxy's are not counted). It tells the workers the
 client's address in ``X-Forwarded-For`` (replacing any the client sent, unless the connection
 comes from a trusted proxy).
 """
@@ -47,6 +48,7 @@ comes from a trusted proxy).
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import json
 import logging
@@ -59,7 +61,7 @@ from http import HTTPStatus
 import h11
 
 from server.ids import WORKER_NAME
-from server.limits import ACCEPT_BURST, MAX_BODY_BYTES, MAX_HEADER_BYTES
+from server.limits import ACCEPT_BURST, MAX_BODY_BYTES, MAX_HEADER_BYTES, address_cap
 from server.owners import (
     STUDY_PAGE,
     VISIT_PATH,
@@ -290,7 +292,9 @@ class Front:
         self.token = token
         self.trusted = trusted_proxies
         self.max_connections = max_connections
+        self.per_address = address_cap(max_connections)
         self.open = 0
+        self.by_address: collections.Counter[str] = collections.Counter()
         self._next = 0
 
     async def serve(self, sock: socket.socket, stopped: asyncio.Event) -> None:
@@ -306,9 +310,16 @@ class Front:
                           writer: asyncio.StreamWriter) -> None:
         peer = (writer.get_extra_info("peername") or ("?",))[0]
         self.open += 1
+        counted = peer not in self.trusted
+        if counted:
+            self.by_address[peer] += 1
         try:
             if self.open > self.max_connections:
                 await self._reply(writer, 503, "the server is full; try again in a minute")
+                return
+            if counted and self.by_address[peer] > self.per_address:
+                await self._reply(writer, 429, "too many connections from one address; close "
+                                  "some pages or try again in a minute")
                 return
             try:
                 request = parse_head(await asyncio.wait_for(_read_head(reader), HEAD_TIMEOUT_S))
@@ -321,6 +332,10 @@ class Front:
                 await self._reply(writer, err.status, str(err))
         finally:
             self.open -= 1
+            if counted:
+                self.by_address[peer] -= 1
+                if not self.by_address[peer]:
+                    del self.by_address[peer]
             writer.close()
             with contextlib.suppress(Exception):
                 await writer.wait_closed()

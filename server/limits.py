@@ -18,6 +18,7 @@
 from __future__ import annotations
 
 import asyncio
+import collections
 import logging
 import resource
 import threading
@@ -29,6 +30,7 @@ import h11
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
 __all__ = [
+    "ADDRESS_SHARE",
     "BODY_TIMEOUT_S",
     "FDS_PER_CONNECTION",
     "FD_RESERVE",
@@ -41,6 +43,7 @@ __all__ = [
     "REQUEST_TIMEOUT_S",
     "BodyLimit",
     "RepeatFilter",
+    "address_cap",
     "connection_cap",
     "guarded_protocol",
     "limit_log_repeats",
@@ -67,6 +70,11 @@ keep-alive timeout, ``KEEP_ALIVE_S`` in ``server.run``, closes the last sooner).
 MAX_CONNECTIONS = 512
 """Connections (HTTP and websocket) open at once, at most; the file-descriptor limit may
 lower it (``connection_cap``)."""
+ADDRESS_SHARE = 0.5
+"""The share of the connection cap one client address may hold (``address_cap``): enough for
+a lab whose computers reach the server through one address, never all of it, so one address
+cannot lock every other out. The addresses a server trusts to forward for others (a front,
+a reverse proxy) are exempt."""
 MIN_CONNECTIONS = 32
 """The server refuses to start if the file-descriptor limit leaves fewer connections."""
 FDS_PER_CONNECTION = 3
@@ -90,6 +98,11 @@ _BUSY_TEXT = b"the server has too many connections open; try again in a moment\n
 _BUSY = (b"HTTP/1.1 503 Service Unavailable\r\ncontent-type: text/plain; charset=utf-8\r\n"
          b"connection: close\r\ncontent-length: %d\r\n\r\n%s" % (len(_BUSY_TEXT), _BUSY_TEXT))
 """What a connection beyond the cap is told before it is closed (raw HTTP/1.1)."""
+_ADDRESS_TEXT = b"too many connections from one address; close some pages or try again soon\n"
+_BUSY_ADDRESS = (b"HTTP/1.1 429 Too Many Requests\r\ncontent-type: text/plain; charset=utf-8"
+                 b"\r\nconnection: close\r\ncontent-length: %d\r\n\r\n%s"
+                 % (len(_ADDRESS_TEXT), _ADDRESS_TEXT))
+"""What a connection beyond its address's share is told before it is closed."""
 
 
 async def _refuse(send: Send, status: int, text: str) -> None:
@@ -191,13 +204,25 @@ def connection_cap(requested: int = MAX_CONNECTIONS) -> int:
     return cap
 
 
+def address_cap(max_connections: int) -> int:
+    """Connections one client address may hold at once (``ADDRESS_SHARE`` of the cap, at
+    least 1)."""
+    return max(1, int(max_connections * ADDRESS_SHARE))
+
+
 def guarded_protocol(max_connections: int,
-                     request_timeout_s: float = REQUEST_TIMEOUT_S) -> type[H11Protocol]:
-    """uvicorn's h11 protocol with a connection cap and a deadline for a connection with no
-    request in progress (see the module docstring); pass it as ``uvicorn.Config(http=...)``."""
+                     request_timeout_s: float = REQUEST_TIMEOUT_S,
+                     exempt: frozenset[str] = frozenset()) -> type[H11Protocol]:
+    """uvicorn's h11 protocol with a connection cap, a cap per client address
+    (``address_cap``; the addresses in ``exempt``, which forward for others, are not counted)
+    and a deadline for a connection with no request in progress (see the module docstring);
+    pass it as ``uvicorn.Config(http=...)``."""
+    per_address = address_cap(max_connections)
+    by_address: collections.Counter[str] = collections.Counter()
 
     class GuardedH11Protocol(H11Protocol):
         _timer: asyncio.TimerHandle | None = None
+        _address: str | None = None
 
         def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
             super().connection_made(transport)
@@ -207,6 +232,16 @@ def guarded_protocol(max_connections: int,
                 transport.write(_BUSY)
                 transport.close()
                 return
+            peer = (transport.get_extra_info("peername") or ("?",))[0]
+            if peer not in exempt:
+                self._address = peer
+                by_address[peer] += 1
+                if by_address[peer] > per_address:
+                    log.warning("connection refused: one address holds %d, its most",
+                                per_address)
+                    transport.write(_BUSY_ADDRESS)
+                    transport.close()
+                    return
             self._arm()
 
         def _arm(self) -> None:
@@ -227,12 +262,21 @@ def guarded_protocol(max_connections: int,
             if self.cycle is None or self.cycle.response_complete:
                 self.transport.close()
 
+        def _uncount(self) -> None:
+            if self._address is not None:
+                by_address[self._address] -= 1
+                if not by_address[self._address]:
+                    del by_address[self._address]
+                self._address = None
+
         def connection_lost(self, exc: Exception | None) -> None:
             self._disarm()
+            self._uncount()
             super().connection_lost(exc)
 
         def handle_websocket_upgrade(self, event: h11.Request) -> None:
             self._disarm()  # the websocket protocol takes the connection over (pings)
+            self._uncount()  # ... and this protocol never hears of its end
             super().handle_websocket_upgrade(event)
 
         def on_response_complete(self) -> None:

@@ -3,17 +3,21 @@
 A browser that opens a page (not ``/api``, not a websocket) and is refused gets one of these
 instead of JSON: a title and a sentence that say what happened and what to do, never a path,
 an id or a traceback (``plain_refusal`` is the app's handler for ``HTTPException``).
+A request the routes' models refuse is answered 422 by ``invalid_request``, without echoing
+the input back.
 """
 
 from __future__ import annotations
 
 import html
+import json
 
 from fastapi import HTTPException, Request
 from fastapi.exception_handlers import http_exception_handler
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, Response
 
-__all__ = ["MESSAGES", "plain_page", "plain_refusal"]
+__all__ = ["MESSAGES", "invalid_request", "plain_page", "plain_refusal"]
 
 MESSAGES: dict[int, tuple[str, str]] = {
     401: ("This page is for the experimenter",
@@ -57,3 +61,16 @@ async def plain_refusal(request: Request, exc: Exception) -> Response:
     for name, value in (exc.headers or {}).items():
         response.headers[name] = value
     return response
+
+
+async def invalid_request(request: Request, exc: Exception) -> Response:
+    """The app's handler for a request its models refuse: 422 with where and what (``loc``,
+    ``msg``, ``type``), never the input itself. FastAPI's own answer quotes the input, and a
+    body holding ``NaN``, ``Infinity`` or a lone surrogate (which Python's JSON parser
+    accepts) cannot be written back as JSON: that was a bare 500 and a traceback in the log."""
+    assert isinstance(exc, RequestValidationError)
+    detail = [{"loc": [part if isinstance(part, int) else str(part) for part in e.get("loc", ())],
+               "msg": str(e.get("msg", "")), "type": str(e.get("type", ""))}
+              for e in exc.errors()]
+    body = json.dumps({"detail": detail}, ensure_ascii=True)  # a lone surrogate as \ud800
+    return Response(body, status_code=422, media_type="application/json")

@@ -80,7 +80,8 @@ def _server(app: FastAPI, max_connections: int, request_timeout_s: float,
         forwarded_allow_ips=["127.0.0.1", *trusted_proxies], proxy_headers=True,
         backlog=ACCEPT_BURST,
         ws_ping_interval=PING_INTERVAL_S, ws_ping_timeout=PING_TIMEOUT_S,
-        http=guarded_protocol(connection_cap(max_connections), request_timeout_s),
+        http=guarded_protocol(connection_cap(max_connections), request_timeout_s,
+                              frozenset({"127.0.0.1", *trusted_proxies})),
         h11_max_incomplete_event_size=MAX_HEADER_BYTES, timeout_keep_alive=KEEP_ALIVE_S)
     limit_log_repeats()  # after uvicorn.Config, which sets up uvicorn's log handlers
     return uvicorn.Server(config)

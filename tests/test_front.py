@@ -490,9 +490,10 @@ def test_under_a_low_descriptor_limit_the_front_refuses_beyond_its_cap_and_answe
     base, lines = low_limit_front
     since = len(lines)
     host, port = base.removeprefix("http://").rsplit(":", 1)
-    def connect(_: int) -> socket.socket | None:
-        try:
-            return socket.create_connection((host, int(port)), timeout=5)
+    def connect(i: int) -> socket.socket | None:
+        try:  # from 20 addresses, each within its share (server.limits.address_cap)
+            return socket.create_connection((host, int(port)), timeout=5,
+                                            source_address=(f"127.0.1.{1 + i % 20}", 0))
         except OSError:
             return None  # the backlog was full for a moment
 

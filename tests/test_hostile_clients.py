@@ -1,4 +1,5 @@
-"""What benchmarks/attack20.py (issue 20's attack tried again on its fixes) found still open.
+"""Two holes benchmarks/attack20.py found (issue 20's attack tried again on its fixes), now
+closed: a hostile JSON body is a 422, and one address holds only a share of the connections.
 
 A JSON body holding ``NaN`` or ``Infinity`` (Python's ``json.loads`` accepts both), or a
 lone surrogate (``"\\ud800"``), is a 422 for the routes' models, but the 422's answer quotes
@@ -6,11 +7,12 @@ the input, which Starlette's JSON encoder (``allow_nan=False``, then UTF-8) cann
 the participant's page, a visit step or the experimenter's ``POST /api/sessions`` get a
 bare ``500 Internal Server Error`` (text/plain), and the worker logs a traceback for each
 (300 such requests through the front: 860 log lines, 55 KB, past the log's rate limit).
-The rule: "never a bare 500".
+The rule: "never a bare 500"; ``server.plain.invalid_request`` answers 422 without the input.
 
 One address can hold every connection the front allows (no per-address cap): with the
 front's ``max_connections`` idle connections from 127.0.0.1 (each reopened when the front
-closes it after ``HEAD_TIMEOUT_S``), a participant from any other address gets 503.
+closes it after ``HEAD_TIMEOUT_S``), a participant from any other address got 503. Now one
+address holds at most ``server.limits.address_cap`` of them, at the front and at a lone server.
 """
 
 from __future__ import annotations
@@ -22,12 +24,12 @@ import threading
 import urllib.error
 import urllib.request
 
-import pytest
 from fastapi import FastAPI
 from fastapi.responses import PlainTextResponse
 
 from server.app import create_app
 from server.front import Front, Worker
+from server.limits import address_cap
 from server.run import serving
 from tests.serverkit import TOKEN, options, wait_until
 
@@ -54,10 +56,6 @@ def _post(base: str, path: str, raw: bytes) -> tuple[int, str]:
         return err.code, err.headers.get("content-type", "")
 
 
-@pytest.mark.xfail(strict=True, reason="issue 20 again (attack20): a JSON body with NaN, "
-                   "Infinity or a lone surrogate gets a bare 500 (the 422's answer quotes "
-                   "the input, which Starlette's encoder refuses); it should be a 422 in "
-                   "plain words")
 def test_a_body_with_nan_or_infinity_is_refused_not_a_bare_500(tmp_path):
     opts = options(tmp_path, [STUDY], partners=["still"])
     with serving(create_app(opts)) as base:
@@ -70,9 +68,6 @@ def test_a_body_with_nan_or_infinity_is_refused_not_a_bare_500(tmp_path):
     assert all(status == 422 and "json" in kind for status, kind in got), got
 
 
-@pytest.mark.xfail(strict=True, reason="issue 20 again (attack20): one address's idle "
-                   "connections fill the front's cap and every other address gets 503 (no "
-                   "per-address connection cap)")
 def test_one_address_cannot_hold_every_connection_of_the_front():
     app = FastAPI()
     app.add_api_route("/", lambda: PlainTextResponse("ok"))
@@ -94,14 +89,11 @@ def test_one_address_cannot_hold_every_connection_of_the_front():
         assert started.wait(30)
         idle = []
         try:
-            for _ in range(8):  # one at a time, each counted before the next
+            for _ in range(front.per_address):  # one at a time, each counted before the next
                 idle.append(socket.create_connection(("127.0.0.1", port), timeout=10))
                 wait_until(lambda: front.open >= len(idle), "the front took the connection")
-            conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10,
-                                              source_address=("127.0.0.2", 0))
-            conn.request("GET", "/")
-            status = conn.getresponse().status
-            conn.close()
+            refused = _first_status(socket.create_connection(("127.0.0.1", port), timeout=10))
+            status = _get_from(port, "127.0.0.2")
         finally:
             for s in idle:
                 s.close()
@@ -110,3 +102,42 @@ def test_one_address_cannot_hold_every_connection_of_the_front():
             thread.join(30)
             sock.close()
     assert status == 200  # another address is answered; the one holding 8 is the one refused
+    assert refused == 429
+
+
+def _first_status(conn: socket.socket) -> int:
+    """The status of the answer a connection gets before it sends anything (then closed)."""
+    with conn:
+        return int(conn.recv(64).split(b" ", 2)[1])
+
+
+def _get_from(port: int, source: str) -> int:
+    """The status of ``GET /`` from the address ``source``."""
+    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10,
+                                      source_address=(source, 0))
+    try:
+        conn.request("GET", "/")
+        return conn.getresponse().status
+    finally:
+        conn.close()
+
+
+def test_one_address_cannot_hold_every_connection_of_a_lone_server():
+    app = FastAPI()
+    app.add_api_route("/", lambda: PlainTextResponse("ok"))
+    with serving(app, max_connections=32) as base:
+        port = int(base.rsplit(":", 1)[1])
+        idle = []
+        try:
+            for _ in range(address_cap(32)):  # from 127.0.0.3: 127.0.0.1 forwards for others
+                idle.append(socket.create_connection(("127.0.0.1", port), timeout=10,
+                                                     source_address=("127.0.0.3", 0)))
+            assert _get_from(port, "127.0.0.2") == 200
+            extra = socket.create_connection(("127.0.0.1", port), timeout=10,
+                                             source_address=("127.0.0.3", 0))
+            assert _first_status(extra) == 429
+            assert _get_from(port, "127.0.0.2") == 200
+            assert _get_from(port, "127.0.0.1") == 200  # the front's own address is not counted
+        finally:
+            for s in idle:
+                s.close()
