@@ -444,11 +444,13 @@ def test_the_front_and_h11_agree_on_where_every_request_ends(data):
 
 # Finding 8: the front's log and its connections under a flood and a low descriptor limit.
 
-@pytest.fixture(scope="module")
-def low_limit_front(tmp_path_factory):
+@pytest.fixture
+def low_limit_front(tmp_path):
     """`herding serve` as a front alone under ``ulimit -n 256``, its one worker a server in
-    this process (``--workers 0 --remote``: no agents to load): (base URL, its output)."""
-    tmp = tmp_path_factory.mktemp("fds")
+    this process (``--workers 0 --remote``: no agents to load): (base URL, its output). One
+    for each test: the front's log allows each message a few times per 10 s, so a test's
+    lines must not count against another's."""
+    tmp = tmp_path
 
     def low_limit() -> None:
         resource.setrlimit(resource.RLIMIT_NOFILE, (256, 256))

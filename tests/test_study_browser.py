@@ -439,22 +439,22 @@ def test_the_viser_panel_is_absent_and_the_camera_fixed_whatever_is_pressed(brow
         page.wait_for_function("document.querySelector('canvas') !== null", timeout=60e3)
         page.wait_for_function("window.herding.view && window.herding.view.height > 0",
                                timeout=60e3)
-        def aimed() -> bool:  # the tab has reported the camera the server aimed
-            cams = [np.array(c.camera.position)
-                    for c in app.state.coplay.viser.get_clients().values()]
-            return bool(cams) and all(
-                abs(p[0]) < 1e-6 and abs(p[1] - camera_centre_y(p[2])) < 1e-6 for p in cams)
+        before: dict[int, np.ndarray] = {}
 
-        deadline = time.monotonic() + 30
-        while not aimed():
-            assert time.monotonic() < deadline, "the tab never reported the aimed camera"
-            time.sleep(0.05)
+        def aimed() -> bool:  # every tab has reported the camera the server aimed: kept
+            cams = {cid: np.array(c.camera.position)
+                    for cid, c in app.state.coplay.viser.get_clients().items()}
+            if cams and all(abs(p[0]) < 1e-6 and abs(p[1] - camera_centre_y(p[2])) < 1e-6
+                            for p in cams.values()):
+                before.update(cams)  # the cameras as they were when all were aimed
+                return True
+            return False
+
+        wait_until(aimed, "the tab reporting the aimed camera")
         visible = page.evaluate("""() => [...document.querySelectorAll(
             '.mantine-Paper-root, .mantine-Notifications-root, button, input, a')]
             .filter((e) => e.id !== 'herding-start' && e.offsetParent !== null).length""")
         assert visible == 0  # nothing of viser's to press: no panel, no button, no link
-        before = {cid: np.array(c.camera.position)
-                  for cid, c in app.state.coplay.viser.get_clients().items()}
         page.keyboard.press("Space")
         session_of(app, "running")
         for key in ("KeyQ", "KeyE", "KeyR", "KeyF", "KeyW", "ArrowLeft", "PageUp", "PageDown",
