@@ -71,10 +71,22 @@ def wait_running(app, timeout_s: float = 30) -> None:
         time.sleep(0.01)
 
 
-def hold(page: Page, key: str, seconds: float) -> None:
+def hold(page: Page, app, key: str, direction: str, frames: int) -> None:
+    """Press ``key`` until the server has held ``direction`` for ``frames`` frames of the
+    trial, then let it go and wait for the release to reach the server (never a sleep: a
+    loaded machine's page can bunch a press and its release)."""
+    (session,) = app.state.coplay.sessions.values()
+
+    def keys() -> set[str]:
+        return session.seats[0].human.input.keys
+
     page.keyboard.down(key)
-    time.sleep(seconds)
+    wait_until(lambda: direction in keys(), f"{direction} held at the server")
+    pressed = session.status()["frame"]
+    wait_until(lambda: session.status().get("frame", 0) >= pressed + frames,
+               f"{frames} frames with {direction} held")
     page.keyboard.up(key)
+    wait_until(lambda: direction not in keys(), f"{direction} let go at the server")
 
 
 def cameras(app) -> dict[int, np.ndarray]:
@@ -104,8 +116,8 @@ def test_a_person_plays_with_an_agent_and_the_trial_is_recorded(browser, tmp_pat
 
         page.keyboard.press("Space")
         wait_running(app)
-        hold(page, "KeyD", 0.6)        # right
-        hold(page, "ArrowUp", 0.4)     # up
+        hold(page, app, "KeyD", "right", 30)
+        hold(page, app, "ArrowUp", "up", 20)
         for k in ("KeyQ", "KeyE", "KeyW", "ArrowLeft"):  # keys viser's camera would take
             page.keyboard.press(k)
         box = page.locator("canvas").first.bounding_box()

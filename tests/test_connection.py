@@ -271,10 +271,10 @@ def test_a_real_pages_trial_over_a_slow_link_has_its_round_trips(browser, tmp_pa
         page.keyboard.press("Space")
         live = session_of(app, "P01")
         wait_until(lambda: live.state == "running", "the trial's start")
-        # the page pings once a second and echoes at once: once it has 3 more pongs, the
-        # server took at least 2 echoes in the trial (each before the next ping's pong)
-        seen = page.evaluate("window.herding.pongs")
-        page.wait_for_function(f"window.herding.pongs >= {seen + 3}", timeout=WAIT_S * 1e3)
+        # the page pings once a second and echoes at once: wait until the trial's recording
+        # holds 2 of its round trips (the page's event loop is slow on a loaded machine)
+        wait_until(lambda: live._trial is not None and len(live._trial.writer._rtts) >= 2,
+                   "2 round trips recorded")
         assert page.evaluate("window.herding.rtt") >= 2 * DELAY_S * 1e3 - 5
         live.close()
         page.close()
