@@ -124,7 +124,8 @@ def ensure() -> None:
 
 
 _WARM_UPS: list[Any] = []
-_warm = False
+_warmed = 0
+"""How many of ``_WARM_UPS`` have run."""
 
 
 def on_warm_up(fn: Any) -> Any:
@@ -136,15 +137,16 @@ def on_warm_up(fn: Any) -> Any:
 def warm_up() -> None:
     """Compile (or load from numba's cache) every kernel now, by running each once on a tiny
     input, so that none does so later inside a real-time loop (a first call costs 0.1–0.5 s
-    from the cache, seconds without it). Once per process; nothing on the numpy path.
-    ``herding.world.reset`` calls it."""
-    global _warm
-    if _warm or active() != "numba":
+    from the cache, seconds without it). Each warm-up runs once per process (those of a
+    module of kernels imported later at the next call); nothing on the numpy path.
+    ``herding.world.reset`` calls it, and the co-play server before it answers."""
+    global _warmed
+    if _warmed == len(_WARM_UPS) or active() != "numba":
         return
-    _warm = True
     ensure()
-    for fn in _WARM_UPS:
-        fn()
+    while _warmed < len(_WARM_UPS):
+        _warmed += 1
+        _WARM_UPS[_warmed - 1]()
 
 
 # ---------------------------------------------------------------------------- random numbers

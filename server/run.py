@@ -135,7 +135,7 @@ def serving(app: FastAPI, host: str = "127.0.0.1", port: int = 0,
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
     thread.start()
-    deadline = time.monotonic() + 20
+    deadline = time.monotonic() + 120  # a fresh install compiles the kernels first
     while not server.started:
         if not thread.is_alive() or time.monotonic() > deadline:
             raise RuntimeError("the server did not start")
