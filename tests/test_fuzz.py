@@ -84,7 +84,8 @@ def running(tmp_path_factory):
     # Trials far longer than the test: they end when it closes its players, not by a clock
     # that a loaded machine could outrun.
     proto.write_text(PROTOCOL.format(partner="dpmp", trials=1, length=3600.0))
-    proc, base, _ = serve_in_subprocess(proto, tmp / "recordings")
+    # A short grace period: the closed players' trials are kept (aborted) soon after.
+    proc, base, _ = serve_in_subprocess(proto, tmp / "recordings", "--grace", "1")
     opts = SimpleNamespace(recordings=tmp / "recordings")
     try:
         quiet = Player(base, start_session(base, protocol="short"))
@@ -124,7 +125,8 @@ def test_every_bad_message_gets_a_clear_error_and_every_session_keeps_ticking(ru
             assert not errors, (msg, errors)
         else:
             assert len(errors) == 1 and len(errors[0]) > 10, (msg, errors)
-        time.sleep(0.05)  # within the 20 error replies a second a connection is given
+        if not valid:
+            time.sleep(0.05)  # within the 20 error replies a second a connection is given
 
     one_message()
     assert counts["messages"] >= 400

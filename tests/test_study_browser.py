@@ -213,8 +213,9 @@ def play_through(page: Page, name: str) -> str:
     return said
 
 
-@pytest.mark.parametrize("size", SIZES)
-def test_a_whole_visit_from_consent_to_the_completion_code(browser, tmp_path, size):
+def test_a_whole_visit_from_consent_to_the_completion_code(browser, tmp_path):
+    """At 1280×720 (the pages at 1920×1080: ``test_every_other_page_a_person_can_meet``)."""
+    size = SIZES[0]
     app = study_app(tmp_path, study_files(tmp_path, THREE_BLOCKS, **VISIT))
     with serving(app) as base:
         page = browser.new_page(viewport={"width": size[0], "height": size[1]})
@@ -287,6 +288,7 @@ def test_every_other_page_a_person_can_meet(browser, tmp_path):
             page.click("#go")
             page.wait_for_url("**/play/**", timeout=60e3)
             assert wait_state(page, "ready")["of"] == 3
+            field_clear(page)
             page.goto(base + "/play/nothing?seat=0&key=x")
             assert "This link is not valid" in page.inner_text("h1")
             shot(page, "link-not-valid")
