@@ -46,6 +46,7 @@ import numpy as np
 import scripted
 
 from herding.record import read_trial
+from server.clock import CLOCKS
 
 TOKEN = "load-benchmark"
 
@@ -105,18 +106,19 @@ def _family_cpu(pids: list[int]) -> float:
 
 
 def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int,
-        workers: int | None) -> dict[str, Any]:
+        workers: int | None, clock: str = "worker") -> dict[str, Any]:
     """One load level: n sessions for ``seconds`` on a server with ``workers`` worker
-    processes (None: ``herding serve``'s default, one per core); returns its figures."""
+    processes (None: ``herding serve``'s default, one per core) whose trials ``clock`` ticks
+    (``herding serve --clock``); returns its figures."""
     proto = tmp / f"load{n}.toml"
     proto.write_text(f'name = "load"\n[[block]]\nname = "load"\npartner = "{partner}"\n'
                      f"trials = 1\nseed = 7000\n"
                      f"set = {{ trial_length_s = {seconds}, end_on_success = false }}\n")
-    rec = tmp / f"rec{n}-{workers}"
+    rec = tmp / f"rec{n}-{workers}-{clock}"
     proc = subprocess.Popen(
         [sys.executable, "-m", "server.cli", "serve", "--port", "0", "--partner", partner,
          "--protocol", str(proto), "--recordings", str(rec), "--countdown", "1",
-         "--token", TOKEN, "--max-trials", str(max_trials),
+         "--token", TOKEN, "--max-trials", str(max_trials), "--clock", clock,
          *([] if workers is None else ["--workers", str(workers)])],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
@@ -155,6 +157,7 @@ def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int,
         proc.wait(30)
     expected = round(seconds / 0.02) + 1
     p50s, p99s, maxes, behind, fell, skipped, lost, wall_s = [], [], [], 0, 0, 0, 0.0, []
+    ticks = 0
     paths = sorted(rec.rglob("*.jsonl.gz"))
     for path in paths:
         trial = read_trial(path)
@@ -167,9 +170,11 @@ def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int,
         lost = max(lost, trial.outcome.get("schedule_lost_s", 0.0))
         wall_s.append(trial.tick_s[-1, 1])
         skipped += expected - trial.frames
+        ticks += trial.frames - 1
     skipped += (n - len(paths)) * expected
     return {
-        "sessions": n, "workers": len(family) - 1 or 1, "seconds": seconds, "partner": partner,
+        "sessions": n, "workers": len(family) - 1 or 1, "clock": clock, "seconds": seconds,
+        "partner": partner,
         "recordings": len(paths),
         "lateness_ms": {"median_p50": float(np.median(p50s)),
                         "median_p99": float(np.median(p99s)),
@@ -177,6 +182,7 @@ def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int,
         "ticks_over_20ms": behind, "sessions_fell_behind": fell, "skipped_frames": skipped,
         "worst_schedule_lost_s": lost, "longest_trial_wall_s": float(max(wall_s)),
         "server_cpu_percent_of_a_core": 100 * cpu / wall,
+        "server_cpu_per_session_tick_us": 1e6 * cpu / max(1, ticks),
         "machine_busy_percent": 100 * (busy[0] - busy0[0]) / max(1, busy[1] - busy0[1]),
     }
 
@@ -184,7 +190,8 @@ def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int,
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sessions", type=int, nargs="+", default=[1, 4, 8, 16],
-                    help="load levels: concurrent sessions (default 1 4 8 16; at most 32)")
+                    help="load levels: concurrent sessions (default 1 4 8 16; at most 64, a "
+                    "server's most)")
     ap.add_argument("--seconds", type=float, default=30.0, help="trial length, s (default 30)")
     ap.add_argument("--partner", default="ts", help="every session's agent (default ts)")
     ap.add_argument("--max-trials", type=int, default=0,
@@ -193,29 +200,38 @@ def main() -> int:
     ap.add_argument("--workers", type=int, nargs="+", metavar="W",
                     help="run every load level on a server with each of these worker counts "
                     "(herding serve --workers; default: its default, one per core)")
+    ap.add_argument("--clock", nargs="+", choices=CLOCKS, default=["worker"],
+                    help="run every level with each of these clocks (herding serve --clock: "
+                    "worker, one per worker process, the default; trial, one per trial), side "
+                    "by side")
     ap.add_argument("--json", help="also write the rows to this JSON file")
     args = ap.parse_args()
-    if any(not 1 <= n <= 32 for n in args.sessions) or not 1 <= args.seconds <= 300:
-        ap.error("sessions must be 1..32 and seconds 1..300")
+    if any(not 1 <= n <= 64 for n in args.sessions) or not 1 <= args.seconds <= 300:
+        ap.error("sessions must be 1..64 and seconds 1..300")
     if args.workers and any(not 1 <= w <= 16 for w in args.workers):
         ap.error("workers must be 1..16")
     rows = []
-    print(f"{'W':>2} {'N':>3}  {'p50':>6} {'p99':>6} {'worst p99':>9} {'max':>7}  {'>20ms':>6} "
-          f"{'fell':>4} {'lost s':>6} {'skipped':>7}  {'server CPU':>10} {'machine':>7}")
+    print(f"{'clock':>6} {'W':>2} {'N':>3}  {'p50':>6} {'p99':>6} {'worst p99':>9} {'max':>7}  "
+          f"{'>20ms':>6} "
+          f"{'fell':>4} {'lost s':>6} {'skipped':>7}  {'server CPU':>10} {'µs/tick':>7} "
+          f"{'machine':>7}")
     with tempfile.TemporaryDirectory() as tmp:
         for workers in args.workers or [None]:
             for n in args.sessions:
-                print(f"  running {n} session(s) for {args.seconds:.0f} s on "
-                      f"{'the default' if workers is None else workers} worker(s) ...",
-                      file=sys.stderr, flush=True)
-                r = run(n, args.seconds, args.partner, Path(tmp), args.max_trials, workers)
-                rows.append(r)
-                _row(r)
+                for clock in args.clock:
+                    print(f"  running {n} session(s) for {args.seconds:.0f} s on "
+                          f"{'the default' if workers is None else workers} worker(s), "
+                          f"{clock} clock ...", file=sys.stderr, flush=True)
+                    r = run(n, args.seconds, args.partner, Path(tmp), args.max_trials,
+                            workers, clock)
+                    rows.append(r)
+                    _row(r)
     print("W: worker processes. lateness in ms: medians over sessions of each session's p50 "
           "and p99; the worst session's p99 and max. >20ms: ticks a period late (caught up); "
           "fell: sessions flagged fell_behind; lost s: the most real time a session's schedule "
           "gave up (it ran that much longer); skipped: frames missing. server CPU: the server's "
-          "processes (front and workers) together, 100 % = one core.")
+          "processes (front and workers) together, 100 % = one core; µs/tick: that CPU time "
+          "per session-tick (a trial's tick, with its recording, scene and input).")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")
     return 0
@@ -224,11 +240,13 @@ def main() -> int:
 def _row(r: dict[str, Any]) -> None:
     """Print one row of the table."""
     lat, n = r["lateness_ms"], r["sessions"]
-    print(f"{r['workers']:>2} {n:>3}  {lat['median_p50']:6.3f} {lat['median_p99']:6.2f} "
+    print(f"{r['clock']:>6} {r['workers']:>2} {n:>3}  {lat['median_p50']:6.3f} "
+          f"{lat['median_p99']:6.2f} "
           f"{lat['worst_p99']:9.2f} {lat['worst_max']:7.1f}  {r['ticks_over_20ms']:>6} "
           f"{r['sessions_fell_behind']:>4} {r['worst_schedule_lost_s']:6.1f} "
           f"{r['skipped_frames']:>7}  "
-          f"{r['server_cpu_percent_of_a_core']:9.0f}% {r['machine_busy_percent']:6.0f}%",
+          f"{r['server_cpu_percent_of_a_core']:9.0f}% "
+          f"{r['server_cpu_per_session_tick_us']:7.0f} {r['machine_busy_percent']:6.0f}%",
           flush=True)
 
 

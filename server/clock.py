@@ -1,26 +1,38 @@
-"""The real-time clock of a live trial: one tick every ``dt`` on ``time.perf_counter``.
+"""The real-time clock of the live trials: one tick every ``dt`` on ``time.perf_counter``.
 
-Tick k is scheduled at t0 + k·dt. A late tick runs as soon as it can and the next ones follow at
-once until the loop is back on schedule, so no frame is ever dropped and the clock never drifts;
-a tick more than ``MAX_BEHIND_S`` late moves the schedule on instead of catching up. The last
-``SPIN_S`` before each deadline are waited out by polling the clock.
+A trial's tick k is scheduled at t0 + k·dt (``TrialClock``). A late tick runs as soon as it
+can and the next ones follow at once until the trial is back on schedule, so no frame is ever
+dropped and the clock never drifts; a tick more than ``MAX_BEHIND_S`` late moves the schedule
+on (by whole periods) instead of catching up. The last ``SPIN_S`` before a deadline are waited
+out by polling the clock.
+
+What ticks the trials (``CLOCKS``): by default one ``WorkerClock`` per server process, a
+thread that waits once per period and then ticks every live trial that is due, all of them on
+one grid; or (``herding serve --clock trial``) each trial's own loop on its session's thread,
+``TrialClock.run``, as before the worker clock existed.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-__all__ = ["MAX_BEHIND_S", "SPIN_S", "TickStats", "TrialClock", "sleep_until"]
+__all__ = ["CLOCKS", "MAX_BEHIND_S", "SPIN_S", "Tick", "TickStats", "TrialClock", "WorkerClock",
+           "sleep_until"]
 
 log = logging.getLogger("herding.server")
 
+CLOCKS = ("worker", "trial")
+"""What may tick a server's live trials: one ``WorkerClock`` for every trial of the process, or
+a ``TrialClock.run`` loop per trial on its session's thread (``herding serve --clock``)."""
 SPIN_S = 0.002
 """The last stretch before a tick's deadline is waited out by polling the clock, s. On these
 virtual machines ``time.sleep`` alone wakes up to 3 ms late (p99 3.2 ms for 20 ms sleeps, a
@@ -84,11 +96,19 @@ class TickStats:
         return out
 
 
-class TrialClock:
-    """One trial's ticks: ``run`` calls ``tick`` every ``dt`` s while ``go_on()`` holds.
+Tick = Callable[[int, float, float], "Callable[[], None] | None"]
+"""A trial's tick: ``tick(k, scheduled_s, actual_s)`` (times s on the trial's clock) steps the
+trial and returns its work that can wait for the other trials' ticks of the same moment (the
+frame's recording, the scene update, the status), or None."""
 
-    ``origin`` is the trial clock's zero, s on ``time.perf_counter``. The lateness of every
-    tick run so far is kept (also when a tick raises), for ``summary``.
+
+class TrialClock:
+    """One trial's schedule: tick k is due at t0 + k·dt, with the lateness of every tick run
+    so far (also when a tick raises), for ``summary``.
+
+    ``origin`` is the trial clock's zero, s on ``time.perf_counter``. ``run`` ticks the trial
+    on the calling thread (a clock of its own); a ``WorkerClock`` ticks it with every other
+    trial of the process instead.
     """
 
     def __init__(self, dt: float, stats: TickStats, tag: str) -> None:
@@ -99,28 +119,49 @@ class TrialClock:
         self.origin = time.perf_counter()
         self.lateness: list[float] = []
         self.lost_s = 0.0
+        self.ticks = 0
+        """Ticks run so far (the next one is tick ``ticks``)."""
+        self._t0 = self.origin
 
-    def run(self, tick: Callable[[int, float, float], None], go_on: Callable[[], bool]) -> None:
-        """Tick k = 0, 1, ... at its scheduled time: ``tick(k, scheduled_s, actual_s)``, both
-        times s on the trial's clock. Exceptions from ``tick`` propagate."""
-        t0 = self.origin
-        k = 0
+    def align(self, epoch: float, now: float) -> None:
+        """Start at the first point of the grid epoch + j·dt (s on ``time.perf_counter``)
+        at or after ``now``; before the first tick."""
+        self.origin = self._t0 = epoch + math.ceil((now - epoch) / self.dt) * self.dt
+
+    def due(self) -> float:
+        """When the next tick is scheduled, s on ``time.perf_counter``."""
+        return self._t0 + self.ticks * self.dt
+
+    def tick_now(self, tick: Tick) -> Callable[[], None] | None:
+        """Run the next tick now (its time has come): ``tick(k, scheduled_s, actual_s)``.
+        A tick more than ``MAX_BEHIND_S`` late moves the schedule on by whole periods
+        (``lost_s``) rather than start a catch-up. Returns what ``tick`` returns; its
+        exceptions propagate (the tick counts as run)."""
+        scheduled = self.due()
+        actual = time.perf_counter()
+        late = actual - scheduled
+        if late > MAX_BEHIND_S:  # give up the backlog, not frames
+            shift = math.floor(late / self.dt) * self.dt
+            self.lost_s += shift
+            self._t0 += shift
+            log.warning("%s: %.0f ms behind; the trial's clock moves on from now",
+                        self.tag, late * 1e3)
+        k = self.ticks
+        self.ticks += 1
+        self.lateness.append(late)
+        self.stats.add(late, self.dt)
+        return tick(k, scheduled - self.origin, actual - self.origin)
+
+    def run(self, tick: Tick, go_on: Callable[[], bool]) -> None:
+        """Tick k = 0, 1, ... at its scheduled time while ``go_on()`` holds, on the calling
+        thread (each tick's later work at once). Exceptions from ``tick`` propagate."""
         _count_running(+1)
         try:
             while go_on():
-                scheduled = t0 + k * self.dt
-                sleep_until(scheduled, _spin_s())
-                actual = time.perf_counter()
-                if actual - scheduled > MAX_BEHIND_S:  # give up the backlog, not frames
-                    self.lost_s += actual - scheduled
-                    t0 += actual - scheduled
-                    log.warning("%s: %.0f ms behind; the trial's clock moves on from now",
-                                self.tag, (actual - scheduled) * 1e3)
-                tick(k, scheduled - self.origin, actual - self.origin)
-                k += 1
-                late = actual - scheduled
-                self.lateness.append(late)
-                self.stats.add(late, self.dt)
+                sleep_until(self.due(), _spin_s())
+                later = self.tick_now(tick)
+                if later is not None:
+                    later()
         finally:
             _count_running(-1)
 
@@ -139,3 +180,122 @@ class TrialClock:
             log.warning("%s fell behind: %d tick(s) more than %d ms late, max %.1f ms (caught "
                         "up; no frame lost)", self.tag, behind, round(self.dt * 1e3), lat.max())
         return out
+
+
+@dataclass(eq=False)
+class _Playing:
+    """A trial a ``WorkerClock`` ticks: its clock, tick and condition, and how it ended."""
+
+    clock: TrialClock
+    tick: Tick
+    go_on: Callable[[], bool]
+    ended: threading.Event = field(default_factory=threading.Event)
+    error: BaseException | None = None
+
+
+class WorkerClock:
+    """The one clock of a server process: a thread that ticks every live trial of the process.
+
+    Each trial keeps its own schedule, lateness and ``fell_behind`` (its ``TrialClock``), but
+    starts on one grid (epoch + j·dt), so every period the thread waits once, polls the clock
+    for at most ``spin_s`` once, and then ticks every trial that is due: first each one's
+    tick (inputs, decisions, the world's step), then each one's later work (recording, scene,
+    status), so no trial's tick waits for another's later work. A trial that is behind is
+    caught up a tick per pass, in turn with the others. The sessions stay the owners of their
+    trials: ``play`` blocks the session's thread until its trial ends.
+    """
+
+    def __init__(self, spin_s: float = SPIN_S) -> None:
+        """spin_s: how long before a tick's time the clock is polled rather than slept on."""
+        self.spin_s = spin_s
+        self._epoch = time.perf_counter()
+        self._playing: list[_Playing] = []
+        self._lock = threading.Lock()
+        self._changed = threading.Event()
+        self._closed = False
+        self._thread: threading.Thread | None = None
+        self.ticked = 0
+        """Ticks run so far, every trial's together."""
+
+    @property
+    def trials(self) -> int:
+        """Trials being ticked now."""
+        return len(self._playing)
+
+    def play(self, clock: TrialClock, tick: Tick, go_on: Callable[[], bool]) -> None:
+        """Tick ``clock``'s trial on this clock's thread while ``go_on()`` holds (checked
+        before each tick and after each pass); returns once it ends. The trial starts at the
+        grid's next point (``TrialClock.align``). Exceptions from its tick are raised here."""
+        playing = _Playing(clock, tick, go_on)
+        with self._lock:
+            if self._closed:
+                raise RuntimeError("the worker clock is closed")
+            clock.align(self._epoch, time.perf_counter())
+            self._playing.append(playing)
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._loop, name="worker-clock",
+                                                daemon=True)
+                self._thread.start()
+        self._changed.set()
+        playing.ended.wait()
+        if playing.error is not None:
+            raise playing.error
+
+    def close(self) -> None:
+        """Stop the thread; trials still playing end as if ``go_on()`` failed."""
+        with self._lock:
+            self._closed = True
+            thread = self._thread
+        self._changed.set()
+        if thread is not None:
+            thread.join(timeout=5)
+        for playing in list(self._playing):
+            self._end(playing)
+
+    def _end(self, playing: _Playing, error: BaseException | None = None) -> None:
+        playing.error = playing.error or error
+        with self._lock:
+            if playing in self._playing:
+                self._playing.remove(playing)
+        playing.ended.set()
+
+    def _loop(self) -> None:
+        while True:
+            self._changed.clear()
+            with self._lock:
+                if self._closed:
+                    return
+                playing = list(self._playing)
+            if not playing:
+                self._changed.wait()
+                continue
+            due = min(p.clock.due() for p in playing)
+            wait = due - time.perf_counter() - self.spin_s
+            if wait > 0 and self._changed.wait(wait):
+                continue  # a trial came or went: look again
+            sleep_until(due, self.spin_s)
+            self._pass(playing)
+
+    def _pass(self, playing: list[_Playing]) -> None:
+        """Tick every trial that is due, earliest first, then run their later work."""
+        now = time.perf_counter()
+        ticked: list[tuple[_Playing, Callable[[], None] | None]] = []
+        for p in sorted((p for p in playing if p.clock.due() <= now),
+                        key=lambda p: p.clock.due()):
+            try:
+                if p.go_on():
+                    self.ticked += 1
+                    ticked.append((p, p.clock.tick_now(p.tick)))
+                    continue
+            except Exception as err:  # the trial ends here; its session says why
+                self._end(p, err)
+                continue
+            self._end(p)
+        for p, later in ticked:
+            try:
+                if later is not None:
+                    later()
+                if not p.go_on():
+                    self._end(p)
+            except Exception as err:
+                self._end(p, err)

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from herding.config import preset
+from server.clock import CLOCKS
 
 __all__ = ["register"]
 
@@ -74,7 +75,8 @@ def _worker_argv(args: argparse.Namespace) -> list[str]:
     argv = [sys.executable, "-m", "server.cli", "serve", "--workers", "1",
             "--partner", args.partner, "--trials", str(args.trials), "--preset", args.preset,
             "--recordings", str(args.recordings), "--countdown", str(args.countdown),
-            "--max-trials", str(args.max_trials), "--grace", str(args.grace)]
+            "--max-trials", str(args.max_trials), "--grace", str(args.grace),
+            "--clock", args.clock]
     for path in args.protocol or []:
         argv += ["--protocol", str(Path(path).resolve())]
     if args.unstarted_per_client is not None:
@@ -144,7 +146,7 @@ def _serve_one(args: argparse.Namespace) -> int:
         partner=args.partner, trials=args.trials, preset=args.preset, protocols=protocols,
         countdown_s=args.countdown, partners=offered, token=token, max_trials=args.max_trials,
         grace_s=args.grace, worker=args.worker_name or "", front_pid=args.parent_pid,
-        **({} if args.unstarted_per_client is None
+        clock=args.clock, **({} if args.unstarted_per_client is None
            else {"unstarted_per_client": args.unstarted_per_client}))
     app = create_app(options)
     sock = None
@@ -331,6 +333,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     se.add_argument("--grace", type=float, default=10.0,
                     help="seconds a page that went away mid-trial (a reload, a network blip) "
                     "has to come back before the trial is stopped (default 10)")
+    se.add_argument("--clock", choices=CLOCKS, default="worker",
+                    help="what ticks the live trials: worker (default), one clock for every "
+                    "trial of a worker, which waits once a tick and ticks them all; trial, a "
+                    "clock per trial on its own thread (the older way, to compare with)")
     se.add_argument("--unstarted-per-client", type=int, metavar="N",
                     help="sessions not yet started that one client address may hold (default "
                     "4, server.coplay.UNSTARTED_PER_CLIENT); raise it for a lab whose machines "

@@ -37,6 +37,7 @@ from starlette.requests import HTTPConnection
 from herding.config import PRESETS
 from herding.drivers import Controller
 from server import joining
+from server.clock import CLOCKS, WorkerClock
 from server.ids import WORKER_NAME
 from server.messages import SessionRequest
 from server.protocol import Protocol, ProtocolError, check_pairings, quick_protocol
@@ -108,11 +109,17 @@ class ServerOptions:
     front_pid: int | None = None
     """The pid of the front that started this worker, if one did: the server a second one on
     the folder is told of."""
+    clock: str = "worker"
+    """What ticks the live trials (``CLOCKS``): "worker", one clock for every trial of the
+    process (``server.clock.WorkerClock``), or "trial", a clock per trial on its session's
+    thread (as before; for comparison)."""
 
     def __post_init__(self) -> None:
         if self.worker and not WORKER_NAME.fullmatch(self.worker):
             raise ValueError(f"a worker name is a lower-case letter then up to 15 lower-case "
                              f"letters or digits, not {self.worker!r}")
+        if self.clock not in CLOCKS:
+            raise ValueError(f"clock must be one of {', '.join(CLOCKS)}, not {self.clock!r}")
 
 
 class CoPlay:
@@ -128,7 +135,8 @@ class CoPlay:
         self.participants = Participants(options.recordings)
         self.settings = SessionSettings(options.recordings, options.make_partner,
                                         options.countdown_s, options.max_trials,
-                                        options.grace_s, options.worker)
+                                        options.grace_s, options.worker,
+                                        WorkerClock() if options.clock == "worker" else None)
         self.sessions: dict[str, Stage] = {}
         self.creators: dict[str, str] = {}
         """The client address each live session was made from, by session id."""
@@ -147,6 +155,8 @@ class CoPlay:
         """End every session (running trials are kept as aborted) and stop viser."""
         for s in list(self.sessions.values()):
             s.close()
+        if self.settings.clock is not None:
+            self.settings.clock.close()
         self.relay.close()
         self.folder_lock.release()
 

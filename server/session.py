@@ -45,7 +45,7 @@ from herding.rollout import TrialRunner
 from herding.world import reset
 from policies.human import ReleaseEvent
 from policies.netmath import describe_platform
-from server.clock import TrialClock
+from server.clock import TrialClock, WorkerClock
 from server.joining import new_code
 from server.protocol import Protocol, TrialPlan
 from server.stage import Stage
@@ -96,6 +96,9 @@ class SessionSettings:
     """How long a page that went away mid-trial has to come back, s."""
     worker: str = ""
     """The name of the worker this server is (it leads the session ids), "" alone."""
+    clock: WorkerClock | None = None
+    """The clock that ticks every trial of the process together, or None: each trial ticks
+    on its session's thread (``herding serve --clock trial``)."""
     slots: threading.BoundedSemaphore | None = field(init=False, default=None)
 
     def __post_init__(self) -> None:
@@ -444,18 +447,28 @@ class Session(Stage):
         tag = f"session {self.id[:6]} trial {plan.index + 1}"
         clock = TrialClock(plan.block.config.dt, self.stats, tag)
 
-        def tick(k: int, scheduled_s: float, actual_s: float) -> None:
-            world = trial.tick(k, scheduled_s, actual_s, clock.origin)
-            with self._lock:
-                self._world = world
-            self._show(world)
-            if (k + 1) % _STATUS_EVERY == 0:
-                self.broadcast_status()
+        def tick(k: int, scheduled_s: float, actual_s: float) -> Callable[[], None]:
+            world = trial.tick(k)
+
+            def later() -> None:  # after the other trials' ticks of this moment
+                trial.write_frame(scheduled_s, actual_s, clock.origin)
+                with self._lock:
+                    self._world = world
+                self._show(world)
+                if (k + 1) % _STATUS_EVERY == 0:
+                    self.broadcast_status()
+            return later
+
+        def go_on() -> bool:
+            return (not trial.runner.done and self._abort is None and not self._stop.is_set()
+                    and not self._gone())
 
         failed = False
         try:
-            clock.run(tick, lambda: (not trial.runner.done and self._abort is None
-                                     and not self._stop.is_set() and not self._gone()))
+            if self.settings.clock is None:
+                clock.run(tick, go_on)
+            else:
+                self.settings.clock.play(clock, tick, go_on)
         except Exception as err:  # keep every frame so far; the trial ends as aborted
             log.exception("%s failed", tag)
             failed = True

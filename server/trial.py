@@ -94,6 +94,9 @@ class LiveTrial:
         self._rtts: list[tuple[int, float]] = []
         """Round trips (person, ms) measured since the last tick, to record with its frame."""
         self._rtt_lock = threading.Lock()
+        self._unwritten: tuple[int, list[tuple[int, Any]], WorldState, np.ndarray] | None = None
+        """The last tick (k, the inputs it applied by herder, the world, the commands), until
+        ``write_frame`` records it."""
 
     def note_rtt(self, person: int, ms: float) -> None:
         """A round trip of ``person``'s page, ms (from the network's thread): recorded by
@@ -127,24 +130,31 @@ class LiveTrial:
             self.writer.add_input(human.input.snapshot().to_record(0, h))
         return self.writer.partial_path
 
-    def tick(self, k: int, scheduled_s: float, actual_s: float, origin: float) -> WorldState:
-        """Tick k: apply and record the inputs that arrived, step the world, record frame
-        k + 1. scheduled_s, actual_s: the tick's times on the trial's clock, s; origin: that
-        clock's zero on ``time.perf_counter``, s."""
-        assert self.writer is not None
+    def tick(self, k: int) -> WorldState:
+        """Tick k: apply the inputs that arrived, step the world (to frame k + 1). Its
+        recording is ``write_frame``'s, next."""
+        events = [(h, e) for h, human in self.humans for e in human.drain()]
+        world, cmd = self.runner.tick()
+        self._unwritten = (k, events, world, cmd)
+        return world
+
+    def write_frame(self, scheduled_s: float, actual_s: float, origin: float) -> None:
+        """Record the last tick: the inputs it applied, the round trips noted since the one
+        before, and frame k + 1. scheduled_s, actual_s: the tick's times on the trial's clock,
+        s; origin: that clock's zero on ``time.perf_counter``, s."""
+        assert self.writer is not None and self._unwritten is not None
+        k, events, world, cmd = self._unwritten
+        self._unwritten = None
         try:
-            for h, human in self.humans:
-                for event in human.drain():
-                    self.writer.add_input(event.to_record(k, h, origin))
+            for h, event in events:
+                self.writer.add_input(event.to_record(k, h, origin))
             self._write_rtts(k)
-            world, cmd = self.runner.tick()
             self.writer.append((k + 1) * self.runner.config.dt, world.herder_pos[0],
                                world.target_pos[0], world.herder_vel[0], world.target_vel[0],
                                cmd[0], (scheduled_s, actual_s))
         except OSError as err:  # the trial cannot go on unrecorded: it ends here
             self.write_error = err
             raise
-        return world
 
     def finish(self, abort_reason: str | None, timing: dict[str, Any]) -> tuple[dict[str, Any],
                                                                               str | None]:
