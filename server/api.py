@@ -24,7 +24,7 @@ from server.coplay import CoPlay, coplay
 from server.messages import JoinRequest, SessionRequest
 from server.ratelimit import paced
 from server.session import ProtocolRun, Session
-from server.store import list_recordings, recording_path, recordings_csv
+from server.store import list_recordings, recording_path, recordings_csv, worker_holds
 
 __all__ = ["router"]
 
@@ -292,8 +292,13 @@ def api_recordings(state: State, format: Literal["json", "csv"] = "json") -> Any
     rows = list_recordings(folder)
     live = {w.resolve() for w in (s.writing for s in list(state.sessions.values()))
             if w is not None}
-    for row in rows:  # a trial still being written is not a cut-off one
-        if (folder / row["path"]).resolve() in live:
+    for row in rows:  # a trial still being written, here or by another live worker of the
+        # folder, is not a cut-off one
+        session = str(row["session"] or "")
+        if (folder / row["path"]).resolve() in live or (
+                row["path"].endswith(".partial") and row["status"] == "incomplete"
+                and not session.startswith(f"{state.options.worker}.")
+                and worker_holds(folder, session)):
             row["status"] = "recording"
     if format == "csv":
         return PlainTextResponse(recordings_csv(rows), media_type="text/csv")

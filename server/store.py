@@ -31,6 +31,7 @@ from herding.files import atomic_write_json, fsync_folder
 from herding.record import RecordingError
 from herding.salvage import salvage_partial
 from server.export import csv_table
+from server.ids import WORKER_NAME
 
 __all__ = [
     "CSV_COLUMNS",
@@ -44,6 +45,7 @@ __all__ = [
     "recordings_csv",
     "recover_partial",
     "recover_partials",
+    "worker_holds",
 ]
 
 CSV_COLUMNS = (
@@ -190,19 +192,36 @@ class FolderLock:
         self._files = []
 
 
+def _holder(path: Path) -> str | None:
+    """The pid a lock file names if a process holds it exclusively now, else None."""
+    with open(path, "a+", encoding="utf-8") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except OSError:
+            f.seek(0)
+            return f.read().strip() or "unknown"
+    return None
+
+
 def _worker_pids(folder: Path) -> str:
     """The pids of the servers whose workers hold ``folder`` (as their locked ``.lock-WORKER``
     files name them), comma-separated; "" if none does."""
     pids: list[str] = []
     for path in sorted(folder.glob(".lock-*")):
-        with open(path, "a+", encoding="utf-8") as f:
-            try:
-                fcntl.flock(f, fcntl.LOCK_SH | fcntl.LOCK_NB)
-            except OSError:
-                f.seek(0)
-                pid = f.read().strip() or "unknown"
-                pids += [] if pid in pids else [pid]
+        pid = _holder(path)
+        if pid is not None and pid not in pids:
+            pids.append(pid)
     return ", ".join(pids)
+
+
+def worker_holds(folder: Path, session: str) -> bool:
+    """Whether the worker whose session id ``session`` is (``WORKER.SECRET``) holds ``folder``
+    now: a partial recording of a live worker's session is a trial it is writing, not one a
+    crash cut off (a worker recovers its own cut-off trials when it starts)."""
+    worker = session.rpartition(".")[0]
+    if not WORKER_NAME.fullmatch(worker) or not (folder / f".lock-{worker}").is_file():
+        return False
+    return _holder(folder / f".lock-{worker}") is not None
 
 
 def _header_line(path: Path) -> bytes | None:

@@ -72,3 +72,32 @@ def test_participants_are_numbered_per_protocol_and_kept(tmp_path):
     (tmp_path / "participants.json").write_text("[1, 2]")
     with pytest.raises(OSError, match="participant register"):
         reg.number("p", "D")
+
+
+def test_another_live_workers_trial_is_listed_as_recording_not_incomplete(tmp_path, paper):
+    """Issue 21, item 6: with two workers, each listed the other's live trial (a partial
+    file it is not writing) as "incomplete"; a partial of a worker that holds the folder is
+    "recording" on every worker, and "incomplete" once that worker is gone."""
+    from server.api import api_recordings
+    from server.app import create_app
+    from server.store import FolderLock
+    from tests.serverkit import options
+
+    rec = tmp_path / "recordings"
+    other = FolderLock(rec, "b")  # worker b, alive, writing a trial
+    (rec / "P1").mkdir()
+    writer = RecordingWriter(rec / "P1" / "t.jsonl.gz", paper, 5, [{"name": "human"}] * 2,
+                             {"participant": "P1", "session": "b.secret01", "position": {}},
+                             flush_every=1)
+    writer.append(0.0, np.zeros((2, 2)), np.zeros((4, 2)), command=np.zeros((2, 2)),
+                  tick=(0.0, 0.0))
+    app = create_app(options(tmp_path, [], worker="a"))
+    try:
+        (row,) = api_recordings(app.state.coplay)
+        assert row.status == "recording" and row.path.endswith(".partial")
+        other.release()  # worker b died: its partial is a cut-off trial (b recovers it)
+        (row,) = api_recordings(app.state.coplay)
+        assert row.status == "incomplete"
+    finally:
+        writer.abandon()
+        app.state.coplay.close()
