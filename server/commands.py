@@ -96,9 +96,14 @@ def _serve_front(args: argparse.Namespace, workers: int, remote: list[str]) -> i
     preset(args.preset)
     for path in args.protocol or []:  # the workers check the pairings; the files are read now
         try:
-            load_protocol(path, check)
+            protocol = load_protocol(path, check)
         except ProtocolError as err:
             raise ValueError(str(err)) from None
+        if protocol.needs_second_person:  # each worker pairs the visits it holds
+            print(f"warning: study {protocol.name} has a human–human block: each of the "
+                  f"{workers + len(remote)} workers pairs only the participants whose visits "
+                  "it holds (a hash of their id), so fewer pairs form; serve it with "
+                  "--workers 1 (docs/study.md, Pairs of people)", file=sys.stderr)
     _serve_logging("front")
     token = args.token or os.environ.get("HERDING_TOKEN") or secrets.token_urlsafe(18)
     return run_front(
@@ -119,9 +124,6 @@ def _serve_one(args: argparse.Namespace) -> int:
 
     check, make, offered = _partner_tools()
     check(args.partner)
-    if args.partner == "human":
-        raise ValueError("--partner is quick play's agent; human–human play is chosen on the "
-                         "start page or in a protocol")
     preset(args.preset)
     protocols = []
     for path in args.protocol or []:
@@ -315,8 +317,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     se.add_argument("--port", type=int, default=8000,
                     help="port (default 8000; 0: a free one, printed)")
     se.add_argument("--partner", default="ts",
-                    help="quick play's default partner: ts, ad, dpmp, dpmp-coc, still or a model "
-                    ".zip (default ts)")
+                    help="quick play's default partner: ts, ad, dpmp, dpmp-coc, still, a model "
+                    ".zip, or human (a second person joins by the code the first one's page "
+                    "shows) (default ts)")
     se.add_argument("--trials", type=int, default=3, help="quick play's trials (default 3)")
     se.add_argument("--preset", default="paper", help="quick play's task preset (default paper)")
     se.add_argument("--protocol", action="append", metavar="FILE",

@@ -18,7 +18,9 @@ So however many addresses make sessions, a burst of them locks a real participan
 for ``IDLE_S`` and room is needed, or once they are done and nobody is connected. A study's
 sessions (made for its visits, ``server.study``) count against their participant's address
 like any other, and one between trials (``BETWEEN_TRIALS``) that nobody has been connected to
-for ``UNJOINED_S`` is closed, a session that ran trials too: its visit resumes from the disk.
+for ``UNJOINED_S`` is closed, a session that ran trials too: its visit resumes from the disk;
+a pair's (``server.pairs``) is closed so when one of its two people has been away that long
+(``PARTNER_GONE``), and the other waits for a partner again.
 """
 
 from __future__ import annotations
@@ -46,9 +48,9 @@ from server.session import GRACE_S, Session, SessionSettings
 from server.stage import EXPIRED, Stage
 from server.states import SessionState
 from server.store import FolderLock, Participants, check_writable, recover_partials
-from server.visit import StudyVisit
+from server.visit import PairVisits, StudyVisit
 
-__all__ = ["BETWEEN_TRIALS", "IDLE_S", "MAX_SESSIONS", "SWEEP_S", "UNJOINED_S",
+__all__ = ["BETWEEN_TRIALS", "IDLE_S", "MAX_SESSIONS", "PARTNER_GONE", "SWEEP_S", "UNJOINED_S",
            "UNSTARTED_PER_CLIENT", "UNSTARTED_S", "CoPlay", "ServerOptions", "coplay"]
 
 log = logging.getLogger("herding.server")
@@ -72,6 +74,10 @@ BETWEEN_TRIALS = (SessionState.WAITING, SessionState.READY, SessionState.FEEDBAC
 """A study's session in one of these states that nobody has been connected to for
 ``UNJOINED_S`` is closed (a visit's session that ran trials included): the visit is on disk,
 and its study link resumes it with a new session."""
+PARTNER_GONE = ("Your partner has not been in the game for a while. Going back to the study "
+                "page, which finds you a partner again…")
+"""Why a pair's session (``server.pairs``) is closed between trials when one of its people
+has been away ``UNJOINED_S``: the other goes back to their study link and waits again."""
 SWEEP_S = 5.0
 """How often expired sessions are looked for, s (also on every new session)."""
 
@@ -181,6 +187,9 @@ class CoPlay:
         if not isinstance(s, Session):
             return None
         connected = any(x.send for x in s.seats) or bool(s.watchers)
+        if isinstance(s.hooks, PairVisits) and s.state in BETWEEN_TRIALS \
+                and not all(x.send for x in s.seats) and now - s.last_activity > UNJOINED_S:
+            return PARTNER_GONE  # each visit is on disk: its link waits for a partner again
         if not _started(s):
             if not connected and now - s.last_activity > UNJOINED_S:
                 return "nobody came"
@@ -192,7 +201,7 @@ class CoPlay:
             return None
         if s.state == SessionState.DONE or (need_room and now - s.last_activity > IDLE_S):
             return "over"
-        if isinstance(s.hooks, StudyVisit) and s.state in BETWEEN_TRIALS \
+        if isinstance(s.hooks, (StudyVisit, PairVisits)) and s.state in BETWEEN_TRIALS \
                 and now - s.last_activity > UNJOINED_S:
             return "over"  # a study's: its visit is on disk, and its link makes a new one
         return None
@@ -310,7 +319,7 @@ class CoPlay:
         rotated: list[Session] = []
         with self._lock:
             aimed = [s for s in self.sessions.values() if isinstance(s, Session)
-                     and s.two_people and given is not None
+                     and s.two_people and s.by_code and given is not None
                      and joining.tag(s.code) == joining.tag(given)]
             found = [s for s in aimed if joining.matches(s.code, given or "")]
             if found:

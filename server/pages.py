@@ -24,7 +24,7 @@ from server.assets import web_dir
 from server.auth import Seated, experimenter, seated
 from server.coplay import CoPlay, coplay
 from server.plain import MESSAGES, plain_page
-from server.visit import ELSEWHERE, StudyVisit, cookie_name, study_link
+from server.visit import ELSEWHERE, PairVisits, StudyVisit, cookie_name, study_link
 
 __all__ = ["VISER_CLIENT", "WEB", "router"]
 
@@ -99,8 +99,10 @@ def experimenter_page() -> FileResponse:
 def play_page(request: Request, place: Annotated[Seated, Depends(seated)]) -> Any:
     session, seat = place
     hooks = getattr(session, "hooks", None)
-    if seat == 0 and isinstance(hooks, StudyVisit):  # a study's block: the visit's browser
-        refusal = _not_the_visits_browser(request, hooks)
+    visit = hooks if isinstance(hooks, StudyVisit) and seat == 0 \
+        else hooks.visits[seat] if isinstance(hooks, PairVisits) else None
+    if visit is not None:  # a study's block (a pair's: each seat's own): the visit's browser
+        refusal = _not_the_visits_browser(request, visit)
         if refusal is not None:
             return refusal
     key = session.seats[seat].key

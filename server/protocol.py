@@ -38,6 +38,10 @@ A protocol may also describe a participant's whole visit (``server/protocols/stu
                                         # visit page measures the round trip to the server
                                         # for about 5 s; a median over this, ms, turns the
                                         # participant away (told why, and to return the study)
+    pair_wait_s = 300                   # (default 300) a block with partner = "human": how
+                                        # long a participant waits there for another one, s
+    pair_timeout = "skip"               # then: "skip" the block (and its questions) and go
+                                        # on, or "end" the visit there (debrief and code)
 
     [[block.question]]                  # asked after the block it follows
     id = "humanlike"
@@ -84,6 +88,7 @@ from herding.config import PRESETS, ConfigError, TaskConfig, preset
 
 __all__ = [
     "MAX_INTERRUPTED",
+    "PAIR_WAIT_S",
     "PER_PARTICIPANT",
     "Block",
     "Protocol",
@@ -110,6 +115,8 @@ random hex digits, kept in their visit record), instead of one code for everyone
 MAX_INTERRUPTED = 2
 """The default ``max_interrupted``: interrupted trials a visit may have; one more ends it
 without the completion code."""
+PAIR_WAIT_S = 300.0
+"""The default ``pair_wait_s``: how long a participant waits for a partner, s."""
 
 
 class ProtocolError(ValueError):
@@ -205,6 +212,12 @@ class Visit:
     max_rtt_ms: float | None = None
     """The slowest median round trip to the server, ms, a visit's connection check (before
     its consent) lets through; None: no check."""
+    pair_wait_s: float = PAIR_WAIT_S
+    """How long a participant waits at a human–human block for a partner, s
+    (``server.pairs``)."""
+    pair_timeout: Literal["end", "skip"] = "skip"
+    """What a participant who waited ``pair_wait_s`` in vain does: skip the block (and its
+    questions) and go on, or end the visit there (its debrief, then its completion)."""
 
 
 @dataclass(frozen=True)
@@ -327,6 +340,8 @@ class ProtocolTable(BaseModel):
     interrupted: Literal["repeat", "skip"] = "skip"
     max_interrupted: Annotated[int, Field(ge=0, le=MAX_TRIALS)] = MAX_INTERRUPTED
     max_rtt_ms: Annotated[float, Field(gt=0, le=10_000, allow_inf_nan=False)] | None = None
+    pair_wait_s: Annotated[float, Field(ge=1, le=3600, allow_inf_nan=False)] = PAIR_WAIT_S
+    pair_timeout: Literal["end", "skip"] = "skip"
     block: Annotated[list[BlockTable], Field(min_length=1)]
 
 
@@ -438,7 +453,8 @@ def _visit(raw: ProtocolTable, source: str) -> Visit:
     pages = tuple(served(p) or "" for p in pages)
     files = tuple(n for n in (raw.consent, *raw.instructions, raw.debrief) if n)
     return Visit(consent, pages, debrief, raw.completion_code, raw.redirect, raw.interrupted,
-                 raw.max_interrupted, folder, files, raw.max_rtt_ms)
+                 raw.max_interrupted, folder, files, raw.max_rtt_ms,
+                 pair_wait_s=raw.pair_wait_s, pair_timeout=raw.pair_timeout)
 
 
 def parse_protocol(data: dict[str, Any], source: str,

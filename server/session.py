@@ -1,7 +1,8 @@
 """One co-play session: its people, its run through the protocol, and its state machine.
 
 A session belongs to one participant (and, for human–human blocks, a second person who joined
-by the session's code). It walks through the participant's trial plan in the states of
+by the session's code, or, for a study's pair, the participant it was paired with:
+``server.pairs``). It walks through the participant's trial plan in the states of
 ``server.states`` (waiting, ready, countdown, queued, running, feedback, done), each change
 checked against that module's table of transitions.
 
@@ -113,10 +114,12 @@ class Session(Stage):
 
     def __init__(self, protocol: Protocol, participant: str, participant_number: int,
                  settings: SessionSettings, plan: list[TrialPlan] | None = None,
-                 hooks: TrialHooks | None = None, after: str = "/end") -> None:
+                 hooks: TrialHooks | None = None, after: str = "/end",
+                 second: str | None = None) -> None:
         """plan: the trials to play (default: the participant's whole run of the protocol);
         hooks: told of each trial's start and end; after: where the pages go once every
-        trial is played (a path on this server)."""
+        trial is played (a path on this server); second: the second person, known from the
+        start (a study's pair: no join code)."""
         super().__init__(settings.worker)
         self.code = new_code()
         """The code by which a second person joins (human–human blocks), once
@@ -132,7 +135,10 @@ class Session(Stage):
         self.played: TrialPlan | None = None
         """The trial whose outcome is shown (the last one played)."""
         self.seats[0].participant = participant
-        self.two_people = protocol.needs_second_person
+        self.seats[1].participant = second
+        self.by_code = second is None
+        """Whether a second person joins by the code (not a study's pair)."""
+        self.two_people = any(p.block.partner == "human" for p in self.plan)
         self.state = S.WAITING
         self.trial_index = 0
         self.created = time.time()
@@ -261,7 +267,7 @@ class Session(Stage):
                 "away": sorted(self._away),
                 "waiting_for": [i for i in self.people_seats() if self.seats[i].send is None],
                 "ready": [i for i in self.people_seats() if self.seats[i].ready],
-                "code": self.code if self.two_people else None,
+                "code": self.code if self.two_people and self.by_code else None,
                 "outcome": self.last_outcome,
                 "notice": self.notice,
             }

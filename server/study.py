@@ -9,6 +9,8 @@
   with ``max_rtt_ms`` (``Studies.check``): ``CHECK_PINGS`` round trips, timed on the server's
   clock, the result written to the visit record before it is answered.
 - ``POST /api/study/{name}/consent``, ``POST /api/study/{name}/next``: answer a step.
+- ``POST /api/study/{name}/pair``: at a human–human block, wait for a partner, asked every
+  ``server.pairs.POLL_S`` (``server.pairs``: the waiting room, its timeout).
 - The experimenter (token): ``GET /api/studies`` (each study's links and visits),
   ``GET /api/studies/{name}/export.zip`` (recordings, visits, answers.csv, the protocol with
   its pages, the participant register) and ``POST /api/studies/{name}/visits/{id}/release``
@@ -59,6 +61,7 @@ from server.auth import experimenter
 from server.coplay import UNSTARTED_S, CoPlay
 from server.export import PLATFORM_IDS, answers_csv
 from server.pages import WEB
+from server.pairs import POLL_S, WaitingRoom, open_wait, pair
 from server.plain import plain_page
 from server.protocol import NAME_PATTERN, PER_PARTICIPANT, PICTURES, Protocol
 from server.ratelimit import MAX_CLIENTS, paced
@@ -70,6 +73,7 @@ from server.visit import (
     ELSEWHERE,
     SECRET,
     VISIT_COOKIE_S,
+    PairVisits,
     StudyVisit,
     VisitRecord,
     Visits,
@@ -120,9 +124,11 @@ class Studies:
         """The session last made for each visit, by (study, participant)."""
         self.arrivals: dict[str, deque[float]] = {}
         """When each client address made its recent new visits, monotonic s."""
-        self._making = threading.Lock()
-        """Guards the sessions (never taken with the visit records held: a session's thread
-        takes those while a closing session is waited for)."""
+        self.making = threading.Lock()
+        """Guards the sessions and the waiting room (never taken with the visit records
+        held: a session's thread takes those while a closing session is waited for)."""
+        self.room = WaitingRoom()
+        """Who waits for a partner at a human–human block (``server.pairs``)."""
         self._arrivals_lock = threading.Lock()
         self.checking: dict[tuple[str, str], tuple[RoundTrips, list[float]]] = {}
         """The connection checks under way, by (study, participant): their ids given out
@@ -255,18 +261,21 @@ class Studies:
                               limit_ms=done.limit_ms, pings=len(rtts), of=CHECK_PINGS)
 
     def live(self, visit: StudyVisit) -> Session | None:
-        """The session still playing (or showing the outcome of) the visit's current block."""
+        """The session still playing (or showing the outcome of) the visit's current block
+        (a pair's while neither visit has stopped)."""
         live = self.sessions.get((visit.record.study, visit.record.participant))
         if live is not None and live.id in self.state.sessions \
                 and live.state != SessionState.DONE and visit.step.kind == "play" \
-                and live.plan[0].block_position == visit.step.item:
+                and live.plan[0].block.name == visit.block_at(visit.step.item).block.name \
+                and not (isinstance(live.hooks, PairVisits)
+                         and any(v.record.stopped for v in live.hooks.visits)):
             return live
         return None
 
     def session(self, visit: StudyVisit, client: str) -> Session:
         """The live session playing the visit's current block, made (counted against the
         address ``client``, as every session is) if there is none."""
-        with self._making:
+        with self.making:
             live = self.live(visit)
             if live is not None:
                 return live
@@ -358,6 +367,14 @@ class NextRequest(BaseModel):
     answers: dict[_Id, int | str | None] = Field(default_factory=dict, max_length=50)
 
 
+class PairRequest(BaseModel):
+    """``POST /api/study/{name}/pair``: the participant waits for a partner."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    participant: _Id
+
+
 class ConnectionRequest(BaseModel):
     """``POST /api/study/{name}/connection``: a step of the connection check, with the echo
     of the id the last answer gave (at once), if it gave one."""
@@ -398,8 +415,8 @@ class QuestionView(BaseModel):
 class StepView(BaseModel):
     """Where the visit stands, and what its page shows."""
 
-    kind: Literal["connection", "consent", "page", "play", "questions", "debrief", "complete",
-                  "declined", "stopped"]
+    kind: Literal["connection", "consent", "page", "pair", "play", "questions", "debrief",
+                  "complete", "declined", "stopped"]
     step: int
     steps: int
     page: int | None = None
@@ -417,6 +434,12 @@ class StepView(BaseModel):
     median_ms: float | None = None
     """The median round trip, ms, of the last connection check, which turned the participant
     away ("connection"; None before the first check)."""
+    wait_s: float | None = None
+    """How much longer the participant waits for a partner at most, s ("pair")."""
+    poll_s: float | None = None
+    """How soon the page asks again, s ("pair")."""
+    notice: str | None = None
+    """What the participant is told above the step (their wait for a partner ran out)."""
 
 
 def _view(state: Studies, visit: StudyVisit, client: str) -> StepView:
@@ -449,17 +472,29 @@ def _view(state: Studies, visit: StudyVisit, client: str) -> StepView:
         out.questions = [QuestionView(id=q.id, text=q.text, kind=q.kind, points=q.points,
                                       low=q.low, high=q.high, required=q.required)
                          for q in block.questions]
+    elif step.kind == "play" and visit.block_at(step.item).block.partner == "human" \
+            and state.live(visit) is None:  # the pair is not made yet: wait (``pair``)
+        entry = open_wait(visit)
+        waited = time.time() - entry.waiting_unix if entry is not None else 0.0
+        out.kind, out.poll_s = "pair", 0.0  # the page asks at once, then every POLL_S
+        out.wait_s = round(max(0.0, protocol.visit.pair_wait_s - waited), 1)
     elif step.kind == "play":
-        session = state.session(visit, client)
-        key = session.seats[0].key
-        back = study_link(record.study, record.participant)
-        out.play_url = f"/play/{session.id}?" + urllib.parse.urlencode(
-            {"seat": 0, "key": key, "back": back})
+        _play(out, state.session(visit, client), visit)
     else:  # complete: the disk says so (``settle`` wrote it)
         code = protocol.visit.completion_code
         out.completion_code = record.completion_code if code == PER_PARTICIPANT else code
         out.redirect = protocol.visit.redirect
     return out
+
+
+def _play(out: StepView, session: Session, visit: StudyVisit) -> None:
+    """The play step's link: the participant's own seat of ``session`` (seat 1 for the
+    second of a pair), coming back to their own study link."""
+    record = visit.record
+    seat = next(i for i, s in enumerate(session.seats) if s.participant == record.participant)
+    back = study_link(record.study, record.participant)
+    out.play_url = f"/play/{session.id}?" + urllib.parse.urlencode(
+        {"seat": seat, "key": session.seats[seat].key, "back": back})
 
 
 def _secret(request: Request, name: str, participant: str) -> str | None:
@@ -532,6 +567,36 @@ def api_next(name: str, req: NextRequest, request: Request, state: StudiesDep) -
         except ValueError as err:
             raise HTTPException(422, str(err)) from None
         return _view(state, visit, _client(request))
+
+
+@router.post("/api/study/{name}/pair", responses=_refusals(403, 404, 409, 422, 429, 503, 507))
+def api_pair(name: str, req: PairRequest, request: Request, state: StudiesDep) -> StepView:
+    """At a human–human block, wait for a partner (``server.pairs``; the page asks every
+    ``poll_s``): the play step once paired, "pair" with the time left while waiting, or,
+    once the wait ran out, the step the visit went on to, with a ``notice`` saying so. 409
+    if the visit is not at such a block (the page then asks where it is); 403 if another
+    browser holds it."""
+    protocol = state.protocol(name)
+    client = _client(request)
+    with _disk():
+        visit = state.open(protocol, req.participant)
+        if visit.record.stopped is not None or visit.needs_check \
+                or visit.record.consent == "declined" or visit.step.kind != "play" \
+                or visit.block_at(visit.step.item).block.partner != "human":
+            raise HTTPException(409, "this step of the study is not played with a partner")
+        if not visit.owned_by(_secret(request, name, req.participant)):
+            raise HTTPException(403, ELSEWHERE)
+        got = pair(state, visit, client)
+        if isinstance(got, Session):
+            out = StepView(kind="play", step=visit.record.step, steps=len(visit.steps))
+            _play(out, got, visit)
+            return out
+        if isinstance(got, str):
+            view = _view(state, visit, client)
+            view.notice = got
+            return view
+        return StepView(kind="pair", step=visit.record.step, steps=len(visit.steps),
+                        wait_s=round(got, 1), poll_s=POLL_S)
 
 
 @router.post("/api/study/{name}/connection", responses=_refusals(404, 409, 422, 503, 507))

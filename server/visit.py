@@ -30,6 +30,13 @@ only once a check passed (``StudyVisit.needs_check``).
 A trial stopped because the participant's page stayed away longer than the grace period is
 *interrupted*: the protocol's ``interrupted`` says whether it is skipped or played again, and
 after ``max_interrupted`` of them the visit ends (``stopped``) without the completion code.
+
+A block with ``partner = "human"`` pairs the visit with another participant's
+(``server.pairs``): each wait for a partner, the pairing (the partner, the shared session and
+the seat) and a wait that ran out are kept in ``pairs`` (``PairEntry``), each written before
+it is answered, and each trial entry names the session that played it (``TrialEntry.session``,
+which the recordings' names hold): both people's records name the trials they shared. Their
+session's hooks are ``PairVisits``: every trial's start and end is written to both records.
 """
 
 from __future__ import annotations
@@ -55,8 +62,8 @@ from server.protocol import PER_PARTICIPANT, Protocol, TrialPlan
 from server.stage import EXPIRED, Stage
 from server.store import locked
 
-__all__ = ["ELSEWHERE", "MAX_CHECKS", "SECRET", "VISIT_COOKIE_S", "ConnectionCheck", "Step",
-           "StudyVisit", "TrialEntry",
+__all__ = ["ELSEWHERE", "MAX_CHECKS", "SECRET", "VISIT_COOKIE_S", "ConnectionCheck",
+           "PairEntry", "PairVisits", "Step", "StudyVisit", "TrialEntry",
            "VisitRecord", "Visits", "cookie_name", "new_secret", "secret_hash", "steps",
            "study_link", "visit_path"]
 
@@ -72,9 +79,10 @@ ELSEWHERE = ("This study was started in another browser or on another device, an
              "not used another browser, this one may be refusing cookies: allow them for "
              "this site, then tell the experimenter.)")
 """What a browser is told that opens a visit another browser holds."""
-LOST_SEAT_0 = "lost the connection to seat 0"
-"""How ``server.session`` begins the abort reason of a trial stopped because the participant's
-page (seat 0) stayed away longer than the grace period: an interrupted trial."""
+LOST_SEAT = "lost the connection to seat {seat} "
+"""How ``server.session`` begins the abort reason of a trial stopped because the page of the
+person on ``seat`` stayed away longer than the grace period: an interrupted trial of their
+visit."""
 
 
 def study_link(name: str, participant: str) -> str:
@@ -137,6 +145,24 @@ class TrialEntry(BaseModel):
     interrupted: bool = False
     """It was stopped because the participant's page stayed away longer than the grace
     period (it counts towards the protocol's ``max_interrupted``)."""
+    session: str | None = None
+    """The session that played it (a pair's is in both people's records; the recording's
+    name holds its first characters)."""
+
+
+class PairEntry(BaseModel):
+    """One wait for a partner at a human–human block, and how it ended: paired (the partner,
+    the session they share, this participant's seat in it) or run out (``unpaired_unix``)."""
+
+    block: str
+    waiting_unix: float
+    """When the participant began to wait, s since the epoch (the wait runs from here)."""
+    paired_unix: float | None = None
+    partner: str | None = None
+    session: str | None = None
+    seat: int | None = None
+    unpaired_unix: float | None = None
+    """When the wait ran out with no partner (the protocol's ``pair_timeout`` then)."""
 
 
 MAX_CHECKS = 20
@@ -189,6 +215,8 @@ class VisitRecord(BaseModel):
     """Why the visit ended without its completion code (too many interrupted trials)."""
     connection: list[ConnectionCheck] = Field(default_factory=list)
     """The connection checks before the consent (the latest ``MAX_CHECKS``), in order."""
+    pairs: list[PairEntry] = Field(default_factory=list)
+    """The waits for a partner at human–human blocks, in order."""
 
     @property
     def played(self) -> set[int]:
@@ -259,6 +287,8 @@ class StudyVisit:
         self.session: Stage | None = None
         """The session playing the visit's current block, if one is (its pages are closed
         when the visit stops)."""
+        self.seat = 0
+        """The participant's seat in that session (1: the second of a pair)."""
         self._plan: tuple[int, list[TrialPlan], list[Step]] | None = None
 
     def _made(self) -> tuple[int, list[TrialPlan], list[Step]]:
@@ -283,6 +313,10 @@ class StudyVisit:
     def step(self) -> Step:
         """Where the participant is now."""
         return self.steps[min(self.record.step, len(self.steps) - 1)]
+
+    def block_at(self, position: int) -> TrialPlan:
+        """The first trial of the block at ``position`` in the participant's order."""
+        return next(p for p in self.plan if p.block_position == position)
 
     def block_trials(self, position: int) -> list[TrialPlan]:
         """The trials of the block at ``position`` not yet played."""
@@ -398,8 +432,10 @@ class StudyVisit:
                 raise RuntimeError(f"the study has ended for you: {record.stopped}")
             if plan.index in record.played:
                 raise RuntimeError(f"trial {plan.index + 1} was played already")
-            record.trials.append(TrialEntry(index=plan.index, seed=plan.seed,
-                                            block=plan.block.name, started_unix=time.time()))
+            record.trials.append(TrialEntry(
+                index=plan.index, seed=plan.seed, block=plan.block.name,
+                started_unix=time.time(),
+                session=self.session.id if self.session is not None else None))
 
     def ended(self, plan: TrialPlan, outcome: dict[str, Any], again: bool) -> None:
         """Persist how the trial ended; past the protocol's ``max_interrupted`` interrupted
@@ -410,7 +446,8 @@ class StudyVisit:
             entry = next(t for t in reversed(record.trials) if t.index == plan.index)
             entry.ended = outcome.get("ended")
             entry.again = again
-            entry.interrupted = str(outcome.get("abort_reason") or "").startswith(LOST_SEAT_0)
+            entry.interrupted = str(outcome.get("abort_reason") or "").startswith(
+                LOST_SEAT.format(seat=self.seat))
             count = sum(t.interrupted for t in record.trials)
             if count > limit and record.stopped is None:
                 record.stopped = (f"{count} trials were stopped because your page was away "
@@ -418,3 +455,31 @@ class StudyVisit:
         if record.stopped is not None and self.session is not None:
             self.session.end_links(EXPIRED, "The study has ended. Going back to the study "
                                    "page…")
+
+
+class PairVisits:
+    """The ``server.session.TrialHooks`` of a pair's session: each trial's start and end is
+    written to both people's visits, first's then second's. The session plays seat 0's plan
+    (``first``); seat 1's trial is the one at the same place of the same block in their own
+    plan (its index may differ: the blocks may come in another order for them)."""
+
+    def __init__(self, first: StudyVisit, second: StudyVisit) -> None:
+        self.visits = (first, second)
+        """Seat 0's visit and seat 1's."""
+
+    @staticmethod
+    def _theirs(visit: StudyVisit, plan: TrialPlan) -> TrialPlan:
+        """The trial of ``visit``'s plan that is ``plan`` (same block, same place in it)."""
+        return next(p for p in visit.plan if p.block.name == plan.block.name
+                    and p.trial_in_block == plan.trial_in_block)
+
+    def started(self, plan: TrialPlan) -> None:
+        """Persist the trial as played in both visits before its first frame (OSError or
+        RuntimeError as ``StudyVisit.started``: then it does not start)."""
+        for visit in self.visits:
+            visit.started(self._theirs(visit, plan))
+
+    def ended(self, plan: TrialPlan, outcome: dict[str, Any], again: bool) -> None:
+        """Persist how the trial ended in both visits."""
+        for visit in self.visits:
+            visit.ended(self._theirs(visit, plan), outcome, again)

@@ -165,7 +165,8 @@ def test_two_people_play_together_in_two_pages(browser, tmp_path):
         start(first, base, "P01", "pair")
         wait_state(first, "waiting")
         code = first.evaluate("window.herding.status.code")
-        assert code and code in first.inner_text("#herding-panel")
+        said = first.inner_text("#herding-panel")
+        assert code and code in said and f"{base}/ and join" in said  # the address to type
 
         second = browser.new_page(viewport=VIEWPORT)
         second.goto(base + "/?fixedDpr=0.25")

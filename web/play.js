@@ -224,7 +224,8 @@
         `Replay of ${s.replay}. Space plays and pauses.`;
       label = s.state === "feedback" ? "Play again (Space)" : "Play (Space)";
     } else if (s.state === "waiting") {
-      text = s.code ? `Waiting for your partner. They join with code ${s.code} on the start page.`
+      text = s.code ? `Waiting for your partner. They open ${location.origin}/ and join with code ${s.code}.`
+        : (s.waiting_for || []).some((i) => i !== state.seat) ? "Waiting for your partner to open the game…"
         : "Waiting for the connection…";
       if (s.code && s.outcome) text = `Your partner has left. Waiting for them to come back (they rejoin with code ${s.code}).`;
     } else if (s.state === "ready") {
