@@ -8,11 +8,16 @@ with a ``"type"``:
 | ``hello`` | ``aspect`` (view width / height) | the page is up; sent on connect and resize |
 | ``key`` | ``key`` (up/down/left/right), ``down`` (bool), ``t`` | a game key went down or up |
 | ``pointer`` | ``x``, ``y`` (m, world frame, or both null), ``t`` | the pointer moved (or left) |
-| ``gamepad`` | ``x``, ``y`` (stick, −1..1, right/up positive), ``t`` | the stick moved |
+| ``gamepad`` | ``x``, ``y`` (stick, −1..1, world x/y positive), ``t`` | the stick moved |
 | ``release`` | ``t`` | everything let go (the page lost focus) |
 | ``start`` | | start the trial, or go on after feedback |
 | ``ping`` | ``t`` | answered with ``pong`` carrying the same ``t`` (and an ``id``, see below) |
 | ``echo`` | ``id`` | a pong's ``id`` sent straight back: the server times the round trip |
+
+Keys, the stick and the pointer are in the world's directions (+y up the field): a page that
+shows the field turned (a portrait view, ``server.scene.fit``) turns its keys and stick to the
+directions it shows. The server tells the page where its camera looks (``view``: height, fov,
+centre, up, and the colours' words of ``server.scene.COLOURS``).
 
 A play page pings once a second. The server's ``pong`` to a seat's ping carries, at most
 ``server.sockets.RTT_EVERY_S`` apart, a fresh random ``id``; the page echoes it at once, and

@@ -5,6 +5,11 @@ A protocol is a TOML file (example: ``server/protocols/example.toml``)::
     name = "ts-vs-dpmp"                 # letters, digits, - and _
     description = "Free text shown to the experimenter."
     order = "counterbalanced"           # or "fixed" (default)
+    devices = ["desktop", "phone"]      # (default ["desktop"]) what a study's visit admits:
+                                        # "desktop" (a computer, a laptop included),
+                                        # "tablet" (a touch screen, 600 px or more across
+                                        # its short side), "phone" (a smaller touch screen);
+                                        # another device is told so before the consent
 
     [[block]]
     name = "practice"
@@ -87,6 +92,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from herding.config import PRESETS, ConfigError, TaskConfig, preset
 
 __all__ = [
+    "DEVICES",
     "MAX_INTERRUPTED",
     "PAIR_WAIT_S",
     "PER_PARTICIPANT",
@@ -109,6 +115,11 @@ MAX_ANSWER_CHARS = 2000
 """The longest free-text answer, characters."""
 PICTURES = (".png", ".jpg", ".jpeg", ".gif", ".svg", ".webp")
 """The picture files a study's pages may show (beside the protocol file)."""
+Device = Literal["desktop", "tablet", "phone"]
+DEVICES: tuple[Device, ...] = ("desktop", "tablet", "phone")
+"""The kinds of device a protocol may admit (``devices``), as the visit page tells them apart
+(web/visit.html): a touch screen (a coarse pointer, or touch and no fine pointer) is a phone
+under 600 CSS px across its short side and a tablet otherwise; anything else a desktop."""
 PER_PARTICIPANT = "per-participant"
 """``completion_code = "per-participant"``: each participant gets a code of their own (10
 random hex digits, kept in their visit record), instead of one code for everyone."""
@@ -231,6 +242,8 @@ class Protocol:
     source: str = ""
     """Where it was read from (a file path), for messages and recordings."""
     visit: Visit = field(default_factory=Visit)
+    devices: tuple[Device, ...] = ("desktop",)
+    """The kinds of device a study's visit admits (``DEVICES``)."""
     partners: tuple[str, ...] = field(init=False)
 
     def __post_init__(self) -> None:
@@ -331,6 +344,8 @@ class ProtocolTable(BaseModel):
     name: _Name
     description: str = ""
     order: Literal["fixed", "counterbalanced"] = "fixed"
+    devices: Annotated[list[Device], Field(min_length=1)] = Field(
+        default_factory=lambda: ["desktop"])
     consent: _Page | None = None
     instructions: list[_Page] = Field(default_factory=list)
     debrief: _Page | None = None
@@ -469,7 +484,10 @@ def parse_protocol(data: dict[str, Any], source: str,
     names = [b.name for b in blocks]
     if len(set(names)) != len(names):
         raise _fail(source, "block", f"block names must differ, got {names}")
-    return Protocol(raw.name, blocks, raw.order, raw.description, source, _visit(raw, source))
+    if len(set(raw.devices)) != len(raw.devices):
+        raise _fail(source, "devices", f"each device at most once, got {raw.devices}")
+    return Protocol(raw.name, blocks, raw.order, raw.description, source, _visit(raw, source),
+                    tuple(raw.devices))
 
 
 def load_protocol(path: str | Path, check_partner: Callable[[str], None]) -> Protocol:

@@ -39,6 +39,7 @@ from server.auth import experimenter, seated
 from server.coplay import CoPlay, coplay
 from server.messages import INPUT_MESSAGES, parse_client_message
 from server.ratelimit import RATE_LIMIT
+from server.scene import colour_words
 from server.session import Session
 from server.stage import REPLACED, REPLACED_TEXT, Stage, page_tab
 
@@ -156,6 +157,7 @@ async def watch_socket(ws: WebSocket, sid: str,
     outbox = _Outbox(ws)
     session.watchers.add(outbox.send)
     outbox.put({**session.status(), "seat": None})
+    outbox.put({"type": "view", "colours": colour_words()})  # the words its display names
     try:
         while (raw := await ws.receive())["type"] != "websocket.disconnect":
             text = raw.get("text")

@@ -37,7 +37,7 @@ from server import ratelimit
 from server.clock import TickStats
 from server.ids import new_session_id
 from server.ratelimit import TokenBucket
-from server.scene import CAMERA_FOV, FieldView, camera_centre_y, camera_height
+from server.scene import CAMERA_FOV, FieldView, View, colour_words, fit
 from server.states import SessionState
 
 __all__ = ["EXPIRED", "REPLACED", "REPLACED_TEXT", "RETIRED_TABS", "VISER_RATE", "Seat", "Stage",
@@ -195,17 +195,20 @@ class Stage(ABC):
         with self._lock:
             for _, view_seat, view in self._views.values():
                 if view is not None and view_seat == seat:
-                    height = view.aim_camera(aspect)
+                    aimed = view.aim_camera(aspect)
                     if seat is not None:
-                        self._send_view(seat, height)
+                        self._send_view(seat, aimed)
 
-    def _send_view(self, seat: int, height: float) -> None:
-        """Tell the seat's page where its camera is, so it can map the pointer to the field."""
+    def _send_view(self, seat: int, view: View) -> None:
+        """Tell the seat's page where its camera is, so it can map the pointer to the field
+        (and the keys to the directions shown), and the colours' words, for its texts."""
         send = self.seats[seat].send
         if send is not None:
-            send({"type": "view", "fov": CAMERA_FOV, "height": height,
-                  "centre_y": camera_centre_y(height),
-                  "field": [self.config.field_width, self.config.field_height]})
+            send({"type": "view", "fov": CAMERA_FOV, "height": view.height,
+                  "centre": list(view.centre), "centre_y": view.centre[1],
+                  "up": list(view.up), "turned": view.turned,
+                  "field": [self.config.field_width, self.config.field_height],
+                  "colours": colour_words()})
 
     def attach_view(self, client: Any, seat: int | None) -> None:
         """A viser tab (client) shows this session, drawn for ``seat`` (None: a viewer)."""
@@ -234,7 +237,7 @@ class Stage(ABC):
             return
         self._views[client_id] = (client, seat, view)
         if seat is not None:
-            self._send_view(seat, camera_height(self.config, aspect))
+            self._send_view(seat, fit(self.config, aspect))
         self._show(self._world)
 
     def _show(self, world: WorldState | None) -> None:

@@ -9,6 +9,10 @@
   with ``max_rtt_ms`` (``Studies.check``): ``CHECK_PINGS`` round trips, timed on the server's
   clock, the result written to the visit record before it is answered.
 - ``POST /api/study/{name}/consent``, ``POST /api/study/{name}/next``: answer a step.
+  The visit page says what kind of device it runs on (``device``, ``server.protocol.DEVICES``)
+  with ``visit`` and ``consent``: a device the protocol's ``devices`` does not admit is told so
+  before the consent (a ``device`` step, ``device_refusal``), and its consent is refused (409),
+  nothing written; an accepted consent keeps the device in the visit record.
 - ``POST /api/study/{name}/pair``: at a human–human block, wait for a partner, asked every
   ``server.pairs.POLL_S`` (``server.pairs``: the waiting room, its timeout).
 - The experimenter (token): ``GET /api/studies`` (each study's links and visits),
@@ -63,7 +67,7 @@ from server.export import PLATFORM_IDS, answers_csv
 from server.pages import WEB
 from server.pairs import POLL_S, WaitingRoom, open_wait, pair
 from server.plain import plain_page
-from server.protocol import NAME_PATTERN, PER_PARTICIPANT, PICTURES, Protocol
+from server.protocol import NAME_PATTERN, PER_PARTICIPANT, PICTURES, Device, Protocol
 from server.ratelimit import MAX_CLIENTS, paced
 from server.session import Session
 from server.sockets import RTT_EVERY_S, RTT_TIMEOUT_S, RoundTrips
@@ -200,11 +204,14 @@ class Studies:
                                     "tell the experimenter")
             times.append(now)
 
-    def consent(self, visit: StudyVisit, accept: bool, secret: str | None) -> None:
-        """Accept (the participant gets their number, and the visit is bound to this
-        browser) or decline (only that is kept, bound to this browser); saved first. A visit
-        another browser declined is this browser's to answer afresh. 403 for a visit another
-        browser holds, or a browser without the cookie; 409 if consent was answered."""
+    def consent(self, visit: StudyVisit, accept: bool, secret: str | None,
+                device: Device | None = None) -> None:
+        """Accept (the participant gets their number, the visit is bound to this browser and
+        keeps the ``device`` the page said it runs on) or decline (only that is kept, bound to
+        this browser); saved first. A visit another browser declined is this browser's to
+        answer afresh. 403 for a visit another browser holds, or a browser without the
+        cookie; 409 if consent was answered, or is given on a device the protocol does not
+        admit (nothing is written)."""
         with visit.change() as record:
             if record.consent == "declined" and not visit.owned_by(secret):
                 visit.record = record = _reopened(record, record.platform)
@@ -216,8 +223,11 @@ class Studies:
                 raise HTTPException(409, "the connection check comes first")
             if secret is None:
                 raise HTTPException(403, NO_COOKIES)
+            if accept and device is not None and device not in visit.protocol.devices:
+                raise HTTPException(409, device_refusal(device, visit.protocol.devices))
             if accept:
                 record.consent = "accepted"
+                record.device = device
                 record.owner = secret_hash(secret)
                 record.number = self.state.participants.number(record.study, record.participant)
                 record.step += 1
@@ -345,6 +355,8 @@ class VisitRequest(BaseModel):
     platform: dict[Annotated[str, Field(max_length=32)],
                    Annotated[str, Field(max_length=128)]] = Field(default_factory=dict,
                                                                   max_length=4)
+    device: Device | None = None
+    """The kind of device the page runs on, as it tells (None: not said, not checked)."""
 
 
 class ConsentRequest(BaseModel):
@@ -354,6 +366,8 @@ class ConsentRequest(BaseModel):
 
     participant: _Id
     accept: bool
+    device: Device | None = None
+    """The kind of device the page runs on, as it tells (None: not said, not checked)."""
 
 
 class NextRequest(BaseModel):
@@ -415,8 +429,8 @@ class QuestionView(BaseModel):
 class StepView(BaseModel):
     """Where the visit stands, and what its page shows."""
 
-    kind: Literal["connection", "consent", "page", "pair", "play", "questions", "debrief",
-                  "complete", "declined", "stopped"]
+    kind: Literal["connection", "consent", "device", "page", "pair", "play", "questions",
+                  "debrief", "complete", "declined", "stopped"]
     step: int
     steps: int
     page: int | None = None
@@ -428,7 +442,10 @@ class StepView(BaseModel):
     completion_code: str | None = None
     redirect: str | None = None
     message: str | None = None
-    """Why the visit ended without its completion code ("stopped")."""
+    """Why the visit ended without its completion code ("stopped"), or why it cannot begin
+    on this device ("device")."""
+    devices: list[str] = Field(default_factory=list)
+    """The kinds of device the study admits ("device")."""
     limit_ms: float | None = None
     """The connection check's limit, ms ("connection")."""
     median_ms: float | None = None
@@ -442,9 +459,26 @@ class StepView(BaseModel):
     """What the participant is told above the step (their wait for a partner ran out)."""
 
 
-def _view(state: Studies, visit: StudyVisit, client: str) -> StepView:
+DEVICE_WORDS = {"desktop": "a computer (a desktop or a laptop)", "tablet": "a tablet",
+                "phone": "a phone"}
+"""How the pages name each kind of device."""
+
+
+def device_refusal(device: str, devices: tuple[Device, ...]) -> str:
+    """What a participant on a ``device`` the study does not admit is told, in plain words."""
+    words = [DEVICE_WORDS[d] for d in devices]
+    needs = words[0] if len(words) == 1 else ", ".join(words[:-1]) + " or " + words[-1]
+    return (f"This study cannot be done on {DEVICE_WORDS.get(device, 'this device')}: the game "
+            f"needs {needs}. Please open the same study link there. Nothing has been recorded "
+            "about you, and you have not agreed to anything yet. If you cannot, please return "
+            "the study (on Prolific: \"Return submission\") or close this tab.")
+
+
+def _view(state: Studies, visit: StudyVisit, client: str,
+          device: Device | None = None) -> StepView:
     """What the visit's page shows now (a block played to its end since the last look is
-    passed, and saved, first)."""
+    passed, and saved, first); a page on a ``device`` the study does not admit is told so,
+    before the consent."""
     if visit.record.consent != "declined" and state.live(visit) is None:
         visit.settle()
     record, protocol = visit.record, visit.protocol
@@ -453,6 +487,11 @@ def _view(state: Studies, visit: StudyVisit, client: str) -> StepView:
         return StepView(kind="declined", step=record.step, steps=steps)
     if record.stopped is not None:
         return StepView(kind="stopped", step=record.step, steps=steps, message=record.stopped)
+    if device is not None and device not in protocol.devices and record.consent is None \
+            and record.step == 0:
+        return StepView(kind="device", step=record.step, steps=steps,
+                        devices=list(protocol.devices),
+                        message=device_refusal(device, protocol.devices))
     if visit.needs_check:
         last = record.connection[-1] if record.connection else None
         return StepView(kind="connection", step=record.step, steps=steps,
@@ -534,7 +573,7 @@ def api_visit(name: str, req: VisitRequest, request: Request, response: Response
     with _disk():
         visit = state.arrive(protocol, req.participant, platform, secret, client)
         try:
-            view = _view(state, visit, client)
+            view = _view(state, visit, client, req.device)
         except HTTPException as err:  # the visit is this browser's all the same
             raise HTTPException(err.status_code, err.detail,
                                 {**(err.headers or {}), "set-cookie": cookie}) from None
@@ -549,8 +588,8 @@ def api_consent(name: str, req: ConsentRequest, request: Request,
     protocol = state.protocol(name)
     with _disk():
         visit = state.open(protocol, req.participant)
-        state.consent(visit, req.accept, _secret(request, name, req.participant))
-        return _view(state, visit, _client(request))
+        state.consent(visit, req.accept, _secret(request, name, req.participant), req.device)
+        return _view(state, visit, _client(request), req.device)
 
 
 @router.post("/api/study/{name}/next", responses=_refusals(403, 404, 422, 503, 507))

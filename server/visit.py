@@ -189,6 +189,9 @@ class VisitRecord(BaseModel):
     study: str
     participant: str
     consent: Literal["accepted", "declined"] | None = None
+    device: str | None = None
+    """The kind of device the visit page said it ran on when consent was given
+    (``server.protocol.DEVICES``; None: not said)."""
     platform: dict[str, str] = Field(default_factory=dict)
     """The crowd platform's ids from the link (e.g. STUDY_ID, SESSION_ID)."""
     number: int | None = None

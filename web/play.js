@@ -8,6 +8,10 @@
 // opens a session goes back to the study link it came from (?back=), or says so in plain words.
 // It pings once a second; the server's pong may carry an id, echoed at once, by which the
 // server times the round trip on its own clock (and records it in a running trial).
+// On a touch screen (a coarse pointer) its texts speak of touching, not of keys; on a view
+// taller than wide (a phone held upright) the server turns the field a quarter turn, and the
+// keys, the stick and the pointer follow the view ("view": up, centre). The colours' words
+// come from the server (server/scene.py's COLOURS), so the texts name what is drawn.
 (function () {
   "use strict";
   const params = new URLSearchParams(location.search);
@@ -36,12 +40,16 @@
   const CAMERA_KEYS = new Set(["KeyQ", "KeyE", "KeyR", "KeyF", "PageUp", "PageDown", "ShiftLeft",
     "ShiftRight", "ControlLeft", "ControlRight"]);
   const GAMEPAD_EPS = 0.01;
+  // A touch screen: a coarse primary pointer, or touch with no fine pointer at all.
+  const touch = matchMedia("(pointer: coarse)").matches ||
+    (navigator.maxTouchPoints > 0 && !matchMedia("(any-pointer: fine)").matches);
 
   const state = {
     seat, tab, status: null, view: null, connected: false, sent: 0, errors: [], ended: null,
     heldCodes: new Set(), heldDirections: new Set(),
     pointerDown: false, stick: [0, 0], lastPong: null, gone: false, retries: 0,
     rtt: null, pongs: 0,  // the last round trip as this page timed it, ms; pongs received
+    touch,
   };
   window.herding = state;  // for the experimenter's console and the browser tests
 
@@ -56,9 +64,21 @@
   }
 
   // ---------------------------------------------------------------- keyboard
+  // The view's up and right, as world directions (the field may be shown turned).
+  function axes() {
+    const up = (state.view && state.view.up) || [0, 1];
+    return { up, right: [up[1], -up[0]] };
+  }
+  const SCREEN = { up: [0, 1], down: [0, -1], left: [-1, 0], right: [1, 0] };
+  function worldDirection(d) {  // a direction on the screen, as the world's (the key sent)
+    const { up, right } = axes();
+    const [sx, sy] = SCREEN[d];
+    const w = [sx * right[0] + sy * up[0], sx * right[1] + sy * up[1]];
+    return Object.keys(SCREEN).find((k) => SCREEN[k][0] === Math.round(w[0]) && SCREEN[k][1] === Math.round(w[1]));
+  }
   function directionsFrom(codes) {
     const out = new Set();
-    codes.forEach((c) => out.add(DIRECTION[c]));
+    codes.forEach((c) => out.add(worldDirection(DIRECTION[c])));
     return out;
   }
   function updateKeys() {
@@ -104,7 +124,10 @@
     const ny = 1 - ((e.clientY - r.top) / r.height) * 2;
     const halfH = v.height * Math.tan(v.fov / 2);
     const clamp = (x) => Math.max(-10, Math.min(10, x));
-    return [clamp(nx * halfH * (r.width / r.height)), clamp(ny * halfH + (v.centre_y || 0))];
+    const sx = nx * halfH * (r.width / r.height), sy = ny * halfH;
+    const { up, right } = axes();
+    const c = v.centre || [0, v.centre_y || 0];
+    return [clamp(c[0] + sx * right[0] + sy * up[0]), clamp(c[1] + sx * right[1] + sy * up[1])];
   }
   let pendingPointer = null;
   function sendPointer() {
@@ -145,8 +168,10 @@
     const pads = navigator.getGamepads ? navigator.getGamepads() : [];
     const pad = Array.from(pads || []).find((p) => p && p.connected);
     if (!pad || pad.axes.length < 2) return;
-    const x = Math.max(-1, Math.min(1, pad.axes[0]));
-    const y = Math.max(-1, Math.min(1, -pad.axes[1]));
+    const sx = Math.max(-1, Math.min(1, pad.axes[0]));
+    const sy = Math.max(-1, Math.min(1, -pad.axes[1]));
+    const { up, right } = axes();  // the stick moves the herder as the view shows it
+    const x = sx * right[0] + sy * up[0], y = sx * right[1] + sy * up[1];
     if (Math.abs(x - state.stick[0]) > GAMEPAD_EPS || Math.abs(y - state.stick[1]) > GAMEPAD_EPS) {
       state.stick = [x, y];
       send({ type: "gamepad", x, y, t: stamp() });
@@ -166,7 +191,11 @@
   button.id = "herding-start";
   button.addEventListener("click", () => send({ type: "start" }));
   panel.append(panelText, button);
-  function mount() { document.body.append(hud, panel); render(); }
+  function mount() {
+    document.body.classList.toggle("herding-touch", touch);
+    document.body.append(hud, panel);
+    render();
+  }
   if (document.body) mount(); else document.addEventListener("DOMContentLoaded", mount);
 
   function fmt(x, digits = 1) { return (typeof x === "number") ? x.toFixed(digits) : "–"; }
@@ -176,6 +205,20 @@
       o.success ? `Well done: all targets held in ${fmt(o.completion_time_s)} s.` :
       o.ended === "aborted" ? "This trial was stopped." : "Time is up: the targets were not held long enough.";
   }
+  // The display: one span per field (data-field), each kept whole, wrapping between them.
+  function setHud(parts) {
+    hud.replaceChildren();
+    parts.forEach(([field, text], i) => {
+      if (i) hud.append("  ·  ");
+      const span = document.createElement("span");
+      span.dataset.field = field;
+      span.textContent = text;
+      hud.append(span);
+    });
+  }
+  // The colours' words (server/scene.py's COLOURS), once the server has sent them.
+  function colour(role) { return (state.view && state.view.colours && state.view.colours[role]) || ""; }
+  const key = (name) => (touch ? "" : ` (${name})`);  // a key's name, where there are keys
   function say(text, label) {
     panel.hidden = false;
     panelText.textContent = text;
@@ -186,43 +229,45 @@
     const s = state.status;
     const conn = state.connected ? "● connected" : "○ connection lost: reconnecting…";
     if (state.ended) {  // replaced by a newer page, or the session expired: nothing to retry
-      hud.textContent = "This page is no longer active";
+      setHud([["page", "This page is no longer active"]]);
       say(state.ended);
       return;
     }
     if (state.gone) {
-      hud.textContent = "Link not valid";
+      setHud([["page", "Link not valid"]]);
       say("This game's link is no longer valid: its session has ended. If you are taking part in a study, open the study link you were given again.");
       return;
     }
     if (!state.connected && s && s.state !== "done") {
-      hud.textContent = conn;
+      setHud([["connection", conn]]);
       say("The connection to the server was lost. Reconnecting automatically… Please keep this tab open.");
       return;
     }
-    if (!s) { hud.textContent = conn; say("Connecting…"); return; }
-    const parts = [`Trial ${s.trial} of ${s.of}${s.practice ? " (practice)" : ""}`];
+    if (!s) { setHud([["connection", conn]]); say("Connecting…"); return; }
+    const parts = [["trial", `Trial ${s.trial} of ${s.of}${s.practice ? " (practice)" : ""}`]];
     if (s.time_left_s !== undefined) {
-      parts.push(`Time left ${fmt(s.time_left_s)} s`);
-      parts.push(`Inside ${s.inside}/${s.targets}`);
-      parts.push(`Held ${fmt(s.hold_s)} / ${fmt(s.hold_goal_s, 0)} s`);
+      parts.push(["time", `Time left ${fmt(s.time_left_s)} s`]);
+      parts.push(["inside", `Inside ${s.inside}/${s.targets}`]);
+      parts.push(["held", `Held ${fmt(s.hold_s)} / ${fmt(s.hold_goal_s, 0)} s`]);
     }
-    parts.push(conn);
-    hud.textContent = parts.join("  ·  ");
+    parts.push(["connection", conn]);
+    setHud(parts);
     let text = "";
     let label = "";
     if (watching) {
-      const who = s.partner === "human" ? "ringed blue: the two people"
-        : `ringed blue: the person  ·  orange: the agent (${s.partner || "–"})`;
-      hud.textContent = `Watching: ${s.state}  ·  ${who}  ·  ` + parts.join("  ·  ");
+      const marked = `ringed ${colour("you")}`;
+      const who = s.partner === "human" ? [["who", `${marked}: the two people`]]
+        : [["who", `${marked}: the person`], ["agent", `${colour("partner")}: the agent (${s.partner || "–"})`]];
+      setHud([["watching", `Watching: ${s.state}`], ...who, ...parts]);
       panel.hidden = true;
       return;
     }
     if (s.replay) {
-      hud.textContent = `Replay of ${s.replay}  ·  frame ${s.frame + 1} of ${s.frames}  ·  ` + parts.slice(1).join("  ·  ");
-      text = s.state === "feedback" ? "End of the recording. Space plays it again." :
-        `Replay of ${s.replay}. Space plays and pauses.`;
-      label = s.state === "feedback" ? "Play again (Space)" : "Play (Space)";
+      setHud([["replay", `Replay of ${s.replay}`], ["frame", `frame ${s.frame + 1} of ${s.frames}`], ...parts.slice(1)]);
+      const play = touch ? "The button plays" : "Space plays";
+      text = s.state === "feedback" ? `End of the recording. ${play} it again.` :
+        `Replay of ${s.replay}. ${play} and pauses.`;
+      label = (s.state === "feedback" ? "Play again" : "Play") + key("Space");
     } else if (s.state === "waiting") {
       text = s.code ? `Waiting for your partner. They open ${location.origin}/ and join with code ${s.code}.`
         : (s.waiting_for || []).some((i) => i !== state.seat) ? "Waiting for your partner to open the game…"
@@ -231,17 +276,19 @@
     } else if (s.state === "ready") {
       const other = s.ready && s.ready.length && !s.ready.includes(state.seat) ? " Your partner is ready." : "";
       const mine = s.ready && s.ready.includes(state.seat);
-      text = mine ? "Waiting for your partner to start…" : `Trial ${s.trial} of ${s.of}${s.practice ? " (practice)" : ""}. ` +
-        `Your herder is the blue one with the black ring. Move it with W A S D or the arrow keys, by holding the mouse on the field, ` +
-        `or with a gamepad. Bring all targets into the green circle and keep them there.${other}`;
-      label = mine ? "" : "Start (Space)";
+      text = mine ? "Waiting for your partner to start…" : !colour("you") ? "Connecting…" : `Trial ${s.trial} of ${s.of}${s.practice ? " (practice)" : ""}. ` +
+        `Your herder is the ${colour("you")} one with the ${colour("ring")} ring. ` +
+        (touch ? "Move it by touching the field and keeping your finger on it: your herder follows your finger. "
+          : "Move it with W A S D or the arrow keys, by holding the mouse on the field, or with a gamepad. ") +
+        `Bring all targets into the ${colour("region")} circle and keep them there.${other}`;
+      label = mine ? "" : "Start" + key("Space");
     } else if (s.state === "queued") {
       text = s.notice || "Waiting for a free place on the server…";
     } else if (s.state === "countdown") {
       text = "Get ready…";
     } else if (s.state === "feedback") {
       text = outcomeText(s.outcome);
-      label = s.last ? "Go on (Space)" : "Next trial (Space)";
+      label = (s.last ? "Go on" : "Next trial") + key("Space");
     } else if (s.state === "done") {
       text = `${outcomeText(s.outcome)} That was the last trial of this part. Going on…`;
       if (!state.leaving) { state.leaving = true; setTimeout(() => { location.href = back || (state.seat === 0 && s.after) || "/end"; }, 2500); }
@@ -267,6 +314,8 @@
   let lastAspect = 0;
   function reportView() {
     const a = aspect();
+    // the layout follows the same shape the server fits the camera to (server/scene.py's fit)
+    if (document.body) document.body.classList.toggle("herding-portrait", a < 1);
     if (Math.abs(a - lastAspect) > 0.01 * a) { lastAspect = a; send({ type: "hello", aspect: a }); }
   }
   function connect() {
@@ -277,7 +326,7 @@
     ws.onmessage = (ev) => {
       const msg = JSON.parse(ev.data);
       if (msg.type === "status") { state.status = msg; render(); }
-      else if (msg.type === "view") state.view = msg;
+      else if (msg.type === "view") { state.view = msg; render(); }
       else if (msg.type === "pong") {
         if (msg.id) send({ type: "echo", id: msg.id });  // at once: the server times it
         state.lastPong = msg;
