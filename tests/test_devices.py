@@ -230,22 +230,7 @@ def test_a_phone_plays_on_a_layout_that_fits_in_the_declared_colours(phone, live
     phone.wait_for_function("window.herding.status.state === 'running' && "
                             "document.querySelector('#herding-hud [data-field=held]')",
                             timeout=60e3)
-    boxes = phone.evaluate("""() => {
-      const hud = document.getElementById('herding-hud'), box = (e) => {
-        const r = e.getBoundingClientRect();
-        return {left: r.left, right: r.right, top: r.top, bottom: r.bottom}; };
-      return {hud: box(hud), clipped: hud.scrollHeight > hud.clientHeight + 1 ||
-                hud.scrollWidth > hud.clientWidth + 1,
-              fields: Object.fromEntries([...hud.querySelectorAll('span')].map(
-                (s) => [s.dataset.field, box(s)]))}; }""")
-    assert set(boxes["fields"]) == {"trial", "time", "inside", "held", "connection"}
-    assert not boxes["clipped"], boxes
-    hud = boxes["hud"]
-    assert hud["left"] >= 0 and hud["right"] <= 390 and hud["top"] >= 0
-    assert hud["bottom"] <= top * 844 + 1, hud  # above the field
-    for name, b in boxes["fields"].items():
-        assert b["left"] >= hud["left"] - 0.5 and b["right"] <= hud["right"] + 0.5, name
-        assert b["top"] >= hud["top"] - 0.5 and b["bottom"] <= hud["bottom"] + 0.5, name
+    _status_fields_whole(phone, 390, 844, top)
     _shot(phone, "devices-phone-play")
 
     # a press on the turned field steers to the point under it
@@ -261,6 +246,46 @@ def test_a_phone_plays_on_a_layout_that_fits_in_the_declared_colours(phone, live
     wait_until(pressed, "the pointer at the pressed point")
     phone.mouse.up()
     live_session.close()
+
+
+def test_a_phone_held_sideways_shows_every_status_field_whole(browser, live):
+    base, _, app = live
+    context = browser.new_context(**{**PHONE, "viewport": {"width": 844, "height": 390}})
+    page = context.new_page()
+    session = start_session(base, participant="PH5", protocol="short")
+    page.goto(base + session["play_url"] + "&fixedDpr=0.25")
+    page.wait_for_function("window.herding && window.herding.status && window.herding.status"
+                           ".state === 'ready' && window.herding.view", timeout=60e3)
+    assert not page.evaluate("window.herding.view.turned")
+    page.tap("#herding-start")
+    page.wait_for_function("window.herding.status.state === 'running' && "
+                           "document.querySelector('#herding-hud [data-field=held]')",
+                           timeout=60e3)
+    _status_fields_whole(page, 844, 390, TOP_BAND)
+    _shot(page, "devices-phone-sideways-play")
+    app.state.coplay.sessions[session["id"]].close()
+    context.close()
+
+
+def _status_fields_whole(page: Page, width: int, height: int, band: float) -> None:
+    """Every field of the status bar shows whole: inside the bar, the bar not clipped, inside
+    the view and above the field (within the top ``band`` of the view's height)."""
+    boxes = page.evaluate("""() => {
+      const hud = document.getElementById('herding-hud'), box = (e) => {
+        const r = e.getBoundingClientRect();
+        return {left: r.left, right: r.right, top: r.top, bottom: r.bottom}; };
+      return {hud: box(hud), clipped: hud.scrollHeight > hud.clientHeight + 1 ||
+                hud.scrollWidth > hud.clientWidth + 1,
+              fields: Object.fromEntries([...hud.querySelectorAll('span')].map(
+                (s) => [s.dataset.field, box(s)]))}; }""")
+    assert set(boxes["fields"]) == {"trial", "time", "inside", "held", "connection"}
+    assert not boxes["clipped"], boxes
+    hud = boxes["hud"]
+    assert hud["left"] >= 0 and hud["right"] <= width and hud["top"] >= 0
+    assert hud["bottom"] <= band * height + 1, hud  # above the field
+    for name, b in boxes["fields"].items():
+        assert b["left"] >= hud["left"] - 0.5 and b["right"] <= hud["right"] + 0.5, name
+        assert b["top"] >= hud["top"] - 0.5 and b["bottom"] <= hud["bottom"] + 0.5, name
 
 
 def test_the_questionnaire_scale_stays_in_one_row_on_a_phone(phone, live):
