@@ -511,8 +511,8 @@ class Session(Stage):
                 s.ready = False
         if self.hooks is not None:
             self.hooks.ended(plan, outcome, again)
-        log.info("session %s: trial %d/%d %s (%s)", self.id[:6], plan.index + 1,
-                 len(self.plan), outcome["ended"], trial.path.name)
+        log.info("session %s: trial %d of %d %s (%s)", self.id[:6], plan.index + 1,
+                 plan.total, outcome["ended"], trial.path.name)  # of the whole run
         self.broadcast_status()
 
 
