@@ -6,7 +6,7 @@
 For each batch size B it times ``step`` over a number of frames (physics alone, herders still),
 then the same loop with two controllers reading the state every frame, and reports
 world-frames/s = B × frames / seconds, once with the numpy code (the reference, "numpy") and
-once with the compiled kernels (``herding.kernels``, "numba"), side by side in the same run,
+once with the compiled kernels (``herding.jit``, "numba"), side by side in the same run,
 with their ratio. The controllers: none, ``dpmp``, ``dpmp-coc`` (its default cube=product,
 θ̇·θ̇·θ̇) and ``dpmp-coc`` with cube=power (θ̇³ by numpy's power, what recordings made before
 the choice existed hold). The
@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from herding import kernels
+from herding import jit
 from herding.config import preset
 from herding.dynamics import step
 from herding.rollout import command
@@ -99,13 +99,13 @@ def main() -> int:
     parser.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     args = parser.parse_args()
     frames = 50 if args.quick else 300
-    paths = ["numpy", "numba"] if kernels.available() else ["numpy"]
+    paths = ["numpy", "numba"] if jit.available() else ["numpy"]
 
     print(f"python {platform.python_version()}, numpy {np.__version__}, "
           f"{platform.machine()}, frames per timing: {frames}, kernels: {', '.join(paths)}, "
           f"load average at start: {load()}")
-    if kernels.available():  # compile (or load the cached compiled code) before timing
-        with kernels.use("numba"):
+    if jit.available():  # compile (or load the cached compiled code) before timing
+        with jit.use("numba"):
             for model, params in MODELS.values():
                 batched_fps(4, 2, model, params)
     rows = []
@@ -115,13 +115,13 @@ def main() -> int:
     print("-" * len(header))
     for label in args.models:
         model, params = MODELS[label]
-        with kernels.use("numpy"):
+        with jit.use("numpy"):
             baseline = per_world_fps(8, max(frames // 6, 10), model, params)
         for b in args.batches:
             n = frames if b <= 1024 else max(frames // 3, 20)
             fps = {}
             for path in paths:
-                with kernels.use(path):
+                with jit.use(path):
                     fps[path] = batched_fps(b, n, model, params)
             new = fps.get("numba")
             rows.append({"batch": b, "controllers": label, "world_frames_per_s": fps["numpy"],
@@ -137,7 +137,7 @@ def main() -> int:
     if not args.no_eval:
         for model in ("dpmp", "dpmp-coc"):
             for path in paths:
-                with kernels.use(path):
+                with jit.use(path):
                     r = evaluate_pair((model, model), preset("paper"), list(range(1000, 1060)))
                 evals.setdefault(model, {})[path] = r.wall_s
                 print(f"60 trials × 90 s, {model} pair, {path}: {r.wall_s:.2f} s wall "

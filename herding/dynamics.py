@@ -18,8 +18,9 @@ Per step, in this order (MODEL.md §2):
 
 Worlds that are done do not change. ``step`` is pure: it returns a new state.
 
-With numba installed the same step runs as one compiled loop over the worlds
-(``herding.kernels``), bit for bit the same; this numpy code is the reference.
+With numba installed the same step runs as one compiled loop over the worlds (``_physics``,
+at the end of this module; ``herding.jit``), bit for bit the same; this numpy code is the
+reference.
 """
 
 from __future__ import annotations
@@ -28,11 +29,11 @@ from functools import lru_cache
 
 import numpy as np
 
-from herding import kernels
 from herding.config import TaskConfig
+from herding.jit import active, ensure, jit, on_warm_up
 from herding.measures import inside
-from herding.rng import uniform
-from herding.world import WorldState, where
+from herding.rng import STREAMS, uniform, uniform_row
+from herding.world import WorldState, blank, where
 
 __all__ = ["clean_command", "containment", "step"]
 
@@ -164,7 +165,7 @@ def containment(
     first reached ``config.success_frames`` (−1 before), done is the time limit reached (or
     success, with ``end_on_success``). The one definition of containment over time: ``step``
     uses it, and so does the in-page replay of a recording (the compiled step of
-    ``herding.kernels`` computes the same, bit for bit).
+    ``_physics`` computes the same, bit for bit).
     """
     hold = np.where(np.all(inside(target_pos, config), -1), hold + 1, 0)
     first = (success_frame < 0) & (hold >= config.success_frames)
@@ -184,8 +185,8 @@ def step(state: WorldState, command: np.ndarray, config: TaskConfig) -> WorldSta
     """
     if command.shape != state.herder_pos.shape:
         raise ValueError(f"command has shape {command.shape}, expected {state.herder_pos.shape}")
-    if kernels.active() == "numba" and _kernel_dtypes(state, command):
-        return kernels.physics_step(state, command, config)
+    if active() == "numba" and _kernel_dtypes(state, command):
+        return _compiled_step(state, command, config)
     dt = config.dt
     live = ~state.done
 
@@ -261,3 +262,213 @@ def step(state: WorldState, command: np.ndarray, config: TaskConfig) -> WorldSta
     )
     return new if live.all() else where(live, new, state)
 
+
+# ------------------------------------------------------------------ the kernel (numba)
+# ``step`` as one compiled loop over the worlds: the same operations in the same order, per
+# world, so the same bits (``tests/test_kernels.py``).
+@jit
+def _clip(vx: float, vy: float, limit: float, limit_sq: float) -> tuple[float, float]:
+    n2 = vx * vx + vy * vy
+    if n2 <= limit_sq:  # numpy's scale is limit / sqrt(limit²) = 1.0 exactly: x · 1.0 = x
+        return vx, vy
+    scale = limit / np.sqrt(max(n2, limit_sq))
+    return vx * scale, vy * scale
+
+
+@jit
+def _physics(tp: np.ndarray, tv: np.ndarray, tf: np.ndarray, hp: np.ndarray, hv: np.ndarray,
+             cmd: np.ndarray, frame: np.ndarray, hold: np.ndarray, sf: np.ndarray,
+             done: np.ndarray, seed: np.ndarray, orders: np.ndarray, sizes: np.ndarray,
+             p: np.ndarray, flags: np.ndarray) -> tuple[np.ndarray, ...]:
+    """One step of every world (``step``); returns the new arrays."""
+    (dt, vmax_h, lim_hx, lim_hy, dc, dc_sq, g_rep, f_rep, amp, f_walk, gain, vmax_t,
+     diameter, d_sq, lim_tx, lim_ty, region_x, region_y, inside_sq) = (
+        p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10], p[11], p[12],
+        p[13], p[14], p[15], p[16], p[17], p[18])
+    contacts, passes, success_frames, trial_frames, end_on_success = (
+        flags[0], flags[1], flags[2], flags[3], flags[4])
+    stream = np.uint64(flags[5])
+    b, t = tp.shape[0], tp.shape[1]
+    ntp = np.empty_like(tp)
+    ntv = np.empty_like(tv)
+    ntf = np.empty_like(tf)
+    nhp = np.empty_like(hp)
+    nhv = np.empty_like(hp)
+    nframe = np.empty_like(frame)
+    nhold = np.empty_like(hold)
+    nsf = np.empty_like(sf)
+    ndone = np.empty_like(done)
+    u = np.empty(2 * t)
+    px = np.empty(t)
+    py = np.empty(t)
+    vx = np.empty(t)
+    vy = np.empty(t)
+    near = np.empty(t, dtype=np.bool_)
+    fwx = np.empty(t)
+    fwy = np.empty(t)
+    lim_h = (lim_hx, lim_hy)
+    vmax_t_sq = vmax_t * vmax_t
+    f_rep_sq = f_rep * f_rep
+    f_walk_sq = f_walk * f_walk
+    for w in range(b):
+        if done[w]:
+            ntp[w] = tp[w]
+            ntv[w] = tv[w]
+            ntf[w] = tf[w]
+            nhp[w] = hp[w]
+            nhv[w] = hv[w]
+            nframe[w], nhold[w], nsf[w], ndone[w] = frame[w], hold[w], sf[w], done[w]
+            continue
+        # 1. Herders.
+        for j in range(2):
+            for a in range(2):
+                c = cmd[w, j, a]
+                if not np.isfinite(c):
+                    c = 0.0
+                c = max(min(c, vmax_h), -vmax_h)
+                q = hp[w, j, a] + c * dt
+                q = max(min(q, lim_h[a]), -lim_h[a])
+                nhp[w, j, a] = q
+                nhv[w, j, a] = (q - hp[w, j, a]) / dt
+        # 2. Targets.
+        uniform_row(seed[w], stream, np.uint64(frame[w]), u)
+        for i in range(t):
+            tx, ty = tp[w, i, 0], tp[w, i, 1]
+            rx = 0.0
+            ry = 0.0
+            nr = False
+            for j in range(2):
+                dx = tx - hp[w, j, 0]
+                dy = ty - hp[w, j, 1]
+                d2 = max(dx * dx + dy * dy, 1e-12)
+                wgt = dc / d2 if d2 < dc_sq else 0.0
+                rx += dx * wgt
+                ry += dy * wgt
+                nr = nr or d2 < dc_sq
+            frx, fry = _clip(g_rep * rx, g_rep * ry, f_rep, f_rep_sq)
+            fwx[i], fwy[i] = _clip(tf[w, i, 0] + (u[2 * i] - 0.5) * amp,
+                                   tf[w, i, 1] + (u[2 * i + 1] - 0.5) * amp, f_walk, f_walk_sq)
+            near[i] = nr
+            fx = frx if nr else fwx[i]
+            fy = fry if nr else fwy[i]
+            vx[i], vy[i] = _clip(tv[w, i, 0] + gain * fx, tv[w, i, 1] + gain * fy, vmax_t,
+                                 vmax_t_sq)
+            px[i] = tx + vx[i] * dt
+            py[i] = ty + vy[i] * dt
+        # 3. Contacts: one matching of disjoint pairs at a time.
+        if contacts:
+            for _ in range(passes):
+                overlap = False
+                for i in range(t):
+                    for k in range(i + 1, t):
+                        dx = px[i] - px[k]
+                        dy = py[i] - py[k]
+                        if dx * dx + dy * dy < d_sq:
+                            overlap = True
+                if not overlap:
+                    break
+                for rnd in range(sizes.shape[0]):
+                    m = sizes[rnd]
+                    for q in range(m):
+                        i = orders[rnd, q]
+                        k = orders[rnd, m + q]
+                        ddx = px[i] - px[k]
+                        ddy = py[i] - py[k]
+                        d2 = ddx * ddx + ddy * ddy
+                        if not d2 < d_sq:
+                            continue
+                        if d2 > 1e-24:
+                            d = np.sqrt(d2)
+                            nx = ddx / d
+                            ny = ddy / d
+                        else:
+                            d = 1.0
+                            nx = 1.0
+                            ny = 0.0
+                        push = 0.5 * (diameter - d)
+                        vn = (vx[i] - vx[k]) * nx + (vy[i] - vy[k]) * ny
+                        dv = 0.5 * vn if vn < 0.0 else 0.0
+                        px[i] += push * nx
+                        px[k] -= push * nx
+                        py[i] += push * ny
+                        py[k] -= push * ny
+                        vx[i] -= dv * nx
+                        vx[k] += dv * nx
+                        vy[i] -= dv * ny
+                        vy[k] += dv * ny
+            for i in range(t):
+                vx[i], vy[i] = _clip(vx[i], vy[i], vmax_t, vmax_t_sq)
+        # 4. Walls; 5. containment.
+        all_in = True
+        for i in range(t):
+            if (px[i] > lim_tx and vx[i] > 0.0) or (px[i] < -lim_tx and vx[i] < 0.0):
+                vx[i] = 0.0
+            px[i] = max(min(px[i], lim_tx), -lim_tx)
+            if (py[i] > lim_ty and vy[i] > 0.0) or (py[i] < -lim_ty and vy[i] < 0.0):
+                vy[i] = 0.0
+            py[i] = max(min(py[i], lim_ty), -lim_ty)
+            ntp[w, i, 0] = px[i]
+            ntp[w, i, 1] = py[i]
+            ntv[w, i, 0] = vx[i]
+            ntv[w, i, 1] = vy[i]
+            ntf[w, i, 0] = 0.0 if near[i] else fwx[i]
+            ntf[w, i, 1] = 0.0 if near[i] else fwy[i]
+            ex = px[i] - region_x
+            ey = py[i] - region_y
+            all_in = all_in and ex * ex + ey * ey <= inside_sq
+        h = hold[w] + 1 if all_in else 0
+        f = frame[w] + 1
+        s = f if (sf[w] < 0 and h >= success_frames) else sf[w]
+        nhold[w], nframe[w], nsf[w] = h, f, s
+        ndone[w] = f >= trial_frames or (end_on_success != 0 and s >= 0)
+    return ntp, ntv, ntf, nhp, nhv, nframe, nhold, nsf, ndone
+
+
+@lru_cache(maxsize=64)
+def _physics_constants(
+    config: TaskConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The step's numbers for ``config``, computed as ``step`` computes them."""
+    c = config
+    lim = np.array([c.half_width, c.half_height]) - c.herder_radius
+    p = np.array([
+        c.dt, c.herder_max_speed, lim[0], lim[1], c.repulsion_distance,
+        c.repulsion_distance * c.repulsion_distance, c.repulsion_gain, c.repulsion_force_max,
+        2.0 * c.random_step * c.random_scale, c.random_force_max,
+        c.rolling_factor * c.force_scale * c.dt * c.dt, c.target_max_speed, c.target_diameter,
+        c.target_diameter * c.target_diameter, c.half_width - c.target_radius,
+        c.half_height - c.target_radius, c.region_x, c.region_y, c.inside_radius**2,
+    ], dtype=np.float64)
+    flags = np.array([c.contact_model == "inelastic", c.contact_iterations, c.success_frames,
+                      c.trial_frames, c.end_on_success, STREAMS["target_noise"]],
+                     dtype=np.int64)
+    rounds = _matchings(c.n_targets)
+    width = max(1, max(len(o) for o, _ in rounds))
+    orders = np.zeros((len(rounds), width), dtype=np.int64)
+    sizes = np.zeros(len(rounds), dtype=np.int64)
+    for r, (order, m) in enumerate(rounds):
+        orders[r, : len(order)] = order
+        sizes[r] = m
+    return p, flags, orders, sizes
+
+
+def _compiled_step(state: WorldState, command: np.ndarray, config: TaskConfig) -> WorldState:
+    """``step`` by the compiled kernel (the caller checks the dtypes)."""
+    ensure()
+    p, flags, orders, sizes = _physics_constants(config)
+    c = np.ascontiguousarray
+    out = _physics(
+        c(state.target_pos), c(state.target_vel), c(state.target_force), c(state.herder_pos),
+        c(state.herder_vel), c(command), c(state.frame), c(state.hold), c(state.success_frame),
+        c(state.done), c(state.seed), orders, sizes, p, flags,
+    )
+    ntp, ntv, ntf, nhp, nhv, nframe, nhold, nsf, ndone = out
+    return WorldState(target_pos=ntp, target_vel=ntv, target_force=ntf, herder_pos=nhp,
+                      herder_vel=nhv, frame=nframe, hold=nhold, success_frame=nsf, done=ndone,
+                      seed=state.seed)
+
+
+@on_warm_up
+def _warm_physics() -> None:
+    config = TaskConfig()
+    _compiled_step(blank(config), np.zeros((1, 2, 2)), config)

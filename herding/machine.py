@@ -2,7 +2,7 @@
 
 What decides a driver's last bits: the CPU (model and instruction-set flags), numpy's SIMD
 dispatch (the baseline it was built for, the extensions it found and any the environment
-disabled), the BLAS numpy links, the kernel path (``herding.kernels``: numpy or numba, and
+disabled), the BLAS numpy links, the kernel path (``herding.jit``: numpy or numba, and
 numba's version) and, added by ``policies`` where a network runs, torch's version and its CPU
 capability. ``herding replay --check`` says which of these differ between the recording and
 the machine checking it.
@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from herding import kernels
+from herding import jit
 
 __all__ = ["ARITHMETIC_KEYS", "describe", "differences"]
 
@@ -86,7 +86,7 @@ def _base() -> tuple[tuple[str, Any], ...]:
 def describe(**extra: Any) -> dict[str, Any]:
     """This machine as a recording's header records it (JSON-native); ``extra`` adds what a
     layer above knows (``policies.netmath.torch_platform``)."""
-    return {**dict(_base()), "kernel": kernels.active(), **extra}
+    return {**dict(_base()), "kernel": jit.active(), **extra}
 
 
 ARITHMETIC_KEYS = ("machine", "cpu", "cpu_flags", "numpy", "numpy_simd", "blas", "numba",

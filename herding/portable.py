@@ -31,7 +31,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from herding import kernels
+from herding.jit import jit
 
 __all__ = [
     "NATIVE",
@@ -255,9 +255,9 @@ PORTABLE = Math("portable", sin, cos, atan2, exp, log1p, tanh)
 
 
 # ------------------------------------------------------------------ scalar kernels (numba)
-# The same operations in the same order on one float, for compiled loops (``herding.kernels``:
+# The same operations in the same order on one float, for compiled loops (``herding.jit``:
 # no fastmath, so no fused multiply-add): bit for bit the array functions above.
-@kernels.jit
+@jit
 def _horner_scalar(z: float, coefficients: tuple[float, ...]) -> float:
     n = len(coefficients)
     acc = coefficients[n - 1]
@@ -266,7 +266,7 @@ def _horner_scalar(z: float, coefficients: tuple[float, ...]) -> float:
     return acc
 
 
-@kernels.jit
+@jit
 def _sin_cos_scalar(x: float) -> tuple[float, float, float]:
     n = np.rint(x * _TWO_OVER_PI)
     r = (((x - n * _PIO2_1) - n * _PIO2_2) - n * _PIO2_3) - n * _PIO2_3T
@@ -276,7 +276,7 @@ def _sin_cos_scalar(x: float) -> tuple[float, float, float]:
     return s, c, n - 4.0 * np.floor(n / 4.0)  # n mod 4, exact for these integers
 
 
-@kernels.jit
+@jit
 def sin_scalar(x: float) -> float:
     """``sin`` of one float (compiled with the kernels)."""
     if not np.isfinite(x):
@@ -285,7 +285,7 @@ def sin_scalar(x: float) -> float:
     return s if q == 0.0 else c if q == 1.0 else -s if q == 2.0 else -c
 
 
-@kernels.jit
+@jit
 def cos_scalar(x: float) -> float:
     """``cos`` of one float (compiled with the kernels)."""
     if not np.isfinite(x):

@@ -3,7 +3,8 @@
 A trial's randomness is keyed by its seed and the frame number, never by a shared generator's
 position, so a trial draws the same numbers whether it runs alone, inside a batch of any size or
 under any driver. The hash is SplitMix64's finaliser applied to a combined key; every operation
-is a vectorised uint64 operation, so a batch needs no per-world Python loop.
+is a vectorised uint64 operation, so a batch needs no per-world Python loop. ``uniform_row``
+is the same for one world, compiled (``herding.jit``) for the kernels' loops.
 """
 
 from __future__ import annotations
@@ -13,7 +14,9 @@ from typing import cast
 
 import numpy as np
 
-__all__ = ["STREAMS", "as_seeds", "uniform"]
+from herding.jit import jit
+
+__all__ = ["STREAMS", "as_seeds", "uniform", "uniform_row"]
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _M1 = np.uint64(0xBF58476D1CE4E5B9)
@@ -72,3 +75,32 @@ def uniform(seeds: np.ndarray, stream: str, counter: np.ndarray | int, n: int) -
     out[:, half:] = (bits & _LOW32).astype(np.float64)
     out *= _TO_UNIT
     return out[:, :n] if n % 2 else out
+
+
+# ------------------------------------------------------------------ the kernel (numba)
+# The same hash for one world, in wrapping uint64 scalar arithmetic: bit for bit ``uniform``.
+@jit
+def _mix_word(z: np.uint64) -> np.uint64:
+    z = (z ^ (z >> _S30)) * _M1
+    z = (z ^ (z >> _S27)) * _M2
+    return z ^ (z >> _S31)
+
+
+@jit
+def uniform_row(seed: np.uint64, stream: np.uint64, counter: np.uint64, out: np.ndarray) -> None:
+    """One world's row of ``uniform`` into out (n,), for compiled loops: seed and counter are
+    uint64 scalars, stream is the number ``STREAMS[name]``."""
+    n = out.shape[0]
+    key = _mix_word(seed * _GOLDEN + stream)
+    key = _mix_word(key ^ (counter * _M2 + _GOLDEN))
+    half = (n + 1) // 2
+    if half == 1:
+        out[0] = np.float64(key >> _S32) * _TO_UNIT
+        if n > 1:
+            out[1] = np.float64(key & _LOW32) * _TO_UNIT
+        return
+    for i in range(half):
+        bits = _mix_word(key + np.uint64(i + 1) * _GOLDEN)
+        out[i] = np.float64(bits >> _S32) * _TO_UNIT
+        if half + i < n:
+            out[half + i] = np.float64(bits & _LOW32) * _TO_UNIT

@@ -12,11 +12,11 @@ from typing import cast
 
 import numpy as np
 
-from herding import kernels
 from herding.config import TaskConfig
+from herding.jit import warm_up
 from herding.rng import as_seeds, uniform
 
-__all__ = ["WorldState", "reset", "where"]
+__all__ = ["WorldState", "blank", "reset", "where"]
 
 _SPAWN_ROUNDS = 16  # candidate spawns drawn per world; the first without overlaps is used
 
@@ -85,8 +85,9 @@ def _spawn_targets(config: TaskConfig, seeds: np.ndarray) -> np.ndarray:
     return cast(np.ndarray, cand[np.arange(b), pick])
 
 
-def _blank(config: TaskConfig) -> WorldState:
-    """One world at its start with the targets in a row (no spawn): a tiny input for kernels."""
+def blank(config: TaskConfig) -> WorldState:
+    """One world at its start with the targets in a row (no spawn): a tiny input on which a
+    module of compiled kernels warms them up (``herding.jit.warm_up``)."""
     t = config.n_targets
     pos = np.stack([np.linspace(-0.3, 0.3, t), np.full(t, 0.2)], -1)[None]
     return WorldState(
@@ -103,10 +104,10 @@ def reset(config: TaskConfig, seeds: int | np.ndarray | Sequence[int]) -> WorldS
 
     Herder 0 starts at (0, −herder_start_y), herder 1 at (0, +herder_start_y); the targets
     spawn per ``config.spawn_layout``. Seeds are non-negative integers. With the compiled
-    kernels, the first reset of a process compiles them (``herding.kernels.warm_up``), so that
+    kernels, the first reset of a process compiles them (``herding.jit.warm_up``), so that
     no trial's first step does.
     """
-    kernels.warm_up()
+    warm_up()
     s = as_seeds(seeds)
     b, t = s.shape[0], config.n_targets
     herders = np.array([[0.0, -config.herder_start_y], [0.0, config.herder_start_y]])

@@ -47,7 +47,7 @@ from typing import Any, cast
 
 import numpy as np
 
-from herding import kernels
+from herding import jit
 from herding.config import TaskConfig
 from herding.dynamics import step
 from herding.measures import MEASURES, pooled, trial_measures, wasserstein
@@ -665,7 +665,7 @@ def fit(
         + (f": {settings.holdout_pair}" if settings.holdout_pair else "")
         + f"), {len(novices)} novice trials as the yardstick; "
         f"{settings.popsize} candidates × {settings.trials} trials a generation, "
-        f"{settings.generations} generations; kernel {kernels.active()}; "
+        f"{settings.generations} generations; kernel {jit.active()}; "
         f"load average {_load_average()}")
     while st["generation"] < settings.generations:
         t0 = time.perf_counter()
@@ -757,7 +757,7 @@ def fit(
         "chosen": chosen, "scores": scores, "history": st["history"],
         "at_range_edge": at_range_edge({"fit": {"params": best}}, space),
         "wall_s": wall, "fit_wall_s": st["wall_s"], "score_wall_s": score_wall,
-        "kernel": kernels.active(), "sha256": sha, "started_unix": started,
+        "kernel": jit.active(), "sha256": sha, "started_unix": started,
         "load_average_end": _load_average(),
     }
     (out / "fit.json").write_text(json.dumps(summary, indent=2) + "\n")

@@ -24,8 +24,8 @@ from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from herding import kernels
-from policies import fast  # noqa: F401 (registers the DPMP's kernels, warmed at startup)
+from herding import jit
+from policies import dpmp  # noqa: F401 (registers the DPMP's kernels, warmed at startup)
 from server import api, pages, relay, sockets, study
 from server.auth import experimenter
 from server.coplay import SWEEP_S, CoPlay, ServerOptions
@@ -50,7 +50,7 @@ def create_app(options: ServerOptions) -> FastAPI:
         # The world's and the DPMP's kernels are compiled (or loaded from numba's cache)
         # before the server answers: a first trial that compiled them (seconds on a fresh
         # install) would hold up its request and fall behind its first ticks.
-        await asyncio.to_thread(kernels.warm_up)
+        await asyncio.to_thread(jit.warm_up)
         sweeper = asyncio.create_task(sweep())
         yield
         sweeper.cancel()

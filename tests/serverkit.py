@@ -186,7 +186,7 @@ class Player:
 
 def start_session(base: str, **body: Any) -> dict[str, Any]:
     """A new session, started as the experimenter does (quick play, or a protocol). The
-    process's first session may compile the world's kernels (``herding.kernels``): up to a
+    process's first session may compile the world's kernels (``herding.jit``): up to a
     minute on a busy machine."""
     status, data = request(base, "/api/sessions", {"participant": "P1", **body}, token=TOKEN,
                            timeout=60)

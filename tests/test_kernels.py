@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from herding import kernels
+from herding import jit
 from herding.config import preset
 from herding.dynamics import step
 from herding.rollout import run
@@ -21,14 +21,14 @@ from policies.dpmp import DPMP
 from policies.registry import make
 
 ROOT = Path(__file__).resolve().parents[1]
-needs_numba = pytest.mark.skipif(not kernels.available(), reason="numba is not installed")
+needs_numba = pytest.mark.skipif(not jit.available(), reason="numba is not installed")
 
 
 def _both(fn):
     """fn() under each kernel: (numpy's result, numba's result)."""
     out = []
     for name in ("numpy", "numba"):
-        with kernels.use(name):
+        with jit.use(name):
             out.append(fn())
     return out
 
@@ -128,7 +128,7 @@ def test_a_description_rebuilds_its_arithmetic():
 
 def test_use_rejects_unknown_kernels():
     with pytest.raises(ValueError, match="unknown kernel"):
-        with kernels.use("cuda"):
+        with jit.use("cuda"):
             pass
 
 
@@ -137,15 +137,15 @@ import json, sys
 import numpy as np
 import herding, herding.dynamics, policies.dpmp
 imported_early = "numba" in sys.modules
-from herding import kernels
+from herding import jit
 from herding.config import preset
 from herding.rollout import run
 from policies.registry import make
 r = run(preset("paper", trial_length_s=3.0), np.arange(4),
         [make("dpmp-coc", cube="product"), make("dpmp")])
-from policies import fast
-print(json.dumps({"kernel": kernels.active(), "numba": "numba" in sys.modules,
-                  "early": imported_early, "compiled": type(fast._coc_substeps).__name__,
+print(json.dumps({"kernel": jit.active(), "numba": "numba" in sys.modules,
+                  "early": imported_early,
+                  "compiled": type(policies.dpmp._coc_substeps).__name__,
                   "pos": r.herder_pos[-1].tolist(), "targets": r.target_pos[-1].tolist()}))
 """
 
@@ -164,11 +164,49 @@ def test_without_numba_the_numpy_path_runs_and_gives_the_same_trial():
     forced = _child({"HERDING_KERNEL": "numpy"})
     assert forced["kernel"] == "numpy" and not forced["numba"]
     assert absent["pos"] == forced["pos"] and absent["targets"] == forced["targets"]
-    if kernels.available():
+    if jit.available():
         fast = _child({"HERDING_KERNEL": "numba"})
         assert fast["kernel"] == "numba" and fast["compiled"] == "CPUDispatcher"
         assert not fast["early"], "importing the world imports numba only when a kernel runs"
         assert fast["pos"] == forced["pos"] and fast["targets"] == forced["targets"]
+
+
+_WARM = """
+import json, sys
+import numpy as np
+import policies.dpmp
+from herding import jit
+from herding.config import preset
+from herding.rollout import run
+from policies.registry import make
+
+
+def compiled():
+    return {f"{m}.{n}": len(getattr(sys.modules[m], n).signatures) for m, n, _ in jit._KERNELS}
+
+
+jit.warm_up()
+warm = compiled()
+for pair in ([make("dpmp"), make("dpmp-coc")],
+             [make("dpmp-coc", cube="power"), make("dpmp-coc", arithmetic="portable")]):
+    run(preset("paper", trial_length_s=1.0), np.arange(3), pair)
+after = compiled()
+print(json.dumps({"warm": sorted(k for k, n in warm.items() if n),
+                  "compiled_in_a_trial": sorted(k for k in after if after[k] != warm[k])}))
+"""
+
+
+@needs_numba
+def test_the_warm_ups_compile_every_kernel_a_trial_runs():
+    """The world and ``policies.dpmp`` each register their own warm-up (the server runs them
+    before it answers): after ``warm_up`` no trial of either DPMP compiles a kernel."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "HERDING_KERNEL": "numba"}
+    out = subprocess.run([sys.executable, "-c", _WARM], env=env, cwd=ROOT, capture_output=True,
+                         text=True, timeout=300, check=True)
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert result["compiled_in_a_trial"] == []
+    assert {"herding.dynamics._physics", "policies.selection._select",
+            "policies.dpmp._coc_substeps", "policies.dpmp._finish"} <= set(result["warm"])
 
 
 @pytest.mark.parametrize("name", ["dpmp", "dpmp-coc", "human-fit", "ts", "ts-fit", "ad"])

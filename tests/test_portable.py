@@ -153,14 +153,14 @@ def test_an_unknown_arithmetic_is_a_clear_error():
 
 _TRIAL = """
 import hashlib
-from herding import kernels
+from herding import jit
 from herding.config import preset
 from herding.rollout import run
 from policies import registry
 cfg = preset("paper", trial_length_s=8.0)
 pair = [registry.make("dpmp-coc", arithmetic="portable"), registry.make("ts")]
 out = run(cfg, [3, 4], pair)
-print(kernels.active(), hashlib.sha256(out.herder_pos.tobytes() + out.target_pos.tobytes())
+print(jit.active(), hashlib.sha256(out.herder_pos.tobytes() + out.target_pos.tobytes())
       .hexdigest())
 """
 

@@ -62,7 +62,7 @@ def test_a_recording_reruns_closed_loop_bit_for_bit_on_its_own_platform(path):
 _CHILD = """
 import json, sys
 from pathlib import Path
-from herding import kernels
+from herding import jit
 from herding.record import read_trial
 from policies import registry
 from policies.netmath import describe_platform
