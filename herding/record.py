@@ -15,11 +15,11 @@ File format, version 1: UTF-8 JSON Lines, gzip-compressed when the file name end
   tick that produced it; ``[0, 0]`` at frame 0, the clock's origin) in every frame or in none;
 - interleaved with the frames, live trials' input events: ``{"in": {"kind": ..., ..., "k": k,
   "herder": h}}``, each written before the frame its tick produced (event k was applied by the
-  tick that turned frame k into frame k + 1). The kinds and their fields (``_INPUT_FIELDS``):
+  tick that turned frame k into frame k + 1). The kinds and their fields (``herding.inputs``):
   "key" (key, down), "pointer" (x, y, m or both null), "gamepad" (x, y, −1..1), "release",
   each with optional "t_page" (the page's clock, ms) and "arrive_s" (arrival on the trial's
   clock, s); and "state" (keys, pointer, stick, device: the held input at the start). They are
-  made by ``policies.human``, and every read checks their shape;
+  declared, made and checked by ``herding.inputs`` (every read checks their shape);
 - interleaved likewise, optional (live trials since the pings): the page's measured round
   trips, ``{"rtt": {"k": k, "person": p, "ms": ms}}`` (person p's round trip to the server,
   ms, measured on the server's clock and written before frame k + 1, ``RTT_FIELDS``); a trial
@@ -53,6 +53,7 @@ import numpy as np
 
 from herding.config import ConfigError, TaskConfig
 from herding.files import fsync_folder
+from herding.inputs import check_record
 from herding.outcome import Outcome, classify_outcome
 from herding.rollout import Rollout
 
@@ -140,69 +141,6 @@ def _check_outcome(outcome: Any, frames: int) -> None:
         raise ValueError(f"outcome frames={outcome['frames']!r} but the trial has {frames} frames")
 
 
-def _is_pair(value: Any, limit: float) -> bool:
-    """A JSON [x, y] of finite numbers within ±limit."""
-    return (isinstance(value, list) and len(value) == 2
-            and all(_is_number(v) and _finite(v) and abs(v) <= limit for v in value))
-
-
-def _is_coordinate(value: Any, limit: float) -> bool:
-    """A finite number within ±limit."""
-    return _is_number(value) and _finite(value) and abs(value) <= limit
-
-
-_DIRECTIONS = ("up", "down", "left", "right")
-_INPUT_FIELDS: dict[str, dict[str, tuple[str, Any]]] = {
-    "key": {"key": ("up, down, left or right", lambda v: v in _DIRECTIONS),
-            "down": ("true or false", lambda v: isinstance(v, bool))},
-    "pointer": {"x": ("a number within ±10 m or null",
-                      lambda v: v is None or _is_coordinate(v, 10.0)),
-                "y": ("a number within ±10 m or null",
-                      lambda v: v is None or _is_coordinate(v, 10.0))},
-    "gamepad": {"x": ("a number in −1..1", lambda v: _is_coordinate(v, 1.0)),
-                "y": ("a number in −1..1", lambda v: _is_coordinate(v, 1.0))},
-    "release": {},
-    "state": {"keys": ("a list of directions",
-                       lambda v: isinstance(v, list) and all(x in _DIRECTIONS for x in v)),
-              "pointer": ("[x, y] in m or null", lambda v: v is None or _is_pair(v, 10.0)),
-              "stick": ("[x, y] in −1..1", lambda v: _is_pair(v, 1.0)),
-              "device": ("keyboard, pointer or gamepad",
-                         lambda v: v in ("keyboard", "pointer", "gamepad"))},
-}
-"""Each input event kind's own fields: (what it must be, its check). The events are made by
-``policies.human`` (``to_record``); this is the shape of their JSON, checked on every read."""
-_INPUT_STAMPS: dict[str, tuple[str, Any]] = {
-    "t_page": ("a finite time >= 0 ms", lambda v: _is_number(v) and _finite(v) and v >= 0),
-    "arrive_s": ("a finite time in s", lambda v: _is_number(v) and _finite(v)),
-}
-"""Optional on every kind but "state": the page's clock and the arrival on the trial's."""
-
-
-def _check_event(event: Any) -> None:
-    """Raise ValueError unless ``event`` is a recorded input event of a known kind, with
-    exactly its kind's fields, "k", "herder" and the optional stamps, each of its type."""
-    if not (isinstance(event, dict) and event.get("kind") in _INPUT_FIELDS):
-        raise ValueError(f"input event {event!r}: 'kind' must be one of "
-                         f"{', '.join(_INPUT_FIELDS)}")
-    own = _INPUT_FIELDS[event["kind"]]
-    stamps = {} if event["kind"] == "state" else _INPUT_STAMPS
-    missing = [k for k in (*own, "k", "herder") if k not in event]
-    unknown = [k for k in event if k not in own and k not in stamps
-               and k not in ("kind", "k", "herder")]
-    if missing or unknown:
-        raise ValueError(f"input event {event!r}: " + "; ".join(
-            ([f"lacks {', '.join(missing)}"] if missing else [])
-            + ([f"unknown field(s) {', '.join(unknown)}"] if unknown else [])))
-    for name, (what, ok) in {**own, **stamps}.items():
-        if name in event and not ok(event[name]):
-            raise ValueError(f"input event {event!r}: {name!r} must be {what}")
-    if event["herder"] not in (0, 1) or isinstance(event["herder"], bool):
-        raise ValueError(f"input event {event!r}: 'herder' must be 0 or 1")
-    if event["kind"] == "pointer" and (event["x"] is None) != (event["y"] is None):
-        raise ValueError(f"input event {event!r}: pointer x and y must both be numbers or "
-                         "both null")
-
-
 MAX_RTT_MS = 60_000.0
 """The largest round trip a recording holds, ms (a longer one is no measure of a link)."""
 RTT_FIELDS = ("k", "person", "ms")
@@ -251,7 +189,7 @@ def _check_inputs(inputs: Any, frames: int) -> None:
         raise ValueError(f"inputs must be a list, got {type(inputs).__name__}")
     last = 0
     for event in inputs:
-        _check_event(event)
+        check_record(event)
         k = event.get("k")
         if not isinstance(k, int) or isinstance(k, bool) or not last <= k < frames:
             raise ValueError(f"input event {event!r}: 'k' must be a frame in order, "

@@ -12,22 +12,8 @@ limit as every other driver (the world clips it again).
   go (a pointer event with no position) stops it.
 - gamepad: the left stick's deflection (−1 .. 1 per axis, a dead zone removed) times the limit.
 
-The most recent event's device is the one that steers. An event is a frozen, typed value,
-made once by the server from the validated websocket message (``server.messages``) and carried
-unchanged to the controller and to the recording:
-
-- ``KeyEvent(key, down)``: key is "up" | "down" | "left" | "right";
-- ``PointerEvent(x, y)``: m, world frame, or both None (let go);
-- ``GamepadEvent(x, y)``: −1..1, stick right and up positive;
-- ``ReleaseEvent()``: everything let go (the page lost focus, or the person left);
-- ``HeldState(keys, pointer, stick, device)``: a whole held state (``InputState.snapshot()``),
-  recorded at the start of a trial.
-
-Each but ``HeldState`` carries ``t_page`` (the page's clock when it happened, ms; None for the
-server's own release) and ``arrival_s`` (``time.perf_counter()`` when the server got it, s).
-``event.to_record(k, herder, origin_s)`` is the recording's input line (``herding.record``):
-the event's fields, then ``k`` (the frame whose tick applied it), ``herder`` and ``arrive_s``
-(its arrival on the trial's clock, s); ``from_record`` reads one back.
+The most recent event's device is the one that steers. The events themselves (their kinds,
+fields, bounds and recorded lines) are declared once in ``herding.inputs``.
 
 ``HumanController`` is the live driver (events pushed from the network thread, applied by the
 tick); ``InputReplayController`` drives a herder from a recording's events, frame by frame, with
@@ -39,31 +25,32 @@ from __future__ import annotations
 import threading
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Literal, TypeAlias
+from typing import Any
 
 import numpy as np
 
 from herding.config import TaskConfig
+from herding.inputs import (
+    Device,
+    Direction,
+    GamepadEvent,
+    HeldState,
+    InputEvent,
+    KeyEvent,
+    PointerEvent,
+    ReleaseEvent,
+    from_record,
+)
 from herding.world import WorldState
 
 __all__ = [
-    "DIRECTIONS",
     "GAMEPAD_DEAD_ZONE",
     "POINTER_LAG_S",
-    "GamepadEvent",
-    "HeldState",
     "HumanController",
-    "InputEvent",
     "InputReplayController",
     "InputState",
-    "KeyEvent",
-    "PointerEvent",
-    "ReleaseEvent",
-    "from_record",
 ]
 
-DIRECTIONS = ("up", "down", "left", "right")
-"""The four key directions, in world terms (up = +y, right = +x)."""
 POINTER_LAG_S = 0.05
 """Pointer steering's time constant, s: the command is (pointer − herder) / this. [inferred]
 Short enough that the herder keeps up with a hand, long enough not to overshoot in one frame."""
@@ -71,121 +58,6 @@ GAMEPAD_DEAD_ZONE = 0.15
 """Stick deflections below this (per axis, of 1) count as zero. [inferred] a common default."""
 
 _KEY_AXES = {"up": (1, 1.0), "down": (1, -1.0), "left": (0, -1.0), "right": (0, 1.0)}
-
-Direction = Literal["up", "down", "left", "right"]
-Device = Literal["keyboard", "pointer", "gamepad"]
-
-
-@dataclass(frozen=True)
-class _PageEvent:
-    """What every event from a page has: its stamps (see the module docstring)."""
-
-    kind: ClassVar[str]
-    t_page: float | None = field(default=None, kw_only=True)
-    """The page's clock when it happened, ms; None for an event the server made itself."""
-    arrival_s: float | None = field(default=None, kw_only=True)
-    """``time.perf_counter()`` when the server received it, s; None for a replayed event."""
-
-    def _fields(self) -> dict[str, Any]:
-        """The kind's own fields, JSON-native, in the recording's order."""
-        return {}
-
-    def to_record(self, k: int, herder: int, origin_s: float | None = None) -> dict[str, Any]:
-        """The recording's input line: kind, the fields, t_page, then ``k`` (the frame whose
-        tick applied it), ``herder`` and ``arrive_s`` (arrival − ``origin_s``, s)."""
-        out: dict[str, Any] = {"kind": self.kind, **self._fields()}
-        if self.t_page is not None:
-            out["t_page"] = self.t_page
-        out["k"] = k
-        out["herder"] = herder
-        if self.arrival_s is not None and origin_s is not None:
-            out["arrive_s"] = self.arrival_s - origin_s
-        return out
-
-
-@dataclass(frozen=True)
-class KeyEvent(_PageEvent):
-    """A game key went down or up."""
-
-    kind: ClassVar[str] = "key"
-    key: Direction
-    down: bool
-
-    def _fields(self) -> dict[str, Any]:
-        return {"key": self.key, "down": self.down}
-
-
-@dataclass(frozen=True)
-class PointerEvent(_PageEvent):
-    """The pointer moved on the field (x, y in m, world frame), or let go (both None)."""
-
-    kind: ClassVar[str] = "pointer"
-    x: float | None
-    y: float | None
-
-    def _fields(self) -> dict[str, Any]:
-        return {"x": self.x, "y": self.y}
-
-
-@dataclass(frozen=True)
-class GamepadEvent(_PageEvent):
-    """The left stick moved: x, y in −1..1, right and up positive."""
-
-    kind: ClassVar[str] = "gamepad"
-    x: float
-    y: float
-
-    def _fields(self) -> dict[str, Any]:
-        return {"x": self.x, "y": self.y}
-
-
-@dataclass(frozen=True)
-class ReleaseEvent(_PageEvent):
-    """Everything let go."""
-
-    kind: ClassVar[str] = "release"
-
-
-@dataclass(frozen=True)
-class HeldState:
-    """A whole held state: the held keys, the pointer (m) or None, the stick, the device."""
-
-    kind: ClassVar[str] = "state"
-    keys: tuple[Direction, ...]
-    pointer: tuple[float, float] | None
-    stick: tuple[float, float]
-    device: Device
-
-    def to_record(self, k: int, herder: int, origin_s: float | None = None) -> dict[str, Any]:
-        """The recording's input line (no stamps: the state is not something that arrived)."""
-        return {"kind": self.kind, "keys": list(self.keys),
-                "pointer": None if self.pointer is None else list(self.pointer),
-                "stick": list(self.stick), "device": self.device, "k": k, "herder": herder}
-
-
-InputEvent: TypeAlias = KeyEvent | PointerEvent | GamepadEvent | ReleaseEvent | HeldState
-"""One input event (see the module docstring)."""
-
-
-def from_record(line: dict[str, Any]) -> InputEvent:
-    """The event of a recording's input line (validated by ``herding.record`` on reading);
-    ValueError for an unknown kind."""
-    kind = line.get("kind")
-    t_page = line.get("t_page")
-    if kind == "key":
-        return KeyEvent(line["key"], line["down"], t_page=t_page)
-    if kind == "pointer":
-        return PointerEvent(line["x"], line["y"], t_page=t_page)
-    if kind == "gamepad":
-        return GamepadEvent(line["x"], line["y"], t_page=t_page)
-    if kind == "release":
-        return ReleaseEvent(t_page=t_page)
-    if kind == "state":
-        pointer = line["pointer"]
-        return HeldState(tuple(line["keys"]), None if pointer is None else tuple(pointer),
-                         tuple(line["stick"]), line["device"])
-    raise ValueError(f"unknown input event kind {kind!r}")
-
 
 @dataclass
 class InputState:

@@ -16,7 +16,9 @@ with a ``"type"``:
 
 Keys, the stick and the pointer are in the world's directions (+y up the field): a page that
 shows the field turned (a portrait view, ``server.scene.fit``) turns its keys and stick to the
-directions it shows. The server tells the page where its camera looks (``view``: height, fov,
+directions it shows. The server's first message, ``input``, gives the page its game keys (key
+code → direction) and the bounds of the pointer and the stick (``herding.inputs.page_schema``:
+declared once, there). The server tells the page where its camera looks (``view``: height, fov,
 centre, up, and the colours' words of ``server.scene.COLOURS``).
 
 A play page pings once a second. The server's ``pong`` to a seat's ping carries, at most
@@ -27,8 +29,9 @@ recorded (``herding.record``).
 
 ``t`` is the page's clock when the event happened, ms (``performance.timeOrigin +
 performance.now()``). An input message's ``to_event(arrival_s)`` makes its typed event
-(``policies.human``), once, as it arrives. The server answers a bad message with
-``{"type": "error", "message": ...}`` and carries on; see ``server.sockets`` for the size and
+(``herding.inputs``, where the events' kinds, keys and bounds are declared), once, as it
+arrives. The server answers a bad message with ``{"type": "error", "message": ...}`` and
+carries on; see ``server.sockets`` for the size and
 rate limits.
 """
 
@@ -38,7 +41,15 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, model_validator
 
-from policies.human import GamepadEvent, KeyEvent, PointerEvent, ReleaseEvent
+from herding.inputs import (
+    POINTER_BOUND_M,
+    STICK_BOUND,
+    Direction,
+    GamepadEvent,
+    KeyEvent,
+    PointerEvent,
+    ReleaseEvent,
+)
 
 __all__ = [
     "INPUT_MESSAGES",
@@ -50,8 +61,9 @@ __all__ = [
 
 _Finite = Annotated[float, Field(allow_inf_nan=False)]
 _Stamp = Annotated[float, Field(allow_inf_nan=False, ge=0.0)]
-_Coordinate = Annotated[float, Field(allow_inf_nan=False, ge=-10.0, le=10.0)]
-_Stick = Annotated[float, Field(allow_inf_nan=False, ge=-1.0, le=1.0)]
+_Coordinate = Annotated[float, Field(allow_inf_nan=False, ge=-POINTER_BOUND_M,
+                                    le=POINTER_BOUND_M)]
+_Stick = Annotated[float, Field(allow_inf_nan=False, ge=-STICK_BOUND, le=STICK_BOUND)]
 _Name = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 
 
@@ -66,7 +78,7 @@ class Hello(_Message):
 
 class Key(_Message):
     type: Literal["key"]
-    key: Literal["up", "down", "left", "right"]
+    key: Direction
     down: bool
     t: _Stamp
 

@@ -41,10 +41,10 @@ from pydantic import BaseModel, Field
 from herding.config import TaskConfig
 from herding.drivers import Controller
 from herding.files import atomic_write
+from herding.inputs import ReleaseEvent
 from herding.measures import inside
 from herding.rollout import TrialRunner
 from herding.world import reset
-from policies.human import ReleaseEvent
 from policies.netmath import describe_platform
 from server.clock import TrialClock, WorkerClock
 from server.joining import new_code
@@ -365,12 +365,6 @@ class Session(Stage):
             return (own, 1 - own) if block.partner == "human" else (own,)
         return (own,) if seat == 0 else (1 - own,)
 
-    def predicted(self, seat: int | None) -> bool:
-        """Whether the page of ``seat`` draws its own herder ahead of the frames (the current
-        block's ``predict``); never for a viewer."""
-        block = self.plan[min(self.trial_index, len(self.plan) - 1)].block
-        return seat is not None and block.predict
-
     def _folder(self) -> Path:
         """The participant's recordings folder."""
         return self.settings.recordings / (self.seats[0].participant or "anonymous")
@@ -392,7 +386,6 @@ class Session(Stage):
             "protocol_source": self.protocol.source,
             "position": plan.describe(),
             "partner": plan.block.partner,
-            "predict": plan.block.predict,
             "created_unix": time.time(),
             "platform": describe_platform(),
         }

@@ -35,6 +35,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Depends, WebSocket, WebSocketDisconnect, WebSocketException
 from pydantic import ValidationError
 
+from herding.inputs import page_schema
 from server.auth import experimenter, seated
 from server.coplay import CoPlay, coplay
 from server.messages import INPUT_MESSAGES, parse_client_message
@@ -209,6 +210,7 @@ async def _play(ws: WebSocket, session: Stage, seat: int) -> None:
             log.warning("%s: bad input (%d so far): %s", tag, rejected, reason)
             put({"type": "error", "message": reason})
 
+    put({"type": "input", **page_schema()})  # the game keys and bounds, before anything
     session.connect(seat, send)
     human = session.seats[seat].human
     takes_input = isinstance(session, Session)  # a replay has no one to steer

@@ -5,20 +5,22 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from herding.inputs import (
+    GamepadEvent,
+    HeldState,
+    KeyEvent,
+    PointerEvent,
+    ReleaseEvent,
+    from_record,
+)
 from herding.rollout import run
 from herding.world import reset
 from policies.human import (
     GAMEPAD_DEAD_ZONE,
     POINTER_LAG_S,
-    GamepadEvent,
-    HeldState,
     HumanController,
     InputReplayController,
     InputState,
-    KeyEvent,
-    PointerEvent,
-    ReleaseEvent,
-    from_record,
 )
 
 

@@ -14,9 +14,10 @@ import sys
 from pathlib import Path
 
 from herding.config import preset
+from herding.inputs import GamepadEvent, KeyEvent, PointerEvent, ReleaseEvent
 from herding.rollout import TrialRunner
 from policies import registry
-from policies.human import GamepadEvent, HumanController, KeyEvent, PointerEvent, ReleaseEvent
+from policies.human import HumanController
 from server.protocol import Block, TrialPlan
 from server.trial import LiveTrial, trial_drivers
 
