@@ -26,6 +26,10 @@ A protocol is a TOML file (example: ``server/protocols/example.toml``)::
     seeds = [5000, 5001, 5002, 5003, 5004, 5005, 5006, 5007, 5008, 5009]   # ... or list them
     set = { trial_length_s = 60.0 }     # task fields changed for this block
     seat = 0                            # the participant drives herder 0 (bottom) or 1 (top)
+    predict = false                     # (default false) the page draws the participant's own
+                                        # herder where their held input is taking it, ahead
+                                        # of the server's frames (docs/coplay.md); each
+                                        # recording's meta says whether it was on
 
 A protocol may also describe a participant's whole visit (``server/protocols/study.toml``)::
 
@@ -174,6 +178,9 @@ class Block:
     seat: int = 0
     questions: tuple[Question, ...] = ()
     """Asked after the block (a study's visit only)."""
+    predict: bool = False
+    """The page draws the person's own herder from their held input between the server's
+    frames (``web/play.js``, docs/coplay.md)."""
 
     @property
     def trials(self) -> int:
@@ -330,6 +337,7 @@ class BlockTable(BaseModel):
         = None
     set: dict[str, Any] = Field(default_factory=dict)
     seat: Literal[0, 1] = 0
+    predict: bool = False
     question: list[QuestionTable] = Field(default_factory=list)
 
 
@@ -425,7 +433,8 @@ def _block(raw: BlockTable, source: str, check_partner: Callable[[str], None]) -
         raise _fail(source, f"{where}.question", f"question ids must differ, got {ids}")
     questions = tuple(Question(q.id, q.text, q.kind, q.points, q.low, q.high, q.required)
                       for q in raw.question)
-    return Block(raw.name, raw.partner, config, tuple(seeds), raw.practice, raw.seat, questions)
+    return Block(raw.name, raw.partner, config, tuple(seeds), raw.practice, raw.seat, questions,
+                 raw.predict)
 
 
 def render_page(path: Path) -> str:

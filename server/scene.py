@@ -40,8 +40,8 @@ import viser
 
 from herding.config import TaskConfig
 
-__all__ = ["BOTTOM_BAND", "CAMERA_FOV", "COLOURS", "PORTRAIT_BANDS", "TOP_BAND", "Colour",
-           "FieldView", "View", "camera_centre_y", "camera_height", "colour_words", "fit"]
+__all__ = ["BOTTOM_BAND", "CAMERA_FOV", "COLOURS", "PORTRAIT_BANDS", "RING_SCALE", "TOP_BAND",
+           "Colour", "FieldView", "View", "camera_centre_y", "camera_height", "colour_words", "fit"]
 
 CAMERA_FOV = math.radians(8.0)
 """Vertical field of view of the fixed camera, rad: narrow, so the perspective looks flat."""
@@ -209,9 +209,10 @@ class FieldView:
     """One tab's drawing of a world: built on creation, moved by ``update``."""
 
     def __init__(self, client: viser.ClientHandle, config: TaskConfig,
-                 marked: tuple[int, ...], aspect: float = 16 / 9) -> None:
+                 marked: tuple[int, ...], aspect: float = 16 / 9, hidden: bool = False) -> None:
         """marked: the herders drawn blue with a ring (the person's own; for a viewer, those
-        people drive); the others are orange."""
+        people drive); the others are orange. hidden: leave the marked herders and their rings
+        out (drawn at scale 0): the page draws its own herder itself (a block's ``predict``)."""
         self.client = client
         self.config = config
         scene = client.scene
@@ -236,6 +237,9 @@ class FieldView:
         radii = np.array([config.herder_diameter / 2 * RING_SCALE] * len(marked)
                          + [config.herder_diameter / 2] * 2
                          + [config.target_diameter / 2] * config.n_targets)
+        if hidden:
+            radii[:len(marked)] = 0.0
+            radii[[len(marked) + i for i in marked]] = 0.0
         self._colours = np.array(
             [_instance("ring")] * len(marked)
             + [_instance("you" if i in marked else "partner") for i in range(2)]

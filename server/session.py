@@ -365,6 +365,12 @@ class Session(Stage):
             return (own, 1 - own) if block.partner == "human" else (own,)
         return (own,) if seat == 0 else (1 - own,)
 
+    def predicted(self, seat: int | None) -> bool:
+        """Whether the page of ``seat`` draws its own herder ahead of the frames (the current
+        block's ``predict``); never for a viewer."""
+        block = self.plan[min(self.trial_index, len(self.plan) - 1)].block
+        return seat is not None and block.predict
+
     def _folder(self) -> Path:
         """The participant's recordings folder."""
         return self.settings.recordings / (self.seats[0].participant or "anonymous")
@@ -386,6 +392,7 @@ class Session(Stage):
             "protocol_source": self.protocol.source,
             "position": plan.describe(),
             "partner": plan.block.partner,
+            "predict": plan.block.predict,
             "created_unix": time.time(),
             "platform": describe_platform(),
         }

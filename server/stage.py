@@ -32,12 +32,12 @@ from starlette.requests import HTTPConnection
 from herding.config import TaskConfig
 from herding.measures import inside
 from herding.world import WorldState
-from policies.human import HumanController
+from policies.human import GAMEPAD_DEAD_ZONE, POINTER_LAG_S, HumanController
 from server import ratelimit
 from server.clock import TickStats
 from server.ids import new_session_id
 from server.ratelimit import TokenBucket
-from server.scene import CAMERA_FOV, FieldView, View, colour_words, fit
+from server.scene import CAMERA_FOV, COLOURS, RING_SCALE, FieldView, View, colour_words, fit
 from server.states import SessionState
 
 __all__ = ["EXPIRED", "REPLACED", "REPLACED_TEXT", "RETIRED_TABS", "VISER_RATE", "Seat", "Stage",
@@ -142,6 +142,12 @@ class Stage(ABC):
         """The herders a tab of ``seat`` (None: a viewer) marks: the person's own."""
         return () if seat is None else (seat,)
 
+    def predicted(self, seat: int | None) -> bool:
+        """Whether the page of ``seat`` draws its own herder ahead of the frames itself
+        (``web/play.js``): its tabs' scenes then leave that herder out, and each frame's
+        position of it goes to the page (``{"type": "frame", "k", "own"}``)."""
+        return False
+
     def people_seats(self) -> list[int]:
         """The seats people sit in: seat 0, and seat 1 when a block is human–human."""
         return [0, 1] if self.two_people else [0]
@@ -208,7 +214,17 @@ class Stage(ABC):
                   "centre": list(view.centre), "centre_y": view.centre[1],
                   "up": list(view.up), "turned": view.turned,
                   "field": [self.config.field_width, self.config.field_height],
-                  "colours": colour_words()})
+                  "colours": colour_words(),
+                  **({"predict": self._prediction()} if self.predicted(seat) else {})})
+
+    def _prediction(self) -> dict[str, Any]:
+        """What a predicting page needs to move its own herder as the server will
+        (``policies.human.InputState.command``, ``herding.dynamics.step``) and to draw it."""
+        cfg = self.config
+        return {"dt": cfg.dt, "max_speed": cfg.herder_max_speed,
+                "radius": cfg.herder_radius, "ring": RING_SCALE,
+                "pointer_lag_s": POINTER_LAG_S, "dead_zone": GAMEPAD_DEAD_ZONE,
+                "rgb": {role: list(COLOURS[role].rgb) for role in ("you", "ring")}}
 
     def attach_view(self, client: Any, seat: int | None) -> None:
         """A viser tab (client) shows this session, drawn for ``seat`` (None: a viewer)."""
@@ -231,7 +247,8 @@ class Stage(ABC):
         client, seat, _ = self._views[client_id]
         aspect = self.seats[seat].aspect if seat is not None else self.viewer_aspect
         try:
-            view = FieldView(client, self.config, self.marked_herders(seat), aspect)
+            view = FieldView(client, self.config, self.marked_herders(seat), aspect,
+                             hidden=self.predicted(seat))
         except Exception:  # the tab closed while its scene was being built
             log.exception("session %s: drawing a tab's scene failed", self.id[:6])
             return
@@ -254,6 +271,17 @@ class Stage(ABC):
                 client.flush()
             except Exception:  # a tab that closed mid-update; its detach follows
                 log.debug("session %s: a tab update failed", self.id[:6], exc_info=True)
+        self.send_frames(world, [i for i in range(len(self.seats)) if self.predicted(i)])
+
+    def send_frames(self, world: WorldState, seats: list[int]) -> None:
+        """Send the pages of ``seats`` their own herder's position in ``world``, m
+        (``{"type": "frame", "k": frame, "own": [x, y]}``): a predicting page's, each frame."""
+        for seat in seats:
+            send = self.seats[seat].send
+            if send is not None:
+                own = world.herder_pos[0][self.marked_herders(seat)[0]]
+                send({"type": "frame", "k": int(world.frame[0]),
+                      "own": [float(own[0]), float(own[1])]})
 
     def broadcast_status(self, status: dict[str, Any] | None = None) -> None:
         """Send the status to every connected person and every watcher."""

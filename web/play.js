@@ -60,6 +60,7 @@
     if (ws && ws.readyState === WebSocket.OPEN) {
       ws.send(JSON.stringify(obj));
       state.sent += 1;
+      fold(obj);
     }
   }
 
@@ -129,9 +130,12 @@
     const c = v.centre || [0, v.centre_y || 0];
     return [clamp(c[0] + sx * right[0] + sy * up[0]), clamp(c[1] + sx * right[1] + sy * up[1])];
   }
-  let pendingPointer = null;
+  // A move is sent as it happens, at most one per POINTER_GAP_MS (a faster pointer's moves
+  // wait for the next pump below): within the server's 240 messages/s (server/ratelimit.py).
+  const POINTER_GAP_MS = 8;
+  let pendingPointer = null, pointerSent = -Infinity;
   function sendPointer() {
-    if (pendingPointer) { send(pendingPointer); pendingPointer = null; }
+    if (pendingPointer) { send(pendingPointer); pendingPointer = null; pointerSent = performance.now(); }
   }
   function pointerTo(e) {
     const p = toWorld(e);
@@ -147,7 +151,10 @@
   window.addEventListener("pointermove", (e) => {
     if (!onCanvas(e) && !state.pointerDown) return;
     if (onCanvas(e)) swallow(e);
-    if (state.pointerDown && onCanvas(e)) pointerTo(e);
+    if (state.pointerDown && onCanvas(e)) {
+      pointerTo(e);
+      if (performance.now() - pointerSent >= POINTER_GAP_MS) sendPointer();
+    }
   }, true);
   function pointerUp(e) {
     if (onCanvas(e)) swallow(e);
@@ -164,6 +171,7 @@
   }
 
   // ---------------------------------------------------------------- gamepad, and the 60 Hz pump
+  // The Gamepad API has no events for the stick: it is read 60 times a second.
   function pollGamepad() {
     const pads = navigator.getGamepads ? navigator.getGamepads() : [];
     const pad = Array.from(pads || []).find((p) => p && p.connected);
@@ -182,6 +190,104 @@
   }
   setInterval(() => { sendPointer(); pollGamepad(); }, 1000 / 60);
 
+  // ---------------------------------------------------------------- prediction
+  // A block with predict on (the view's "predict"): the server leaves this person's herder
+  // out of this tab's scene and sends its position each frame ({"type": "frame"}); the page
+  // draws it itself (#herding-own, over the canvas) where the input it has sent is taking it:
+  // the held input as the server holds it (policies/human.py's InputState, folded from the
+  // messages sent), moved in the server's own steps (dt, the per-axis speed limit, the walls,
+  // herding/dynamics.py). Each frame is the server's position for input the page held one
+  // round trip earlier: the prediction of that moment is pulled towards it (CORRECTION of the
+  // difference per frame, the later predictions with it), so an error fades in a few frames
+  // and a herder at rest ends exactly where the server has it; a jump (a new trial) is taken
+  // at once. Outside a running trial the herder is drawn where the server has it.
+  const KEY_AXES = { up: [1, 1], down: [1, -1], left: [0, -1], right: [0, 1] };
+  const CORRECTION = 0.3;  // of a frame's difference, applied as it arrives
+  const JUMP_M = 0.2;      // a difference larger than this is a jump (taken at once), m
+  const HISTORY_MS = 2000;
+  const held = { keys: new Set(), pointer: null, stick: [0, 0], device: "keyboard" };
+  function fold(m) {  // InputState.apply, for a message as the server will get it
+    if (m.type === "key") { if (m.down) held.keys.add(m.key); else held.keys.delete(m.key); held.device = "keyboard"; }
+    else if (m.type === "pointer") { held.pointer = m.x === null ? null : [m.x, m.y]; held.device = "pointer"; }
+    else if (m.type === "gamepad") { held.stick = [m.x, m.y]; held.device = "gamepad"; }
+    else if (m.type === "release") { held.keys.clear(); held.pointer = null; held.stick = [0, 0]; }
+  }
+  // own: the server's last frame (k, p, at: when it came, ms) and what is drawn (drawn, drawnAt)
+  const own = { k: null, server: null, at: null, p: null, step: 0, last: null, history: [],
+    drawn: null, drawnAt: null, frames: 0 };
+  state.own = own;
+  function command(p, P) {  // InputState.command, m/s
+    const v = P.max_speed;
+    let c = [0, 0];
+    if (held.device === "keyboard") held.keys.forEach((k) => { c[KEY_AXES[k][0]] += KEY_AXES[k][1] * v; });
+    else if (held.device === "pointer" && held.pointer) c = [0, 1].map((i) => (held.pointer[i] - p[i]) / P.pointer_lag_s);
+    else if (held.device === "gamepad") c = held.stick.map((x) => (Math.abs(x) < P.dead_zone ? 0 : x * v));
+    return c.map((x) => Math.max(-v, Math.min(v, x)));
+  }
+  function moved(p, c, s, P) {  // p after s seconds at command c, stopped by the walls, m
+    const lim = [state.view.field[0] / 2 - P.radius, state.view.field[1] / 2 - P.radius];
+    return [0, 1].map((i) => Math.max(-lim[i], Math.min(lim[i], p[i] + c[i] * s)));
+  }
+  function median(xs) { const a = [...xs].sort((x, y) => x - y); return a.length ? a[a.length >> 1] : 0; }
+  const rtts = [];
+  function onFrame(msg) {
+    const now = performance.now();
+    own.k = msg.k; own.server = msg.own; own.at = now; own.frames += 1;
+    const P = state.view && state.view.predict;
+    const running = state.status && state.status.state === "running";
+    if (!P || !running || !own.p || Math.hypot(msg.own[0] - own.p[0], msg.own[1] - own.p[1]) > JUMP_M) {
+      own.p = msg.own.slice(); own.step = 0; own.history = [];
+      return;
+    }
+    // the prediction of the moment whose input this frame shows: one round trip ago
+    const then = now - median(rtts);
+    let h = own.history.find((e) => e.t >= then) || own.history[own.history.length - 1];
+    const was = h ? h.p : own.p;
+    const d = [0, 1].map((i) => CORRECTION * (msg.own[i] - was[i]));
+    own.p = own.p.map((x, i) => x + d[i]);
+    own.history.forEach((e) => { e.p = e.p.map((x, i) => x + d[i]); });
+  }
+  function project(xy, r) {  // a world point, m, as a point of the page, px (cf. toWorld)
+    const v = state.view;
+    const px = r.height / (2 * v.height * Math.tan(v.fov / 2));
+    const { up, right } = axes();
+    const c = v.centre || [0, v.centre_y || 0];
+    const d = [xy[0] - c[0], xy[1] - c[1]];
+    return [r.left + r.width / 2 + (d[0] * right[0] + d[1] * right[1]) * px,
+      r.top + r.height / 2 - (d[0] * up[0] + d[1] * up[1]) * px, px];
+  }
+  const ownEl = document.createElement("div");
+  ownEl.id = "herding-own";
+  ownEl.hidden = true;
+  ownEl.append(document.createElement("div"));
+  function predictFrame(t) {
+    requestAnimationFrame(predictFrame);
+    const P = state.view && state.view.predict;
+    const canvas = document.querySelector("canvas");
+    if (!P || !own.p || !canvas || watching) { ownEl.hidden = true; own.last = t; return; }
+    if (state.status && state.status.state === "running" && own.last !== null) {
+      // the server's steps of dt, then the part of one step since (not kept: drawn only)
+      own.step += Math.min(t - own.last, 250) / 1000;
+      while (own.step >= P.dt) {
+        own.p = moved(own.p, command(own.p, P), P.dt, P);
+        own.step -= P.dt;
+        own.history.push({ t: performance.now(), p: own.p.slice() });
+      }
+      while (own.history.length && own.history[0].t < t - HISTORY_MS) own.history.shift();
+    }
+    own.last = t;
+    const at = own.step > 0 ? moved(own.p, command(own.p, P), own.step, P) : own.p;
+    const [x, y, px] = project(at, canvas.getBoundingClientRect());
+    const ring = 2 * P.radius * P.ring * px;
+    Object.assign(ownEl.style, { width: `${ring}px`, height: `${ring}px`,
+      transform: `translate(${x - ring / 2}px, ${y - ring / 2}px)`, background: `rgb(${P.rgb.ring})` });
+    Object.assign(ownEl.firstChild.style, { width: `${100 / P.ring}%`, height: `${100 / P.ring}%`,
+      background: `rgb(${P.rgb.you})` });
+    ownEl.hidden = false;
+    own.drawn = at; own.drawnAt = t;
+  }
+  requestAnimationFrame(predictFrame);
+
   // ---------------------------------------------------------------- heads-up display
   const hud = document.createElement("div");
   hud.id = "herding-hud";
@@ -194,7 +300,7 @@
   panel.append(panelText, button);
   function mount() {
     document.body.classList.toggle("herding-touch", touch);
-    document.body.append(hud, panel);
+    document.body.append(ownEl, hud, panel);
     render();
   }
   if (document.body) mount(); else document.addEventListener("DOMContentLoaded", mount);
@@ -335,6 +441,8 @@
         state.lastPong = msg;
         state.pongs += 1;
         state.rtt = stamp() - msg.t;
+        rtts.push(state.rtt);
+        if (rtts.length > 5) rtts.shift();
       }
       else if (msg.type === "error") { state.errors.push(msg.message); console.warn("herding:", msg.message); }
       else if (msg.type === "ended") { state.ended = msg.message; render(); }
