@@ -23,7 +23,7 @@ from server.auth import experimenter
 from server.coplay import CoPlay, coplay
 from server.messages import JoinRequest, SessionRequest
 from server.ratelimit import paced
-from server.session import ProtocolRun, Session
+from server.session import ProtocolRun, Session, lost_notice
 from server.store import list_recordings, recording_path, recordings_csv, worker_holds
 
 __all__ = ["router"]
@@ -133,6 +133,9 @@ class SessionInfo(BaseModel):
     tick: TickHealth
     viser_bytes_out: int
     recordings: list[str]
+    idle_s: float | None = None
+    """How long nobody has been connected to it, s (None: someone is); it is closed after
+    ``server.coplay.IDLE_S`` so, a study's between trials after ``UNJOINED_S``."""
 
 
 class Recording(BaseModel):
@@ -238,10 +241,11 @@ def _protocol_run(req: RunRequest, state: CoPlay, client: str) -> Session:
                       restart=req.restart)
     try:
         plan = run.to_play()
+        notice = None if run.fresh else lost_notice(run.load().trials, plan)
     except OSError as err:
         raise HTTPException(503, f"the run cannot go on: {err}") from None
     return state.add_session(lambda: Session(protocol, req.participant, number, state.settings,
-                                             plan=plan, hooks=run), client)
+                                             plan=plan, hooks=run, notice=notice), client)
 
 
 @router.post("/join", dependencies=[Depends(paced)], responses=_refusals(404, 409, 422, 429))

@@ -316,10 +316,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                     help="interface to listen on (default 127.0.0.1: this machine only)")
     se.add_argument("--port", type=int, default=8000,
                     help="port (default 8000; 0: a free one, printed)")
+    from policies.registry import names  # the partners as the registry has them
+
     se.add_argument("--partner", default="ts",
-                    help="quick play's default partner: ts, ad, dpmp, dpmp-coc, still, a model "
-                    ".zip, or human (a second person joins by the code the first one's page "
-                    "shows) (default ts)")
+                    help=f"quick play's default partner: {', '.join(names())}, a model .zip, "
+                    "or human (a second person joins by the code the first one's page shows) "
+                    "(default ts)")
     se.add_argument("--trials", type=int, default=3, help="quick play's trials (default 3)")
     se.add_argument("--preset", default="paper", help="quick play's task preset (default paper)")
     se.add_argument("--protocol", action="append", metavar="FILE",

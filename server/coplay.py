@@ -15,7 +15,8 @@ What one client, or many, can hold (finding 2 of issue 12):
 
 So however many addresses make sessions, a burst of them locks a real participant out for
 ``UNSTARTED_S`` at most. Sessions that ran a trial are closed when nobody has been connected
-for ``IDLE_S`` and room is needed, or once they are done and nobody is connected. A study's
+for ``IDLE_S``, or once they are done and nobody is connected (an experimenter's watch page
+does not count: it keeps no session alive, and is told when its session ends). A study's
 sessions (made for its visits, ``server.study``) count against their participant's address
 like any other, and one between trials (``BETWEEN_TRIALS``) that nobody has been connected to
 for ``UNJOINED_S`` is closed, a session that ran trials too: its visit resumes from the disk;
@@ -57,9 +58,10 @@ log = logging.getLogger("herding.server")
 
 MAX_SESSIONS = 64
 """Live sessions (not done) a server holds at once; a new participant beyond that gets 503."""
-IDLE_S = 3600.0
+IDLE_S = 900.0
 """A session that ran a trial and that nobody has been connected to for this long, s, is
-closed when room is needed."""
+closed (an experimenter's run or quick play left between trials; a study's goes sooner,
+``BETWEEN_TRIALS``)."""
 UNJOINED_S = 120.0
 """A session whose first trial has not started and that nobody is connected to expires this
 long after it was made or last left, s."""
@@ -186,7 +188,7 @@ class CoPlay:
         """Why session ``s`` is to be closed now (a sentence for its page), or None."""
         if not isinstance(s, Session):
             return None
-        connected = any(x.send for x in s.seats) or bool(s.watchers)
+        connected = any(x.send for x in s.seats)  # a person: a watch page holds nothing
         if isinstance(s.hooks, PairVisits) and s.state in BETWEEN_TRIALS \
                 and not all(x.send for x in s.seats) and now - s.last_activity > UNJOINED_S:
             return PARTNER_GONE  # each visit is on disk: its link waits for a partner again
@@ -199,7 +201,7 @@ class CoPlay:
             return None
         if connected:
             return None
-        if s.state == SessionState.DONE or (need_room and now - s.last_activity > IDLE_S):
+        if s.state == SessionState.DONE or now - s.last_activity > IDLE_S:
             return "over"
         if isinstance(s.hooks, (StudyVisit, PairVisits)) and s.state in BETWEEN_TRIALS \
                 and now - s.last_activity > UNJOINED_S:

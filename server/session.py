@@ -28,6 +28,7 @@ never started, and no seed is played twice.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -55,7 +56,8 @@ from server.store import check_writable, locked
 from server.trial import LiveTrial, recording_path, trial_drivers
 from server.visit import TrialEntry
 
-__all__ = ["GRACE_S", "ProtocolRun", "RunRecord", "Session", "SessionSettings", "TrialHooks"]
+__all__ = ["GRACE_S", "ProtocolRun", "RunRecord", "Session", "SessionSettings", "TrialHooks",
+           "lost_notice"]
 
 log = logging.getLogger("herding.server")
 
@@ -115,11 +117,12 @@ class Session(Stage):
     def __init__(self, protocol: Protocol, participant: str, participant_number: int,
                  settings: SessionSettings, plan: list[TrialPlan] | None = None,
                  hooks: TrialHooks | None = None, after: str = "/end",
-                 second: str | None = None) -> None:
+                 second: str | None = None, notice: str | None = None) -> None:
         """plan: the trials to play (default: the participant's whole run of the protocol);
         hooks: told of each trial's start and end; after: where the pages go once every
         trial is played (a path on this server); second: the second person, known from the
-        start (a study's pair: no join code)."""
+        start (a study's pair: no join code); notice: what the pages say first (a trial a
+        crash cut off: ``lost_notice``)."""
         super().__init__(settings.worker)
         self.code = new_code()
         """The code by which a second person joins (human–human blocks), once
@@ -145,8 +148,10 @@ class Session(Stage):
         self.last_outcome: dict[str, Any] | None = None
         self.last_activity = time.time()
         """When a person last connected or left, s since the epoch (for closing idle ones)."""
-        self.notice: str | None = None
+        self.notice: str | None = notice
         """A problem the participant must hear of (e.g. a trial that cannot be recorded)."""
+        self._countdown_until = 0.0
+        """When the countdown of the trial about to start ends, monotonic s."""
         self._world = reset(self.config, [self.plan[0].seed])
         self._partners: dict[str, Controller] = {}
         self._abort: str | None = None
@@ -164,6 +169,8 @@ class Session(Stage):
         """Change state (under the lock); RuntimeError for a change ``TRANSITIONS`` lacks."""
         if state not in TRANSITIONS[self.state]:
             raise RuntimeError(f"session {self.id[:6]}: no transition {self.state} → {state}")
+        if state == S.COUNTDOWN:  # its length from now (the trial's own counts from its set-up)
+            self._countdown_until = time.monotonic() + self.settings.countdown_s
         self.state = state
 
     def _next_or_done(self, state: SessionState) -> None:
@@ -280,6 +287,8 @@ class Session(Stage):
                 out["inside"] = int(inside(world.target_pos[0], cfg).sum())
                 out["targets"] = cfg.n_targets
                 out["frame"] = frame
+            if self.state == S.COUNTDOWN:
+                out["countdown_s"] = max(1, math.ceil(self._countdown_until - time.monotonic()))
         return out
 
     def describe(self) -> dict[str, Any]:
@@ -300,6 +309,8 @@ class Session(Stage):
             "tick": self.stats.summary(),
             "viser_bytes_out": self.bytes_out,
             "recordings": list(self.recordings),
+            "idle_s": None if any(s.send for s in self.seats)
+            else round(time.time() - self.last_activity, 1),
         }
 
     # ------------------------------------------------------------------ the loop
@@ -438,10 +449,15 @@ class Session(Stage):
             self._world = trial.world
         self._redraw()
         self.broadcast_status()
-        deadline = time.monotonic() + self.settings.countdown_s
+        deadline = self._countdown_until = time.monotonic() + self.settings.countdown_s
+        shown = math.ceil(self.settings.countdown_s)
         while time.monotonic() < deadline and self.state == S.COUNTDOWN:
             if self._stop.is_set():
                 return
+            left = math.ceil(deadline - time.monotonic())
+            if left < shown:  # the pages show the seconds left
+                shown = left
+                self.broadcast_status()
             time.sleep(0.01)
 
         with self._lock:  # from here on, every input is an event of the recording
@@ -497,6 +513,10 @@ class Session(Stage):
         with self._lock:
             self.recordings.append(str(trial.path))
             self.last_outcome = {k: outcome[k] for k in ("success", "completion_time_s", "ended")}
+            cfg = plan.block.config  # how close it got: the targets inside at the end
+            self.last_outcome["inside"] = int(inside(self._world.target_pos[0], cfg).sum()) \
+                if self._world is not None else None
+            self.last_outcome["targets"] = cfg.n_targets
             self.played = plan
             lost = self._abort is not None and self._abort.startswith("lost ")
             again = lost and self.protocol.visit.interrupted == "repeat"
@@ -505,12 +525,11 @@ class Session(Stage):
                 self.last_outcome["error"] = self._abort
             elif lost:
                 self.notice = (f"The connection was lost for more than "
-                               f"{self.settings.grace_s:g} s, so "
-                               f"trial {plan.index + 1} was stopped. "
-                               + ("It will be played again from the start." if again else
-                                  "The study goes on with the next trial."
-                                  if plan is not self.plan[-1] else
-                                  "It was the last trial."))
+                               f"{self.settings.grace_s:g} s, so trial {plan.index + 1} "
+                               + ("was stopped; it will be played again from the start."
+                                  if again else "was stopped; the study goes on with the next "
+                                  "trial." if plan is not self.plan[-1] else
+                                  "(the last one) was stopped."))
             if not again:
                 self.trial_index += 1
             self._go(S.FEEDBACK)
@@ -521,6 +540,17 @@ class Session(Stage):
         log.info("session %s: trial %d of %d %s (%s)", self.id[:6], plan.index + 1,
                  plan.total, outcome["ended"], trial.path.name)  # of the whole run
         self.broadcast_status()
+
+
+def lost_notice(entries: list[TrialEntry], plan: list[TrialPlan]) -> str | None:
+    """What a new session tells the participant whose last trial started (``entries``, as
+    the run's or the visit's record has them) and never ended: the server stopped (a crash,
+    a kill) while it ran. It counts as played; ``plan`` is what the new session plays."""
+    if not entries or entries[-1].ended is not None or not plan:
+        return None
+    lost = entries[-1].index + 1
+    return (f"The server stopped while you played trial {lost}, so trial {lost} was lost: "
+            f"it is not played again. You go on with trial {plan[0].index + 1}.")
 
 
 class RunRecord(BaseModel):

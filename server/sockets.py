@@ -157,6 +157,7 @@ async def watch_socket(ws: WebSocket, sid: str,
     await ws.accept()
     outbox = _Outbox(ws)
     session.watchers.add(outbox.send)
+    session.watch_ends.add(outbox.end)  # told when the session is closed (``end_links``)
     outbox.put({**session.status(), "seat": None})
     outbox.put({"type": "view", "colours": colour_words()})  # the words its display names
     try:
@@ -174,6 +175,7 @@ async def watch_socket(ws: WebSocket, sid: str,
         pass
     finally:
         session.watchers.discard(outbox.send)
+        session.watch_ends.discard(outbox.end)
         outbox.task.cancel()
 
 

@@ -40,8 +40,8 @@ from server.ratelimit import TokenBucket
 from server.scene import CAMERA_FOV, COLOURS, RING_SCALE, FieldView, View, colour_words, fit
 from server.states import SessionState
 
-__all__ = ["EXPIRED", "REPLACED", "REPLACED_TEXT", "RETIRED_TABS", "VISER_RATE", "Seat", "Stage",
-           "page_tab"]
+__all__ = ["EXPIRED", "REPLACED", "REPLACED_TEXT", "RETIRED_TABS", "VISER_RATE", "WATCH_ENDED",
+           "Seat", "Stage", "page_tab"]
 
 log = logging.getLogger("herding.server")
 
@@ -56,6 +56,11 @@ VISER_RATE = 60.0
 camera state when it opens and when its size changes."""
 REPLACED_TEXT = ("This session was opened in another tab or window, which now plays it. "
                   "Reload this page to play here instead.")
+
+WATCH_ENDED = ("This session has ended: its part of the run was played, or nobody was in it "
+               "any more. A study's next part is a new session of the same participant: this "
+               "page opens it as soon as it starts.")
+"""What a watch page is told when the session it shows is closed."""
 
 End = Callable[[int, str], None]
 """Closes one connection, with a close code and a sentence for its page (thread-safe)."""
@@ -127,6 +132,8 @@ class Stage(ABC):
         """The partial file of the trial being recorded now, if one is."""
         self.watchers: set[Callable[[dict[str, Any]], None]] = set()
         """Senders to the experimenter's watch pages (status only, no input)."""
+        self.watch_ends: set[End] = set()
+        """Closers of the watch pages' sockets (``end_links`` tells them the session ended)."""
         self._world: WorldState | None = None
         self._views: dict[int, tuple[Any, int | None, FieldView | None]] = {}
         self._lock = threading.RLock()
@@ -183,13 +190,18 @@ class Stage(ABC):
                 del links[kind]
 
     def end_links(self, code: int, message: str) -> None:
-        """Close every seat's connections, with ``code`` and ``message`` for the pages."""
+        """Close every seat's connections, with ``code`` and ``message`` for the pages, and
+        every watch page's, with ``WATCH_ENDED``."""
         with self._lock:
             ends = [e for s in self.seats for e in s.links.values()]
             for s in self.seats:
                 s.links.clear()
+            watching = list(self.watch_ends)
+            self.watch_ends.clear()
         for close in ends:
             close(code, message)
+        for close in watching:
+            close(code, WATCH_ENDED)
 
     def set_aspect(self, seat: int | None, aspect: float) -> None:
         """The seat's page (None: a watch page) reports its view's width/height: re-aim its

@@ -69,7 +69,7 @@ from server.pairs import POLL_S, WaitingRoom, open_wait, pair
 from server.plain import plain_page
 from server.protocol import NAME_PATTERN, PER_PARTICIPANT, PICTURES, Device, Protocol
 from server.ratelimit import MAX_CLIENTS, paced
-from server.session import Session
+from server.session import Session, lost_notice
 from server.sockets import RTT_EVERY_S, RTT_TIMEOUT_S, RoundTrips
 from server.states import SessionState
 from server.store import list_recordings, recordings_csv
@@ -85,6 +85,7 @@ from server.visit import (
     new_secret,
     secret_hash,
     study_link,
+    visit_path,
 )
 
 __all__ = ["PLATFORM_IDS", "Studies", "attach", "router", "study_link"]
@@ -100,6 +101,11 @@ CHECK_PINGS = 10
 """Round trips a connection check times, at most ``RTT_EVERY_S`` apart: about 5 s."""
 MAX_CHECKING = 1000
 """Connection checks this worker keeps going at once; a newer one forgets the oldest."""
+ID_RULE = ("The participant id in this link is not valid. An id has 1 to 64 characters, each a "
+           "letter (A-Z, a-z, without accents), a digit (0-9), \"_\" or \"-\": no spaces or "
+           "other signs. Check the link you were given (or the id you typed into it) and open "
+           "it again; if it still does not work, tell the experimenter.")
+"""What a study link whose participant id breaks ``NAME_PATTERN`` is told."""
 NO_COOKIES = ("This study needs a cookie to keep your place: allow cookies for this site, then "
               "reload this page.")
 """What a participant is told whose browser does not keep the visit's cookie."""
@@ -294,8 +300,8 @@ class Studies:
             record = visit.record
             session = self.state.add_session(lambda: Session(
                 visit.protocol, record.participant, record.number or 0, self.state.settings,
-                plan=trials, hooks=visit, after=study_link(record.study, record.participant)),
-                client=client)
+                plan=trials, hooks=visit, after=study_link(record.study, record.participant),
+                notice=lost_notice(record.trials, trials)), client=client)
             visit.session = session
             self.sessions[key] = session
             return session
@@ -330,9 +336,11 @@ def study_page(name: str, request: Request, state: StudiesDep) -> Any:
     state.protocol(name)
     query = request.query_params
     participant = query.get("PROLIFIC_PID") or query.get("participant") or ""
-    if not NAME_PATTERN.match(participant):
+    if not participant:
         return plain_page(400, "This link is not complete",
                           "It lacks your participant id. Open the full link you were given.")
+    if not NAME_PATTERN.match(participant):  # escaped by plain_page, but not echoed at all
+        return plain_page(400, "This participant id is not valid", ID_RULE)
     return FileResponse(WEB / "visit.html")
 
 
@@ -669,7 +677,12 @@ class StudyInfo(BaseModel):
     prolific_link: str
     """The same with Prolific's placeholders, for Prolific's study settings."""
     visits: list[dict[str, Any]]
-    """Each participant's consent, step, trials played and completion."""
+    """Each visit as ``_summary`` gives it."""
+    consent: dict[str, int]
+    """The visits by their consent answer: ``agreed``, ``declined`` and ``unanswered`` (a
+    visitor who opened the link and has not answered yet)."""
+    completed: int
+    """The visits that reached their completion."""
 
 
 def _records(state: Studies, name: str) -> list[VisitRecord]:
@@ -686,25 +699,67 @@ def _records(state: Studies, name: str) -> list[VisitRecord]:
     return out
 
 
+HOST = re.compile(r"(?:[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?(?:\.[A-Za-z0-9](?:[A-Za-z0-9-]"
+                  r"{0,61}[A-Za-z0-9])?)*|\[[0-9A-Fa-f:.]{2,45}\])(?::[0-9]{1,5})?")
+"""A ``Host`` header the study links may be built on: a host name, an IPv4 address or a
+bracketed IPv6 one, and a port; nothing else (no path, no space, no line break)."""
+
+
+def _origin(request: Request) -> str:
+    """The scheme and host the experimenter's own request used (``Host``, validated against
+    ``HOST``; the server's own address where the header is missing or malformed), so the
+    study links shown are the ones that reached this page: under ``--host 0.0.0.0`` the
+    address the experimenter typed, never 0.0.0.0 or 127.0.0.1 unless they typed it."""
+    host = request.headers.get("host", "")
+    if not HOST.fullmatch(host):  # the address the connection came to (never the header)
+        address, port = request.scope.get("server") or ("127.0.0.1", 80)
+        host = f"[{address}]:{port}" if ":" in address else f"{address}:{port}"
+    scheme = "https" if request.url.scheme == "https" else "http"
+    return f"{scheme}://{host}"
+
+
 @router.get("/api/studies", dependencies=[Depends(experimenter)], responses=_refusals(401))
-def api_studies(state: StudiesDep) -> list[StudyInfo]:
-    """The studies, their links, and where each participant's visit stands."""
-    return [StudyInfo(
-        name=p.name, description=p.description, link=study_link(p.name, "ID"),
-        prolific_link=f"/study/{p.name}?PROLIFIC_PID={{{{%PROLIFIC_PID%}}}}"
-        "&STUDY_ID={{%STUDY_ID%}}&SESSION_ID={{%SESSION_ID%}}",
-        visits=[_summary(r) for r in _records(state, p.name)])
-        for p in state.state.options.protocols]
+def api_studies(state: StudiesDep, request: Request) -> list[StudyInfo]:
+    """The studies, their links (absolute, on the host this request came to: ``_origin``),
+    each visit as ``_summary`` gives it, and the visits counted by their consent answer."""
+    origin = _origin(request)
+    out = []
+    for p in state.state.options.protocols:
+        records = _records(state, p.name)
+        answers = [r.consent for r in records]
+        out.append(StudyInfo(
+            name=p.name, description=p.description, link=origin + study_link(p.name, "ID"),
+            prolific_link=f"{origin}/study/{p.name}?PROLIFIC_PID={{{{%PROLIFIC_PID%}}}}"
+            "&STUDY_ID={{%STUDY_ID%}}&SESSION_ID={{%SESSION_ID%}}",
+            visits=[_summary(state, p, r) for r in records],
+            consent={"agreed": answers.count("accepted"), "declined": answers.count("declined"),
+                     "unanswered": answers.count(None)},
+            completed=sum(1 for r in records if r.completed_unix is not None)))
+    return out
 
 
-def _summary(r: VisitRecord) -> dict[str, Any]:
-    """A visit as the experimenter's list shows it: consent, step, trials played,
-    completion, whether a browser holds it (``bound``), why it stopped, if it did, and its
-    last connection check (``connection``: median and limit, ms, and whether it passed), if
-    it had one."""
+def _summary(state: Studies, protocol: Protocol, r: VisitRecord) -> dict[str, Any]:
+    """A visit as the experimenter's list shows it: consent, step (its number, 0-based, and
+    ``step_kind``: consent, page, play, questions, debrief, complete), trials played of the
+    participant's ``trials_planned``, the ``device`` the page ran on, the ``partner`` of its
+    last pairing (a human–human block), completion, whether a browser holds it (``bound``),
+    why it stopped, if it did, its last connection check (``connection``: median and limit,
+    ms, and whether it passed), if it had one, and its ``last_unix``: when its record was
+    last written (a step taken, a trial started or ended), s since the epoch."""
     last = r.connection[-1] if r.connection else None
+    visit = StudyVisit(protocol, r, state.store)
+    paired = [p.partner for p in r.pairs if p.partner is not None]
+    try:
+        written: float | None = visit_path(state.store.recordings, r.study,
+                                           r.participant).stat().st_mtime
+    except OSError:
+        written = None
     return {"participant": r.participant, "consent": r.consent, "step": r.step,
-            "trials_played": len(r.played), "completed_unix": r.completed_unix,
+            "step_kind": visit.step.kind if r.consent != "declined" else "declined",
+            "steps": len(visit.steps), "trials_played": len(r.played),
+            "trials_planned": len(visit.plan), "device": r.device,
+            "partner": paired[-1] if paired else None, "last_unix": written,
+            "completed_unix": r.completed_unix,
             "bound": r.owner is not None, "stopped": r.stopped,
             "connection": None if last is None else {
                 "median_ms": last.median_ms, "limit_ms": last.limit_ms, "passed": last.passed}}
@@ -725,7 +780,7 @@ def api_release(name: str, participant: str, state: StudiesDep) -> dict[str, Any
             record.owner = None
             record.released.append(time.time())
     log.info("study %s: visit of %s released from its browser", name, participant)
-    return _summary(visit.record)
+    return _summary(state, protocol, visit.record)
 
 
 @router.get("/api/studies/{name}/export.zip", dependencies=[Depends(experimenter)],

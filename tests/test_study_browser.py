@@ -265,6 +265,7 @@ def test_a_declined_consent_ends_politely(browser, tmp_path):
             page.goto(link(base, f"NO{size[0]}"))
             page.click("text=I do not agree")
             page.wait_for_selector("text=You chose not to take part")
+            assert "return this study on Prolific" in page.inner_text("#content")  # issue 21
             shot(page, "declined")
             page.close()
     assert not list((tmp_path / "recordings").rglob("*.jsonl.gz"))
@@ -357,6 +358,9 @@ def test_a_second_tab_takes_over_and_the_first_says_so(browser, tmp_path):
         second.wait_for_url("**/play/**", timeout=60e3, wait_until="commit")
         wait_state(second, "running")
         first.wait_for_selector("text=opened in another tab", timeout=30e3)
+        # its scene socket (viser's, in a worker) stops asking to reconnect (issue 21)
+        first.wait_for_function("window.herding.sceneStopped", timeout=30e3)
+        assert first.evaluate("window.herding.sceneWorkers") >= 1
         shot(first, "taken-over")
         elsewhere = browser.new_page(viewport={"width": 1280, "height": 720})
         elsewhere.goto(link(base, "T1"))  # another browser: the visit is not its

@@ -49,9 +49,43 @@
     heldCodes: new Set(), heldDirections: new Set(),
     pointerDown: false, stick: [0, 0], lastPong: null, gone: false, retries: 0,
     rtt: null, pongs: 0,  // the last round trip as this page timed it, ms; pongs received
-    touch,
+    touch, sceneWorkers: 0, sceneStopped: false,  // viser's workers made; stopped (ended)
   };
   window.herding = state;  // for the experimenter's console and the browser tests
+
+  // viser keeps its scene socket in a worker, which asks to reconnect every second: the
+  // workers are kept here, and stopped once this page has ended (replaced, or its session
+  // closed), so a page nobody plays in any more stops knocking.
+  const scenes = [];
+  const NativeWorker = window.Worker;
+  if (NativeWorker) {
+    window.Worker = class extends NativeWorker {
+      constructor(...args) { super(...args); scenes.push(this); state.sceneWorkers += 1; }
+    };
+  }
+  function stopScene() {
+    scenes.splice(0).forEach((w) => w.terminate());
+    state.sceneStopped = true;
+  }
+
+  // A watch page follows its participant to the end of their run: once its session has
+  // ended, it asks for the live sessions (the experimenter's token) every 2 s, and opens the
+  // next one of the same participant (a study's next part) as soon as there is one.
+  const token = params.get("token") || "";
+  const staff = (url) => fetch(url, { headers: { Authorization: "Bearer " + token } })
+    .then((r) => (r.ok ? r.json() : null)).catch(() => null);
+  let watched = null;  // the watched session's participants
+  if (watching) staff(`/api/sessions/${sid}`).then((s) => { if (s) watched = s.participants; });
+  let following = null;
+  function follow() {
+    if (following) return;
+    following = setInterval(async () => {
+      const list = watched ? await staff("/api/sessions") : null;
+      const next = (list || []).find((x) => x.id !== sid && x.state !== "done" &&
+        x.participants.some((p) => watched.includes(p)));
+      if (next) { clearInterval(following); location.replace(`/watch/${next.id}?token=${encodeURIComponent(token)}`); }
+    }, 2000);
+  }
 
   let ws = null;
   const stamp = () => performance.timeOrigin + performance.now();
@@ -310,7 +344,9 @@
     if (!o) return "";
     return o.error ? "Something went wrong on the server; this trial could not be saved. Please tell the experimenter." :
       o.success ? `Well done: all targets held in ${fmt(o.completion_time_s)} s.` :
-      o.ended === "aborted" ? "This trial was stopped." : "Time is up: the targets were not held long enough.";
+      o.ended === "aborted" ? "This trial was stopped." :
+      typeof o.inside === "number" ? `Time is up: ${o.inside} of ${o.targets} targets were inside the ${colour("region") || "marked"} circle at the end, and all of them must be held there.` :
+      "Time is up: the targets were not held long enough.";
   }
   // The display: one span per field (data-field), each kept whole, wrapping between them.
   function setHud(parts) {
@@ -336,8 +372,10 @@
     const s = state.status;
     const conn = state.connected ? "● connected" : "○ connection lost: reconnecting…";
     if (state.ended) {  // replaced by a newer page, or the session expired: nothing to retry
-      setHud([["page", "This page is no longer active"]]);
+      stopScene();
+      setHud([["page", watching ? "Session ended" : "This page is no longer active"]]);
       say(state.ended);
+      if (watching) follow();
       return;
     }
     if (state.gone) {
@@ -392,7 +430,7 @@
     } else if (s.state === "queued") {
       text = s.notice || "Waiting for a free place on the server…";
     } else if (s.state === "countdown") {
-      text = "Get ready…";
+      text = typeof s.countdown_s === "number" ? `Get ready: the trial starts in ${s.countdown_s} s…` : "Get ready…";
     } else if (s.state === "feedback") {
       text = outcomeText(s.outcome);
       label = (s.last ? "Go on" : "Next trial") + key("Space");
@@ -400,7 +438,9 @@
       text = `${outcomeText(s.outcome)} That was the last trial of this part. Going on…`;
       if (!state.leaving) { state.leaving = true; setTimeout(() => { location.href = back || (state.seat === 0 && s.after) || "/end"; }, 2500); }
     }
-    if (s.notice && ["ready", "waiting", "feedback"].includes(s.state)) text = s.notice + " " + text;
+    // a trial the notice says was stopped is not said to be stopped a second time
+    const told = s.state === "feedback" && s.outcome && s.outcome.ended === "aborted" && !s.outcome.error;
+    if (s.notice && ["ready", "waiting", "feedback"].includes(s.state)) text = told ? s.notice : s.notice + " " + text;
     const partnerAway = (s.away || []).some((i) => i !== state.seat);
     if (s.state === "running" && partnerAway) {
       say(`Your partner's connection was lost. The trial goes on; it stops if they are not back within ${fmt(s.grace_s, 0)} s.`);
@@ -427,7 +467,7 @@
   }
   function connect() {
     const scheme = location.protocol === "https:" ? "wss" : "ws";
-    ws = new WebSocket(watching ? `${scheme}://${location.host}/ws/watch/${sid}?token=${encodeURIComponent(params.get("token") || "")}`
+    ws = new WebSocket(watching ? `${scheme}://${location.host}/ws/watch/${sid}?token=${encodeURIComponent(token)}`
       : `${scheme}://${location.host}/ws/play/${sid}?seat=${seat}&key=${encodeURIComponent(params.get("key") || "")}&tab=${tab}`);
     ws.onopen = () => { state.connected = true; state.retries = 0; lastAspect = 0; reportView(); render(); };
     ws.onmessage = (ev) => {
