@@ -311,6 +311,9 @@ def test_every_other_page_a_person_can_meet(browser, tmp_path):
                 shot(watch, "watch")
             page.goto(base + f"/experimenter?token={TOKEN}")
             page.wait_for_selector("#studies tbody tr")
+            page.wait_for_selector("#visits tbody tr")  # each visit: step, trials of planned
+            assert ": play" in page.inner_text("#visits tbody")
+            assert page.inner_text("#studies tbody").count(base + "/study/") == 2
             shot(page, "experimenter")
             watch.close()
             page.close()
@@ -425,6 +428,7 @@ def test_a_server_killed_mid_trial_resumes_at_the_next_unplayed_trial(browser, t
                                "location.pathname.startsWith('/play/')", timeout=60e3)
         status = wait_state(page, "ready")
         assert (status["trial"], status["of"]) == (2, 3)
+        assert "trial 1 was lost" in page.inner_text("#herding-panel")  # said (issue 21)
         page.close()
     finally:
         proc.kill()
