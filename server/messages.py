@@ -19,7 +19,11 @@ shows the field turned (a portrait view, ``server.scene.fit``) turns its keys an
 directions it shows. The server's first message, ``input``, gives the page its game keys (key
 code → direction) and the bounds of the pointer and the stick (``herding.inputs.page_schema``:
 declared once, there). The server tells the page where its camera looks (``view``: height, fov,
-centre, up, and the colours' words of ``server.scene.COLOURS``).
+centre, up, and the colours' words of ``server.scene.COLOURS``). In a block with ``predict``
+the view also carries ``predict`` (what the page needs to move and draw its own herder: dt,
+speed limit, radius, pointer lag, dead zone, colours), and every frame brings
+``{"type": "frame", "k": frame, "own": [x, y]}``, the page's own herder's position, m
+(``server.stage.Stage.send_frames``; docs/coplay.md, "Felt latency").
 
 A play page pings once a second. The server's ``pong`` to a seat's ping carries, at most
 ``server.sockets.RTT_EVERY_S`` apart, a fresh random ``id``; the page echoes it at once, and

@@ -489,6 +489,7 @@
     };
     ws.onclose = (ev) => {
       state.connected = false;
+      fold({ type: "release" });  // the server lets go of a seat whose page went away
       if (ev.code === 4409) state.ended = state.ended || "This page was closed by the server.";
       if (back && (ev.code === 4404 || ev.code === 4403 || ev.code === 4410)) {
         location.href = back;  // the session is gone (a restart, or it expired): the study resumes
