@@ -49,7 +49,6 @@ from server.app import create_app  # noqa: E402
 from server.run import serving  # noqa: E402
 from server.stage import Stage  # noqa: E402
 from tests.serverkit import PROTOCOL, options, start_session  # noqa: E402
-from tests.test_browser import CHROMIUM, FLAGS  # noqa: E402
 from tests.test_connection import DelayingProxy, port_of  # noqa: E402
 
 OUT = ROOT / "benchmarks" / "results" / "latency"
@@ -222,8 +221,12 @@ def main() -> None:
                         "software WebGL draws 4x fewer pixels than at 1)")
     parser.add_argument("--out", type=Path, default=OUT, help="results, without extension")
     args = parser.parse_args()
-    if not CHROMIUM.exists():
-        sys.exit(f"no {CHROMIUM}: install Debian's chromium")
+    import pytest
+
+    try:
+        from tests.test_browser import CHROMIUM, FLAGS
+    except pytest.skip.Exception:
+        sys.exit("this needs Debian's /usr/bin/chromium and the playwright package")
     from playwright.sync_api import sync_playwright
 
     width, height = (int(v) for v in args.viewport.split("x"))
