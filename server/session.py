@@ -53,7 +53,7 @@ from server.protocol import Protocol, TrialPlan
 from server.stage import Stage
 from server.states import PLAYING, TRANSITIONS, SessionState
 from server.store import check_writable, locked
-from server.trial import LiveTrial, recording_path, trial_drivers
+from server.trial import SHUTDOWN, Abort, LiveTrial, recording_path, trial_drivers
 from server.visit import TrialEntry
 
 __all__ = ["GRACE_S", "ProtocolRun", "RunRecord", "Session", "SessionSettings", "TrialHooks",
@@ -77,8 +77,10 @@ class TrialHooks(Interface):
     def started(self, plan: TrialPlan) -> None:
         """The trial is about to record its first frame (its seed counts as played)."""
 
-    def ended(self, plan: TrialPlan, outcome: dict[str, Any], again: bool) -> None:
-        """The trial ended (``again``: it was stopped and will be played again)."""
+    def ended(self, plan: TrialPlan, outcome: dict[str, Any], again: bool,
+              abort: Abort | None) -> None:
+        """The trial ended (``again``: it was stopped and will be played again; ``abort``:
+        why it was stopped, if it was)."""
 
 
 @dataclass
@@ -154,7 +156,8 @@ class Session(Stage):
         """When the countdown of the trial about to start ends, monotonic s."""
         self._world = reset(self.config, [self.plan[0].seed])
         self._partners: dict[str, Controller] = {}
-        self._abort: str | None = None
+        self._abort: Abort | None = None
+        """Why the running trial is to stop before its end, once it is."""
         self._trial: LiveTrial | None = None
         """The trial running now, if one is (its round trips are recorded)."""
         self._away: dict[int, float] = {}
@@ -318,7 +321,7 @@ class Session(Stage):
         """Stop the loop (a running trial is aborted and kept); waits for the thread."""
         with self._lock:
             if self.state == S.RUNNING:
-                self._abort = "the server shut down"
+                self._abort = SHUTDOWN
         self._stop.set()
         self._wake.set()
         if self._thread.is_alive():
@@ -356,8 +359,8 @@ class Session(Stage):
         for seat, until in list(self._away.items()):
             if now > until:
                 who = self.seats[seat].participant
-                self._abort = (f"lost the connection to seat {seat} ({who}) for more than "
-                               f"{self.settings.grace_s:g} s")
+                self._abort = Abort("lost", f"lost the connection to seat {seat} ({who}) for "
+                                    f"more than {self.settings.grace_s:g} s", seat)
                 return True
         return False
 
@@ -501,14 +504,14 @@ class Session(Stage):
         except Exception as err:  # keep every frame so far; the trial ends as aborted
             log.exception("%s failed", tag)
             failed = True
-            self._abort = f"server error: {type(err).__name__}: {err}"
+            self._abort = Abort("error", f"server error: {type(err).__name__}: {err}")
         if self._abort is None and not trial.runner.done:  # stopped between ticks
-            self._abort = "the server shut down"
+            self._abort = SHUTDOWN
         self._trial = None
-        outcome, error = trial.finish(self._abort, clock.summary())
+        outcome, error = trial.finish(self._abort and self._abort.text, clock.summary())
         if error is not None:
             failed = True
-            self._abort = error
+            self._abort = Abort("error", error)
         self.writing = None
         with self._lock:
             self.recordings.append(str(trial.path))
@@ -518,11 +521,11 @@ class Session(Stage):
                 if self._world is not None else None
             self.last_outcome["targets"] = cfg.n_targets
             self.played = plan
-            lost = self._abort is not None and self._abort.startswith("lost ")
+            lost = self._abort is not None and self._abort.kind == "lost"
             again = lost and self.protocol.visit.interrupted == "repeat"
             self._away.clear()
-            if failed:
-                self.last_outcome["error"] = self._abort
+            if failed and self._abort is not None:
+                self.last_outcome["error"] = self._abort.text
             elif lost:
                 self.notice = (f"The connection was lost for more than "
                                f"{self.settings.grace_s:g} s, so trial {plan.index + 1} "
@@ -536,7 +539,7 @@ class Session(Stage):
             for s in self.seats:
                 s.ready = False
         if self.hooks is not None:
-            self.hooks.ended(plan, outcome, again)
+            self.hooks.ended(plan, outcome, again, self._abort)
         log.info("session %s: trial %d of %d %s (%s)", self.id[:6], plan.index + 1,
                  plan.total, outcome["ended"], trial.path.name)  # of the whole run
         self.broadcast_status()
@@ -630,7 +633,8 @@ class ProtocolRun:
             atomic_write(self.path, record.model_dump_json(indent=1))
             self.fresh = False
 
-    def ended(self, plan: TrialPlan, outcome: dict[str, Any], again: bool) -> None:
+    def ended(self, plan: TrialPlan, outcome: dict[str, Any], again: bool,
+              abort: Abort | None = None) -> None:
         """Persist how the trial ended; a record that cannot be written is logged (the
         trial then stays played, even one to be played again)."""
         try:

@@ -13,8 +13,9 @@ import logging
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -27,13 +28,32 @@ from server.ids import short_id
 from server.protocol import TrialPlan
 from server.store import recover_partial
 
-__all__ = ["FLUSH_EVERY", "LiveTrial", "recording_path", "trial_drivers"]
+__all__ = ["FLUSH_EVERY", "SHUTDOWN", "Abort", "LiveTrial", "recording_path", "trial_drivers"]
 
 log = logging.getLogger("herding.server")
 
 FLUSH_EVERY = 5
 """A live recording is flushed to its file every this many frames (0.1 s): a crash loses at
 most that much."""
+
+
+@dataclass(frozen=True)
+class Abort:
+    """Why a live trial was stopped before its end: what the code acts on (``kind``, ``seat``)
+    apart from what people read (``text``, the recording's ``abort_reason``)."""
+
+    kind: Literal["lost", "shutdown", "error"]
+    """"lost": a person's page stayed away longer than the grace period (``seat``: whose);
+    "shutdown": the server stopped, or closed the session; "error": the server failed (the
+    trial's tick, or its recording)."""
+    text: str
+    """The sentence for the recording, the logs and the experimenter."""
+    seat: int | None = None
+    """The seat whose page was lost ("lost")."""
+
+
+SHUTDOWN = Abort("shutdown", "the server shut down")
+"""A trial stopped because the server stopped or closed its session."""
 
 
 def trial_drivers(plan: TrialPlan, people: list[tuple[HumanController, str | None]],

@@ -61,6 +61,7 @@ from herding.files import atomic_write
 from server.protocol import PER_PARTICIPANT, Protocol, TrialPlan
 from server.stage import EXPIRED, Stage
 from server.store import locked
+from server.trial import Abort
 
 __all__ = ["ELSEWHERE", "MAX_CHECKS", "SECRET", "VISIT_COOKIE_S", "ConnectionCheck",
            "PairEntry", "PairVisits", "Step", "StudyVisit", "TrialEntry",
@@ -79,10 +80,6 @@ ELSEWHERE = ("This study was started in another browser or on another device, an
              "not used another browser, this one may be refusing cookies: allow them for "
              "this site, then tell the experimenter.)")
 """What a browser is told that opens a visit another browser holds."""
-LOST_SEAT = "lost the connection to seat {seat} "
-"""How ``server.session`` begins the abort reason of a trial stopped because the page of the
-person on ``seat`` stayed away longer than the grace period: an interrupted trial of their
-visit."""
 
 
 def study_link(name: str, participant: str) -> str:
@@ -440,7 +437,8 @@ class StudyVisit:
                 started_unix=time.time(),
                 session=self.session.id if self.session is not None else None))
 
-    def ended(self, plan: TrialPlan, outcome: dict[str, Any], again: bool) -> None:
+    def ended(self, plan: TrialPlan, outcome: dict[str, Any], again: bool,
+              abort: Abort | None = None) -> None:
         """Persist how the trial ended; past the protocol's ``max_interrupted`` interrupted
         trials, the visit stops (without its code) and the session's pages go back to the
         study link, which says so."""
@@ -449,8 +447,8 @@ class StudyVisit:
             entry = next(t for t in reversed(record.trials) if t.index == plan.index)
             entry.ended = outcome.get("ended")
             entry.again = again
-            entry.interrupted = str(outcome.get("abort_reason") or "").startswith(
-                LOST_SEAT.format(seat=self.seat))
+            entry.interrupted = (abort is not None and abort.kind == "lost"
+                                 and abort.seat == self.seat)
             count = sum(t.interrupted for t in record.trials)
             if count > limit and record.stopped is None:
                 record.stopped = (f"{count} trials were stopped because your page was away "
@@ -482,7 +480,8 @@ class PairVisits:
         for visit in self.visits:
             visit.started(self._theirs(visit, plan))
 
-    def ended(self, plan: TrialPlan, outcome: dict[str, Any], again: bool) -> None:
+    def ended(self, plan: TrialPlan, outcome: dict[str, Any], again: bool,
+              abort: Abort | None = None) -> None:
         """Persist how the trial ended in both visits."""
         for visit in self.visits:
-            visit.ended(self._theirs(visit, plan), outcome, again)
+            visit.ended(self._theirs(visit, plan), outcome, again, abort)
