@@ -151,6 +151,7 @@ class Recording(BaseModel):
     trial: int | None
     of: int | None
     practice: bool | None
+    predict: bool | None = None
     partner: str | None
     partner_sha256: str | None
     seed: int | None

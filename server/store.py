@@ -50,7 +50,8 @@ __all__ = [
 
 CSV_COLUMNS = (
     "path", "status", "participant", "participants", "session", "protocol", "block", "trial",
-    "of", "practice", "partner", "partner_sha256", "seed", "success", "completion_time_s",
+    "of", "practice", "predict", "partner", "partner_sha256", "seed", "success",
+    "completion_time_s",
     "ended", "abort_reason", "frames", "fell_behind", "ticks_behind", "tick_lateness_p99_ms",
     "tick_lateness_max_ms", "schedule_lost_s", "rtt_median_ms", "rtt_p95_ms", "rtt_pings",
     "bytes", "modified_unix",
@@ -63,7 +64,9 @@ The data-quality flags come from the end line (empty where it lacks them, as a r
 written, or one older than the flag, does): ``fell_behind`` (a tick ran more than one period
 late, or the schedule moved on), ``ticks_behind``, the tick lateness p99 and max (ms),
 ``schedule_lost_s`` (s the schedule moved on), and the slowest person's round trip to the
-server, median and p95 (ms), over ``rtt_pings`` round trips (``herding.record.rtt_summary``)."""
+server, median and p95 (ms), over ``rtt_pings`` round trips (``herding.record.rtt_summary``).
+``predict``: whether the page drew the person's own herder ahead of the frames (the block's
+``predict``; empty for a recording older than the option)."""
 
 
 @contextmanager
@@ -374,6 +377,7 @@ def _summary(folder: Path, path: Path) -> dict[str, Any]:
         "trial": position["trial"] + 1 if "trial" in position else None,
         "of": position.get("of"),
         "practice": position.get("practice"),
+        "predict": meta.get("predict"),
         "partner": meta.get("partner", partner.get("name")),
         "partner_sha256": partner.get("sha256"),
         "seed": header.get("seed") if isinstance(header, dict) else None,

@@ -23,6 +23,7 @@ from server.app import create_app
 from server.protocol import ProtocolError, load_protocol
 from server.run import serving
 from server.scene import FieldView
+from server.store import list_recordings
 from tests.serverkit import (
     PROTOCOL,
     WAIT_S,
@@ -89,9 +90,11 @@ def test_a_predicting_block_sends_its_frames_and_its_recordings_say_so(tmp_path)
     with serving(app) as base:
         for name, predicts in (("short", True), ("plain", False)):
             play_a_while(base, app, name, predicts)
+    rows = {r["participant"]: r for r in list_recordings(tmp_path / "recordings")}
     for name, predicts in (("short", True), ("plain", False)):
         (path,) = (tmp_path / "recordings" / f"P-{name}").glob("*.jsonl.gz")
         assert read_trial(path).meta["predict"] is predicts
+        assert rows[f"P-{name}"]["predict"] is predicts  # the experimenter's table shows it
 
 
 def test_a_predicting_tab_leaves_its_own_herder_out_of_the_scene():
