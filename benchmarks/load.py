@@ -106,7 +106,7 @@ def _family_cpu(pids: list[int]) -> float:
 
 
 def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int,
-        workers: int | None, clock: str = "worker") -> dict[str, Any]:
+        workers: int | None, clock: str = "trial") -> dict[str, Any]:
     """One load level: n sessions for ``seconds`` on a server with ``workers`` worker
     processes (None: ``herding serve``'s default, one per core) whose trials ``clock`` ticks
     (``herding serve --clock``); returns its figures."""
@@ -200,9 +200,9 @@ def main() -> int:
     ap.add_argument("--workers", type=int, nargs="+", metavar="W",
                     help="run every load level on a server with each of these worker counts "
                     "(herding serve --workers; default: its default, one per core)")
-    ap.add_argument("--clock", nargs="+", choices=CLOCKS, default=["worker"],
+    ap.add_argument("--clock", nargs="+", choices=CLOCKS, default=["trial"],
                     help="run every level with each of these clocks (herding serve --clock: "
-                    "worker, one per worker process, the default; trial, one per trial), side "
+                    "trial, one per trial, the default; worker, one per worker process), side "
                     "by side")
     ap.add_argument("--json", help="also write the rows to this JSON file")
     args = ap.parse_args()

@@ -6,10 +6,12 @@ dropped and the clock never drifts; a tick more than ``MAX_BEHIND_S`` late moves
 on (by whole periods) instead of catching up. The last ``SPIN_S`` before a deadline are waited
 out by polling the clock.
 
-What ticks the trials (``CLOCKS``): by default one ``WorkerClock`` per server process, a
-thread that waits once per period and then ticks every live trial that is due, all of them on
-one grid; or (``herding serve --clock trial``) each trial's own loop on its session's thread,
-``TrialClock.run``, as before the worker clock existed.
+What ticks the trials (``CLOCKS``): by default each trial's own loop on its session's thread,
+``TrialClock.run``; or (``herding serve --clock worker``) one ``WorkerClock`` per server
+process, a thread that waits once per period and then ticks every live trial that is due, all
+of them on one grid. Measured side by side (``benchmarks/load.py --clock trial worker``,
+docs/operations.md) the worker clock is no better: the same CPU per session-tick, and its
+trials later, since each waits for the ticks before it in the pass.
 """
 
 from __future__ import annotations
@@ -270,10 +272,13 @@ class WorkerClock:
                 self._changed.wait()
                 continue
             due = min(p.clock.due() for p in playing)
-            wait = due - time.perf_counter() - self.spin_s
+            # polling holds the interpreter lock that the network's thread needs to send the
+            # frames: only while one trial runs (as ``_spin_s``)
+            spin = self.spin_s if len(playing) == 1 else 0.0
+            wait = due - time.perf_counter() - spin
             if wait > 0 and self._changed.wait(wait):
                 continue  # a trial came or went: look again
-            sleep_until(due, self.spin_s)
+            sleep_until(due, spin)
             self._pass(playing)
 
     def _pass(self, playing: list[_Playing]) -> None:

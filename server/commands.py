@@ -338,10 +338,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     se.add_argument("--grace", type=float, default=10.0,
                     help="seconds a page that went away mid-trial (a reload, a network blip) "
                     "has to come back before the trial is stopped (default 10)")
-    se.add_argument("--clock", choices=CLOCKS, default="worker",
-                    help="what ticks the live trials: worker (default), one clock for every "
-                    "trial of a worker, which waits once a tick and ticks them all; trial, a "
-                    "clock per trial on its own thread (the older way, to compare with)")
+    se.add_argument("--clock", choices=CLOCKS, default="trial",
+                    help="what ticks the live trials: trial (default), a clock per trial on "
+                    "its own thread; worker, one clock for every trial of a worker, which "
+                    "waits once a tick and ticks them all (measured no better so far: "
+                    "docs/operations.md, Load)")
     se.add_argument("--unstarted-per-client", type=int, metavar="N",
                     help="sessions not yet started that one client address may hold (default "
                     "4, server.coplay.UNSTARTED_PER_CLIENT); raise it for a lab whose machines "

@@ -117,10 +117,10 @@ class ServerOptions:
     front_pid: int | None = None
     """The pid of the front that started this worker, if one did: the server a second one on
     the folder is told of."""
-    clock: str = "worker"
-    """What ticks the live trials (``CLOCKS``): "worker", one clock for every trial of the
-    process (``server.clock.WorkerClock``), or "trial", a clock per trial on its session's
-    thread (as before; for comparison)."""
+    clock: str = "trial"
+    """What ticks the live trials (``CLOCKS``): "trial", a clock per trial on its session's
+    thread, or "worker", one clock for every trial of the process
+    (``server.clock.WorkerClock``; measured no better: docs/operations.md)."""
 
     def __post_init__(self) -> None:
         if self.worker and not WORKER_NAME.fullmatch(self.worker):

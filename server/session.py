@@ -102,8 +102,8 @@ class SessionSettings:
     worker: str = ""
     """The name of the worker this server is (it leads the session ids), "" alone."""
     clock: WorkerClock | None = None
-    """The clock that ticks every trial of the process together, or None: each trial ticks
-    on its session's thread (``herding serve --clock trial``)."""
+    """The clock that ticks every trial of the process together (``herding serve --clock
+    worker``), or None: each trial ticks on its session's thread (the default)."""
     slots: threading.BoundedSemaphore | None = field(init=False, default=None)
 
     def __post_init__(self) -> None:
