@@ -120,10 +120,14 @@ class TrialClock:
         self.tag = tag
         self.origin = time.perf_counter()
         self.lateness: list[float] = []
+        """Each tick's lateness so far, s (one per tick run)."""
         self.lost_s = 0.0
-        self.ticks = 0
-        """Ticks run so far (the next one is tick ``ticks``)."""
         self._t0 = self.origin
+
+    @property
+    def ticks(self) -> int:
+        """Ticks run so far (the next one is tick ``ticks``)."""
+        return len(self.lateness)
 
     def align(self, epoch: float, now: float) -> None:
         """Start at the first point of the grid epoch + j·dt (s on ``time.perf_counter``)
@@ -149,7 +153,6 @@ class TrialClock:
             log.warning("%s: %.0f ms behind; the trial's clock moves on from now",
                         self.tag, late * 1e3)
         k = self.ticks
-        self.ticks += 1
         self.lateness.append(late)
         self.stats.add(late, self.dt)
         return tick(k, scheduled - self.origin, actual - self.origin)
