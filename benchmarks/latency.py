@@ -3,8 +3,8 @@ drawn moved, over a link of a given round trip, with and without prediction.
 
 A server runs in this process (127.0.0.1, a free port) with two one-block protocols, one with
 ``predict = true``; a headless Chromium (Debian's ``/usr/bin/chromium``, driven by playwright,
-flags as tests/test_browser.py's) opens each one's play page through a delaying TCP proxy on
-127.0.0.1 (tests/test_connection.py's ``DelayingProxy``, holding every chunk half the round
+flags as tests/web/test_browser.py's) opens each one's play page through a delaying TCP proxy on
+127.0.0.1 (tests/server/test_connection.py's ``DelayingProxy``, holding every chunk half the round
 trip each way; none at 0 ms), starts the trial and presses D or A (whichever heads for the
 field's middle) ``--presses`` times, each held until both moments below are seen, then let go
 until the herder is at rest. Per press, on the page's own clock, from the keydown event's
@@ -48,8 +48,8 @@ sys.path.insert(0, str(ROOT))
 from server.app import create_app  # noqa: E402
 from server.run import serving  # noqa: E402
 from server.stage import Stage  # noqa: E402
-from tests.serverkit import PROTOCOL, options, start_session  # noqa: E402
-from tests.test_connection import DelayingProxy, port_of  # noqa: E402
+from tests.server.test_connection import DelayingProxy, port_of  # noqa: E402
+from tests.serverkit import options, protocol, start_session  # noqa: E402
 
 OUT = ROOT / "benchmarks" / "results" / "latency"
 MOVED_M = 0.005
@@ -224,7 +224,7 @@ def main() -> None:
     import pytest
 
     try:
-        from tests.test_browser import CHROMIUM, FLAGS
+        from tests.web.test_browser import CHROMIUM, FLAGS
     except pytest.skip.Exception:
         sys.exit("this needs Debian's /usr/bin/chromium and the playwright package")
     from playwright.sync_api import sync_playwright
@@ -232,9 +232,8 @@ def main() -> None:
     width, height = (int(v) for v in args.viewport.split("x"))
     viewport = {"width": width, "height": height}
     send_frames_always()
-    block = PROTOCOL.format(partner="still", trials=1, length=3600.0)
-    texts = [block.replace('"short"', '"plain"'),
-             block.replace('"short"', '"predict"') + "predict = true\n"]
+    texts = [protocol("still", 1, 3600.0, name="plain"),
+             protocol("still", 1, 3600.0, name="predict", predict=True)]
     load_before = os.getloadavg()
     started = time.monotonic()
     rows: list[dict[str, Any]] = []
@@ -246,14 +245,14 @@ def main() -> None:
             for rtt in args.rtt:
                 proxy = DelayingProxy(port_of(base), rtt / 2e3) if rtt > 0 else None
                 with proxy if proxy is not None else _Direct(base) as link:
-                    for protocol in ("plain", "predict"):
-                        got = run_page(browser, base, link.base, protocol, args.presses,
+                    for name in ("plain", "predict"):
+                        got = run_page(browser, base, link.base, name, args.presses,
                                        per_page, viewport, args.dpr)
                         scene = [g["scene_ms"] for g in got]
                         drawn = [g["drawn_ms"] for g in got]
-                        rows.append({"rtt_ms": rtt, "predict": protocol == "predict",
+                        rows.append({"rtt_ms": rtt, "predict": name == "predict",
                                      "presses": len(got), "scene_ms": scene, "drawn_ms": drawn})
-                        print(f"rtt {rtt:g} ms, {protocol}: {len(got)} presses", flush=True)
+                        print(f"rtt {rtt:g} ms, {name}: {len(got)} presses", flush=True)
             for session in list(app.state.coplay.sessions.values()):
                 session.close()
         browser.close()

@@ -1,7 +1,7 @@
 """The herding world: a batched, pure simulation of two herders and their targets.
 
 numpy only; no I/O clock, no knowledge of who drives the herders. Nothing here imports
-``policies``, ``server``, torch or stable-baselines3 (``tests/test_layering.py``): the
+``policies``, ``server``, torch or stable-baselines3 (``tests/project/test_layering.py``): the
 stable-baselines3 VecEnv is ``policies.vec``, the command line ``server.cli``.
 """
 

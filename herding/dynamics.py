@@ -265,7 +265,7 @@ def step(state: WorldState, command: np.ndarray, config: TaskConfig) -> WorldSta
 
 # ------------------------------------------------------------------ the kernel (numba)
 # ``step`` as one compiled loop over the worlds: the same operations in the same order, per
-# world, so the same bits (``tests/test_kernels.py``).
+# world, so the same bits (``tests/herding/test_kernels.py``).
 @jit
 def _clip(vx: float, vy: float, limit: float, limit_sq: float) -> tuple[float, float]:
     n2 = vx * vx + vy * vy

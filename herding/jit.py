@@ -10,7 +10,7 @@ compiled; the functions numpy vectorises with its own SIMD code and that differ 
 library in the last bit (``arctan2`` and ``power`` on x86 with AVX-512) stay numpy calls
 between the compiled parts. So a trial gives the same bits with either kernel, recordings need
 not name one, and a trial alone still equals the same trial inside a batch (every world is
-computed on its own). ``tests/test_kernels.py`` checks the two paths against each other.
+computed on its own). ``tests/herding/test_kernels.py`` checks the two paths against each other.
 
 Which path runs: ``active()``. The environment variable ``HERDING_KERNEL`` picks it at import
 (``numba``: require numba; ``numpy``: never import numba; unset or ``auto``: numba where

@@ -7,7 +7,7 @@ CPU) per job on a running Ray cluster: ``auto`` (the cluster this machine is a n
 the cluster). ray is the optional ``ray`` extra, imported only when asked for. Every job seeds
 itself, so a job's result does not depend on where or when it runs; ``map_jobs`` returns the
 results in the jobs' order, whatever order they finish in, so a sweep's results are the same
-either way (``tests/test_ray.py``).
+either way (``tests/policies/test_ray.py``).
 
 A Ray worker imports ``fn``'s module from its own environment: every machine of the cluster
 needs this project installed (README, "Sweeps on Ray"). Environment variables of this process

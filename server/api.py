@@ -1,5 +1,5 @@
 """The REST API, with a typed response model for every route (the OpenAPI schema lists them,
-and ``tests/test_fuzz.py`` checks the answers against it).
+and ``tests/server/test_fuzz.py`` checks the answers against it).
 
 Participants: ``POST /api/join`` (a second person joins by code, paced per client), and the
 study routes of ``server.study``. The experimenter, with the token: ``GET /api/options`` (what

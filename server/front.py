@@ -203,7 +203,7 @@ def head_end(data: bytes) -> int | None:
 def frame(data: bytes) -> tuple[Request, int] | None:
     """The request at the start of ``data`` and where it ends (its head and the body its
     Content-Length gives), or None if it has not all come; BadRequest if the front refuses
-    it. The front reads each request so (``Front``); h11 must agree (tests/test_front.py)."""
+    it. The front reads each request so (``Front``); h11 must agree (tests/server/test_front.py)."""
     end = head_end(data)
     if end is None:
         return None

@@ -25,7 +25,7 @@ as it is, whatever its normal), and each colour is sent as the value the tone ma
 into the declared one (``_untoned``; the batched discs' colours reach the shader as linear
 values, the lines' as sRGB). The field is the view's own white background (its clear colour,
 not tone-mapped): a lit surface cannot be drawn lighter than about 226 of 255 through the
-tone mapping. ``tests/test_devices.py`` samples the drawn canvas.
+tone mapping. ``tests/web/test_devices.py`` samples the drawn canvas.
 
 World axes are viser's x and y (z is up, towards the camera); positions in m.
 """

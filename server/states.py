@@ -1,7 +1,7 @@
 """A co-play session's states and the changes between them.
 
 Every change of a session's state (``server.session.Session``) goes through ``TRANSITIONS``,
-which is this table (``tests/test_session_states.py`` checks that the two agree):
+which is this table (``tests/server/test_session_states.py`` checks that the two agree):
 
     from       to         when
     waiting    ready      everyone is connected and a trial is left

@@ -13,6 +13,11 @@ import pytest
 from herding.config import TaskConfig
 from herding.world import WorldState, reset
 
+ROOT = Path(__file__).resolve().parents[1]
+"""The project's checkout."""
+DATA = ROOT / "tests" / "data"
+"""The kept recordings and their maker (``tests/data/README.md``)."""
+
 
 def place(config: TaskConfig, targets, herders=None, target_vel=None) -> WorldState:
     """A one-world state with targets (and herders) where a test wants them, at rest."""

@@ -13,6 +13,7 @@ import urllib.error
 import urllib.request
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -23,24 +24,26 @@ from server.app import ServerOptions, create_app
 from server.protocol import load_protocol
 from server.run import serving
 
-PROTOCOL = """
-name = "short"
-[[block]]
-name = "agent"
-partner = "{partner}"
-trials = {trials}
-seed = 11
-set = {{ trial_length_s = {length} }}
-"""
-HUMAN_PROTOCOL = """
-name = "pair"
-[[block]]
-name = "people"
-partner = "human"
-trials = 1
-seed = 21
-set = { trial_length_s = 1.0 }
-"""
+
+def protocol(partner: str = "dpmp", trials: int = 1, length_s: float = 1.0, *,
+             name: str = "short", block: str = "agent", seed: int = 11, **fields: Any) -> str:
+    """A protocol file's text: one block named ``block`` of ``trials`` trials of ``length_s``
+    seconds each with ``partner``, from ``seed``; ``fields``: more keys of the block (strings,
+    numbers and booleans, written as TOML values: ``predict=True``)."""
+    lines = [f"name = {json.dumps(name)}", "[[block]]", f"name = {json.dumps(block)}",
+             f"partner = {json.dumps(partner)}", f"trials = {int(trials)}", f"seed = {int(seed)}",
+             f"set = {{ trial_length_s = {float(length_s)!r} }}"]
+    lines += [f"{key} = {json.dumps(value)}" for key, value in fields.items()]
+    return "\n".join(lines) + "\n"
+
+
+def human_protocol(length_s: float = 1.0, **fields: Any) -> str:
+    """The protocol ``pair``: one trial of ``length_s`` s, two people (block ``people``)."""
+    return protocol("human", 1, length_s, name="pair", block="people", seed=21, **fields)
+
+
+HUMAN_PROTOCOL = human_protocol()
+"""Two people, one 1-s trial (protocol ``pair``)."""
 
 
 TOKEN = "experimenter-secret"
@@ -182,6 +185,34 @@ class Player:
 
     def close(self) -> None:
         self.ws.close()
+
+
+@dataclass
+class Pair:
+    """Two people in one session: ``first`` started it (seat 0), ``second`` joined it by its
+    code (seat 1); ``session`` and ``joined`` are the server's answers to each."""
+
+    session: dict[str, Any]
+    joined: dict[str, Any]
+    first: Player
+    second: Player
+
+    def close(self) -> None:
+        self.first.close()
+        self.second.close()
+
+
+def join_pair(base: str, protocol: str = "pair", participant: str = "P2",
+              **body: Any) -> Pair:
+    """A session of ``protocol`` started as the experimenter does (``body``: more fields of
+    the request), its first person on the play websocket, and a second person
+    (``participant``) who joined it by its code."""
+    session = start_session(base, protocol=protocol, **body)
+    first = Player(base, session, seat=0)
+    status, joined = request(base, "/api/join", {"code": session["code"],
+                                                 "participant": participant})
+    assert status == 200, joined
+    return Pair(session, joined, first, Player(base, joined, seat=1))
 
 
 def start_session(base: str, **body: Any) -> dict[str, Any]:

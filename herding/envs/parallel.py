@@ -1,8 +1,8 @@
 """Both herders as learners: a PettingZoo ``ParallelEnv``.
 
 ``HerdingParallelEnv`` subclasses ``pettingzoo.ParallelEnv`` and passes PettingZoo's own
-``parallel_api_test`` and ``parallel_seed_test`` (``tests/test_envs.py``). One world (a batch of
-1) runs underneath.
+``parallel_api_test`` and ``parallel_seed_test`` (``tests/herding/test_envs.py``). One world (a
+batch of 1) runs underneath.
 """
 
 from __future__ import annotations

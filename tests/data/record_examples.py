@@ -1,7 +1,7 @@
 """Write the recordings ``v19-*.jsonl.gz`` beside this file: live trials as the server records
 them (``server.trial.LiveTrial``: frames, commands, tick times, input events, the platform in
 the header), a scripted person with each agent and two scripted people together, on a virtual
-clock. Made once, on one machine, then kept: ``tests/test_recordings.py`` checks on every
+clock. Made once, on one machine, then kept: ``tests/herding/test_recordings.py`` checks on every
 machine that each still verifies (``herding replay --check``), and by a closed-loop re-run
 where the platform is the one that recorded them.
 

@@ -1,0 +1,218 @@
+"""The compiled kernels give the numpy reference's bits; without numba the project still runs."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from herding import jit
+from herding.config import preset
+from herding.dynamics import step
+from herding.rollout import run
+from herding.world import reset
+from policies.dpmp import DPMP
+from policies.registry import make
+from tests.helpers import ROOT
+
+needs_numba = pytest.mark.skipif(not jit.available(), reason="numba is not installed")
+
+
+def _both(fn):
+    """fn() under each kernel: (numpy's result, numba's result)."""
+    out = []
+    for name in ("numpy", "numba"):
+        with jit.use(name):
+            out.append(fn())
+    return out
+
+
+def _same_states(a, b) -> None:
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        assert x.dtype == y.dtype and np.array_equal(x, y), f.name
+
+
+@needs_numba
+@pytest.mark.parametrize("cfg", [
+    preset("paper"),
+    preset("pnas-exp1"),
+    preset("lab-2020", random_scale=0.5, contact_model="none"),
+    # crowded (many contacts), several passes, and worlds that end (done) during the run
+    preset("paper", spawn_half_x=0.05, spawn_half_y=0.05, contact_iterations=3,
+           trial_length_s=1.0, success_hold_s=0.3),
+], ids=["paper", "pnas-exp1", "lab-no-contacts", "crowded-done"])
+def test_physics_step_is_the_numpy_step_bit_for_bit(cfg):
+    rng = np.random.default_rng(7)
+    commands = rng.normal(0.0, 0.8, size=(80, 48, 2, 2))
+    commands[3, 5, 0, 0] = np.nan  # a non-finite command is cleaned alike
+    commands[4, 6, 1, 1] = np.inf
+
+    def roll():
+        s = reset(cfg, np.arange(48))
+        states = []
+        for c in commands:
+            s = step(s, c, cfg)
+            states.append(s)
+        return states
+
+    for a, b in zip(*_both(roll), strict=True):
+        _same_states(a, b)
+
+
+@needs_numba
+@pytest.mark.parametrize(("task", "pair", "params"), [
+    ("paper", ("dpmp", "dpmp"), {}),
+    ("paper", ("dpmp-coc", "dpmp-coc"), {}),
+    ("paper", ("dpmp-coc", "dpmp-coc"), {"cube": "product"}),
+    ("lab-2020", ("dpmp-coc", "dpmp-coc"), {"cube": "product", "lookahead_s": 1.0}),
+    ("pnas-exp1", ("dpmp-coc", "dpmp"), {}),
+    ("paper", ("dpmp", "dpmp-coc"), {"arithmetic": "portable"}),
+    ("lab-2020", ("dpmp-coc", "dpmp-coc"), {"arithmetic": "portable", "lookahead_s": 1.0}),
+    ("paper", ("ts", "human-fit"), {"arithmetic": "portable"}),
+])
+def test_dpmp_trials_are_the_numpy_trials_bit_for_bit(task, pair, params):
+    cfg = preset(task, trial_length_s=12.0)
+    a, b = _both(lambda: run(cfg, np.arange(500, 516), [make(m, **params) for m in pair]))
+    for f in ("herder_pos", "herder_vel", "target_pos", "target_vel"):
+        assert np.array_equal(getattr(a, f), getattr(b, f)), f
+    _same_states(a.final, b.final)
+
+
+@needs_numba
+def test_a_selector_of_its_own_and_a_subclass_work_under_either_kernel():
+    cfg = preset("paper", trial_length_s=4.0)
+
+    class Odd(DPMP):
+        def _accelerations(self, s, env):
+            rdd, thdd, bd, omd = super()._accelerations(s, env)
+            return rdd, 0.5 * thdd, bd, omd
+
+    def pair():
+        fixed = [DPMP(select=lambda state, c, h, look: np.full(state.batch, 2)), Odd()]
+        return run(cfg, np.arange(8), fixed)
+
+    a, b = _both(pair)
+    assert np.array_equal(a.herder_pos, b.herder_pos)
+
+
+def test_cube_choice_is_validated_and_described():
+    with pytest.raises(ValueError, match="cube"):
+        make("dpmp-coc", cube="cubed")
+    assert make("dpmp-coc").describe()["cube"] == "product"  # portable, and compiled whole
+    assert make("dpmp-coc", cube="power").describe()["cube"] == "power"
+
+
+def test_a_description_rebuilds_its_arithmetic():
+    from policies.registry import make_described
+
+    assert make_described({"name": "dpmp-coc"}).cube == "power"  # recordings before the choice
+    assert make_described({"name": "dpmp-coc", "cube": "product"}).cube == "product"
+    assert make_described(make("dpmp").describe()).name == "dpmp"
+    assert make_described({"name": "dpmp"}).arithmetic == "native"  # before issue 19
+    for name in ("dpmp", "dpmp-coc", "human-fit"):
+        portable = make(name, arithmetic="portable")
+        assert portable.describe()["arithmetic"] == "portable"
+        assert make_described(portable.describe()).arithmetic == "portable"
+    with pytest.raises(ValueError, match="portable arithmetic computes"):
+        make("dpmp-coc", cube="power", arithmetic="portable")
+    with pytest.raises(ValueError, match="arithmetic='exact'"):
+        make("dpmp", arithmetic="exact")
+
+
+def test_use_rejects_unknown_kernels():
+    with pytest.raises(ValueError, match="unknown kernel"):
+        with jit.use("cuda"):
+            pass
+
+
+_SCRIPT = """
+import json, sys
+import numpy as np
+import herding, herding.dynamics, policies.dpmp
+imported_early = "numba" in sys.modules
+from herding import jit
+from herding.config import preset
+from herding.rollout import run
+from policies.registry import make
+r = run(preset("paper", trial_length_s=3.0), np.arange(4),
+        [make("dpmp-coc", cube="product"), make("dpmp")])
+print(json.dumps({"kernel": jit.active(), "numba": "numba" in sys.modules,
+                  "early": imported_early,
+                  "compiled": type(policies.dpmp._coc_substeps).__name__,
+                  "pos": r.herder_pos[-1].tolist(), "targets": r.target_pos[-1].tolist()}))
+"""
+
+
+def _child(env_extra: dict[str, str], prelude: str = "") -> dict:
+    env = {**os.environ, "PYTHONPATH": str(ROOT), **env_extra}
+    out = subprocess.run([sys.executable, "-c", prelude + _SCRIPT], env=env, cwd=ROOT,
+                         capture_output=True, text=True, timeout=300, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_without_numba_the_numpy_path_runs_and_gives_the_same_trial():
+    # numba made unimportable, as on a machine without it
+    absent = _child({"HERDING_KERNEL": "auto"}, "import sys; sys.modules['numba'] = None\n")
+    assert absent["kernel"] == "numpy"
+    forced = _child({"HERDING_KERNEL": "numpy"})
+    assert forced["kernel"] == "numpy" and not forced["numba"]
+    assert absent["pos"] == forced["pos"] and absent["targets"] == forced["targets"]
+    if jit.available():
+        fast = _child({"HERDING_KERNEL": "numba"})
+        assert fast["kernel"] == "numba" and fast["compiled"] == "CPUDispatcher"
+        assert not fast["early"], "importing the world imports numba only when a kernel runs"
+        assert fast["pos"] == forced["pos"] and fast["targets"] == forced["targets"]
+
+
+_WARM = """
+import json, sys
+import numpy as np
+import policies.dpmp
+from herding import jit
+from herding.config import preset
+from herding.rollout import run
+from policies.registry import make
+
+
+def compiled():
+    return {f"{m}.{n}": len(getattr(sys.modules[m], n).signatures) for m, n, _ in jit._KERNELS}
+
+
+jit.warm_up()
+warm = compiled()
+for pair in ([make("dpmp"), make("dpmp-coc")],
+             [make("dpmp-coc", cube="power"), make("dpmp-coc", arithmetic="portable")]):
+    run(preset("paper", trial_length_s=1.0), np.arange(3), pair)
+after = compiled()
+print(json.dumps({"warm": sorted(k for k, n in warm.items() if n),
+                  "compiled_in_a_trial": sorted(k for k in after if after[k] != warm[k])}))
+"""
+
+
+@needs_numba
+def test_the_warm_ups_compile_every_kernel_a_trial_runs():
+    """The world and ``policies.dpmp`` each register their own warm-up (the server runs them
+    before it answers): after ``warm_up`` no trial of either DPMP compiles a kernel."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "HERDING_KERNEL": "numba"}
+    out = subprocess.run([sys.executable, "-c", _WARM], env=env, cwd=ROOT, capture_output=True,
+                         text=True, timeout=300, check=True)
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert result["compiled_in_a_trial"] == []
+    assert {"herding.dynamics._physics", "policies.selection._select",
+            "policies.dpmp._coc_substeps", "policies.dpmp._finish"} <= set(result["warm"])
+
+
+@pytest.mark.parametrize("name", ["dpmp", "dpmp-coc", "human-fit", "ts", "ts-fit", "ad"])
+def test_a_registered_agents_description_rebuilds_that_agent(name):
+    """A re-run rebuilds each agent from its recorded description: ``ts-fit`` carries the path
+    of the TS network it wraps, and must come back as ts-fit, not as plain ts."""
+    from policies.registry import make_described
+
+    described = make(name).describe()
+    assert make_described(described).describe() == described
