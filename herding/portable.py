@@ -31,13 +31,15 @@ from typing import NamedTuple
 
 import numpy as np
 
-from herding.jit import jit
+from herding.jit import active, ensure, jit
 
 __all__ = [
     "NATIVE",
     "PORTABLE",
     "Math",
     "atan2",
+    "atan2_array",
+    "atan2_scalar",
     "cos",
     "cos_scalar",
     "exp",
@@ -217,7 +219,20 @@ def cos(x: np.ndarray | float) -> np.ndarray:
 
 def atan2(y: np.ndarray | float, x: np.ndarray | float) -> np.ndarray:
     """The angle of (x, y) in (−π, π], as ``np.arctan2(y, x)`` (signed zeros included);
-    finite arguments."""
+    finite arguments. On the compiled kernels (``herding.jit``) a loop of ``atan2_scalar``
+    (the same bits; a batch of one in about 1 µs instead of 60 µs), else ``atan2_array``."""
+    if active() == "numba":
+        ensure()
+        y, x = np.broadcast_arrays(_as_float(y), _as_float(x))
+        out = np.empty(y.shape)
+        _atan2_loop(np.ascontiguousarray(y).reshape(-1), np.ascontiguousarray(x).reshape(-1),
+                    out.reshape(-1))
+        return out
+    return atan2_array(y, x)
+
+
+def atan2_array(y: np.ndarray | float, x: np.ndarray | float) -> np.ndarray:
+    """``atan2`` as numpy ufuncs, one per operation: the reference of ``atan2_scalar``."""
     y, x = np.broadcast_arrays(_as_float(y), _as_float(x))
     ax, ay = np.abs(x), np.abs(y)
     swap = ay > ax
@@ -292,3 +307,33 @@ def cos_scalar(x: float) -> float:
         return np.nan
     s, c, q = _sin_cos_scalar(x)
     return c if q == 0.0 else -s if q == 1.0 else -c if q == 2.0 else s
+
+
+@jit
+def atan2_scalar(y: float, x: float) -> float:
+    """``atan2_array`` of one pair of floats (compiled with the kernels), operation by
+    operation."""
+    if np.isnan(x) or np.isnan(y):
+        return np.nan
+    ax, ay = abs(x), abs(y)
+    swap = ay > ax
+    num = ax if swap else ay
+    den = ay if swap else ax
+    t = num / (1.0 if den == 0.0 else den)
+    k = np.rint(t * _ATAN_STEPS)
+    c = k / _ATAN_STEPS
+    u = (t - c) / (1.0 + t * c)
+    z = u * u
+    a = _ATAN_K[int(k)] + (u + (u * z) * _horner_scalar(z, _ATAN_C))
+    left = np.signbit(x)
+    if swap:
+        a = (_PIO2_HI + a) + _PIO2_LO if left else (_PIO2_HI - a) + _PIO2_LO
+    elif left:
+        a = (_PI_HI - a) + _PI_LO
+    return float(np.copysign(a, y))
+
+
+@jit
+def _atan2_loop(y: np.ndarray, x: np.ndarray, out: np.ndarray) -> None:
+    for i in range(y.shape[0]):
+        out[i] = atan2_scalar(y[i], x[i])

@@ -214,6 +214,20 @@ def _array(value: Any, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
     return arr
 
 
+def _listed(value: Any, name: str, shape: tuple[int | None, ...]) -> Any:
+    """``value`` as nested lists of floats for a line, checked as ``_array`` checks it; a
+    float64 array of ``shape`` or a tuple of floats of its length goes without a copy, its
+    finiteness left to the line's ``_dumps`` (``RecordingWriter.append`` names the field)."""
+    if isinstance(value, np.ndarray):
+        if value.dtype == np.float64 and value.ndim == len(shape) and all(
+                n is None or n == m for n, m in zip(shape, value.shape, strict=True)):
+            return value.tolist()
+    elif (isinstance(value, tuple) and len(shape) == 1 and len(value) == shape[0]
+          and all(type(v) is float for v in value)):
+        return list(value)
+    return _array(value, name, shape).tolist()
+
+
 # ---------------------------------------------------------------------------- the trial
 @dataclass(frozen=True, eq=False, kw_only=True)
 class Trial:
@@ -351,9 +365,13 @@ def trial_from_rollout(
 
 
 # ---------------------------------------------------------------------------- writing
+_ENCODER = json.JSONEncoder(allow_nan=False, separators=(",", ":"))
+"""One encoder for every line (``json.dumps`` with options builds a new one per call)."""
+
+
 def _dumps(obj: Any) -> str:
     """One compact JSON line; NaN and infinity are refused (ValueError)."""
-    return json.dumps(obj, allow_nan=False, separators=(",", ":"))
+    return _ENCODER.encode(obj)
 
 
 class RecordingWriter:
@@ -443,17 +461,28 @@ class RecordingWriter:
             raise ValueError("give both command and tick or neither")
         if self._live is not None and live != self._live:
             raise ValueError("commands and ticks must be recorded in every frame or in none")
-        h = _array(herder_pos, "herder_pos", (2, 2))
-        ta = _array(target_pos, "target_pos", (self._n_targets, 2))
-        line: dict[str, Any] = {"k": self.frames, "t": t, "h": h.tolist(), "ta": ta.tolist()}
+        parts: list[tuple[str, Any, str, tuple[int | None, ...]]] = [
+            ("h", herder_pos, "herder_pos", (2, 2)),
+            ("ta", target_pos, "target_pos", (self._n_targets, 2))]
+        line: dict[str, Any] = {"k": self.frames, "t": t}
+        for key, value, name, shape in parts:
+            line[key] = _listed(value, name, shape)
+        n_targets = len(line["ta"])
         if vel:
-            line["hv"] = _array(herder_vel, "herder_vel", (2, 2)).tolist()
-            line["tv"] = _array(target_vel, "target_vel", ta.shape).tolist()
+            parts += [("hv", herder_vel, "herder_vel", (2, 2)),
+                      ("tv", target_vel, "target_vel", (n_targets, 2))]
         if live:
-            line["c"] = _array(command, "command", (2, 2)).tolist()
-            line["ts"] = _array(tick, "tick", (2,)).tolist()
-        self._write(_dumps(line), flush=(self.frames + 1) % self.flush_every == 0)
-        self._n_targets = ta.shape[0]
+            parts += [("c", command, "command", (2, 2)), ("ts", tick, "tick", (2,))]
+        for key, value, name, shape in parts[2:]:
+            line[key] = _listed(value, name, shape)
+        try:
+            text = _dumps(line)
+        except ValueError:  # a NaN or an infinity: say where
+            for _, value, name, shape in parts:
+                _array(value, name, shape)
+            raise
+        self._write(text, flush=(self.frames + 1) % self.flush_every == 0)
+        self._n_targets = n_targets
         self._velocities = vel
         self._live = live
         self._last_t = t

@@ -53,7 +53,10 @@ class Rollout:
 
 def command(state: WorldState, config: TaskConfig, controllers: Sequence[Controller]) -> np.ndarray:
     """Both controllers' commands stacked as (B, 2, 2), m/s, world frame."""
-    return np.stack([c.act(state, config, h) for h, c in enumerate(controllers)], 1)
+    out = np.empty((state.batch, len(controllers), 2))
+    for h, c in enumerate(controllers):
+        out[:, h] = c.act(state, config, h)
+    return out
 
 
 class TrialRunner:

@@ -64,6 +64,11 @@ PING_TIMEOUT_S = 3.0
 about PING_INTERVAL_S + PING_TIMEOUT_S (the trial is kept, marked aborted)."""
 
 
+WS_DEFLATE = False
+"""Whether websockets offer per-message compression (uvicorn's default is to). Off: the
+messages are small (a viser frame of the scene is about 150 bytes of float32 positions, a
+status a few hundred of JSON) and compress little, while compressing and decompressing each
+one took a few per cent of a loaded worker's interpreter time (py-spy, ``benchmarks/load.py``)."""
 KEEP_ALIVE_S = 5
 """A connection idle after its response is closed after this long, s (uvicorn's keep-alive
 timeout)."""
@@ -77,6 +82,7 @@ def _server(app: FastAPI, max_connections: int, request_timeout_s: float,
     proxy in front of it)."""
     config = uvicorn.Config(
         BodyLimit(app), log_level="warning", ws_max_size=1 << 20, lifespan="on",
+        ws_per_message_deflate=WS_DEFLATE,
         forwarded_allow_ips=["127.0.0.1", *trusted_proxies], proxy_headers=True,
         backlog=ACCEPT_BURST,
         ws_ping_interval=PING_INTERVAL_S, ws_ping_timeout=PING_TIMEOUT_S,

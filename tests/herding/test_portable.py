@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from herding import portable
+from herding import jit, portable
 from herding.config import preset
 from herding.world import reset
 from policies.netmath import PortableMLP, dense, softmax
@@ -50,6 +50,23 @@ def test_signs_zeros_and_limits_are_as_the_c_library_gives_them():
     assert portable.log(0.0) == -np.inf and np.isnan(portable.log(-1.0))
     assert portable.log1p(1e-300) == 1e-300
     assert np.isnan(portable.sin(np.inf)) and np.isnan(portable.tanh(np.nan))
+
+
+@pytest.mark.skipif(not jit.available(), reason="the compiled kernels need numba")
+def test_the_compiled_atan2_gives_the_bits_of_the_array_operations():
+    """``atan2`` on the compiled kernels (a loop of ``atan2_scalar``) against ``atan2_array``
+    (one numpy ufunc per operation), over magnitudes from 1e-8 to 1e8, signed zeros and
+    subnormals, in any shape."""
+    rng = np.random.default_rng(11)
+    y = np.concatenate([rng.normal(size=50000) * 10.0 ** rng.uniform(-8, 8, 50000),
+                        [0.0, -0.0, 0.0, -0.0, 1e-310, -1e-310, 2.0, -2.0]])
+    x = np.concatenate([rng.normal(size=50000) * 10.0 ** rng.uniform(-8, 8, 50000),
+                        [0.0, 0.0, -0.0, -0.0, -3.0, 3.0, -1e-310, 1e-310]])
+    ref = portable.atan2_array(y, x)
+    with jit.use("numba"):
+        ours = portable.atan2(y.reshape(2, -1), x.reshape(2, -1))
+        assert np.isnan(portable.atan2(np.nan, 1.0)) and ours.shape == (2, y.size // 2)
+    assert np.array_equal(ours.reshape(-1).view(np.int64), ref.view(np.int64))
 
 
 _HASH = """

@@ -181,6 +181,38 @@ def test_writer_rejects_bad_frames(tmp_path: Path, trial: Trial) -> None:
         w.append(1.0, h, ta)
 
 
+def test_a_live_frame_line_is_the_compact_json_of_its_values(tmp_path: Path) -> None:
+    """The line of a live frame, written from float64 arrays and a tuple of floats without
+    copies, is the one compact JSON object of the values, key by key (the format unchanged)."""
+    rng = np.random.default_rng(3)
+    h, ta, hv, tv, c = (rng.normal(size=s) for s in ((2, 2), (4, 2), (2, 2), (4, 2), (2, 2)))
+    tick = (0.02, float(rng.uniform(0.02, 0.03)))
+    w = RecordingWriter(tmp_path / "w.jsonl", preset("paper"), 0, DRIVERS, {})
+    w.append(0.0, h, ta, hv, tv, c, tick)
+    w.append(0.02, h.astype(np.float32), ta.tolist(), hv, tv, c.astype(int), [0.04, 0.05])
+    w.close({"success": False, "completion_time_s": None})
+    lines = lines_of(tmp_path / "w.jsonl")
+    assert lines[1] == json.dumps(
+        {"k": 0, "t": 0.0, "h": h.tolist(), "ta": ta.tolist(), "hv": hv.tolist(),
+         "tv": tv.tolist(), "c": c.tolist(), "ts": list(tick)}, separators=(",", ":"))
+    second = json.loads(lines[2])
+    assert second["h"] == h.astype(np.float32).astype(np.float64).tolist()
+    assert second["c"] == c.astype(int).astype(float).tolist() and second["ts"] == [0.04, 0.05]
+
+
+@pytest.mark.parametrize("field", ["herder_vel", "target_vel", "command", "tick"])
+def test_a_nan_in_any_part_of_a_frame_is_refused_by_name_and_nothing_written(tmp_path, field):
+    w = RecordingWriter(tmp_path / "w.jsonl", preset("paper"), 0, DRIVERS, {})
+    parts = {"herder_vel": np.zeros((2, 2)), "target_vel": np.zeros((4, 2)),
+             "command": np.zeros((2, 2)), "tick": (0.0, 0.0)}
+    parts[field] = (0.0, np.inf) if field == "tick" else np.full_like(parts[field], np.nan)
+    with pytest.raises(ValueError, match=f"{field} holds NaN"):
+        w.append(0.0, np.zeros((2, 2)), np.zeros((4, 2)), **parts)
+    assert w.frames == 0
+    w.abandon()
+    assert (tmp_path / "w.jsonl.partial").read_text().count("\n") == 1  # the header alone
+
+
 def test_write_trial_failure_leaves_nothing(tmp_path: Path) -> None:
     trial = bare_trial()
     bad = Trial(**{**trial.__dict__, "meta": {"x": np.arange(2)}})  # not JSON-native
