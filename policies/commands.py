@@ -317,11 +317,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "the paper's figure, completion time median and quartiles, containment and %OSC; writes "
         "OUT/summary.json and OUT/completion_times.png. With --sweep, the sensitivity study.",
     )
+    from policies.registry import names
+
     ev.add_argument("--pair", nargs=2, action="append", metavar=("HERDER0", "HERDER1"),
                     help="controller names for herder 0 and 1 (repeat for several pairs; "
-                    "default: dpmp dpmp). Known: dpmp, dpmp-coc, ts, ad, e2e, ts-sampled, "
-                    "ad-sampled, e2e-sampled, human-proxy, human-fit, ts-fit, still, or a path "
-                    "to a trained model .zip")
+                    f"default: dpmp dpmp). Known: {', '.join(names())}, or a path to a "
+                    "trained model .zip")
     ev.add_argument("--trials", type=int, default=60, help="trials per pair (default 60)")
     ev.add_argument("--seed", type=int, default=1000,
                     help="first seed; trial i uses seed+i (default 1000)")

@@ -23,11 +23,10 @@ import argparse
 import sys
 
 from herding import commands as world_commands
-from herding.config import ConfigError
 from policies import commands as policy_commands
 from server import commands as server_commands
 
-__all__ = ["build_parser", "main"]
+__all__ = ["USER_ERRORS", "build_parser", "main"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -45,13 +44,22 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+USER_ERRORS = (ValueError, OSError)
+"""What a command raises for its user's mistake, printed as one line: a bad value (the
+project's errors, ``herding.config.ConfigError``, ``server.protocol.ProtocolError``,
+``herding.record.RecordingError`` and the others, are ValueErrors) or a file or port that
+cannot be used. Anything else (a TypeError, a KeyError, ...) is a bug and shows its
+traceback; a plain ValueError still counts as the user's, because much of the project raises
+it for bad input."""
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``herding`` console command; returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
-    except (ConfigError, ValueError, OSError, TypeError) as err:
+    except USER_ERRORS as err:
         print(f"herding {args.command}: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

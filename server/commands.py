@@ -9,21 +9,24 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import secrets
 import sys
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from herding.config import preset
-from server.clock import CLOCKS
+from herding.config import ConfigError
+from server.serve_config import CONFIG_ENV, DEFAULTS, ServeConfig, add_arguments
 
-__all__ = ["register"]
+if TYPE_CHECKING:
+    from server.protocol import Protocol
+
+__all__ = ["register", "serve_config"]
 
 
 def _partner_tools() -> tuple[Callable[[str], None], Callable[[str], Any], list[str]]:
-    """check(name), make(name) and the offered names, for the server's partners."""
+    """check(name), make(name) and the offered names (the registry's and human), for the
+    server's partners."""
     from policies import registry
 
     def check(name: str) -> None:
@@ -31,11 +34,11 @@ def _partner_tools() -> tuple[Callable[[str], None], Callable[[str], Any], list[
             return
         if registry.is_model_path(name):
             if not Path(name).is_file():
-                raise ValueError(f"no model file {name}")
+                raise ConfigError(f"no model file {name}")
             return
         if name not in registry.REGISTRY:
-            raise ValueError(f"unknown partner {name!r}; choose one of human, "
-                             f"{', '.join(registry.names())}, or a path to a model .zip")
+            raise ConfigError(f"unknown partner {name!r}; choose one of human, "
+                              f"{', '.join(registry.names())}, or a path to a model .zip")
 
     def make(name: str) -> Any:
         controller = registry.make(name)
@@ -45,8 +48,7 @@ def _partner_tools() -> tuple[Callable[[str], None], Callable[[str], Any], list[
             torch.set_num_threads(1)  # decisions are tiny; extra threads only add jitter
         return controller
 
-    offered = ["ts", "ad", "dpmp", "dpmp-coc", "human", "still"]
-    return check, make, offered
+    return check, make, [*registry.names(), "human"]
 
 
 def _serve_logging(name: str = "") -> None:
@@ -58,112 +60,91 @@ def _serve_logging(name: str = "") -> None:
                         datefmt="%H:%M:%S")
 
 
+def serve_config(args: argparse.Namespace) -> ServeConfig:
+    """The ``ServeConfig`` ``herding serve`` was given, its token resolved: its options, or
+    (``--config-env``, a local worker) the one its front handed it in ``$HERDING_SERVE_CONFIG``."""
+    if args.config_env:
+        return ServeConfig.from_json(os.environ[CONFIG_ENV]).resolved()
+    return ServeConfig.from_args(args).resolved()
+
+
 def _cmd_serve(args: argparse.Namespace) -> int:
-    remote = args.remote or []
-    workers = args.workers if args.workers is not None else (0 if remote else os.cpu_count() or 1)
-    if workers < 0:
-        raise ValueError(f"--workers must be 0 or more, got {workers}")
-    if args.worker_name is None and (workers > 1 or remote):
-        return _serve_front(args, workers, remote)
-    if workers == 0:
-        raise ValueError("--workers 0 needs remote workers (--remote NAME=URL)")
-    return _serve_one(args)
+    config = serve_config(args)
+    if config.worker_name is None and (config.local_workers() > 1 or config.remote):
+        return _serve_front(config)
+    return _serve_one(config, args.listen_fd, args.parent_pid)
 
 
-def _worker_argv(args: argparse.Namespace) -> list[str]:
-    """The command line of a local worker of this server (the front adds name and socket)."""
-    argv = [sys.executable, "-m", "server.cli", "serve", "--workers", "1",
-            "--partner", args.partner, "--trials", str(args.trials), "--preset", args.preset,
-            "--recordings", str(args.recordings), "--countdown", str(args.countdown),
-            "--max-trials", str(args.max_trials), "--grace", str(args.grace),
-            "--clock", args.clock]
-    for path in args.protocol or []:
-        argv += ["--protocol", str(Path(path).resolve())]
-    if args.unstarted_per_client is not None:
-        argv += ["--unstarted-per-client", str(args.unstarted_per_client)]
-    for address in args.trusted_proxy or []:
-        argv += ["--trusted-proxy", address]
-    return argv
+def _load_protocols(config: ServeConfig, check: Callable[[str], None]) -> list[Protocol]:
+    """The protocols ``config`` names, read and checked (ConfigError for a bad one)."""
+    from server.protocol import load_protocol
+
+    protocols = [load_protocol(path, check) for path in config.protocols]
+    names = [p.name for p in protocols]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"two protocols share a name: {names}")
+    return protocols
 
 
-def _serve_front(args: argparse.Namespace, workers: int, remote: list[str]) -> int:
+def _banner(config: ServeConfig, protocols: int) -> str:
+    """What the server says it serves when it starts."""
+    return (f"quick play with {config.partner} ({config.trials} trials, {config.preset}); "
+            f"{protocols} protocol(s); recordings in {config.recordings}/")
+
+
+def _serve_front(config: ServeConfig) -> int:
     """``herding serve`` with several workers: the front and its workers (``server.workers``)."""
-    from server.protocol import ProtocolError, load_protocol
     from server.workers import parse_remote, run_front
 
     check, _, _ = _partner_tools()
-    check(args.partner)
-    preset(args.preset)
-    for path in args.protocol or []:  # the workers check the pairings; the files are read now
-        try:
-            protocol = load_protocol(path, check)
-        except ProtocolError as err:
-            raise ValueError(str(err)) from None
+    check(config.partner)
+    workers = config.local_workers()
+    # the workers check the pairings; the files are read now
+    for protocol in _load_protocols(config, check):
         if protocol.needs_second_person:  # each worker pairs the visits it holds
             print(f"warning: study {protocol.name} has a human–human block: each of the "
-                  f"{workers + len(remote)} workers pairs only the participants whose visits "
-                  "it holds (a hash of their id), so fewer pairs form; serve it with "
+                  f"{workers + len(config.remote)} workers pairs only the participants whose "
+                  "visits it holds (a hash of their id), so fewer pairs form; serve it with "
                   "--workers 1 (docs/study.md, Pairs of people)", file=sys.stderr)
     _serve_logging("front")
-    token = args.token or os.environ.get("HERDING_TOKEN") or secrets.token_urlsafe(18)
     return run_front(
-        workers, [parse_remote(r) for r in remote], _worker_argv(args), Path(args.recordings),
-        args.host, args.port,
-        token, frozenset(args.trusted_proxy or []),
-        banner=f"herding co-play: {workers} local and {len(remote)} remote workers; quick play "
-        f"with {args.partner} ({args.trials} trials, {args.preset}); "
-        f"{len(args.protocol or [])} protocol(s); recordings in {args.recordings}/",
-        experimenter=f"experimenter?token={token}", open_path=f"?token={token}")
+        config, [parse_remote(r) for r in config.remote],
+        banner=f"herding co-play: {workers} local and {len(config.remote)} remote workers; "
+        + _banner(config, len(config.protocols)),
+        experimenter=f"experimenter?token={config.token}", open_path=f"?token={config.token}")
 
 
-def _serve_one(args: argparse.Namespace) -> int:
-    """``herding serve`` in one process: a server alone, or one worker of several."""
+def _serve_one(config: ServeConfig, listen_fd: int | None, parent_pid: int | None) -> int:
+    """``herding serve`` in one process: a server alone, or one worker of several (on the
+    socket ``listen_fd`` its front ``parent_pid`` made, for a local one)."""
     from server.app import ServerOptions, create_app
-    from server.protocol import ProtocolError, check_pairings, load_protocol, quick_protocol
+    from server.protocol import check_pairings, quick_protocol
     from server.run import serve
 
     check, make, offered = _partner_tools()
-    check(args.partner)
-    preset(args.preset)
-    protocols = []
-    for path in args.protocol or []:
-        try:
-            protocols.append(load_protocol(path, check))
-        except ProtocolError as err:
-            raise ValueError(str(err)) from None
-    names = [p.name for p in protocols]
-    if len(set(names)) != len(names):
-        raise ValueError(f"two protocols share a name: {names}")
-    print(f"loading the {args.partner} partner ...", flush=True)
-    try:  # every agent on every task it will play: fail now, not when a participant arrives
-        check_pairings(quick_protocol(args.partner, args.trials, args.preset, 0, check), make)
-        for p in protocols:
-            check_pairings(p, make)
-    except ProtocolError as err:
-        raise ValueError(str(err)) from None
-    _serve_logging(args.worker_name or "")
-    token = args.token or os.environ.get("HERDING_TOKEN") or secrets.token_urlsafe(18)
-    options = ServerOptions(
-        recordings=Path(args.recordings), check_partner=check, make_partner=make,
-        partner=args.partner, trials=args.trials, preset=args.preset, protocols=protocols,
-        countdown_s=args.countdown, partners=offered, token=token, max_trials=args.max_trials,
-        grace_s=args.grace, worker=args.worker_name or "", front_pid=args.parent_pid,
-        clock=args.clock, **({} if args.unstarted_per_client is None
-           else {"unstarted_per_client": args.unstarted_per_client}))
+    check(config.partner)
+    protocols = _load_protocols(config, check)
+    print(f"loading the {config.partner} partner ...", flush=True)
+    # every agent on every task it will play: fail now, not when a participant arrives
+    check_pairings(quick_protocol(config.partner, config.trials, config.preset, 0, check), make)
+    for p in protocols:
+        check_pairings(p, make)
+    _serve_logging(config.worker_name or "")
+    options = ServerOptions.serving(config, check, make, offered, protocols, parent_pid)
     app = create_app(options)
     sock = None
-    if args.listen_fd is not None:  # a local worker: the front's socket, and its lifetime
+    if listen_fd is not None:  # a local worker: the front's socket, and its lifetime
         import socket
 
-        sock = socket.socket(fileno=args.listen_fd)
-        _exit_with(args.parent_pid)
-    banner = (f"herding co-play: quick play with {args.partner} ({args.trials} trials, "
-              f"{args.preset}); {len(protocols)} protocol(s); recordings in {args.recordings}/")
-    if args.worker_name:
-        banner = f"worker {args.worker_name}: {banner}"
-    serve(app, args.host, args.port, banner=None if sock else banner,
-          experimenter=f"experimenter?token={token}", open_path=f"?token={token}", sock=sock,
-          trusted_proxies=tuple(args.trusted_proxy or []))
+        sock = socket.socket(fileno=listen_fd)
+        _exit_with(parent_pid)
+    banner = "herding co-play: " + _banner(config, len(protocols))
+    if config.worker_name:
+        banner = f"worker {config.worker_name}: {banner}"
+    serve(app, config.host, config.port, banner=None if sock else banner,
+          experimenter=f"experimenter?token={options.token}",
+          open_path=f"?token={options.token}", sock=sock,
+          trusted_proxies=config.trusted_proxies)
     return 0
 
 
@@ -298,7 +279,7 @@ def _platform_note(trial: Any, differ: list[str] | None = None) -> bool:
     return bool(differ)
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add serve and replay to the ``herding`` command's subparsers ``sub``."""
     se = sub.add_parser(
         "serve", help="the co-play server: herd in the browser with an agent or a person",
@@ -309,64 +290,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         "before the server starts. Every trial is recorded to RECORDINGS/PARTICIPANT/. The "
         "experimenter view is at "
         "/experimenter?token=TOKEN (the URL is printed). By default one worker process per "
-        "core serves the sessions behind a front on that port (--workers; the README's "
-        "scale-out section has the multi-host deployment).",
+        "core serves the sessions behind a front on that port (--workers; docs/scale-out.md "
+        "has the multi-host deployment). The options and their defaults are "
+        "server.serve_config.ServeConfig's.",
     )
-    se.add_argument("--host", default="127.0.0.1",
-                    help="interface to listen on (default 127.0.0.1: this machine only)")
-    se.add_argument("--port", type=int, default=8000,
-                    help="port (default 8000; 0: a free one, printed)")
     from policies.registry import names  # the partners as the registry has them
 
-    se.add_argument("--partner", default="ts",
-                    help=f"quick play's default partner: {', '.join(names())}, a model .zip, "
-                    "or human (a second person joins by the code the first one's page shows) "
-                    "(default ts)")
-    se.add_argument("--trials", type=int, default=3, help="quick play's trials (default 3)")
-    se.add_argument("--preset", default="paper", help="quick play's task preset (default paper)")
-    se.add_argument("--protocol", action="append", metavar="FILE",
-                    help="an experiment protocol (TOML) to offer; repeatable. See "
-                    "server/protocols/example.toml")
-    se.add_argument("--recordings", default="runs/recordings",
-                    help="folder for the recordings (default runs/recordings)")
-    se.add_argument("--countdown", type=float, default=3.0,
-                    help="seconds the start layout is shown before a trial runs (default 3)")
-    se.add_argument("--max-trials", type=int, default=4,
-                    help="trials that may run at once in each worker (default 4; 0: no "
-                    "limit); participants beyond wait, told so. The README's load table shows "
-                    "what one process keeps up with")
-    se.add_argument("--grace", type=float, default=10.0,
-                    help="seconds a page that went away mid-trial (a reload, a network blip) "
-                    "has to come back before the trial is stopped (default 10)")
-    se.add_argument("--clock", choices=CLOCKS, default="trial",
-                    help="what ticks the live trials: trial (default), a clock per trial on "
-                    "its own thread; worker, one clock for every trial of a worker, which "
-                    "waits once a tick and ticks them all (measured no better so far: "
-                    "docs/operations.md, Load)")
-    se.add_argument("--unstarted-per-client", type=int, metavar="N",
-                    help="sessions not yet started that one client address may hold (default "
-                    "4, server.coplay.UNSTARTED_PER_CLIENT); raise it for a lab whose machines "
-                    "reach the server through one address")
-    se.add_argument("--token",
-                    help="the experimenter's token for the live sessions, recordings and "
-                    "protocols (default: $HERDING_TOKEN, else a new random one, printed)")
-    se.add_argument("--workers", type=int, metavar="N",
-                    help="worker processes on this machine, each with its own sessions and "
-                    "a core to run them (default: the number of cores; 1: one process, no "
-                    "front; 0: only --remote workers). --max-trials is per worker")
-    se.add_argument("--remote", action="append", metavar="NAME=http://HOST:PORT",
-                    help="a worker on another machine (herding serve --worker-name NAME there, "
-                    "same --token and recordings folder); repeatable. See the README's "
-                    "scale-out section")
-    se.add_argument("--worker-name", metavar="NAME",
-                    help="run as the worker NAME of a server with several (a lower-case "
-                    "letter then up to 15 lower-case letters or digits; it leads its session "
-                    "ids): a host of a multi-host deployment")
-    se.add_argument("--trusted-proxy", action="append", metavar="ADDRESS",
-                    help="a reverse proxy or front in front of this server whose "
-                    "X-Forwarded-For (the client's address) is believed; repeatable. A "
-                    "worker or a server alone also believes 127.0.0.1 (where a front is); a "
-                    "front believes only these")
+    add_arguments(se, names())  # every option and default: server.serve_config.ServeConfig
+    se.add_argument("--config-env", action="store_true", help=argparse.SUPPRESS)
     se.add_argument("--listen-fd", type=int, help=argparse.SUPPRESS)
     se.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
     se.set_defaults(func=_cmd_serve)
@@ -413,6 +344,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "commands (not a live trial) is checked as by --strict")
     rl.add_argument("--strict", action="store_true", help="check by a closed-loop re-run, "
                     "bit for bit (the platform that recorded it); no server")
-    rl.add_argument("--host", default="127.0.0.1", help="interface (default 127.0.0.1)")
-    rl.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    rl.add_argument("--host", default=DEFAULTS.host, help=f"interface (default {DEFAULTS.host})")
+    rl.add_argument("--port", type=int, default=DEFAULTS.port,
+                    help=f"port (default {DEFAULTS.port})")
     rl.set_defaults(func=_cmd_replay)

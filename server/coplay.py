@@ -27,7 +27,6 @@ a pair's (``server.pairs``) is closed so when one of its two people has been awa
 from __future__ import annotations
 
 import logging
-import secrets
 import threading
 import time
 from collections.abc import Callable
@@ -40,12 +39,12 @@ from starlette.requests import HTTPConnection
 from herding.config import PRESETS
 from herding.drivers import Controller
 from server import joining
-from server.clock import CLOCKS, WorkerClock
-from server.ids import WORKER_NAME
+from server.clock import WorkerClock
 from server.messages import SessionRequest
 from server.protocol import Protocol, ProtocolError, check_pairings, quick_protocol
 from server.relay import ViserRelay
-from server.session import GRACE_S, Session, SessionSettings
+from server.serve_config import DEFAULTS, ServeConfig, new_token
+from server.session import Session, SessionSettings
 from server.stage import EXPIRED, Stage
 from server.states import SessionState
 from server.store import FolderLock, Participants, check_writable, recover_partials
@@ -68,10 +67,10 @@ long after it was made or last left, s."""
 UNSTARTED_S = 600.0
 """A session whose first trial has not started this long after it was made, s, is closed
 when a new participant needs its place, even with its page open."""
-UNSTARTED_PER_CLIENT = 4
-"""Sessions whose first trial has not started that one client address may hold at once
-(``herding serve --unstarted-per-client`` changes it); as many new study visits may be made
-from one address in ``UNSTARTED_S`` (``server.study``)."""
+UNSTARTED_PER_CLIENT = DEFAULTS.unstarted_per_client
+"""Sessions whose first trial has not started that one client address may hold at once, by
+default (``herding serve --unstarted-per-client``, ``ServeConfig``, changes it); as many new
+study visits may be made from one address in ``UNSTARTED_S`` (``server.study``)."""
 BETWEEN_TRIALS = (SessionState.WAITING, SessionState.READY, SessionState.FEEDBACK)
 """A study's session in one of these states that nobody has been connected to for
 ``UNJOINED_S`` is closed (a visit's session that ran trials included): the visit is on disk,
@@ -86,29 +85,30 @@ SWEEP_S = 5.0
 
 @dataclass
 class ServerOptions:
-    """How ``herding serve`` was started."""
+    """How ``herding serve`` was started: its ``ServeConfig``'s values for one process (the
+    defaults are its), with the partners and protocols loaded."""
 
     recordings: Path
     check_partner: Callable[[str], None]
     """Raises ValueError for a partner name the registry does not know."""
     make_partner: Callable[[str], Controller]
-    partner: str = "ts"
+    partner: str = DEFAULTS.partner
     """Quick play's default partner."""
-    trials: int = 3
+    trials: int = DEFAULTS.trials
     """Quick play's default trial count."""
-    preset: str = "paper"
+    preset: str = DEFAULTS.preset
     protocols: list[Protocol] = field(default_factory=list)
-    countdown_s: float = 3.0
-    max_trials: int = 4
+    countdown_s: float = DEFAULTS.countdown_s
+    max_trials: int = DEFAULTS.max_trials
     """Trials that run at once (0: no limit); participants beyond it wait their turn."""
-    grace_s: float = GRACE_S
+    grace_s: float = DEFAULTS.grace_s
     """How long a page that went away mid-trial has to come back before the trial stops, s."""
     partners: list[str] = field(default_factory=list)
     """Partner names offered on the start page."""
-    token: str = field(default_factory=lambda: secrets.token_urlsafe(18))
+    token: str = field(default_factory=new_token)
     """The experimenter's token: the live sessions, the recordings, the protocols and the
     watch pages need it (``Authorization: Bearer TOKEN`` or ``?token=TOKEN``)."""
-    unstarted_per_client: int = UNSTARTED_PER_CLIENT
+    unstarted_per_client: int = DEFAULTS.unstarted_per_client
     """Sessions not yet started one client address may hold (raise it for a lab whose
     machines reach the server through one address)."""
     worker: str = ""
@@ -117,17 +117,30 @@ class ServerOptions:
     front_pid: int | None = None
     """The pid of the front that started this worker, if one did: the server a second one on
     the folder is told of."""
-    clock: str = "trial"
+    clock: str = DEFAULTS.clock
     """What ticks the live trials (``CLOCKS``): "trial", a clock per trial on its session's
     thread, or "worker", one clock for every trial of the process
     (``server.clock.WorkerClock``; measured no better: docs/operations.md)."""
 
-    def __post_init__(self) -> None:
-        if self.worker and not WORKER_NAME.fullmatch(self.worker):
-            raise ValueError(f"a worker name is a lower-case letter then up to 15 lower-case "
-                             f"letters or digits, not {self.worker!r}")
-        if self.clock not in CLOCKS:
-            raise ValueError(f"clock must be one of {', '.join(CLOCKS)}, not {self.clock!r}")
+    def __post_init__(self) -> None:  # checked as the command line checks them (ConfigError)
+        ServeConfig(partner=self.partner, trials=self.trials, preset=self.preset,
+                    countdown_s=self.countdown_s, max_trials=self.max_trials,
+                    grace_s=self.grace_s, unstarted_per_client=self.unstarted_per_client,
+                    worker_name=self.worker or None, clock=self.clock)
+
+    @classmethod
+    def serving(cls, config: ServeConfig, check_partner: Callable[[str], None],
+                make_partner: Callable[[str], Controller], partners: list[str],
+                protocols: list[Protocol], front_pid: int | None = None) -> ServerOptions:
+        """The options of a server (or one worker) started with ``config``, with the partner
+        tools, the partners offered and the protocols loaded."""
+        return cls(recordings=config.recordings, check_partner=check_partner,
+                   make_partner=make_partner, partner=config.partner, trials=config.trials,
+                   preset=config.preset, protocols=protocols, countdown_s=config.countdown_s,
+                   max_trials=config.max_trials, grace_s=config.grace_s, partners=partners,
+                   token=config.resolved_token(),
+                   unstarted_per_client=config.unstarted_per_client,
+                   worker=config.worker_name or "", front_pid=front_pid, clock=config.clock)
 
 
 class CoPlay:
@@ -141,10 +154,11 @@ class CoPlay:
         for path, what in recover_partials(options.recordings, options.worker):
             log.warning("%s: %s", path, what)
         self.participants = Participants(options.recordings)
-        self.settings = SessionSettings(options.recordings, options.make_partner,
-                                        options.countdown_s, options.max_trials,
-                                        options.grace_s, options.worker,
-                                        WorkerClock() if options.clock == "worker" else None)
+        self.settings = SessionSettings(
+            recordings=options.recordings, make_partner=options.make_partner,
+            countdown_s=options.countdown_s, max_trials=options.max_trials,
+            grace_s=options.grace_s, worker=options.worker,
+            clock=WorkerClock() if options.clock == "worker" else None)
         self.sessions: dict[str, Stage] = {}
         self.creators: dict[str, str] = {}
         """The client address each live session was made from, by session id."""

@@ -13,7 +13,8 @@ A protocol is a TOML file (example: ``server/protocols/example.toml``)::
 
     [[block]]
     name = "practice"
-    partner = "dpmp"                    # dpmp, dpmp-coc, ts, ad, still, a model .zip, or human
+    partner = "dpmp"                    # a registered agent (herding serve --help lists
+                                        # them), a model .zip, or human
     preset = "paper"                    # a task preset (``herding presets``)
     trials = 2
     practice = true                     # practice blocks stay first, in file order

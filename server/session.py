@@ -14,9 +14,10 @@ recorded, and every tab of the session gets the new positions (one viser atomic 
 
 Nothing a person does with their tabs breaks a trial: a newer tab on a seat takes over (the
 older one is told and closed), and a page that goes away mid-trial (a reload, a network blip)
-has ``GRACE_S`` to come back before the trial is stopped. A stopped trial is then played
-again or skipped, as the protocol says (``interrupted``), and the people are told which. Every
-trial's outcome is shown, the last one's too, before the session is done.
+has ``SessionSettings.grace_s`` (``herding serve --grace``) to come back before the trial is
+stopped. A stopped trial is then played again or skipped, as the protocol says
+(``interrupted``), and the people are told which. Every trial's outcome is shown, the last
+one's too, before the session is done.
 
 A run of a protocol started with ``POST /api/sessions`` (not a study's visit) keeps which of
 its trials were played in ``RECORDINGS/PARTICIPANT/run-PROTOCOL.json`` (``ProtocolRun``, the
@@ -50,13 +51,14 @@ from policies.netmath import describe_platform
 from server.clock import TrialClock, WorkerClock
 from server.joining import new_code
 from server.protocol import Protocol, TrialPlan
+from server.serve_config import DEFAULTS
 from server.stage import Stage
 from server.states import PLAYING, TRANSITIONS, SessionState
 from server.store import check_writable, locked
 from server.trial import SHUTDOWN, Abort, LiveTrial, recording_path, trial_drivers
 from server.visit import TrialEntry
 
-__all__ = ["GRACE_S", "ProtocolRun", "RunRecord", "Session", "SessionSettings", "TrialHooks",
+__all__ = ["ProtocolRun", "RunRecord", "Session", "SessionSettings", "TrialHooks",
            "lost_notice"]
 
 log = logging.getLogger("herding.server")
@@ -65,9 +67,6 @@ S = SessionState
 
 _STATUS_EVERY = 5
 """Send the heads-up display's status every this many ticks (10 Hz at 50 Hz)."""
-GRACE_S = 10.0
-"""A person's page that goes away mid-trial has this long to come back, s, before the trial
-is stopped (a reload takes 1 to 3 s)."""
 
 
 class TrialHooks(Interface):
@@ -85,20 +84,24 @@ class TrialHooks(Interface):
 
 @dataclass
 class SessionSettings:
-    """What every session of a server shares."""
+    """What every session of a server shares (``server.coplay.CoPlay`` builds it from the
+    server's options; the defaults are ``herding serve``'s, ``server.serve_config``, but for
+    ``max_trials``)."""
 
     recordings: Path
     """Folder the recordings are written to (one sub-folder per participant)."""
     make_partner: Callable[[str], Controller]
     """Builds an agent partner by name (``policies.registry.make``)."""
-    countdown_s: float = 3.0
+    countdown_s: float = DEFAULTS.countdown_s
     """Seconds the start layout is shown before a trial runs."""
     max_trials: int = 0
-    """Trials that may run at once on this server (0: no limit). A participant beyond it
-    waits, told so, until a trial ends (the README's load table shows what one process
-    keeps up with)."""
-    grace_s: float = GRACE_S
-    """How long a page that went away mid-trial has to come back, s."""
+    """Trials that may run at once on this server (0, the default of a session made alone:
+    no limit; a server's is ``ServeConfig.max_trials``). A participant beyond it waits, told
+    so, until a trial ends (docs/operations.md's load table shows what one process keeps up
+    with)."""
+    grace_s: float = DEFAULTS.grace_s
+    """How long a page that went away mid-trial has to come back, s (a reload takes 1 to
+    3 s)."""
     worker: str = ""
     """The name of the worker this server is (it leads the session ids), "" alone."""
     clock: WorkerClock | None = None
@@ -209,7 +212,7 @@ class Session(Stage):
 
     def disconnect(self, seat: int) -> None:
         """A person's page went away: their input is let go; a running trial goes on for
-        ``GRACE_S`` and is stopped if they do not come back by then."""
+        ``settings.grace_s`` and is stopped if they do not come back by then."""
         with self._lock:
             self.last_activity = time.time()
             s = self.seats[seat]

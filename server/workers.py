@@ -2,16 +2,17 @@
 on the public port (``server.front``), the local worker processes it starts and watches, and
 the remote ones it checks.
 
-Each local worker is ``herding serve ... --worker-name wK`` on a listening socket the front
-made (127.0.0.1, a free port) and handed over, so that a worker started again takes up the
-same port. A worker that dies loses only its own sessions: the front marks it down, starts it
-again, and the new process recovers its cut-off recordings (only its own: their names hold
-its session ids) before it answers; the other workers go on. A worker dies with the front
-(it watches the front's pid). Before it starts its workers, the front recovers every cut-off
-recording in the folder (a lone server's, or those of workers that died with an earlier
-front), holding the folder alone for that moment. Remote workers (``--remote NAME=URL``, run
-by hand or by the host's service manager as ``herding serve --worker-name NAME``) are
-checked every ``4 × CHECK_S`` and used while they answer.
+Each local worker is ``herding serve`` given the front's config as data
+(``ServeConfig.for_worker``: JSON in its environment, ``server.serve_config.CONFIG_ENV``),
+named ``wK``, on a listening socket the front made (127.0.0.1, a free port) and handed over,
+so that a worker started again takes up the same port. A worker that dies loses only its own
+sessions: the front marks it down, starts it again, and the new process recovers its cut-off
+recordings (only its own: their names hold its session ids) before it answers; the other
+workers go on. A worker dies with the front (it watches the front's pid). Before it starts its
+workers, the front recovers every cut-off recording in the folder (a lone server's, or those
+of workers that died with an earlier front), holding the folder alone for that moment. Remote
+workers (``--remote NAME=URL``, run by hand or by the host's service manager as ``herding
+serve --worker-name NAME``) are checked every ``4 × CHECK_S`` and used while they answer.
 """
 
 from __future__ import annotations
@@ -24,13 +25,14 @@ import socket
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 
+from herding.config import ConfigError
 from server.front import Front, Worker
 from server.limits import MAX_CONNECTIONS, connection_cap, limit_log_repeats
 from server.proxyconf import parse_upstream
 from server.run import bind, show_url
+from server.serve_config import CONFIG_ENV, ServeConfig
 from server.store import FolderLock, recover_partials
 
 __all__ = ["CHECK_S", "READY_S", "LocalWorker", "parse_remote", "run_front"]
@@ -54,19 +56,19 @@ class LocalWorker:
 
     worker: Worker
     sock: socket.socket
-    argv: list[str]
-    """Its command line, without the socket and parent options."""
+    config: ServeConfig
+    """Its config (``ServeConfig.for_worker``), handed to it in its environment."""
     proc: subprocess.Popen[bytes] | None = None
     started: float = 0.0
     quick_deaths: int = 0
     given_up: bool = False
-    env: dict[str, str] = field(default_factory=dict)
 
     def start(self) -> None:
         fd = self.sock.fileno()
         self.proc = subprocess.Popen(
-            [*self.argv, "--worker-name", self.worker.name, "--listen-fd", str(fd),
-             "--parent-pid", str(os.getpid())], pass_fds=[fd], env=self.env)
+            [sys.executable, "-m", "server.cli", "serve", "--config-env", "--listen-fd",
+             str(fd), "--parent-pid", str(os.getpid())], pass_fds=[fd],
+            env={**os.environ, CONFIG_ENV: self.config.to_json()})
         self.started = time.monotonic()
 
 
@@ -125,37 +127,39 @@ async def _watch(front: Front, local: list[LocalWorker], remote: list[Worker],
                     log.warning("remote worker %s answers again", w.name)
 
 
-def run_front(count: int, remote: list[Worker], worker_argv: list[str], recordings: Path,
-              host: str, port: int, token: str, trusted_proxies: frozenset[str], banner: str,
-              experimenter: str, open_path: str) -> int:
-    """Run the front on host:port with ``count`` local workers (``worker_argv``: each one's
-    command line, to which the front adds its name and socket) and the ``remote`` ones, until
-    Ctrl-C or SIGTERM. Returns the exit status: 0, or a worker's when one could not start.
-    With local workers, it first recovers every cut-off recording in ``recordings`` (a lone
-    server's or another front's workers', left by a crash), holding the folder alone: OSError
-    if another server uses it."""
-    public = bind(host, port)
+def run_front(config: ServeConfig, remote: list[Worker], banner: str, experimenter: str,
+              open_path: str) -> int:
+    """Run the front on ``config``'s host and port with its local workers
+    (``ServeConfig.local_workers``, each handed ``config.for_worker(NAME)``) and the
+    ``remote`` ones, until Ctrl-C or SIGTERM; ``config``'s token is resolved
+    (``ServeConfig.resolved``). Returns the exit status: 0, or a worker's when one could not
+    start. With local workers, it first recovers every cut-off recording in the recordings
+    folder (a lone server's or another front's workers', left by a crash), holding the folder
+    alone: OSError if another server uses it."""
+    token = config.resolved_token()
+    public = bind(config.host, config.port)
+    count = config.local_workers()
     if count:
-        lock = FolderLock(recordings)
+        lock = FolderLock(config.recordings)
         try:
-            for path, what in recover_partials(recordings):
+            for path, what in recover_partials(config.recordings):
                 log.warning("%s: %s", path, what)
         finally:
             lock.release()
-    env = {**os.environ, "HERDING_TOKEN": token}
     local = []
     for k in range(1, count + 1):
         sock = bind("127.0.0.1", 0)
         os.set_inheritable(sock.fileno(), True)
-        local.append(LocalWorker(Worker(f"w{k}", "127.0.0.1", sock.getsockname()[1]), sock,
-                                 worker_argv, env=env))
+        name = f"w{k}"
+        local.append(LocalWorker(Worker(name, "127.0.0.1", sock.getsockname()[1]), sock,
+                                 config.for_worker(name)))
     names = [lw.worker.name for lw in local] + [w.name for w in remote]
     if len(set(names)) != len(names):
-        raise ValueError(f"two workers share a name: {names}")
-    front = Front([lw.worker for lw in local] + remote, token, trusted_proxies,
-                  connection_cap(MAX_CONNECTIONS))
+        raise ConfigError(f"two workers share a name: {names}")
+    front = Front([lw.worker for lw in local] + remote, token,
+                  frozenset(config.trusted_proxies), connection_cap(MAX_CONNECTIONS))
     limit_log_repeats()  # a flood of bad requests or refused connections logs a few lines
-    return asyncio.run(_main(front, local, remote, public, host, banner, experimenter,
+    return asyncio.run(_main(front, local, remote, public, config.host, banner, experimenter,
                              open_path))
 
 

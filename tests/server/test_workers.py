@@ -21,6 +21,7 @@ import pytest
 
 from herding.record import read_trial
 from server.front import BadRequest, parse_head, route
+from server.serve_config import CONFIG_ENV, ServeConfig
 from tests.helpers import DATA
 from tests.serverkit import (
     HUMAN_PROTOCOL,
@@ -67,18 +68,21 @@ def test_request_heads_are_parsed_and_routed_by_the_session_id():
 
 
 def _workers_of(front: int) -> dict[str, int]:
-    """The worker processes the front ``front`` started: pid by worker name."""
+    """The worker processes the front ``front`` started: pid by worker name (from the config
+    in each one's environment, ``server.serve_config.CONFIG_ENV``)."""
+    prefix = CONFIG_ENV.encode() + b"="
     out = {}
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
             continue
         try:
             stat = (entry / "stat").read_text().rsplit(")", 1)[1].split()
-            argv = (entry / "cmdline").read_bytes().split(b"\0")
+            env = (entry / "environ").read_bytes().split(b"\0")
         except OSError:
             continue
-        if int(stat[1]) == front and b"--worker-name" in argv:
-            out[argv[argv.index(b"--worker-name") + 1].decode()] = int(entry.name)
+        config = [v[len(prefix):] for v in env if v.startswith(prefix)]
+        if int(stat[1]) == front and config:
+            out[ServeConfig.from_json(config[0].decode()).worker_name] = int(entry.name)
     return out
 
 
