@@ -64,6 +64,9 @@ def serve_config(args: argparse.Namespace) -> ServeConfig:
     """The ``ServeConfig`` ``herding serve`` was given, its token resolved: its options, or
     (``--config-env``, a local worker) the one its front handed it in ``$HERDING_SERVE_CONFIG``."""
     if args.config_env:
+        if CONFIG_ENV not in os.environ:
+            raise ConfigError(f"--config-env: ${CONFIG_ENV} is not set (a front sets it for "
+                              "each of its workers)")
         return ServeConfig.from_json(os.environ[CONFIG_ENV]).resolved()
     return ServeConfig.from_args(args).resolved()
 

@@ -137,6 +137,13 @@ def test_an_invalid_value_is_one_line_naming_its_option(tmp_path, capsys, args, 
     assert not (tmp_path / "rec").exists()
 
 
+def test_a_worker_without_its_config_says_so(monkeypatch, capsys):
+    monkeypatch.delenv(CONFIG_ENV, raising=False)
+    assert cli.main(["serve", "--config-env"]) == 2
+    assert capsys.readouterr().err == (f"herding serve: error: --config-env: ${CONFIG_ENV} is "
+                                       "not set (a front sets it for each of its workers)\n")
+
+
 @pytest.mark.parametrize(("text", "needle"), [
     ('{"port": "80"}', "port: expected int, got '80'"),
     ('{"remote": "h1=http://a:1"}', "remote: expected a list, got 'h1=http://a:1'"),
