@@ -206,7 +206,7 @@ def _cmd_crossplay(args: argparse.Namespace) -> int:
         "preset": args.preset, "config": config.to_dict(), "seeds": seeds,
         "agents": agents, "partners": partners, "cells": rows, "tests": tests})
     crossplay.heatmap(rows, str(out / "crossplay.png"),
-                      f"{args.preset}: {args.trials} trials per cell (agent in seat 0)")
+                      f"{args.preset}: {args.trials} trials per cell (agent as herder 0)")
     print(f"wrote {out / 'crossplay.json'} and {out / 'crossplay.png'}", file=sys.stderr)
     return 0
 
@@ -398,8 +398,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "({\"cells\": [...], \"tests\": [...]}) and the heatmap OUT/crossplay.png.",
     )
     cp.add_argument("--agents", required=True,
-                    help="comma-separated agents in seat 0 (registry names or model .zip paths)")
-    cp.add_argument("--partners", required=True, help="comma-separated partners in seat 1")
+                    help="comma-separated agents as herder 0 (registry names or model .zip paths)")
+    cp.add_argument("--partners", required=True, help="comma-separated partners as herder 1")
     cp.add_argument("--trials", type=int, default=60, help="trials per cell (default 60)")
     cp.add_argument("--seed", type=int, default=1000,
                     help="first seed; trial i uses seed+i in every cell (default 1000)")

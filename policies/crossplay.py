@@ -27,7 +27,7 @@ def crossplay(
     progress: Callable[[str], Callable[[int, int], None] | None] | None = None,
     ray_address: str | None = None,
 ) -> list[PairResult]:
-    """One batch of trials per (agent, partner), agent in seat 0, all on ``seeds``; the
+    """One batch of trials per (agent, partner), agent as herder 0, all on ``seeds``; the
     results in the order agents × partners. progress(label): a frames callback per cell.
 
     ray_address: run each cell as a Ray task on that cluster (``policies.sweep``), the same

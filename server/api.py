@@ -180,7 +180,8 @@ class BlockInfo(BaseModel):
     trials: int
     seeds: list[int]
     practice: bool
-    seat: int
+    herder: int
+    """The herder the participant drives: 0 (bottom) or 1 (top)."""
     config: dict[str, Any]
     """The task (``herding.config.TaskConfig.to_dict``)."""
 
@@ -213,7 +214,7 @@ def api_protocols(state: State) -> list[ProtocolInfo]:
     return [ProtocolInfo(
         name=p.name, description=p.description, order=p.order, source=p.source,
         blocks=[BlockInfo(name=b.name, partner=b.partner, trials=b.trials, seeds=list(b.seeds),
-                          practice=b.practice, seat=b.seat, config=b.config.to_dict())
+                          practice=b.practice, herder=b.herder, config=b.config.to_dict())
                 for b in p.blocks]) for p in state.options.protocols]
 
 

@@ -26,7 +26,8 @@ A protocol is a TOML file (example: ``server/protocols/example.toml``)::
     trials = 10
     seeds = [5000, 5001, 5002, 5003, 5004, 5005, 5006, 5007, 5008, 5009]   # ... or list them
     set = { trial_length_s = 60.0 }     # task fields changed for this block
-    seat = 0                            # the participant drives herder 0 (bottom) or 1 (top)
+    herder = 0                          # the participant drives herder 0 (bottom) or 1 (top)
+                                        # (``seat``, its old name, still loads, with a warning)
     predict = false                     # (default false) the page draws the participant's own
                                         # herder where their held input is taking it, ahead
                                         # of the server's frames (docs/coplay.md); each
@@ -87,6 +88,7 @@ from __future__ import annotations
 import html
 import re
 import tomllib
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -176,7 +178,8 @@ class Block:
     config: TaskConfig
     seeds: tuple[int, ...]
     practice: bool = False
-    seat: int = 0
+    herder: int = 0
+    """The herder the participant (person 0) drives: 0 (bottom) or 1 (top)."""
     questions: tuple[Question, ...] = ()
     """Asked after the block (a study's visit only)."""
     predict: bool = False
@@ -207,7 +210,7 @@ class TrialPlan:
         """JSON-native, for recordings."""
         return {"trial": self.index, "of": self.total, "block": self.block.name,
                 "block_position": self.block_position, "trial_in_block": self.trial_in_block,
-                "practice": self.block.practice, "seat": self.block.seat}
+                "practice": self.block.practice, "herder": self.block.herder}
 
 
 @dataclass(frozen=True)
@@ -337,7 +340,9 @@ class BlockTable(BaseModel):
     seeds: Annotated[list[Annotated[int, Field(ge=0, lt=2**63)]], Field(min_length=1)] | None \
         = None
     set: dict[str, Any] = Field(default_factory=dict)
-    seat: Literal[0, 1] = 0
+    herder: Literal[0, 1] = 0
+    seat: Literal[0, 1] | None = None
+    """The old name of ``herder`` (files written before it was renamed still load)."""
     predict: bool = False
     question: list[QuestionTable] = Field(default_factory=list)
 
@@ -429,12 +434,20 @@ def _block(raw: BlockTable, source: str, check_partner: Callable[[str], None]) -
     else:
         first = raw.seed or 0
         seeds = [first + i for i in range(raw.trials)]
+    herder = raw.herder
+    if raw.seat is not None:
+        if "herder" in raw.model_fields_set:
+            raise _fail(source, f"{where}.seat", "the old name of herder: give herder only")
+        warnings.warn(f"{source}: {where}: the key 'seat' is now called 'herder' (which herder "
+                      f"the participant drives); write herder = {raw.seat}", FutureWarning,
+                      stacklevel=2)
+        herder = raw.seat
     ids = [q.id for q in raw.question]
     if len(set(ids)) != len(ids):
         raise _fail(source, f"{where}.question", f"question ids must differ, got {ids}")
     questions = tuple(Question(q.id, q.text, q.kind, q.points, q.low, q.high, q.required)
                       for q in raw.question)
-    return Block(raw.name, raw.partner, config, tuple(seeds), raw.practice, raw.seat, questions,
+    return Block(raw.name, raw.partner, config, tuple(seeds), raw.practice, herder, questions,
                  raw.predict)
 
 
@@ -538,7 +551,7 @@ def check_pairings(protocol: Protocol, make_partner: Callable[[str], Any]) -> No
         agent = make_partner(block.partner)
         world = reset(block.config, [block.seeds[0]])
         try:
-            agent.reset(world, block.config, 1 - block.seat)
+            agent.reset(world, block.config, 1 - block.herder)
         except Exception as err:  # each kind of agent says what does not fit in its own way
             raise _fail(protocol.source, f"block {block.name!r}", f"partner {block.partner!r} "
                         f"cannot play this block's task ({block.config.n_targets} targets): "

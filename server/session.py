@@ -377,7 +377,7 @@ class Session(Stage):
         """The herder person ``seat`` drives in the current block; for a viewer (None), every
         herder a person drives."""
         block = self.plan[min(self.trial_index, len(self.plan) - 1)].block
-        own = block.seat
+        own = block.herder
         if seat is None:
             return (own, 1 - own) if block.partner == "human" else (own,)
         return (own,) if seat == 0 else (1 - own,)

@@ -62,14 +62,14 @@ def trial_drivers(plan: TrialPlan, people: list[tuple[HumanController, str | Non
     """Both herders' drivers and their descriptions for the recording.
 
     people: each seat's (input controller, participant id). The participant (person 0) drives
-    herder ``block.seat``; the other herder is the agent ``partner(name)``, or person 1 in a
+    herder ``block.herder``; the other herder is the agent ``partner(name)``, or person 1 in a
     human–human block.
     """
     block = plan.block
     drivers: list[Controller] = []
     described: list[dict[str, Any]] = []
     for h in range(2):
-        person = 0 if h == block.seat else 1 if block.partner == "human" else None
+        person = 0 if h == block.herder else 1 if block.partner == "human" else None
         if person is not None:
             human, participant = people[person]
             drivers.append(human)

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from server.protocol import ProtocolError, latin_square_row, load_protocol, parse_protocol
+from server.trial import trial_drivers
 from tests.helpers import ROOT
 
 EXAMPLE = ROOT / "server" / "protocols" / "example.toml"
@@ -63,7 +64,9 @@ B = '[[block]]\nname="a"\npartner="dpmp"\n'  # a block's first lines
     ('name = "x"\n' + B + 'trials=3\nseeds=[1,2]\n', ["trials", "2 seeds"]),
     ('name = "x"\n' + B + 'trials=1\npreset="moon"\n', ["preset", "moon"]),
     ('name = "x"\n' + B + 'trials=1\nset={gravity=1}\n', ["set", "gravity"]),
+    ('name = "x"\n' + B + 'trials=1\nherder=2\n', ["herder"]),
     ('name = "x"\n' + B + 'trials=1\nseat=2\n', ["seat"]),
+    ('name = "x"\n' + B + 'trials=1\nherder=1\nseat=1\n', ["seat", "give herder only"]),
     ('name = "x"\norder="random"\n' + B + 'trials=1\n', ["order"]),
     ('name = "x"\n' + B + 'trials=1\n[[block]]\nname="a"\npartner="ts"\ntrials=1\n', ["differ"]),
     ('name = "x\n', ["TOML"]),
@@ -88,3 +91,27 @@ def test_human_blocks_need_a_second_person():
         {"name": "a", "partner": "human", "trials": 2, "seed": 7}]}, "t", check)
     assert p.needs_second_person
     assert [t.seed for t in p.plan(0)] == [7, 8]
+
+
+
+def test_the_herder_a_block_gives_its_participant_is_driven_by_them_and_recorded(tmp_path):
+    """``herder = 1``: person 0 drives the top herder, the agent the bottom one, and the
+    recording's position says which herder the participant drove."""
+    (plan,) = load_protocol(write(tmp_path, 'name = "x"\n' + B + 'trials=1\nherder=1\n'),
+                            check).plan(0)
+    assert plan.block.herder == 1 and plan.describe()["herder"] == 1
+    person = object()
+    drivers, described = trial_drivers(plan, [(person, "P1")], lambda name: name)
+    assert drivers == ["dpmp", person]
+    assert described[1] == {"name": "human", "participant": "P1", "person": 0}
+
+
+def test_a_protocol_written_with_seat_still_loads_and_is_told_the_new_key(tmp_path):
+    path = write(tmp_path, 'name = "x"\n' + B + 'trials=1\nseat=1\n')
+    with pytest.warns(FutureWarning) as told:
+        (block,) = load_protocol(path, check).blocks
+    assert block.herder == 1
+    (warning,) = told
+    message = str(warning.message)
+    assert str(path) in message and "block 'a'" in message and "'herder'" in message
+    assert "herder = 1" in message
