@@ -185,6 +185,10 @@ def _cmd_crossplay(args: argparse.Namespace) -> int:
     partners = _names(args.partners, "--partners")
     _check_agents(agents, "--agents", "agent")
     _check_agents(partners, "--partners", "agent")
+    reference = args.reference or agents[0]
+    if reference not in agents:
+        raise ConfigError(f"--reference {reference!r}: name one of --agents "
+                          f"({', '.join(agents)})")
     if args.trials < 1:
         raise ConfigError(f"--trials={args.trials}: must be >= 1")
     check_seed(args.seed)
@@ -195,11 +199,12 @@ def _cmd_crossplay(args: argparse.Namespace) -> int:
         agents, partners, config, seeds, ray_address=args.ray,
         progress=partial(progress_bar, unit="cell") if args.ray else progress_bar)
     rows = crossplay.cells(results)
-    tests = crossplay.cell_tests(results, args.seed)
+    tests = crossplay.cell_tests(results, args.seed, reference)
     print(crossplay.format_cells(rows))
     if tests:
-        print(f"\nwith each partner, each agent against the best agent with it (a − best; "
-              f"p per comparison, {len(tests)} comparisons):")
+        print(f"\nwith each partner, each agent against the reference {reference} (named "
+              f"before the trials; a − {reference}; p per comparison, {len(tests)} "
+              "comparisons):")
         print(evaluate.format_tests(tests))
     out = Path(args.out)
     atomic_write_json(out / "crossplay.json", {
@@ -393,13 +398,18 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         description="Run every agent (herder 0) with every partner (herder 1) on the same "
         "seeds, each cell one batch as in eval. Prints each cell's success (95% Wilson "
         "interval), median completion time, containment and %OSC at 2/4/8 s windows, and, "
-        "with each partner, each agent's differences from the best agent with it (Fisher's "
-        "exact test, permutation tests, Cliff's delta); writes OUT/crossplay.json "
+        "with each partner, each agent's differences from the reference agent (--reference, "
+        "named before the trials; paired tests on the shared seeds: McNemar, sign-flip, and "
+        "the unpaired ones beside them; completion time also censored at the trial length: "
+        "Kaplan-Meier median, restricted mean); writes OUT/crossplay.json "
         "({\"cells\": [...], \"tests\": [...]}) and the heatmap OUT/crossplay.png.",
     )
     cp.add_argument("--agents", required=True,
                     help="comma-separated agents as herder 0 (registry names or model .zip paths)")
     cp.add_argument("--partners", required=True, help="comma-separated partners as herder 1")
+    cp.add_argument("--reference", metavar="AGENT",
+                    help="the agent every other is tested against, with each partner: one of "
+                    "--agents, chosen before the trials (default: the first of --agents)")
     cp.add_argument("--trials", type=int, default=60, help="trials per cell (default 60)")
     cp.add_argument("--seed", type=int, default=1000,
                     help="first seed; trial i uses seed+i in every cell (default 1000)")

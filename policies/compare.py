@@ -6,14 +6,22 @@ both herders of a pair on the task given (checked against the experts' recorded 
 trial i starts where expert trial i mod n started, targets and herders at rest where the
 people had them, with seed ``seed + i``. Every trial, human or simulated, then goes through
 ``herding.measures.trial_measures``, and for each measure the Wasserstein-1 distance of each
-group (novices, every agent) from the experts is taken, with a bootstrap interval over trials
-(``herding.measures.distance``). The novice–expert distance is the yardstick: an agent well
-below it on a measure behaves there more like the experts than novices do.
+group (novices, every agent) from the experts is taken, with a bootstrap interval that
+resamples pairs, not trials (``policies.stats.cluster_resample``: people by their pair, an
+agent's trials by the expert pair whose starts they had), since a pair's trials are not
+independent of each other (the 49 expert trials of the lab data come from 5 pairs). The
+novice–expert distance is the yardstick: an agent well below it on a measure behaves there more
+like the experts than novices do.
 
 Each group's differences from the experts are also tested, trials as the units
 (``policies.stats``): success by Fisher's exact test with the difference's 95 % interval, every
 measure (one value per trial: the median of its samples) and %OSC at 2, 4 and 8 s windows by a
-permutation test with the difference of medians and Cliff's delta.
+permutation test with the difference of medians and Cliff's delta. Those treat trials as
+independent; beside them, "success_by_pair" gives the difference of success rates with a 95 %
+interval widened by the design effect of the pairs, and "completion_time_censored" completion
+time with failures censored at the trial's duration (Kaplan–Meier medians, restricted means,
+the log-rank test on trials, and the RMST difference's by-pair bootstrap interval, the one to
+read).
 
 A classifier two-sample test (``two_sample_tests``, on unless ``c2st=False``) asks whether a
 classifier can tell a group's trials from the experts' by their trial-level features
@@ -61,7 +69,17 @@ from herding.rollout import run
 from herding.world import WorldState, reset
 from policies.evaluate import OSC_WINDOWS_S, _describe
 from policies.registry import make
-from policies.stats import compare_success, compare_values, p_text
+from policies.stats import (
+    censored,
+    cluster_resample,
+    common_follow_up,
+    compare_censored,
+    compare_success,
+    compare_success_clustered,
+    compare_values,
+    p_text,
+    rmst,
+)
 
 __all__ = [
     "C2ST_PERMUTATIONS",
@@ -132,6 +150,10 @@ class Group:
     (``pair_label``); an agent, the human start it was played from."""
     pairs: list[str] = field(default_factory=list)
     """Per trial, the pair of people: their own, or (an agent) the pair whose start it had."""
+    completion_s: list[float] = field(default_factory=list)
+    """Per trial, the completion time, s (NaN: failed)."""
+    duration_s: list[float] = field(default_factory=list)
+    """Per trial, how long it was observed, s: a failure's censoring time."""
 
     def of(self, measure: str) -> list[np.ndarray]:
         """Per trial, the samples of ``measure``."""
@@ -260,7 +282,10 @@ def measure_group(
                  list(sources), drivers or [], osc,
                  np.array(features).reshape(len(trials), len(FEATURES)),
                  list(units if units is not None else own),
-                 list(pairs if pairs is not None else own))
+                 list(pairs if pairs is not None else own),
+                 [math.nan if t.outcome["completion_time_s"] is None
+                  else float(t.outcome["completion_time_s"]) for t in trials],
+                 [float(t.time_s[-1] - t.time_s[0]) for t in trials])
 
 
 def _split_humans(humans: Sequence[Trial]) -> tuple[list[Trial], list[Trial], list[str]]:
@@ -324,8 +349,9 @@ def _group_report(g: Group) -> dict[str, Any]:
 
 def _distances(groups: list[Group], replicates: int, seed: int
                ) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Per measure: each group's W1 from the experts (groups[0]) with its interval, and for
-    each pair of agents the paired-bootstrap difference of their distances."""
+    """Per measure: each group's W1 from the experts (groups[0]) with its interval (the
+    bootstrap by pair, ``_bootstrap_by_pair``), and for each pair of agents the bootstrap
+    difference of their distances (the same replicates)."""
     rng = np.random.default_rng(seed)
     experts, others = groups[0], groups[1:]
     agents = [i for i, g in enumerate(others) if g.kind == "agent"]
@@ -333,7 +359,7 @@ def _distances(groups: list[Group], replicates: int, seed: int
     contrasts: dict[str, Any] = {}
     for m in MEASURES:
         ref = experts.of(m.name)
-        boot = bootstrap_distances(ref, [g.of(m.name) for g in others], replicates, rng)
+        boot = _bootstrap_by_pair(experts, others, m.name, replicates, rng)
         point = [wasserstein(pooled(g.of(m.name)), pooled(ref)) for g in others]
         distances[m.name] = {g.name: {"w1": _finite(point[i]), "ci95": _interval(boot[:, i])}
                              for i, g in enumerate(others)}
@@ -351,18 +377,64 @@ def _distances(groups: list[Group], replicates: int, seed: int
     return distances, contrasts
 
 
+def _bootstrap_by_pair(experts: Group, others: Sequence[Group], measure: str, replicates: int,
+                       rng: np.random.Generator) -> np.ndarray:
+    """(replicates, len(others)) the W1 distance of each group's ``measure`` from the experts'
+    in each replicate, every group resampled by its pairs (``cluster_resample``), the
+    experts first and then each group in order, independently; NaN where a draw pools no
+    samples (e.g. only failed trials for completion time) or a group has no trials."""
+    if replicates < 1:
+        raise ValueError(f"replicates must be >= 1, got {replicates}")
+    ref, sets = experts.of(measure), [g.of(measure) for g in others]
+    out = np.full((replicates, len(others)), np.nan)
+    for r in range(replicates):
+        drawn = pooled(ref, cluster_resample(experts.pairs, rng))
+        for i, g in enumerate(others):
+            if sets[i]:
+                out[r, i] = wasserstein(pooled(sets[i], cluster_resample(g.pairs, rng)), drawn)
+    return out
+
+
+def _by_pair_against(g: Group, experts: Group, replicates: int, seed: int) -> dict[str, Any]:
+    """g against the experts with pairs as the units: "success_by_pair", the difference of
+    success rates with Newcombe's interval on the effective sizes (``compare_success_clustered``:
+    a percentile bootstrap shows no variation where a group always succeeds); and
+    "completion_time_censored", failures censored at their duration, up to τ =
+    ``common_follow_up`` (s), ``compare_censored`` (trials as units) with the RMST
+    difference's 95 % interval by the bootstrap by pair (percentiles ``INTERVAL`` of
+    ``replicates``)."""
+    ta, ea = censored(g.completion_s, np.asarray(g.duration_s))
+    tb, eb = censored(experts.completion_s, np.asarray(experts.duration_s))
+    tau = common_follow_up(ta, ea, tb, eb)
+    out = compare_censored(ta, ea, tb, eb, tau, paired=False, seed=seed)
+    rng = np.random.default_rng(seed)
+    diffs = np.full(replicates, np.nan)
+    for r in range(replicates):
+        ia, ib = cluster_resample(g.pairs, rng), cluster_resample(experts.pairs, rng)
+        diffs[r] = rmst(ta[ia], ea[ia], tau)[0] - rmst(tb[ib], eb[ib], tau)[0]
+    out["rmst_difference_ci95_by_pair"] = _interval(diffs)
+    out["bootstrap_replicates"] = replicates
+    return {"completion_time_censored": out,
+            "success_by_pair": compare_success_clustered(g.success, g.pairs, experts.success,
+                                                         experts.pairs)}
+
+
 def _per_trial(g: Group, measure: str) -> np.ndarray:
     """One value per trial: the median of its samples of ``measure`` (NaN if none)."""
     return np.array([float(np.median(v)) if v.size else np.nan for v in g.of(measure)])
 
 
-def tests_against_experts(groups: Sequence[Group], seed: int) -> dict[str, Any]:
+def tests_against_experts(groups: Sequence[Group], seed: int, replicates: int = 500
+                          ) -> dict[str, Any]:
     """Per group (not the experts, ``groups[0]``): success, each measure and %OSC at each
-    window of ``OSC_WINDOWS_S`` against the experts' (``policies.stats``; trials as units)."""
+    window of ``OSC_WINDOWS_S`` against the experts' (``policies.stats``; trials as units),
+    and, by pair (``_by_pair_against``, ``replicates`` bootstrap replicates), the success
+    difference's interval and completion time censored at the trials' durations."""
     experts = groups[0]
     out = {}
     for g in groups[1:]:
-        row = {"success": compare_success(g.success, experts.success)}
+        row = {"success": compare_success(g.success, experts.success),
+               **_by_pair_against(g, experts, replicates, seed)}
         for m in MEASURES:
             row[m.name] = compare_values(_per_trial(g, m.name), _per_trial(experts, m.name), seed)
         for w in OSC_WINDOWS_S:
@@ -414,7 +486,8 @@ def _pair_distances(ref: list[dict[str, np.ndarray]],
                     others: list[tuple[str, list[dict[str, np.ndarray]]]],
                     replicates: int, rng: np.random.Generator) -> dict[str, Any]:
     """Per measure, each of ``others`` (name, trials' samples) W1 from ``ref`` (one pair's
-    trials) with its bootstrap interval."""
+    trials) with its bootstrap interval: within one pair there are no pairs to resample, so
+    this one resamples trials and describes that pair alone."""
     out: dict[str, Any] = {}
     for m in MEASURES:
         ref_m = [s[m.name] for s in ref]
@@ -582,7 +655,9 @@ def compare(
         "osc_window_s": osc_window_s,
         "trials_per_agent": trials,
         "seeds": seeds,
-        "bootstrap": {"replicates": replicates, "seed": seed, "percentiles": list(INTERVAL)},
+        "bootstrap": {"replicates": replicates, "seed": seed, "percentiles": list(INTERVAL),
+                      "resamples": "pairs of people (an agent's trials: by the expert pair "
+                                   "whose starts they had)"},
         "humans": {"experts": len(experts), "novices": len(novices), "skipped": skipped},
         "pursuit_rule_vs_lab_labels": _agreement(humans),
         "measures": [dataclasses.asdict(m) for m in MEASURES],
@@ -592,7 +667,7 @@ def compare(
         "osc_by_window": {g.name: {f"{w:g}": _finite(float(np.nanmean(g.osc_by_window[w])))
                                    if np.isfinite(g.osc_by_window[w]).any() else None
                                    for w in OSC_WINDOWS_S} for g in groups},
-        "tests_against_experts": tests_against_experts(groups, seed),
+        "tests_against_experts": tests_against_experts(groups, seed, replicates),
         "c2st": two_sample,
     }
     return Comparison(groups, report)
@@ -649,7 +724,8 @@ def format_report(report: dict[str, Any]) -> str:
     yard = "novices" in others
     head = ["measure", *[f"{n} (yardstick)" if n == "novices" and yard else n for n in others]]
     lines += ["", f"distance from the experts: Wasserstein-1 [95% bootstrap interval over "
-              f"trials, {report['bootstrap']['replicates']} replicates], in the measure's unit",
+              f"pairs of people, {report['bootstrap']['replicates']} replicates], in the "
+              "measure's unit",
               *_table(head, [[labels[m], *[_cell(report["distances"][m][n]) for n in others]]
                              for m in labels])]
     pairs = report["contrasts"][next(iter(labels))]
@@ -668,6 +744,20 @@ def format_report(report: dict[str, Any]) -> str:
     rows = [["success (Δ %, Fisher p)", *[
         f"{100 * t['success']['difference']:+.1f} {p_text(t['success']['p_fisher'])}"
         for t in tests.values()]]]
+    if all("success_by_pair" in t for t in tests.values()):
+        rows.append(["success, by pair (Δ % [95%])", *[
+            f"{100 * b['difference']:+.1f} [{_signed_pct(b['ci95'][0])}, "
+            f"{_signed_pct(b['ci95'][1])}]"
+            for b in (t["success_by_pair"] for t in tests.values())]])
+        rows.append(["time, failures censored (RMST Δ s [95% by pair], log-rank p)", *[
+            f"{c['rmst_difference_s']:+.1f} [{_num(c['rmst_difference_ci95_by_pair'][0])}, "
+            f"{_num(c['rmst_difference_ci95_by_pair'][1])}] {p_text(c['p_logrank'])}"
+            for c in (t["completion_time_censored"] for t in tests.values())]])
+        median = next(iter(tests.values()))["completion_time_censored"]["b"]["km_median_s"]
+        rows.append([f"time, failures censored (KM median s; experts {_num(median['median'])})",
+                     *[
+            _num(t["completion_time_censored"]["a"]["km_median_s"]["median"])
+            for t in tests.values()]])
     keys = [*labels, *[k for k in next(iter(tests.values())) if k.startswith("osc_")]]
     for key in keys:
         rows.append([labels.get(key, f"%OSC {key[4:]} window (fraction)"), *[
@@ -676,10 +766,17 @@ def format_report(report: dict[str, Any]) -> str:
             f"{p_text(t[key]['p_permutation'])}" for t in tests.values()]])
     lines += ["", "each group against the experts, trials as units: difference of medians, "
               "Cliff's delta, permutation p (success: difference and Fisher's exact p; "
-              "p per comparison)", *_table(["measure", *tests], rows)]
+              "p per comparison); the rows 'by pair' bootstrap pairs of people, not trials "
+              "(the intervals to read: a pair's trials are not independent), and 'failures "
+              "censored' count a failed trial as lasting at least its duration (restricted "
+              "mean up to the shorter group's longest trial)", *_table(["measure", *tests], rows)]
     if report.get("c2st"):
         lines += format_c2st(report["c2st"])
     return "\n".join(lines)
+
+
+def _signed_pct(value: float | None) -> str:
+    return "—" if value is None else f"{100 * value:+.1f}"
 
 
 def _pct(value: float | None) -> str:

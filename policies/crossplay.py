@@ -3,7 +3,9 @@
 Each cell is one ``policies.evaluate.evaluate_pair`` batch, so a cell's figures are what
 ``herding eval --pair AGENT PARTNER`` gives on the same seeds. ``crossplay`` runs the grid,
 ``cells`` turns it into the report's rows, ``cell_tests`` tests, with each partner, every agent
-against the best agent with that partner, and ``heatmap`` draws the success grid.
+against a reference agent named before the trials (by default the first agent; never the best
+one picked from the same trials, which would bias every test towards a difference), and
+``heatmap`` draws the success grid. Every cell plays the same seeds, so the tests are paired.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import numpy as np
 
 from herding.config import TaskConfig
 from herding.files import atomic_write
-from policies.evaluate import OSC_WINDOWS_S, PairResult, evaluate_pair, pair_tests
+from policies.evaluate import OSC_WINDOWS_S, PairResult, evaluate_pair, format_censored, pair_tests
 from policies.sweep import map_jobs
 
 __all__ = ["cell_tests", "cells", "crossplay", "format_cells", "heatmap"]
@@ -55,8 +57,10 @@ def _median(values: np.ndarray) -> float | None:
 
 def cells(results: Sequence[PairResult]) -> list[dict[str, Any]]:
     """The report's rows: per cell the agent, partner, trials, success rate with its 95 %
-    Wilson interval, completion time median and quartiles (s, successful trials), containment
-    fraction, %OSC at 2, 4 and 8 s, wall time (s), and each herder's driver."""
+    Wilson interval, completion time median and quartiles (s, successful trials), completion
+    time with failures censored at the trial length ("completion_time_censored":
+    ``PairResult.censored_summary``), containment fraction, %OSC at 2, 4 and 8 s, wall time
+    (s), and each herder's driver."""
     rows = []
     for r in results:
         q = [float(v) for v in np.percentile(r.times, [25, 75])] if r.times.size else None
@@ -64,6 +68,7 @@ def cells(results: Sequence[PairResult]) -> list[dict[str, Any]]:
             "agent": r.pair[0], "partner": r.pair[1], "n_trials": len(r.success),
             "success_rate": r.success_rate, "ci95": list(r.success_interval),
             "completion_time_median": _median(r.times), "completion_time_quartiles": q,
+            "completion_time_censored": r.censored_summary(),
             "containment_fraction": float(r.containment_fraction.mean()),
             "osc_fraction_by_window": {
                 f"{w:g}": (v if math.isfinite(v := r.mean_osc_at(w)) else None)
@@ -73,24 +78,40 @@ def cells(results: Sequence[PairResult]) -> list[dict[str, Any]]:
     return rows
 
 
-def cell_tests(results: Sequence[PairResult], seed: int = 0) -> list[dict[str, Any]]:
-    """With each partner: every other agent against the best agent with it (highest success,
-    then shortest median time), ``pair_tests`` (a = the other agent, b = the best)."""
+def cell_tests(results: Sequence[PairResult], seed: int = 0,
+               reference: str | None = None) -> list[dict[str, Any]]:
+    """With each partner: every other agent against the reference agent with it,
+    ``pair_tests`` (a = the other agent, b = the reference; paired where the cells share
+    their seeds, as ``crossplay`` runs them).
+
+    reference: an agent of the grid named before the trials; default the first agent (the
+    first of ``--agents``). Each test also says which agent did best with that partner
+    ("best": highest success, then shortest median time) as a description only: testing
+    against an agent chosen from the same trials would favour a difference. Raises ValueError
+    for a reference that is not an agent of the grid."""
+    agents = list(dict.fromkeys(r.pair[0] for r in results))
+    chosen = agents[0] if reference is None and agents else reference
+    if chosen not in agents:
+        raise ValueError(f"the reference agent {reference!r} is not one of the agents "
+                         f"({', '.join(agents)})")
+    rule = "named" if reference is not None else "the first agent"
     tests = []
     for partner in dict.fromkeys(r.pair[1] for r in results):
         column = [r for r in results if r.pair[1] == partner]
         best = max(column, key=lambda r: (r.success_rate, -(_median(r.times) or math.inf)))
+        ref = next(r for r in column if r.pair[0] == chosen)
         for r in column:
-            if r is not best:
-                tests.append({"partner": partner, "best": best.pair[0],
-                              **pair_tests(r, best, seed)})
+            if r is not ref:
+                tests.append({"partner": partner, "reference": chosen, "reference_rule": rule,
+                              "best": best.pair[0], **pair_tests(r, ref, seed)})
     return tests
 
 
 def format_cells(rows: Sequence[dict[str, Any]]) -> str:
     """The grid as a table, one line per cell."""
     head = (f"{'agent':<14} {'partner':<14} {'n':>4} {'success':>8} {'95% CI':>15} "
-            f"{'median s':>9} {'contained':>9} {'%OSC 2/4/8 s':>16}")
+            f"{'median s':>9} {'censored: KM median [95%] RMST':>31} {'contained':>9} "
+            f"{'%OSC 2/4/8 s':>16}")
     lines = [head, "-" * len(head)]
     for c in rows:
         lo, hi = c["ci95"]
@@ -100,6 +121,7 @@ def format_cells(rows: Sequence[dict[str, Any]]) -> str:
         lines.append(f"{c['agent']:<14} {c['partner']:<14} {c['n_trials']:>4} "
                      f"{100 * c['success_rate']:>7.1f}% {f'[{100 * lo:.1f}, {100 * hi:.1f}]':>15} "
                      f"{'—' if med is None else f'{med:.1f}':>9} "
+                     f"{format_censored(c['completion_time_censored']):>31} "
                      f"{100 * c['containment_fraction']:>8.1f}% {osc:>16}")
     return "\n".join(lines)
 

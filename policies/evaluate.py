@@ -2,10 +2,13 @@
 
 ``evaluate_pair`` runs every trial of a pair in one batch and measures success (with a 95 %
 Wilson interval), completion times, containment fraction and %OSC (at the chosen window and at
-2, 4 and 8 s, ``OSC_WINDOWS_S``, since %OSC depends strongly on its window). ``pair_tests``
-tests the differences between two pairs (``policies.stats``), ``format_tests`` prints them
-against a reference pair. ``sweep`` varies one factor at a time around the chosen values (the
-sensitivity study), and ``boxplot`` / ``sweep_plot`` draw the figures.
+2, 4 and 8 s, ``OSC_WINDOWS_S``, since %OSC depends strongly on its window), and completion
+time as a censored outcome (failures censored at the trial length: Kaplan–Meier median and
+restricted mean, ``PairResult.censored_summary``). ``pair_tests`` tests the differences between
+two pairs (``policies.stats``; paired tests where both played the same seeds in the same
+order), ``format_tests`` prints them against a reference pair. ``sweep`` varies one factor at
+a time around the chosen values (the sensitivity study), and ``boxplot`` / ``sweep_plot``
+draw the figures.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from herding.files import atomic_write
 from herding.measures import OSC_WINDOW_S, containment_fraction, osc_fraction
 from herding.rollout import Rollout, run
 from policies.registry import make
-from policies.stats import wilson
+from policies.stats import censored, km_median, rmst, wilson
 
 __all__ = [
     "OSC_WINDOWS_S",
@@ -32,6 +35,7 @@ __all__ = [
     "PairResult",
     "boxplot",
     "evaluate_pair",
+    "format_censored",
     "format_sweep",
     "format_table",
     "format_tests",
@@ -97,6 +101,25 @@ class PairResult:
     def mean_osc(self) -> float:
         """%OSC as a fraction, mean over the trials that had contained frames (NaN if none)."""
         return _nanmean(self.osc_fraction)
+
+    def censored_times(self) -> tuple[np.ndarray, np.ndarray]:
+        """(times, events): each trial's completion time (s), a failure censored at the trial
+        length (``policies.stats.censored``)."""
+        return censored(self.completion_time_s, self.config.trial_length_s)
+
+    def censored_summary(self) -> dict[str, Any]:
+        """Completion time over all trials, failures censored at the trial length τ (s): the
+        Kaplan–Meier median with its Brookmeyer–Crowley 95 % interval (None: not reached) and
+        the restricted mean up to τ (the mean time with a failure counted as τ) with a normal
+        95 % interval."""
+        times, events = self.censored_times()
+        tau = self.config.trial_length_s
+        value, var = rmst(times, events, tau)
+        median = km_median(times, events)
+        half = 1.96 * math.sqrt(var)
+        return {"tau_s": tau, "events": int(events.sum()), "km_median_s": median["median"],
+                "km_median_ci95": median["ci95"], "rmst_s": value,
+                "rmst_ci95": [value - half, value + half]}
 
     def mean_osc_at(self, window_s: float) -> float:
         """%OSC as a fraction at spectral window ``window_s`` (s), mean as ``mean_osc``."""
@@ -166,12 +189,23 @@ def _fmt_times(t: np.ndarray) -> str:
     return f"{med:5.1f} [{q1:4.1f}, {q3:4.1f}]"
 
 
+def format_censored(c: dict[str, Any]) -> str:
+    """'KM median [lo, hi] RMST' of ``PairResult.censored_summary``, s ('—': not reached)."""
+    def num(v: float | None) -> str:
+        return "—" if v is None else f"{v:.1f}"
+
+    lo, hi = c["km_median_ci95"]
+    return f"{num(c['km_median_s'])} [{num(lo)}, {num(hi)}] {c['rmst_s']:5.1f}"
+
+
 def format_table(results: Sequence[PairResult]) -> str:
-    """The evaluation table: success with its 95 % interval beside the paper's, times, %OSC."""
+    """The evaluation table: success with its 95 % interval beside the paper's, times of the
+    successful trials, times with failures censored at the trial length (Kaplan–Meier median
+    [95 %] and restricted mean), %OSC."""
     head = (
         f"{'pair':<22} {'n':>4} {'success':>8} {'95% CI':>15} {'paper':>7} "
-        f"{'time s: median [q1, q3]':>24} {'contained':>9} {'%OSC':>6} "
-        f"{'%OSC 2/4/8 s':>16} {'wall s':>7}"
+        f"{'time s: median [q1, q3]':>24} {'censored: KM median [95%] RMST':>31} "
+        f"{'contained':>9} {'%OSC':>6} {'%OSC 2/4/8 s':>16} {'wall s':>7}"
     )
     lines = [head, "-" * len(head)]
     for r in results:
@@ -181,7 +215,8 @@ def format_table(results: Sequence[PairResult]) -> str:
             f"{r.label:<22} {len(r.success):>4} {100 * r.success_rate:>7.2f}% "
             f"{f'[{100 * lo:.1f}, {100 * hi:.1f}]':>15} "
             f"{(f'{100 * paper:.2f}%' if paper is not None else '—'):>7} "
-            f"{_fmt_times(r.times):>24} {100 * float(r.containment_fraction.mean()):>8.1f}% "
+            f"{_fmt_times(r.times):>24} {format_censored(r.censored_summary()):>31} "
+            f"{100 * float(r.containment_fraction.mean()):>8.1f}% "
             f"{_pct(r.mean_osc):>6} "
             f"{'/'.join(_pct(r.mean_osc_at(w)) for w in OSC_WINDOWS_S):>16} {r.wall_s:>7.2f}"
         )
@@ -193,19 +228,39 @@ def _pct(fraction: float) -> str:
 
 
 def pair_tests(a: PairResult, b: PairResult, seed: int = 0) -> dict[str, Any]:
-    """The differences between two pairs' trials, tested (``policies.stats``): success
-    (Fisher's exact, the difference with Newcombe's 95 % interval), and completion time
-    (successful trials), containment fraction and %OSC at each window of ``OSC_WINDOWS_S``
-    (permutation test of the medians, Cliff's delta)."""
-    from policies.stats import compare_success, compare_values
+    """The differences between two pairs' trials, tested (``policies.stats``).
 
+    The design is read from the seeds: "paired" where both pairs played the same seeds in the
+    same order (``is_paired``), else "unpaired". Always: success (Fisher's exact, the
+    difference with Newcombe's 95 % interval), completion time (successful trials),
+    containment fraction and %OSC at each window of ``OSC_WINDOWS_S`` (permutation test of
+    the medians, Cliff's delta), and completion time with failures censored at the trial
+    length ("completion_time_censored", ``compare_censored``: Kaplan–Meier medians, RMST and
+    its difference). Paired, besides: McNemar's exact p ("p_mcnemar") with the paired table
+    and interval, and per measure the sign-flip p of the mean paired difference
+    ("p_sign_flip", over the trials where both have a value)."""
+    from policies.stats import (
+        compare_censored,
+        compare_success,
+        compare_success_paired,
+        compare_values,
+        compare_values_paired,
+        is_paired,
+    )
+
+    paired = is_paired(a.seeds, b.seeds)
+    values = compare_values_paired if paired else compare_values
+    success = (compare_success_paired(a.success, b.success) if paired
+               else {**compare_success(a.success, b.success), "design": "unpaired"})
+    tau = min(a.config.trial_length_s, b.config.trial_length_s)
     return {
-        "a": a.label, "b": b.label,
-        "success": compare_success(a.success, b.success),
-        "completion_time_s": compare_values(a.times, b.times, seed),
-        "containment_fraction": compare_values(a.containment_fraction,
-                                               b.containment_fraction, seed),
-        **{f"osc_fraction_{w:g}s": compare_values(a.osc_by_window[w], b.osc_by_window[w], seed)
+        "a": a.label, "b": b.label, "design": "paired" if paired else "unpaired",
+        "success": success,
+        "completion_time_s": values(a.completion_time_s, b.completion_time_s, seed),
+        "completion_time_censored": compare_censored(*a.censored_times(), *b.censored_times(),
+                                                     tau, paired, seed),
+        "containment_fraction": values(a.containment_fraction, b.containment_fraction, seed),
+        **{f"osc_fraction_{w:g}s": values(a.osc_by_window[w], b.osc_by_window[w], seed)
            for w in OSC_WINDOWS_S},
     }
 
@@ -219,23 +274,39 @@ def _effect(d: dict[str, Any], scale: float = 1.0, unit: str = "") -> str:
             f"{p_text(d['p_permutation'])}")
 
 
-def format_tests(tests: Sequence[dict[str, Any]]) -> str:
-    """The tested differences, one line per comparison (a − b): success difference [95 %
-    interval] and Fisher's p; completion time and %OSC (4 s) as the difference of medians,
-    Cliff's delta and the permutation p."""
-    from policies.stats import format_p
+def _censored_effect(c: dict[str, Any]) -> str:
+    from policies.stats import p_text
 
-    head = (f"{'a − b':<44} {'success diff [95% CI]':>23} {'p (Fisher)':>10}  "
-            f"{'time: Δmedian s, δ, p':<30} {'%OSC 4 s: Δmedian, δ, p':<30}")
+    lo, hi = c["rmst_difference_ci95"]
+    return f"{c['rmst_difference_s']:+.1f} [{lo:+.1f}, {hi:+.1f}] {p_text(c['p_rmst'])}"
+
+
+def format_tests(tests: Sequence[dict[str, Any]]) -> str:
+    """The tested differences, one line per comparison (a − b), with its design (paired: the
+    same seeds in the same order): success difference [95 % interval] with Fisher's p and,
+    paired, McNemar's exact p; completion time of the successful trials and %OSC (4 s) as the
+    difference of medians, Cliff's delta and the permutation p (paired: the sign-flip p of
+    the mean difference after it); the difference of restricted mean times, failures
+    censored at the trial length, [95 %] and its p (sign-flip paired, z unpaired)."""
+    from policies.stats import format_p, p_text
+
+    def paired(d: dict[str, Any]) -> str:
+        return "" if d.get("p_sign_flip") is None else f" pair {p_text(d['p_sign_flip'])}"
+
+    head = (f"{'a − b':<44} {'design':<8} {'success diff [95% CI]':>23} {'p (Fisher)':>10} "
+            f"{'p (McNemar)':>11}  {'time (successes): Δmedian s, δ, p':<44} "
+            f"{'RMST Δ s [95%] p':<28} {'%OSC 4 s: Δmedian, δ, p':<30}")
     lines = [head, "-" * len(head)]
     for t in tests:
         s = t["success"]
-        lo, hi = s["ci95"]
+        lo, hi = s["ci95_paired"] if "ci95_paired" in s else s["ci95"]
         diff = f"{100 * s['difference']:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}]"
+        time = _effect(t["completion_time_s"]) + paired(t["completion_time_s"])
         lines.append(
-            f"{t['a'] + ' − ' + t['b']:<44} {diff:>23} "
-            f"{format_p(s['p_fisher']):>10}  {_effect(t['completion_time_s']):<30} "
-            f"{_effect(t['osc_fraction_4s'], 100)}")
+            f"{t['a'] + ' − ' + t['b']:<44} {t['design']:<8} {diff:>23} "
+            f"{format_p(s['p_fisher']):>10} {format_p(s.get('p_mcnemar')):>11}  {time:<44} "
+            f"{_censored_effect(t['completion_time_censored']):<28} "
+            f"{_effect(t['osc_fraction_4s'], 100)}{paired(t['osc_fraction_4s'])}")
     return "\n".join(lines)
 
 
@@ -260,6 +331,7 @@ def summary(results: Sequence[PairResult]) -> dict[str, Any]:
             "completion_time_quartiles_s": (
                 [float(v) for v in np.percentile(r.times, [25, 50, 75])] if r.times.size else None
             ),
+            "completion_time_censored": r.censored_summary(),
             "osc_fraction": r.mean_osc if math.isfinite(r.mean_osc) else None,
             "osc_fraction_per_trial": _finite_or_none(r.osc_fraction),
             "osc_fraction_by_window": {f"{w:g}": _finite_or_none(np.array([r.mean_osc_at(w)]))[0]
