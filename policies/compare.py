@@ -433,7 +433,9 @@ def tests_against_experts(groups: Sequence[Group], seed: int, replicates: int = 
     experts = groups[0]
     out = {}
     for g in groups[1:]:
-        row = {"success": compare_success(g.success, experts.success),
+        row = {"design": "unpaired, trials as units; success_by_pair and the RMST "
+                         "difference's ci95_by_pair: pairs of people as units",
+               "success": compare_success(g.success, experts.success),
                **_by_pair_against(g, experts, replicates, seed)}
         for m in MEASURES:
             row[m.name] = compare_values(_per_trial(g, m.name), _per_trial(experts, m.name), seed)
