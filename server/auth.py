@@ -10,17 +10,37 @@ Keys and tokens are compared in constant time.
 from __future__ import annotations
 
 import secrets
-from typing import TYPE_CHECKING, Any
+from collections.abc import Mapping
+from typing import Any
+from typing import Protocol as Interface
 
 from fastapi import HTTPException, WebSocketException
 from starlette.requests import HTTPConnection
 
 from server.stage import Stage
 
-if TYPE_CHECKING:  # server.coplay builds the relay, which needs this module
-    from server.coplay import CoPlay
+__all__ = ["Live", "Seated", "experimenter", "key_ok", "live", "seated", "token_ok"]
 
-__all__ = ["Seated", "experimenter", "key_ok", "seated", "token_ok"]
+
+class _Token(Interface):
+    token: str
+
+
+class Live(Interface):
+    """What the checks of this module and the viser relay read of the server's state
+    (``server.coplay.CoPlay``, which builds the relay): the live sessions by id, the one
+    session of an id (404 if none) and the experimenter's token."""
+
+    sessions: Mapping[str, Stage]
+    options: _Token
+
+    def session(self, sid: str) -> Stage: ...
+
+
+def live(conn: HTTPConnection) -> Live:
+    """The server's state a request or websocket reaches (``app.state.coplay``)."""
+    state: Live = conn.app.state.coplay
+    return state
 
 
 def token_ok(expected: str, headers: Any, query: Any) -> bool:
@@ -45,7 +65,7 @@ def _is_socket(conn: HTTPConnection) -> bool:
 
 def experimenter(conn: HTTPConnection) -> None:
     """Refuse a request or websocket without the experimenter's token (401 / 4401)."""
-    state: CoPlay = conn.app.state.coplay
+    state = live(conn)
     if token_ok(state.options.token, conn.headers, conn.query_params):
         return
     if _is_socket(conn):
@@ -62,7 +82,7 @@ Seated = tuple[Stage, int]
 def seated(conn: HTTPConnection, sid: str, seat: int = 0, key: str = "") -> Seated:
     """The session ``sid`` and ``seat`` (``?seat=0|1``), if ``?key=`` is that seat's key:
     404 / 4404 for no such session or seat, 403 / 4403 for a missing or wrong key."""
-    state: CoPlay = conn.app.state.coplay
+    state = live(conn)
     session = state.sessions.get(sid)
     if _is_socket(conn):
         if session is None or seat not in session.people_seats():

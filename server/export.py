@@ -22,13 +22,9 @@ from __future__ import annotations
 import csv
 import io
 from collections.abc import Iterable, Mapping
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal
 
-if TYPE_CHECKING:  # only named: the store imports this module, and visits may use the store
-    from server.visit import VisitRecord
-
-__all__ = ["ANSWER_COLUMNS", "FORMULA_STARTS", "PLATFORM_IDS", "answers_csv", "csv_table",
-           "neutral"]
+__all__ = ["ANSWER_COLUMNS", "FORMULA_STARTS", "PLATFORM_IDS", "csv_table", "neutral"]
 
 PLATFORM_IDS = ("STUDY_ID", "SESSION_ID")
 """A crowd platform's link parameters kept with the visit (besides the participant's id,
@@ -61,15 +57,3 @@ def csv_table(columns: Iterable[str], rows: Iterable[Mapping[str, Any]],
     for row in rows:
         writer.writerow({key: neutral(value) for key, value in row.items()})
     return out.getvalue()
-
-
-def answers_csv(records: list[VisitRecord]) -> str:
-    """Every answer of every visit, one row each (a visit with none still has a row), cells
-    ``neutral`` (the raw answers are in the visit records)."""
-    rows = []
-    for r in records:
-        base = {"participant": r.participant, "study": r.study, "consent": r.consent,
-                "completed_unix": r.completed_unix, **r.platform}
-        rows += [{**base, "block": block, "question": q, "answer": a}
-                 for block, answers in r.answers.items() for q, a in answers.items()] or [base]
-    return csv_table(ANSWER_COLUMNS, rows)

@@ -32,16 +32,16 @@ study with a human–human block on several workers (run such a study with ``--w
 from __future__ import annotations
 
 import time
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Protocol as Interface
 
+from server.coplay import CoPlay
+from server.protocol import Protocol
 from server.session import Session
 from server.visit import PairEntry, PairVisits, StudyVisit, study_link
 
-if TYPE_CHECKING:
-    from server.study import Studies
-
-__all__ = ["NO_PARTNER", "POLL_S", "STALE_S", "WaitingRoom", "open_wait", "pair"]
+__all__ = ["NO_PARTNER", "POLL_S", "STALE_S", "Lobby", "WaitingRoom", "open_wait", "pair"]
 
 POLL_S = 2.0
 """How often a waiting page asks for its partner, s (``web/visit.html``)."""
@@ -111,7 +111,22 @@ def _minutes(seconds: float) -> str:
     return f"{s} second{'s' * (s != 1)}"
 
 
-def pair(studies: Studies, visit: StudyVisit, client: str) -> Session | float | str:
+class Lobby(Interface):
+    """What pairing reads and changes of the studies (``server.study.Studies``): the waiting
+    room, the lock under which sessions are made, the live sessions by (study, participant)
+    and the server's state; a visit's live session, and a visit as the disk has it."""
+
+    room: WaitingRoom
+    making: AbstractContextManager[object]
+    sessions: dict[tuple[str, str], Session]
+    state: CoPlay
+
+    def live(self, visit: StudyVisit) -> Session | None: ...
+
+    def open(self, protocol: Protocol, participant: str) -> StudyVisit: ...
+
+
+def pair(studies: Lobby, visit: StudyVisit, client: str) -> Session | float | str:
     """One ask of the visit (at the play step of a human–human block; its browser checked)
     for its partner: the pair's session once it has one; else the seconds left to wait; or,
     once the wait ran out, the sentence the participant is told (the visit has moved on, as
@@ -166,7 +181,7 @@ def _give_up(visit: StudyVisit) -> None:
         visit._settle()
 
 
-def _paired(studies: Studies, first: StudyVisit, second: StudyVisit,
+def _paired(studies: Lobby, first: StudyVisit, second: StudyVisit,
             client: str) -> Session | None:
     """The session of ``first`` (who waited first: seat 0) and ``second`` (seat 1) at
     ``second``'s current block, both records written first; None if ``first`` no longer

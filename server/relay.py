@@ -26,19 +26,16 @@ import asyncio
 import contextlib
 import io
 import logging
-from typing import TYPE_CHECKING, Annotated
+from typing import Annotated
 
 import viser
 import viser._messages as viser_messages
 import websockets
 from fastapi import APIRouter, Depends, WebSocket, WebSocketException
 
-from server.auth import key_ok, token_ok
+from server.auth import key_ok, live, token_ok
 from server.ratelimit import TokenBucket
 from server.stage import REPLACED, VISER_RATE, Stage, page_tab
-
-if TYPE_CHECKING:  # the state module builds the relay
-    from server.coplay import CoPlay
 
 __all__ = ["ALLOWED", "MAX_UP_BYTES", "VISER_SUBPROTOCOL", "ViserRelay", "router", "screen"]
 
@@ -199,7 +196,7 @@ router = APIRouter()
 def _tab(ws: WebSocket, sid: str, seat: str) -> tuple[Stage, int | None]:
     """The session and seat a relayed tab opens (None: the experimenter's view): 4404 for no
     such session, 4401 for a view without the token, 4403 for a seat without its key."""
-    state: CoPlay = ws.app.state.coplay
+    state = live(ws)
     session = state.sessions.get(sid)
     if session is None or seat not in ("0", "1", "view"):
         raise WebSocketException(4404, "no such session")

@@ -63,7 +63,7 @@ from starlette.background import BackgroundTask
 from server.api import Problem
 from server.auth import experimenter
 from server.coplay import UNSTARTED_S, CoPlay
-from server.export import PLATFORM_IDS, answers_csv
+from server.export import PLATFORM_IDS
 from server.pages import WEB
 from server.pairs import POLL_S, WaitingRoom, open_wait, pair
 from server.plain import plain_page
@@ -81,6 +81,7 @@ from server.visit import (
     StudyVisit,
     VisitRecord,
     Visits,
+    answers_csv,
     cookie_name,
     new_secret,
     secret_hash,

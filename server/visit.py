@@ -58,6 +58,7 @@ import numpy as np
 from pydantic import BaseModel, Field, ValidationError
 
 from herding.files import atomic_write
+from server.export import ANSWER_COLUMNS, csv_table
 from server.protocol import PER_PARTICIPANT, Protocol, TrialPlan
 from server.stage import EXPIRED, Stage
 from server.store import locked
@@ -65,8 +66,8 @@ from server.trial import Abort
 
 __all__ = ["ELSEWHERE", "MAX_CHECKS", "SECRET", "VISIT_COOKIE_S", "ConnectionCheck",
            "PairEntry", "PairVisits", "Step", "StudyVisit", "TrialEntry",
-           "VisitRecord", "Visits", "cookie_name", "new_secret", "secret_hash", "steps",
-           "study_link", "visit_path"]
+           "VisitRecord", "Visits", "answers_csv", "cookie_name", "new_secret", "secret_hash",
+           "steps", "study_link", "visit_path"]
 
 StepKind = Literal["consent", "page", "play", "questions", "debrief", "complete"]
 
@@ -222,6 +223,18 @@ class VisitRecord(BaseModel):
     def played(self) -> set[int]:
         """Plan indices that count as played (started, and not to be played again)."""
         return {t.index for t in self.trials if not t.again}
+
+
+def answers_csv(records: list[VisitRecord]) -> str:
+    """Every answer of every visit, one row each (a visit with none still has a row), cells
+    ``neutral`` (the raw answers are in the visit records)."""
+    rows = []
+    for r in records:
+        base = {"participant": r.participant, "study": r.study, "consent": r.consent,
+                "completed_unix": r.completed_unix, **r.platform}
+        rows += [{**base, "block": block, "question": q, "answer": a}
+                 for block, answers in r.answers.items() for q, a in answers.items()] or [base]
+    return csv_table(ANSWER_COLUMNS, rows)
 
 
 def visit_path(recordings: Path, study: str, participant: str) -> Path:

@@ -1,6 +1,6 @@
 """The dependency rule, without exemptions: ``herding`` (the world) imports nothing of
 ``policies``, ``server``, torch or stable-baselines3; ``policies`` imports nothing of ``server``;
-and inside ``herding`` and inside ``policies`` no modules import one another in a circle.
+and inside ``herding``, ``policies`` and ``server`` no modules import one another in a circle.
 
 Checked statically, every import statement of every module (at any depth: inside functions and
 ``if TYPE_CHECKING:`` blocks too, so an import moved into a function to dodge a circle is
@@ -72,7 +72,7 @@ def test_the_check_lets_the_world_import_its_own_modules() -> None:
     assert not _imports(source) & UPWARD["herding"]
 
 
-CIRCLE_FREE = ("herding", "policies")
+CIRCLE_FREE = ("herding", "policies", "server")
 """The packages inside which no modules import one another in a circle."""
 
 

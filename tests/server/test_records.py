@@ -16,10 +16,10 @@ import pytest
 
 from herding.record import RecordingWriter, read_partial_trial, read_trial
 from herding.salvage import salvage_partial
-from server.export import FORMULA_STARTS, answers_csv
+from server.export import FORMULA_STARTS
 from server.session import RunRecord
 from server.store import list_recordings, recordings_csv, recover_partials
-from server.visit import VisitRecord
+from server.visit import VisitRecord, answers_csv
 from tests.serverkit import TOKEN, Player, options, protocol, request, server, start_session
 
 # ------------------------------------------------------------------ 5: CSV cells
