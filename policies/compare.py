@@ -75,8 +75,11 @@ from policies.stats import (
     common_follow_up,
     compare_censored,
     compare_success,
+    compare_success_by_design,
     compare_success_clustered,
     compare_values,
+    compare_values_paired,
+    is_paired,
     p_text,
     rmst,
 )
@@ -103,6 +106,7 @@ __all__ = [
     "run_agent",
     "start_state",
     "tests_against_experts",
+    "tests_between_agents",
     "two_sample_tests",
 ]
 
@@ -154,6 +158,8 @@ class Group:
     """Per trial, the completion time, s (NaN: failed)."""
     duration_s: list[float] = field(default_factory=list)
     """Per trial, how long it was observed, s: a failure's censoring time."""
+    seeds: list[int] = field(default_factory=list)
+    """Per trial, an agent's seed (people: none)."""
 
     def of(self, measure: str) -> list[np.ndarray]:
         """Per trial, the samples of ``measure``."""
@@ -445,6 +451,30 @@ def tests_against_experts(groups: Sequence[Group], seed: int, replicates: int = 
     return out
 
 
+def tests_between_agents(groups: Sequence[Group], seed: int) -> list[dict[str, Any]]:
+    """Each pair of agents (a before b in ``groups``), a − b: paired where they played the
+    same seeds from the same starts (``is_paired`` and the same starts, as ``compare`` runs
+    them), else unpaired; success (paired: McNemar's exact p and the paired table), completion
+    time censored at each trial's duration up to ``common_follow_up`` (``compare_censored``),
+    and each measure per trial (the median of its samples; paired: the sign-flip p)."""
+    agents = [g for g in groups if g.kind == "agent"]
+    out = []
+    for i, a in enumerate(agents):
+        for b in agents[i + 1:]:
+            paired = is_paired(a.seeds, b.seeds) and a.units == b.units
+            values = compare_values_paired if paired else compare_values
+            ta, ea = censored(a.completion_s, np.asarray(a.duration_s))
+            tb, eb = censored(b.completion_s, np.asarray(b.duration_s))
+            out.append({
+                "a": a.name, "b": b.name, "design": "paired" if paired else "unpaired",
+                "success": compare_success_by_design(a.success, b.success, paired),
+                "completion_time_censored": compare_censored(
+                    ta, ea, tb, eb, common_follow_up(ta, ea, tb, eb), paired, seed),
+                **{m.name: values(_per_trial(a, m.name), _per_trial(b, m.name), seed)
+                   for m in MEASURES}})
+    return out
+
+
 def _pair_key(label: str) -> tuple[int, int, str]:
     """Sort key: "pair N" by N, then other labels by name."""
     head, _, tail = label.partition(" ")
@@ -644,6 +674,7 @@ def compare(
                                   bar(f"{name} + {name}") if bar else None)
         groups.append(measure_group(name, "agent", runs, sources, osc_window_s, drivers,
                                     start_units, start_pairs))
+        groups[-1].seeds = list(seeds)
     say(f"bootstrap: {replicates} replicates per measure")
     distances, contrasts = _distances(groups, replicates, seed)
     two_sample = None
@@ -666,6 +697,7 @@ def compare(
         "groups": [_group_report(g) for g in groups],
         "distances": distances,
         "contrasts": contrasts,
+        "tests_between_agents": tests_between_agents(groups, seed),
         "osc_by_window": {g.name: {f"{w:g}": _finite(float(np.nanmean(g.osc_by_window[w])))
                                    if np.isfinite(g.osc_by_window[w]).any() else None
                                    for w in OSC_WINDOWS_S} for g in groups},
@@ -772,9 +804,42 @@ def format_report(report: dict[str, Any]) -> str:
               "(the intervals to read: a pair's trials are not independent), and 'failures "
               "censored' count a failed trial as lasting at least its duration (restricted "
               "mean up to the shorter group's longest trial)", *_table(["measure", *tests], rows)]
+    lines += _format_between_agents(report.get("tests_between_agents") or [], labels)
     if report.get("c2st"):
         lines += format_c2st(report["c2st"])
     return "\n".join(lines)
+
+
+def _format_between_agents(tests: Sequence[dict[str, Any]], labels: dict[str, str]
+                           ) -> list[str]:
+    """The agents against each other: success (Δ, McNemar or Fisher p), the censored time's
+    RMST difference [95 %] p, each measure's mean paired difference and sign-flip p (unpaired:
+    the difference of medians and the permutation p)."""
+    if not tests:
+        return []
+
+    def measure(d: dict[str, Any]) -> str:
+        if d.get("p_sign_flip") is not None:
+            return f"{_num(d['paired_mean_difference'])} {p_text(d['p_sign_flip'])}"
+        if d["difference_of_medians"] is None:
+            return "—"
+        return f"{_num(d['difference_of_medians'])} {p_text(d['p_permutation'])}"
+
+    rows = [["design", *[t["design"] for t in tests]],
+            ["success (Δ %, McNemar / Fisher p)", *[
+                f"{100 * t['success']['difference']:+.1f} "
+                + p_text(t["success"].get("p_mcnemar", t["success"]["p_fisher"]))
+                for t in tests]],
+            ["time, failures censored (RMST Δ s [95%] p)", *[
+                f"{c['rmst_difference_s']:+.1f} [{_num(c['rmst_difference_ci95'][0])}, "
+                f"{_num(c['rmst_difference_ci95'][1])}] {p_text(c['p_rmst'])}"
+                for c in (t["completion_time_censored"] for t in tests)]]]
+    rows += [[labels[m], *[measure(t[m]) for t in tests]] for m in labels]
+    return ["", "the agents against each other, a − b: paired where they played the same "
+            "seeds from the same starts (McNemar; mean paired difference and sign-flip p over "
+            "the trials both have), else unpaired (Fisher; difference of medians, "
+            "permutation p)", *_table(["measure", *[f"{t['a']} − {t['b']}" for t in tests]],
+                                      rows)]
 
 
 def _signed_pct(value: float | None) -> str:

@@ -241,8 +241,7 @@ def pair_tests(a: PairResult, b: PairResult, seed: int = 0) -> dict[str, Any]:
     ("p_sign_flip", over the trials where both have a value)."""
     from policies.stats import (
         compare_censored,
-        compare_success,
-        compare_success_paired,
+        compare_success_by_design,
         compare_values,
         compare_values_paired,
         is_paired,
@@ -250,12 +249,10 @@ def pair_tests(a: PairResult, b: PairResult, seed: int = 0) -> dict[str, Any]:
 
     paired = is_paired(a.seeds, b.seeds)
     values = compare_values_paired if paired else compare_values
-    success = (compare_success_paired(a.success, b.success) if paired
-               else {**compare_success(a.success, b.success), "design": "unpaired"})
     tau = min(a.config.trial_length_s, b.config.trial_length_s)
     return {
         "a": a.label, "b": b.label, "design": "paired" if paired else "unpaired",
-        "success": success,
+        "success": compare_success_by_design(a.success, b.success, paired),
         "completion_time_s": values(a.completion_time_s, b.completion_time_s, seed),
         "completion_time_censored": compare_censored(*a.censored_times(), *b.censored_times(),
                                                      tau, paired, seed),

@@ -44,6 +44,7 @@ __all__ = [
     "common_follow_up",
     "compare_censored",
     "compare_success",
+    "compare_success_by_design",
     "compare_success_clustered",
     "compare_success_paired",
     "compare_values",
@@ -255,6 +256,15 @@ def compare_success_paired(a: Sequence[bool] | np.ndarray, b: Sequence[bool] | n
     return {**compare_success(x, y), "design": "paired", "table": table,
             "p_mcnemar": mcnemar_exact(table["a_only"], table["b_only"]),
             "ci95_paired": [lo, hi]}
+
+
+def compare_success_by_design(a: Sequence[bool] | np.ndarray, b: Sequence[bool] | np.ndarray,
+                              paired: bool) -> dict[str, Any]:
+    """``compare_success_paired`` where ``paired``, else ``compare_success``; either says its
+    "design"."""
+    if paired:
+        return compare_success_paired(a, b)
+    return {**compare_success(a, b), "design": "unpaired"}
 
 
 def sign_flip_test(differences: np.ndarray, seed: int = 0,

@@ -12,6 +12,7 @@ import pytest
 
 from herding.config import preset
 from herding.humans import read_human_dir
+from policies import compare as comparing  # its tests_* functions would be collected
 from policies.compare import Group, _bootstrap_by_pair, compare, format_report
 from policies.crossplay import cell_tests, crossplay
 from policies.evaluate import evaluate_pair, format_tests, pair_tests
@@ -202,7 +203,7 @@ def test_crossplay_tests_against_a_reference_named_before_the_trials(tmp_path, c
 def test_compare_reports_success_and_censored_time_by_pair(tmp_path):
     for i, swing in enumerate((0.5, 0.6, 0.7)):
         write_lab(tmp_path / f"e{i}.json.gz", human_trial(swing=swing))
-    result = compare(read_human_dir(tmp_path), ["still"], CONFIG, 3, 7, replicates=20,
+    result = compare(read_human_dir(tmp_path), ["still", "dpmp"], CONFIG, 3, 7, replicates=20,
                      c2st=False)
     still = result.report["tests_against_experts"]["still"]
     assert still["success"]["p_fisher"] is not None  # the trials-as-units figures stay
@@ -213,3 +214,12 @@ def test_compare_reports_success_and_censored_time_by_pair(tmp_path):
     assert censored_time["a"]["events"] == 0 and censored_time["b"]["events"] == 3
     assert len(censored_time["rmst_difference_ci95_by_pair"]) == 2
     assert "by pair" in format_report(result.report)
+    (between,) = result.report["tests_between_agents"]  # the same seeds from the same starts
+    assert (between["a"], between["b"], between["design"]) == ("still", "dpmp", "paired")
+    assert "p_mcnemar" in between["success"] and "p_sign_flip" in between["speed"]
+    assert between["completion_time_censored"]["design"] == "paired"
+    still_group, dpmp_group = result.groups[-2:]
+    dpmp_group.seeds = dpmp_group.seeds[::-1]
+    (apart,) = comparing.tests_between_agents([still_group, dpmp_group], 7)
+    assert apart["design"] == "unpaired" and "p_mcnemar" not in apart["success"]
+    assert "agents against each other" in format_report(result.report)
