@@ -30,6 +30,7 @@ import numpy as np
 
 from herding.config import TaskConfig
 from herding.drivers import ReplayController
+from herding.errors import InputError
 from herding.record import Trial
 from herding.rollout import run
 from herding.world import WorldState, reset
@@ -113,9 +114,9 @@ def replay_config(trial: Trial, start_frame: int = 0) -> TaskConfig:
     hold shortened to the trial length where it is longer (success does not change the
     physics)."""
     if trial.config is None:
-        raise ValueError(f"trial {trial.meta.get('file', '')!r} has no config to simulate")
+        raise InputError(f"trial {trial.meta.get('file', '')!r} has no config to simulate")
     if trial.frames - start_frame < 2:
-        raise ValueError("a trial needs at least 2 frames to be replayed")
+        raise InputError("a trial needs at least 2 frames to be replayed")
     length = (trial.frames - 1 - start_frame) * trial.config.dt
     return trial.config.replace(
         end_on_success=False,
@@ -147,9 +148,9 @@ def calibrate(
     "n_trials".
     """
     if not trials:
-        raise ValueError("calibrate needs at least one trial")
+        raise InputError("calibrate needs at least one trial")
     if seeds_per_trial < 1:
-        raise ValueError(f"seeds_per_trial must be >= 1, got {seeds_per_trial}")
+        raise InputError(f"seeds_per_trial must be >= 1, got {seeds_per_trial}")
     simulated: list[SpeedSamples] = []
     recorded: list[SpeedSamples] = []
     for i, trial in enumerate(trials):

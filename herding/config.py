@@ -15,10 +15,12 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from herding.errors import InputError
+
 __all__ = ["PRESETS", "ConfigError", "TaskConfig", "preset"]
 
 
-class ConfigError(ValueError):
+class ConfigError(InputError):
     """A configuration value is invalid; the message names the field and the value."""
 
 

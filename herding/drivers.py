@@ -15,6 +15,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from herding.config import TaskConfig
+from herding.errors import InputError
 from herding.world import WorldState
 
 __all__ = ["Controller", "ReplayController", "StillController"]
@@ -67,9 +68,9 @@ class ReplayController:
         if p.ndim == 2:
             p = p[None]
         if p.ndim != 3 or p.shape[-1] != 2 or p.shape[1] < 1:
-            raise ValueError(f"paths must have shape (B, F, 2) or (F, 2), got {np.shape(paths)}")
+            raise InputError(f"paths must have shape (B, F, 2) or (F, 2), got {np.shape(paths)}")
         if not np.all(np.isfinite(p)):
-            raise ValueError("paths contain NaN or infinite positions")
+            raise InputError("paths contain NaN or infinite positions")
         self.paths = p
 
     def reset(
@@ -77,7 +78,7 @@ class ReplayController:
     ) -> None:
         """Replays are stateless: the frame counter says where in the path a world is."""
         if self.paths.shape[0] not in (1, state.batch):
-            raise ValueError(
+            raise InputError(
                 f"replay has {self.paths.shape[0]} paths for a batch of {state.batch} worlds"
             )
 

@@ -30,6 +30,7 @@ from functools import lru_cache
 import numpy as np
 
 from herding.config import TaskConfig
+from herding.errors import InputError
 from herding.jit import active, ensure, jit, on_warm_up
 from herding.measures import inside
 from herding.rng import STREAMS, uniform, uniform_row
@@ -184,7 +185,7 @@ def step(state: WorldState, command: np.ndarray, config: TaskConfig) -> WorldSta
     returned unchanged.
     """
     if command.shape != state.herder_pos.shape:
-        raise ValueError(f"command has shape {command.shape}, expected {state.herder_pos.shape}")
+        raise InputError(f"command has shape {command.shape}, expected {state.herder_pos.shape}")
     if active() == "numba" and _kernel_dtypes(state, command):
         return _compiled_step(state, command, config)
     dt = config.dt

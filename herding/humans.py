@@ -49,6 +49,7 @@ from typing import Any, NoReturn
 import numpy as np
 
 from herding.config import ConfigError, TaskConfig, preset
+from herding.errors import InputError
 from herding.record import Trial, read_trial
 
 __all__ = [
@@ -78,7 +79,7 @@ HUMAN_GROUPS: dict[str, str] = {"human_expert": "expert", "human_novice": "novic
 """A driver "type" → the group of a pair of people whose drivers both have it."""
 
 
-class HumanDataError(ValueError):
+class HumanDataError(InputError):
     """A lab trial file is unreadable or invalid; the message names the file and the key."""
 
 

@@ -32,6 +32,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal, TypeAlias, get_args
 
+from herding.errors import InputError
+
 __all__ = [
     "DEVICES",
     "DIRECTIONS",
@@ -178,7 +180,7 @@ def from_record(line: dict[str, Any]) -> InputEvent:
         pointer = line["pointer"]
         return HeldState(tuple(line["keys"]), None if pointer is None else tuple(pointer),
                          tuple(line["stick"]), line["device"])
-    raise ValueError(f"unknown input event kind {kind!r}")
+    raise InputError(f"unknown input event kind {kind!r}")
 
 
 def _number(value: Any, bound: float = math.inf) -> bool:
@@ -226,23 +228,23 @@ def check_record(line: Any) -> None:
     """Raise ValueError unless ``line`` is a recording's input line of a known kind, with
     exactly its kind's fields, "k", "herder" and the optional stamps, each of its type."""
     if not (isinstance(line, dict) and line.get("kind") in _FIELDS):
-        raise ValueError(f"input event {line!r}: 'kind' must be one of {', '.join(_FIELDS)}")
+        raise InputError(f"input event {line!r}: 'kind' must be one of {', '.join(_FIELDS)}")
     own = _FIELDS[line["kind"]]
     stamps = {} if line["kind"] == "state" else _STAMPS
     missing = [k for k in (*own, "k", "herder") if k not in line]
     unknown = [k for k in line if k not in own and k not in stamps
                and k not in ("kind", "k", "herder")]
     if missing or unknown:
-        raise ValueError(f"input event {line!r}: " + "; ".join(
+        raise InputError(f"input event {line!r}: " + "; ".join(
             ([f"lacks {', '.join(missing)}"] if missing else [])
             + ([f"unknown field(s) {', '.join(unknown)}"] if unknown else [])))
     for name, (what, ok) in {**own, **stamps}.items():
         if name in line and not ok(line[name]):
-            raise ValueError(f"input event {line!r}: {name!r} must be {what}")
+            raise InputError(f"input event {line!r}: {name!r} must be {what}")
     if line["herder"] not in (0, 1) or isinstance(line["herder"], bool):
-        raise ValueError(f"input event {line!r}: 'herder' must be 0 or 1")
+        raise InputError(f"input event {line!r}: 'herder' must be 0 or 1")
     if line["kind"] == "pointer" and (line["x"] is None) != (line["y"] is None):
-        raise ValueError(f"input event {line!r}: pointer x and y must both be numbers or "
+        raise InputError(f"input event {line!r}: pointer x and y must both be numbers or "
                          "both null")
 
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from typing import Any, Literal, get_args
 
 from herding.config import TaskConfig
+from herding.errors import InputError
 from herding.world import WorldState
 
 __all__ = ["ENDINGS", "Ending", "Outcome", "classify_outcome"]
@@ -42,24 +43,24 @@ class Outcome:
     def __post_init__(self) -> None:
         """Refuse values of the wrong type or that contradict each other (ValueError)."""
         if not isinstance(self.success, bool):
-            raise ValueError(f"outcome success must be true or false, got {self.success!r}")
+            raise InputError(f"outcome success must be true or false, got {self.success!r}")
         done = self.completion_time_s
         if done is not None and not (isinstance(done, (int, float))
                                      and not isinstance(done, bool) and _finite(done)
                                      and done >= 0):
-            raise ValueError(f"outcome completion_time_s must be a time >= 0 s or None, got "
+            raise InputError(f"outcome completion_time_s must be a time >= 0 s or None, got "
                              f"{done!r}")
         if (done is not None) != self.success:
-            raise ValueError(f"outcome completion_time_s={done!r} with success={self.success}: "
+            raise InputError(f"outcome completion_time_s={done!r} with success={self.success}: "
                              "a time is given exactly when the trial succeeded")
         if self.ended not in ENDINGS:
-            raise ValueError(f"outcome ended must be one of {', '.join(ENDINGS)}, got "
+            raise InputError(f"outcome ended must be one of {', '.join(ENDINGS)}, got "
                              f"{self.ended!r}")
         if self.ended == "success" and not self.success:
-            raise ValueError('outcome ended "success" without success')
+            raise InputError('outcome ended "success" without success')
         stopped = self.ended in ("aborted", "incomplete")
         if stopped != isinstance(self.abort_reason, str):
-            raise ValueError(f"outcome abort_reason must be a string exactly when the trial was "
+            raise InputError(f"outcome abort_reason must be a string exactly when the trial was "
                              f"aborted or cut off, got {self.abort_reason!r} for {self.ended!r}")
 
     def to_dict(self) -> dict[str, Any]:
@@ -73,7 +74,7 @@ class Outcome:
         missing or invalid."""
         missing = [k for k in ("success", "completion_time_s", "ended") if k not in data]
         if missing:
-            raise ValueError(f"outcome lacks {', '.join(missing)}")
+            raise InputError(f"outcome lacks {', '.join(missing)}")
         return cls(data["success"], data["completion_time_s"], data["ended"],
                    data.get("abort_reason"))
 
@@ -103,6 +104,6 @@ def classify_outcome(final: WorldState, config: TaskConfig, abort_reason: str | 
     if success:
         return Outcome(True, completion, "success")
     if not bool(final.done[world]):
-        raise ValueError(f"trial {world} is at frame {int(final.frame[world])} and has not "
+        raise InputError(f"trial {world} is at frame {int(final.frame[world])} and has not "
                          "ended: give the reason it was stopped")
     return Outcome(False, None, "time limit")

@@ -52,6 +52,7 @@ from typing import Any, NamedTuple, NoReturn, cast
 import numpy as np
 
 from herding.config import ConfigError, TaskConfig
+from herding.errors import InputError
 from herding.files import fsync_folder
 from herding.inputs import check_record
 from herding.outcome import Outcome, classify_outcome
@@ -89,7 +90,7 @@ _ARRAY_FIELDS = (
 )
 
 
-class RecordingError(ValueError):
+class RecordingError(InputError):
     """A recording file is unreadable or invalid; the message names the file, line and fault."""
 
 
@@ -112,33 +113,33 @@ def _check_header_fields(
 ) -> None:
     """Raise ValueError unless config, seed, drivers and meta are of the recorded kinds."""
     if config is not None and not isinstance(config, TaskConfig):
-        raise ValueError(f"config must be a TaskConfig or None, got {type(config).__name__}")
+        raise InputError(f"config must be a TaskConfig or None, got {type(config).__name__}")
     if seed is not None and (not isinstance(seed, int) or isinstance(seed, bool) or seed < 0):
-        raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
+        raise InputError(f"seed must be a non-negative integer or None, got {seed!r}")
     if not (isinstance(drivers, list) and len(drivers) == 2
             and all(isinstance(d, dict) for d in drivers)):
-        raise ValueError(f"drivers must be a list of 2 dicts (one per herder), got {drivers!r}")
+        raise InputError(f"drivers must be a list of 2 dicts (one per herder), got {drivers!r}")
     if not isinstance(meta, dict):
-        raise ValueError(f"meta must be a dict, got {type(meta).__name__}")
+        raise InputError(f"meta must be a dict, got {type(meta).__name__}")
 
 
 def _check_outcome(outcome: Any, frames: int) -> None:
     """Raise ValueError unless outcome has a bool success, a completion time and F frames,
     and, where it says how the trial ended, a valid ``herding.outcome.Outcome``."""
     if not isinstance(outcome, dict):
-        raise ValueError(f"outcome must be a dict, got {type(outcome).__name__}")
+        raise InputError(f"outcome must be a dict, got {type(outcome).__name__}")
     missing = [k for k in ("success", "completion_time_s", "frames") if k not in outcome]
     if missing:
-        raise ValueError(f"outcome lacks {', '.join(missing)}")
+        raise InputError(f"outcome lacks {', '.join(missing)}")
     if not isinstance(outcome["success"], bool):
-        raise ValueError(f"outcome success must be true or false, got {outcome['success']!r}")
+        raise InputError(f"outcome success must be true or false, got {outcome['success']!r}")
     done = outcome["completion_time_s"]
     if done is not None and not (_is_number(done) and _finite(done) and done >= 0):
-        raise ValueError(f"outcome completion_time_s must be a time >= 0 s or None, got {done!r}")
+        raise InputError(f"outcome completion_time_s must be a time >= 0 s or None, got {done!r}")
     if "ended" in outcome:  # our own trials; the lab's human trials only say success
         Outcome.from_dict(outcome)
     if outcome["frames"] != frames or isinstance(outcome["frames"], bool):
-        raise ValueError(f"outcome frames={outcome['frames']!r} but the trial has {frames} frames")
+        raise InputError(f"outcome frames={outcome['frames']!r} but the trial has {frames} frames")
 
 
 MAX_RTT_MS = 60_000.0
@@ -151,19 +152,19 @@ def _check_rtts(rtts: Any, frames: int) -> None:
     """Raise ValueError unless rtts is a list of round trips (``RTT_FIELDS``: "k" a frame
     0 .. F − 1 in order, "person" 0 or 1, "ms" a time in 0 .. ``MAX_RTT_MS``)."""
     if not isinstance(rtts, list):
-        raise ValueError(f"rtt must be a list, got {type(rtts).__name__}")
+        raise InputError(f"rtt must be a list, got {type(rtts).__name__}")
     last = 0
     for rtt in rtts:
         if not isinstance(rtt, dict) or tuple(rtt) != RTT_FIELDS:
-            raise ValueError(f"round trip {rtt!r}: must hold exactly {', '.join(RTT_FIELDS)}")
+            raise InputError(f"round trip {rtt!r}: must hold exactly {', '.join(RTT_FIELDS)}")
         k, person, ms = rtt["k"], rtt["person"], rtt["ms"]
         if not isinstance(k, int) or isinstance(k, bool) or not last <= k < frames:
-            raise ValueError(f"round trip {rtt!r}: 'k' must be a frame in order, "
+            raise InputError(f"round trip {rtt!r}: 'k' must be a frame in order, "
                              f"{last} .. {frames - 1}")
         if person not in (0, 1) or isinstance(person, bool):
-            raise ValueError(f"round trip {rtt!r}: 'person' must be 0 or 1")
+            raise InputError(f"round trip {rtt!r}: 'person' must be 0 or 1")
         if not (_is_number(ms) and _finite(ms) and 0 <= ms <= MAX_RTT_MS):
-            raise ValueError(f"round trip {rtt!r}: 'ms' must be a time in 0 .. "
+            raise InputError(f"round trip {rtt!r}: 'ms' must be a time in 0 .. "
                              f"{MAX_RTT_MS:g} ms")
         last = k
 
@@ -186,13 +187,13 @@ def _check_inputs(inputs: Any, frames: int) -> None:
     """Raise ValueError unless inputs is a list of valid events (``_check_event``) whose "k"
     are frames 0 .. F − 1 in order."""
     if not isinstance(inputs, list):
-        raise ValueError(f"inputs must be a list, got {type(inputs).__name__}")
+        raise InputError(f"inputs must be a list, got {type(inputs).__name__}")
     last = 0
     for event in inputs:
         check_record(event)
         k = event.get("k")
         if not isinstance(k, int) or isinstance(k, bool) or not last <= k < frames:
-            raise ValueError(f"input event {event!r}: 'k' must be a frame in order, "
+            raise InputError(f"input event {event!r}: 'k' must be a frame in order, "
                              f"{last} .. {frames - 1}")
         last = k
 
@@ -202,14 +203,14 @@ def _array(value: Any, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
     try:
         arr = np.array(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} is not a numeric array") from None
+        raise InputError(f"{name} is not a numeric array") from None
     if arr.ndim != len(shape) or any(
         n is not None and n != m for n, m in zip(shape, arr.shape, strict=True)
     ):
         want = " × ".join("·" if n is None else str(n) for n in shape)
-        raise ValueError(f"{name} has shape {arr.shape}, expected ({want})")
+        raise InputError(f"{name} has shape {arr.shape}, expected ({want})")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} holds NaN or infinite values")
+        raise InputError(f"{name} holds NaN or infinite values")
     arr.setflags(write=False)
     return arr
 
@@ -275,27 +276,27 @@ class Trial:
         time_s = _array(self.time_s, "time_s", (None,))
         f = time_s.shape[0]
         if f < 1:
-            raise ValueError("a trial needs at least one frame")
+            raise InputError("a trial needs at least one frame")
         if np.any(np.diff(time_s) <= 0):
-            raise ValueError("time_s must be strictly increasing")
+            raise InputError("time_s must be strictly increasing")
         t = None if self.config is None else self.config.n_targets
         target_pos = _array(self.target_pos, "target_pos", (f, t, 2))
         t = target_pos.shape[1]
         if t < 1:
-            raise ValueError("a trial needs at least one target")
+            raise InputError("a trial needs at least one target")
         arrays = {
             "time_s": time_s,
             "herder_pos": _array(self.herder_pos, "herder_pos", (f, 2, 2)),
             "target_pos": target_pos,
         }
         if (self.herder_vel is None) != (self.target_vel is None):
-            raise ValueError("give both herder_vel and target_vel or neither")
+            raise InputError("give both herder_vel and target_vel or neither")
         if self.herder_vel is not None:
             arrays["herder_vel"] = _array(self.herder_vel, "herder_vel", (f, 2, 2))
         if self.target_vel is not None:
             arrays["target_vel"] = _array(self.target_vel, "target_vel", (f, t, 2))
         if (self.commands is None) != (self.tick_s is None):
-            raise ValueError("give both commands and tick_s or neither")
+            raise InputError("give both commands and tick_s or neither")
         if self.commands is not None:
             arrays["commands"] = _array(self.commands, "commands", (f, 2, 2))
             arrays["tick_s"] = _array(self.tick_s, "tick_s", (f, 2))
@@ -343,7 +344,7 @@ def trial_from_rollout(
     count; a world still running when the rollout stopped (``max_frames``) is "aborted".
     """
     if rollout.herder_pos is None or rollout.target_pos is None:
-        raise ValueError("the rollout holds no frames (it was run with record=False)")
+        raise InputError("the rollout holds no frames (it was run with record=False)")
     if not 0 <= index < rollout.final.batch:
         raise IndexError(f"world {index} is out of range for a batch of {rollout.final.batch}")
     dt = rollout.config.dt
@@ -398,7 +399,7 @@ class RecordingWriter:
         at most the frames since the last flush."""
         _check_header_fields(config, seed, drivers, meta)
         if not isinstance(flush_every, int) or flush_every < 1:
-            raise ValueError(f"flush_every must be an integer >= 1, got {flush_every!r}")
+            raise InputError(f"flush_every must be an integer >= 1, got {flush_every!r}")
         self.flush_every = flush_every
         header = _dumps({
             "format": FORMAT,
@@ -450,17 +451,17 @@ class RecordingWriter:
             raise RuntimeError(f"{self.path}: the writer is closed")
         t = float(time_s)
         if not math.isfinite(t) or t <= self._last_t:
-            raise ValueError(f"time_s={t!r} must be finite and after the last frame's")
+            raise InputError(f"time_s={t!r} must be finite and after the last frame's")
         vel = herder_vel is not None
         if vel != (target_vel is not None):
-            raise ValueError("give both herder_vel and target_vel or neither")
+            raise InputError("give both herder_vel and target_vel or neither")
         if self._velocities is not None and vel != self._velocities:
-            raise ValueError("velocities must be recorded in every frame or in none")
+            raise InputError("velocities must be recorded in every frame or in none")
         live = command is not None
         if live != (tick is not None):
-            raise ValueError("give both command and tick or neither")
+            raise InputError("give both command and tick or neither")
         if self._live is not None and live != self._live:
-            raise ValueError("commands and ticks must be recorded in every frame or in none")
+            raise InputError("commands and ticks must be recorded in every frame or in none")
         parts: list[tuple[str, Any, str, tuple[int | None, ...]]] = [
             ("h", herder_pos, "herder_pos", (2, 2)),
             ("ta", target_pos, "target_pos", (self._n_targets, 2))]
@@ -495,7 +496,7 @@ class RecordingWriter:
             raise RuntimeError(f"{self.path}: the writer is closed")
         k = event.get("k")
         if self.frames == 0 or k != self.frames - 1 or k < self._last_k:
-            raise ValueError(f"input event {event!r}: 'k' must be the last frame written "
+            raise InputError(f"input event {event!r}: 'k' must be the last frame written "
                              f"({self.frames - 1})")
         _check_inputs([event], self.frames)
         self._write(_dumps({"in": event}), flush=False)  # goes out with its frame
@@ -508,7 +509,7 @@ class RecordingWriter:
             raise RuntimeError(f"{self.path}: the writer is closed")
         rtt = {"k": k, "person": person, "ms": ms}
         if self.frames == 0 or k != self.frames - 1:
-            raise ValueError(f"round trip {rtt!r}: 'k' must be the last frame written "
+            raise InputError(f"round trip {rtt!r}: 'k' must be the last frame written "
                              f"({self.frames - 1})")
         _check_rtts([*self._rtts[-1:], rtt], self.frames)
         self._write(_dumps({"rtt": rtt}), flush=False)
@@ -532,7 +533,7 @@ class RecordingWriter:
         if not self._open:
             raise RuntimeError(f"{self.path}: the writer is closed")
         if self.frames == 0:
-            raise ValueError(f"{self.path}: a trial needs at least one frame")
+            raise InputError(f"{self.path}: a trial needs at least one frame")
         end = {"frames": self.frames, **outcome, **rtt_summary(self._rtts)}
         _check_outcome(end, self.frames)
         self._write(_dumps({"end": end, "frames": self.frames}))

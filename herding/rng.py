@@ -14,6 +14,7 @@ from typing import cast
 
 import numpy as np
 
+from herding.errors import InputError
 from herding.jit import jit
 
 __all__ = ["STREAMS", "as_seeds", "uniform", "uniform_row"]
@@ -47,11 +48,11 @@ def as_seeds(seeds: int | np.ndarray | Sequence[int]) -> np.ndarray:
     """Seeds as a 1-D uint64 array; negative or non-integer seeds raise ValueError."""
     arr = np.atleast_1d(np.asarray(seeds))
     if arr.ndim != 1 or arr.size == 0:
-        raise ValueError(f"seeds must be an integer or a non-empty 1-D list, got shape {arr.shape}")
+        raise InputError(f"seeds must be an integer or a non-empty 1-D list, got shape {arr.shape}")
     if not np.issubdtype(arr.dtype, np.integer):
-        raise ValueError(f"seeds must be integers, got dtype {arr.dtype}")
+        raise InputError(f"seeds must be integers, got dtype {arr.dtype}")
     if np.any(arr < 0):
-        raise ValueError(f"seeds must be >= 0, got {arr[arr < 0][0]}")
+        raise InputError(f"seeds must be >= 0, got {arr[arr < 0][0]}")
     return arr.astype(np.uint64)
 
 

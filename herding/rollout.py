@@ -18,6 +18,7 @@ import numpy as np
 from herding.config import TaskConfig
 from herding.drivers import Controller
 from herding.dynamics import step
+from herding.errors import InputError
 from herding.outcome import Outcome, classify_outcome
 from herding.world import WorldState, reset
 
@@ -75,11 +76,11 @@ class TrialRunner:
         start: WorldState | None = None,
     ) -> None:
         if len(controllers) != 2:
-            raise ValueError(f"need one controller per herder (2), got {len(controllers)}")
+            raise InputError(f"need one controller per herder (2), got {len(controllers)}")
         if (seeds is None) == (start is None):
-            raise ValueError("give the trials' seeds or a start state, not both or neither")
+            raise InputError("give the trials' seeds or a start state, not both or neither")
         if start is not None and np.any(start.frame != 0):
-            raise ValueError("a start state must be at frame 0 (recorded frames count from it)")
+            raise InputError("a start state must be at frame 0 (recorded frames count from it)")
         self.config = config
         self.controllers = tuple(controllers)
         self._seeds = seeds

@@ -31,6 +31,7 @@ import zlib
 from pathlib import Path
 from typing import Any
 
+from herding.errors import InputError
 from herding.record import FORMAT, FORMAT_VERSION, RecordingError, read_partial_trial, write_trial
 
 __all__ = ["salvage_partial"]
@@ -153,7 +154,7 @@ def salvage_partial(source: str | os.PathLike[str], dest: str | os.PathLike[str]
     (``dest`` is then removed)."""
     source, dest = Path(source), Path(dest)
     if note and {"success", "completion_time_s", "frames", "ended"} & set(note):
-        raise ValueError(f"a note cannot change what the recording says: {sorted(note)}")
+        raise InputError(f"a note cannot change what the recording says: {sorted(note)}")
     raw = source.read_bytes()
     cut, header, finished, end_seen = None, b"", False, False
     if raw[:4] == b"\x1f\x8b\x08\x00":

@@ -29,6 +29,7 @@ import numpy as np
 
 from herding.drivers import Controller
 from herding.dynamics import clean_command, step
+from herding.errors import InputError
 from herding.record import Trial
 from herding.world import WorldState, reset
 
@@ -92,10 +93,10 @@ class DecisionCheck:
 
 def _live(trial: Trial) -> tuple[Any, int, np.ndarray]:
     if trial.config is None or trial.seed is None:
-        raise ValueError("only a simulated or live trial (with its config and seed) can be "
+        raise InputError("only a simulated or live trial (with its config and seed) can be "
                          "checked")
     if trial.commands is None:
-        raise ValueError("the recording holds no commands (only live trials record them): "
+        raise InputError("the recording holds no commands (only live trials record them): "
                          "check it by a closed-loop re-run (--strict)")
     return trial.config, trial.seed, trial.commands
 

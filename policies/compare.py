@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 
 from herding.config import ConfigError, TaskConfig
+from herding.errors import InputError
 from herding.files import atomic_write
 from herding.humans import human_group, lab_labels
 from herding.measures import (
@@ -181,12 +182,12 @@ def check_layout(config: TaskConfig, experts: Sequence[Trial]) -> None:
     for trial in experts:
         name = trial.meta.get("file", "an expert trial")
         if trial.config is None:
-            raise ValueError(f"{name}: its layout makes no task ({trial.meta.get('config_error')})")
+            raise InputError(f"{name}: its layout makes no task ({trial.meta.get('config_error')})")
         got = trial.config.to_dict()
         diff = [f"{k} {want[k]!r} (task) vs {got[k]!r} (file)" for k in want
                 if k not in FREE_FIELDS and want[k] != got[k]]
         if diff:
-            raise ValueError(f"the task differs from the experts' layout in {name}: "
+            raise InputError(f"the task differs from the experts' layout in {name}: "
                              + ", ".join(diff))
 
 
@@ -390,7 +391,7 @@ def _bootstrap_by_pair(experts: Group, others: Sequence[Group], measure: str, re
     experts first and then each group in order, independently; NaN where a draw pools no
     samples (e.g. only failed trials for completion time) or a group has no trials."""
     if replicates < 1:
-        raise ValueError(f"replicates must be >= 1, got {replicates}")
+        raise InputError(f"replicates must be >= 1, got {replicates}")
     ref, sets = experts.of(measure), [g.of(measure) for g in others]
     out = np.full((replicates, len(others)), np.nan)
     for r in range(replicates):
@@ -644,17 +645,17 @@ def compare(
         require_fit_extra("the classifier two-sample test (--c2st, on by default; --no-c2st "
                           "skips it)")
     if trials < 1:
-        raise ValueError(f"trials must be >= 1, got {trials}")
+        raise InputError(f"trials must be >= 1, got {trials}")
     if not agents:
-        raise ValueError("name at least one agent")
+        raise InputError("name at least one agent")
     experts, novices, skipped = _split_humans(humans)
     if not experts:
-        raise ValueError("no expert trials among the humans (a pair whose drivers both have "
+        raise InputError("no expert trials among the humans (a pair whose drivers both have "
                          "type 'human_expert')")
     check_layout(config, experts)
     for trial in novices:
         if trial.config is None:
-            raise ValueError(f"{trial.meta.get('file')}: its layout makes no task "
+            raise InputError(f"{trial.meta.get('file')}: its layout makes no task "
                              f"({trial.meta.get('config_error')})")
     names = [str(t.meta.get("file")) for t in experts]
     say(f"measuring {len(experts)} expert and {len(novices)} novice trials"

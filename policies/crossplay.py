@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from herding.config import TaskConfig
+from herding.errors import InputError
 from herding.files import atomic_write
 from policies.evaluate import OSC_WINDOWS_S, PairResult, evaluate_pair, format_censored, pair_tests
 from policies.sweep import map_jobs
@@ -92,7 +93,7 @@ def cell_tests(results: Sequence[PairResult], seed: int = 0,
     agents = list(dict.fromkeys(r.pair[0] for r in results))
     chosen = agents[0] if reference is None and agents else reference
     if chosen not in agents:
-        raise ValueError(f"the reference agent {reference!r} is not one of the agents "
+        raise InputError(f"the reference agent {reference!r} is not one of the agents "
                          f"({', '.join(agents)})")
     rule = "named" if reference is not None else "the first agent"
     tests = []

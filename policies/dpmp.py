@@ -30,6 +30,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from herding.config import TaskConfig
+from herding.errors import InputError
 from herding.frames import SIGN, cartesian, polar
 from herding.jit import active, ensure, jit, on_warm_up
 from herding.portable import NATIVE, PORTABLE, cos_scalar, sin_scalar
@@ -99,11 +100,11 @@ class DPMPParams:
         for f in fields(self):
             v = getattr(self, f.name)
             if not np.isfinite(v):
-                raise ValueError(f"DPMP parameter {f.name}={v!r} must be finite")
+                raise InputError(f"DPMP parameter {f.name}={v!r} must be finite")
         if self.substeps < 1:
-            raise ValueError(f"DPMP parameter substeps={self.substeps!r} must be >= 1")
+            raise InputError(f"DPMP parameter substeps={self.substeps!r} must be >= 1")
         if not 0 <= self.delay_min_s <= self.delay_max_s:
-            raise ValueError(
+            raise InputError(
                 f"DPMP delays must satisfy 0 <= delay_min_s <= delay_max_s, got "
                 f"{self.delay_min_s!r}, {self.delay_max_s!r}"
             )
@@ -130,14 +131,14 @@ class DPMP:
     def __init__(self, select: Selector | None = None, arithmetic: str = "native",
                  **params: Any) -> None:
         if arithmetic not in ("native", "portable"):
-            raise ValueError(f"arithmetic={arithmetic!r}: choose native or portable")
+            raise InputError(f"arithmetic={arithmetic!r}: choose native or portable")
         self.arithmetic = arithmetic
         self.math = PORTABLE if arithmetic == "portable" else NATIVE
         self.select = select or select_target
         known = {f.name for f in fields(DPMPParams)}
         unknown = sorted(set(params) - known)
         if unknown:
-            raise ValueError(f"unknown {self.name} parameter(s): {', '.join(unknown)}")
+            raise InputError(f"unknown {self.name} parameter(s): {', '.join(unknown)}")
         self.params = replace(self.default_params, **params)
         self._s: dict[str, np.ndarray] = {}
         self._kernel_params: np.ndarray | None = None
@@ -348,9 +349,9 @@ class DPMPCOC(DPMP):
         values. A trial is reproducible under either; the choice is part of the model
         (``describe``), not of the machine."""
         if cube not in self.CUBES:
-            raise ValueError(f"cube={cube!r}: choose one of {self.CUBES}")
+            raise InputError(f"cube={cube!r}: choose one of {self.CUBES}")
         if cube == "power" and arithmetic == "portable":
-            raise ValueError("cube='power' is numpy's pow, which differs between machines: "
+            raise InputError("cube='power' is numpy's pow, which differs between machines: "
                              "portable arithmetic computes θ̇³ as a product (cube='product')")
         self.cube = cube
         super().__init__(select, arithmetic, **params)

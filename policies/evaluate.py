@@ -22,6 +22,7 @@ from typing import Any, cast
 import numpy as np
 
 from herding.config import PRESETS, TaskConfig
+from herding.errors import InputError
 from herding.files import atomic_write
 from herding.measures import OSC_WINDOW_S, containment_fraction, osc_fraction
 from herding.rollout import Rollout, run
@@ -145,7 +146,7 @@ def evaluate_pair(
     params: per-herder keyword arguments for the controllers (e.g. {"omega_sr": 5.652}).
     """
     if len(pair) != 2:
-        raise ValueError(f"a pair names two controllers, got {list(pair)}")
+        raise InputError(f"a pair names two controllers, got {list(pair)}")
     controllers = [make(name, **p) for name, p in zip(pair, params, strict=True)]
     t0 = time.perf_counter()
     ro = run(config, np.asarray(seeds), controllers, progress=progress)
@@ -419,7 +420,7 @@ def sweep(
 def _model_default(pair: Sequence[str], name: str) -> Any:
     params = getattr(make(pair[0]), "params", None)
     if params is None or not hasattr(params, name):
-        raise ValueError(f"controller {pair[0]!r} has no parameter {name!r} to sweep")
+        raise InputError(f"controller {pair[0]!r} has no parameter {name!r} to sweep")
     return getattr(params, name)
 
 

@@ -50,6 +50,7 @@ import numpy as np
 from herding import jit
 from herding.config import TaskConfig
 from herding.dynamics import step
+from herding.errors import InputError
 from herding.measures import MEASURES, pooled, trial_measures, wasserstein
 from herding.measures.features import FEATURES, trial_features
 from herding.measures.twosample import (
@@ -231,23 +232,23 @@ class FitSettings:
     def check(self) -> None:
         for name in ("generations", "popsize", "trials", "score_trials"):
             if getattr(self, name) < 1:
-                raise ValueError(f"{name}={getattr(self, name)!r}: must be >= 1")
+                raise InputError(f"{name}={getattr(self, name)!r}: must be >= 1")
         if self.popsize < 2:
-            raise ValueError("popsize must be >= 2 (CMA-ES needs a population)")
+            raise InputError("popsize must be >= 2 (CMA-ES needs a population)")
         if self.holdout < 0:
-            raise ValueError(f"holdout={self.holdout!r}: must be >= 0")
+            raise InputError(f"holdout={self.holdout!r}: must be >= 0")
         if self.model != "dpmp-coc":
-            raise ValueError(f"model {self.model!r}: only dpmp-coc is fitted")
+            raise InputError(f"model {self.model!r}: only dpmp-coc is fitted")
         if self.cube not in DPMPCOC.CUBES:
-            raise ValueError(f"cube={self.cube!r}: choose one of {DPMPCOC.CUBES}")
+            raise InputError(f"cube={self.cube!r}: choose one of {DPMPCOC.CUBES}")
         if not 0 < self.sigma0 <= 1:
-            raise ValueError(f"sigma0={self.sigma0!r}: must be in (0, 1]")
+            raise InputError(f"sigma0={self.sigma0!r}: must be in (0, 1]")
         if self.seed < 0:
-            raise ValueError(f"seed={self.seed!r}: must be >= 0")
+            raise InputError(f"seed={self.seed!r}: must be >= 0")
         if self.space not in SPACES:
-            raise ValueError(f"space={self.space!r}: choose one of {list(SPACES)}")
+            raise InputError(f"space={self.space!r}: choose one of {list(SPACES)}")
         if self.loss not in LOSSES:
-            raise ValueError(f"loss={self.loss!r}: choose one of {list(LOSSES)}")
+            raise InputError(f"loss={self.loss!r}: choose one of {list(LOSSES)}")
 
     @property
     def parameters(self) -> tuple[Param, ...]:
@@ -283,7 +284,7 @@ def start_params(model: str = "dpmp-coc", space: Sequence[Param] = PARAMETERS,
     if start:
         doc, _ = read_model(start)
         if doc["model"] != model:
-            raise ValueError(f"--start {start}: a {doc['model']} model, not {model}")
+            raise InputError(f"--start {start}: a {doc['model']} model, not {model}")
         values.update({p.name: float(doc["params"][p.name]) for p in space
                        if p.name in doc["params"]})
     return values
@@ -396,7 +397,7 @@ def reference(experts: Sequence[Trial], novices: Sequence[Trial]) -> dict[str, A
     yard = {m.name: wasserstein(pooled(nov.of(m.name)), pools[m.name]) for m in MEASURES}
     for name, value in yard.items():
         if not math.isfinite(value) or value <= 0:
-            raise ValueError(f"the novice–expert distance on {name} is {value}: no yardstick "
+            raise InputError(f"the novice–expert distance on {name} is {value}: no yardstick "
                              "(the novices or experts give that measure no sample)")
     sd = np.full(len(FEATURES), np.nan)
     for j in range(len(FEATURES)):
@@ -557,12 +558,12 @@ def split_experts(experts: Sequence[Trial], holdout: int, seed: int, pair: str =
         fit_on = [t for t in experts if pair_label(t) != pair]
         if not held_out:
             known = sorted({pair_label(t) for t in experts})
-            raise ValueError(f"no expert trials of {pair!r}; the pairs: {', '.join(known)}")
+            raise InputError(f"no expert trials of {pair!r}; the pairs: {', '.join(known)}")
         if not fit_on:
-            raise ValueError(f"all expert trials are of {pair!r}: none left to fit on")
+            raise InputError(f"all expert trials are of {pair!r}: none left to fit on")
         return fit_on, held_out
     if holdout >= len(experts):
-        raise ValueError(f"holdout={holdout}: only {len(experts)} expert trials; at least one "
+        raise InputError(f"holdout={holdout}: only {len(experts)} expert trials; at least one "
                          "must remain to fit on")
     order = np.random.default_rng(seed).permutation(len(experts))
     held = set(order[:holdout].tolist())
@@ -615,9 +616,9 @@ def fit(
         connect(ray_address)  # an unreachable cluster is an error before anything is written
     experts, novices, _ = _split_humans(humans)
     if not experts:
-        raise ValueError("no expert trials among the humans")
+        raise InputError("no expert trials among the humans")
     if not novices:
-        raise ValueError("no novice trials among the humans: the loss needs the novice "
+        raise InputError("no novice trials among the humans: the loss needs the novice "
                          "yardstick")
     check_layout(config, experts)
     fit_on, held_out = split_experts(experts, settings.holdout, settings.seed,
@@ -625,7 +626,7 @@ def fit(
     ref_fit = reference(fit_on, novices)
     space = settings.parameters
     if settings.loss == "measures+c2st" and len(set(ref_fit["units"])) < 2:
-        raise ValueError("the two-sample test in the loss needs the fit's experts from at "
+        raise InputError("the two-sample test in the loss needs the fit's experts from at "
                          f"least 2 pairs, got {sorted(set(ref_fit['units']))}")
     seeds = list(range(settings.seed, settings.seed + settings.trials))
     starts = [fit_on[i % len(fit_on)] for i in range(settings.trials)]
@@ -646,7 +647,7 @@ def fit(
         with open(state_path, "rb") as fh:
             st = pickle.load(fh)
         if st["key"] != key:
-            raise ValueError(f"{state_path}: a fit with other humans, settings or parameters; "
+            raise InputError(f"{state_path}: a fit with other humans, settings or parameters; "
                              "start afresh in another --out (or without --resume)")
         np.random.set_state(st["np_random"])  # noqa: NPY002 (cma draws from it)
         st["es"].opts["maxiter"] = settings.generations
@@ -799,7 +800,7 @@ def leave_pair_out(
     say = log or (lambda _line: None)
     pairs = expert_pairs(humans)
     if len(pairs) < 2:
-        raise ValueError(f"leave-one-pair-out needs at least 2 expert pairs, got {pairs}")
+        raise InputError(f"leave-one-pair-out needs at least 2 expert pairs, got {pairs}")
     out.mkdir(parents=True, exist_ok=True)
     rows: dict[str, Any] = {}
     wall = 0.0
@@ -967,14 +968,14 @@ def run(args: argparse.Namespace) -> int:
     settings.check()
     folder = Path(args.humans)
     if not folder.is_dir():
-        raise ValueError(f"--humans {folder}: not a folder")
+        raise InputError(f"--humans {folder}: not a folder")
     humans = read_human_dir(folder)
     out = Path(args.out)
     changes: dict[str, Any] = {}
     for item in args.set or []:
         name, sep, value = item.partition("=")
         if not sep or not name:
-            raise ValueError(f"--set {item!r}: expected FIELD=VALUE")
+            raise InputError(f"--set {item!r}: expected FIELD=VALUE")
         try:
             changes[name] = json.loads(value)
         except json.JSONDecodeError:

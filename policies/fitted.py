@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any, cast
 import numpy as np
 
 from herding.config import TaskConfig
+from herding.errors import InputError
 from herding.world import WorldState
 from policies.dpmp import DPMP, DPMPCOC, DPMPParams
 
@@ -40,7 +41,7 @@ SHIPPED = Path(str(resources.files("trained"))) / "human-fit.json"
 MODELS: dict[str, type[DPMP]] = {"dpmp": DPMP, "dpmp-coc": DPMPCOC}
 
 
-class FittedError(ValueError):
+class FittedError(InputError):
     """A fitted model file is missing, unreadable or not a fitted herder."""
 
 

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from herding.config import TaskConfig
+from herding.errors import InputError
 from herding.inputs import (
     Device,
     Direction,
@@ -93,7 +94,7 @@ class InputState:
             self.stick = event.stick
             self.device = event.device
         else:
-            raise ValueError(f"not an input event: {event!r}")
+            raise InputError(f"not an input event: {event!r}")
 
     def snapshot(self) -> HeldState:
         """The whole state as one event."""
@@ -176,7 +177,7 @@ class InputReplayController(HumanController):
     ) -> None:
         """Start from nothing held; the recording's first event restores the held state."""
         if state.batch != 1:
-            raise ValueError(f"an input replay drives one world, not {state.batch}")
+            raise InputError(f"an input replay drives one world, not {state.batch}")
         self.input = InputState()
 
     def act(self, state: WorldState, config: TaskConfig, herder: int) -> np.ndarray:

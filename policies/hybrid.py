@@ -54,6 +54,7 @@ import numpy as np
 
 from herding.config import TaskConfig
 from herding.envs.observation import observation_bounds, observe
+from herding.errors import InputError
 from herding.frames import SIGN, cartesian, polar
 from herding.portable import NATIVE, PORTABLE, Math
 from herding.rng import uniform
@@ -79,7 +80,7 @@ __all__ = [
     "trained_dir",
 ]
 
-class ModelError(ValueError):
+class ModelError(InputError):
     """A model file or its card is missing, corrupt, or does not fit the task."""
 
 
@@ -265,7 +266,7 @@ def make_decision_model(method: str, config: TaskConfig, math: Math = NATIVE,
     try:
         return METHODS[method](config, math=math)
     except KeyError:
-        raise ValueError(f"unknown method {method!r}; choose one of "
+        raise InputError(f"unknown method {method!r}; choose one of "
                          f"{', '.join(METHODS)}") from None
 
 
@@ -324,17 +325,17 @@ class HybridController:
         if method not in METHODS:
             raise ModelError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
         if decision not in DECISIONS:
-            raise ValueError(f"decision={decision!r}: choose one of {', '.join(DECISIONS)}")
+            raise InputError(f"decision={decision!r}: choose one of {', '.join(DECISIONS)}")
         if arithmetic not in ARITHMETICS:
-            raise ValueError(f"arithmetic={arithmetic!r}: choose one of {', '.join(ARITHMETICS)}")
+            raise InputError(f"arithmetic={arithmetic!r}: choose one of {', '.join(ARITHMETICS)}")
         lo, hi = START_DELAY_S[method]
         lo = lo if delay_min_s is None else float(delay_min_s)
         hi = hi if delay_max_s is None else float(delay_max_s)
         if not 0 <= lo <= hi:
-            raise ValueError(f"start delay must satisfy 0 <= delay_min_s <= delay_max_s, "
+            raise InputError(f"start delay must satisfy 0 <= delay_min_s <= delay_max_s, "
                              f"got {lo!r}, {hi!r}")
         if isinstance(policy, Actor) and arithmetic != "portable":
-            raise ValueError("an Actor read without torch decides in portable arithmetic only")
+            raise InputError("an Actor read without torch decides in portable arithmetic only")
         self.policy = policy
         self.method = method
         self.name = name

@@ -27,6 +27,7 @@ from typing import Any, cast
 import numpy as np
 
 from herding import portable
+from herding.errors import InputError
 
 __all__ = ["ARITHMETICS", "PortableMLP", "dense", "describe_platform", "softmax"]
 
@@ -65,14 +66,14 @@ class PortableMLP:
         self.layers: list[tuple[np.ndarray, np.ndarray, str]] = []
         for weight, bias, activation in layers:
             if activation not in ("tanh", "identity"):
-                raise ValueError(f"unsupported activation {activation!r}")
+                raise InputError(f"unsupported activation {activation!r}")
             w = np.array(weight, dtype=np.float64)
             b = np.array(bias, dtype=np.float64)
             if w.ndim != 2 or b.shape != (w.shape[0],):
-                raise ValueError(f"a layer needs weight (J, K) and bias (J,), got {w.shape}, "
+                raise InputError(f"a layer needs weight (J, K) and bias (J,), got {w.shape}, "
                                  f"{b.shape}")
             if self.layers and self.layers[-1][0].shape[0] != w.shape[1]:
-                raise ValueError("consecutive layers do not fit together")
+                raise InputError("consecutive layers do not fit together")
             self.layers.append((w, b, activation))
 
     @property
@@ -84,7 +85,7 @@ class PortableMLP:
         """(B, inputs) → (B, outputs), float64."""
         h = np.asarray(x, dtype=np.float64)
         if h.ndim != 2 or h.shape[1] != self.inputs:
-            raise ValueError(f"expected inputs of shape (B, {self.inputs}), got {h.shape}")
+            raise InputError(f"expected inputs of shape (B, {self.inputs}), got {h.shape}")
         for w, b, activation in self.layers:
             h = dense(h, w, b)
             if activation == "tanh":
@@ -109,9 +110,9 @@ class PortableMLP:
             elif isinstance(m, (torch.nn.Flatten, torch.nn.Identity)):
                 continue
             else:
-                raise ValueError(f"no portable evaluation for {type(m).__name__}")
+                raise InputError(f"no portable evaluation for {type(m).__name__}")
         if not layers:
-            raise ValueError("a network needs at least one Linear layer")
+            raise InputError("a network needs at least one Linear layer")
         return cls(layers)
 
 

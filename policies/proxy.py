@@ -35,6 +35,7 @@ import numpy as np
 
 from herding.config import TaskConfig, preset
 from herding.envs.observation import observation_bounds, observe
+from herding.errors import InputError
 from herding.files import atomic_write, atomic_write_json
 from herding.frames import SIGN, own_frame
 from herding.humans import human_group
@@ -99,7 +100,7 @@ def demonstrations(trials: Sequence[Trial], config: TaskConfig,
             v = own_frame(vel[:, h], h) / config.herder_max_speed
             ys.append(np.clip(v, -1.0, 1.0))
     if not xs:
-        raise ValueError("no trial long enough to learn from")
+        raise InputError("no trial long enough to learn from")
     return np.concatenate(xs).astype(np.float32), np.concatenate(ys).astype(np.float32)
 
 
@@ -167,7 +168,7 @@ def train_proxy(humans: Sequence[Trial], out: Path, name: str = "human-proxy", e
     experts = sorted((t for t in humans if human_group(t) == "expert"),
                      key=lambda t: str(t.meta.get("file")))
     if len(experts) <= VALIDATION_TRIALS:
-        raise ValueError(f"{len(experts)} expert trials: need more than {VALIDATION_TRIALS} "
+        raise InputError(f"{len(experts)} expert trials: need more than {VALIDATION_TRIALS} "
                          "(some are held out for validation)")
     config = preset(TASK, n_targets=experts[0].target_pos.shape[1])
     fit, held = experts[:-VALIDATION_TRIALS], experts[-VALIDATION_TRIALS:]
@@ -208,10 +209,10 @@ class HumanProxy:
 
         card_file = path.with_suffix(".card.json")
         if not path.exists() or not card_file.exists():
-            raise ValueError(f"{path}: the model or its card {card_file.name} is missing")
+            raise InputError(f"{path}: the model or its card {card_file.name} is missing")
         card = json.loads(card_file.read_text())
         if card.get("sha256") != _sha256(path):
-            raise ValueError(f"{card_file}: the card does not match {path.name} (sha256)")
+            raise InputError(f"{card_file}: the card does not match {path.name} (sha256)")
         blob = torch.load(path, weights_only=True)
         net = _network(blob["inputs"], blob["hidden"], blob["layers"])
         net.load_state_dict(blob["state_dict"])
@@ -227,7 +228,7 @@ class HumanProxy:
               mask: np.ndarray | None = None) -> None:
         """Nothing to remember; the task must have the proxy's target count."""
         if config.n_targets != self.card["n_targets"]:
-            raise ValueError(f"{self.name} was cloned with {self.card['n_targets']} targets, "
+            raise InputError(f"{self.name} was cloned with {self.card['n_targets']} targets, "
                              f"the task has {config.n_targets}")
 
     def act(self, state: WorldState, config: TaskConfig, herder: int) -> np.ndarray:

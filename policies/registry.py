@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from herding.drivers import Controller, StillController
+from herding.errors import InputError
 from policies.dpmp import DPMP, DPMPCOC
 from policies.proxy import human_proxy
 
@@ -80,7 +81,7 @@ def make(name: str, **params: Any) -> Controller:
         factory = REGISTRY[name]
     except KeyError:
         known = ", ".join(names())
-        raise ValueError(
+        raise InputError(
             f"unknown controller {name!r}; choose one of {known}, or a path to a model .zip"
         ) from None
     return factory(**params)

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from herding.config import TaskConfig, preset
+from herding.errors import InputError
 from herding.files import atomic_write, atomic_write_json
 from policies.evaluate import PAPER_SUCCESS, PairResult, evaluate_pair
 from policies.stats import wilson
@@ -70,7 +71,7 @@ def reproduce(out: Path, seeds: int = 3, steps: int = 2_000_000, keep: int = 3,
     finishes, and the table is the one a local run gives. progress(done, total): after each
     training run (runs)."""
     if seeds < 1 or keep < 1 or trials < 1 or steps < 1:
-        raise ValueError("seeds, keep, trials and steps must all be >= 1")
+        raise InputError("seeds, keep, trials and steps must all be >= 1")
     from policies.train import default_hyperparameters, override
 
     for method in ("ts", "ad"):  # a bad --hp is an error now, not in every worker later

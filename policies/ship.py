@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from herding.config import TaskConfig, preset
+from herding.errors import InputError
 from herding.files import atomic_write, atomic_write_json
 from policies.evaluate import PairResult, evaluate_pair
 from policies.hybrid import card_path, file_sha256
@@ -88,12 +89,12 @@ def parse_rule(text: str) -> tuple[str, ...]:
     """'success,median_time,latest' → its keys; unknown or repeated keys raise ValueError."""
     keys = tuple(k.strip() for k in text.split(",") if k.strip())
     if not keys:
-        raise ValueError(f"--select {text!r}: name at least one key of {', '.join(KEYS)}")
+        raise InputError(f"--select {text!r}: name at least one key of {', '.join(KEYS)}")
     for k in keys:
         if k not in KEYS:
-            raise ValueError(f"--select: unknown key {k!r}; known: {', '.join(KEYS)}")
+            raise InputError(f"--select: unknown key {k!r}; known: {', '.join(KEYS)}")
         if keys.count(k) > 1:
-            raise ValueError(f"--select: {k!r} is named twice")
+            raise InputError(f"--select: {k!r} is named twice")
     return keys
 
 
@@ -106,7 +107,7 @@ def parse_seeds(text: str, flag: str) -> range:
     """'600000-600079' → range(600000, 600080) (inclusive; one seed alone also works)."""
     m = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?", text)
     if not m or (m.group(2) is not None and int(m.group(2)) < int(m.group(1))):
-        raise ValueError(f"{flag} {text!r}: expected FIRST-LAST, e.g. 600000-600079")
+        raise InputError(f"{flag} {text!r}: expected FIRST-LAST, e.g. 600000-600079")
     first = int(m.group(1))
     return range(first, int(m.group(2) or first) + 1)
 
@@ -118,7 +119,7 @@ def candidates(run: Path, min_steps: int = 0,
     a card (written before checkpoints had cards) are skipped with a note to ``log``; a run of
     more than one method is a ValueError."""
     if not run.is_dir():
-        raise ValueError(f"{run}: not a training run folder")
+        raise InputError(f"{run}: not a training run folder")
     found = []
     for path in [*sorted(run.glob("checkpoints/*.zip")), *sorted(run.glob("*.zip"))]:
         card = card_path(path)
@@ -128,14 +129,14 @@ def candidates(run: Path, min_steps: int = 0,
         try:
             found.append(Candidate(path, json.loads(card.read_text())))
         except json.JSONDecodeError as err:
-            raise ValueError(f"{card}: not a readable model card ({err})") from None
+            raise InputError(f"{card}: not a readable model card ({err})") from None
     # key=str: a card without a method gives None, which does not compare with a name.
     methods = sorted({c.card.get("method") for c in found}, key=str)
     if len(methods) > 1:
-        raise ValueError(f"{run}: models of several methods ({', '.join(map(str, methods))})")
+        raise InputError(f"{run}: models of several methods ({', '.join(map(str, methods))})")
     kept = [c for c in found if c.steps >= min_steps]
     if not kept:
-        raise ValueError(f"{run}: no model with a card" + (f" and at least {min_steps:,} steps"
+        raise InputError(f"{run}: no model with a card" + (f" and at least {min_steps:,} steps"
                                                            if min_steps else ""))
     return sorted(kept, key=lambda c: (c.steps, c.path.parent != run))
 
@@ -182,7 +183,7 @@ def ship(run: Path, name: str, into: Path, keys: Sequence[str] = DEFAULT_RULE,
     folder and how many models it held). command: the arguments of ``herding ship``, recorded
     in the card ("shipped_by")."""
     if not NAME.fullmatch(name):
-        raise ValueError(f"--name {name!r}: letters, digits, '_', '-' and '.', no folders")
+        raise InputError(f"--name {name!r}: letters, digits, '_', '-' and '.', no folders")
     found = candidates(run, min_steps, log)
     rows = []
     for c in found:

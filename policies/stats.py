@@ -36,6 +36,8 @@ from typing import Any
 
 import numpy as np
 
+from herding.errors import InputError
+
 __all__ = [
     "PERMUTATIONS",
     "censored",
@@ -91,7 +93,7 @@ def _log_choose(n: int, k: int | np.integer[Any]) -> float:
 def fisher_exact(k1: int, n1: int, k2: int, n2: int) -> float:
     """Two-sided p of Fisher's exact test that two binomial rates are equal."""
     if not (0 <= k1 <= n1 and 0 <= k2 <= n2) or n1 + n2 == 0:
-        raise ValueError(f"not a 2×2 table: {k1}/{n1} against {k2}/{n2}")
+        raise InputError(f"not a 2×2 table: {k1}/{n1} against {k2}/{n2}")
     total, n = k1 + k2, n1 + n2
     ks = np.arange(max(0, total - n2), min(total, n1) + 1)
     logp = np.array([_log_choose(n1, k) + _log_choose(n2, total - k) for k in ks])
@@ -210,7 +212,7 @@ def mcnemar_exact(a_only: int, b_only: int) -> float:
     p = 1 with no discordant pair. The concordant pairs carry no information on the
     difference."""
     if a_only < 0 or b_only < 0:
-        raise ValueError(f"discordant counts must be >= 0, got {a_only}, {b_only}")
+        raise InputError(f"discordant counts must be >= 0, got {a_only}, {b_only}")
     n, k = a_only + b_only, min(a_only, b_only)
     if n == 0:
         return 1.0
@@ -248,7 +250,7 @@ def compare_success_paired(a: Sequence[bool] | np.ndarray, b: Sequence[bool] | n
     p on the discordant pairs and Newcombe's paired 95 % interval."""
     x, y = np.asarray(a, bool), np.asarray(b, bool)
     if x.shape != y.shape:
-        raise ValueError(f"paired trials need as many of each, got {x.size} and {y.size}")
+        raise InputError(f"paired trials need as many of each, got {x.size} and {y.size}")
     table = {"both": int(np.sum(x & y)), "a_only": int(np.sum(x & ~y)),
              "b_only": int(np.sum(~x & y)), "neither": int(np.sum(~x & ~y))}
     lo, hi = paired_success_interval(table["both"], table["a_only"], table["b_only"],
@@ -292,7 +294,7 @@ def compare_values_paired(a: Sequence[float] | np.ndarray, b: Sequence[float] | 
     are finite, the mean and median of a − b and the sign-flip p (``sign_flip_test``)."""
     x, y = np.asarray(a, float), np.asarray(b, float)
     if x.shape != y.shape:
-        raise ValueError(f"paired trials need as many of each, got {x.size} and {y.size}")
+        raise InputError(f"paired trials need as many of each, got {x.size} and {y.size}")
     keep = np.isfinite(x) & np.isfinite(y)
     d = x[keep] - y[keep]
     return {**compare_values(x, y, seed), "design": "paired", "n_pairs": int(d.size),
@@ -424,7 +426,7 @@ def compare_censored(times_a: np.ndarray, events_a: np.ndarray, times_b: np.ndar
         ra = np.minimum(np.asarray(times_a, float), tau)
         rb = np.minimum(np.asarray(times_b, float), tau)
         if ra.shape != rb.shape:
-            raise ValueError(f"paired trials need as many of each, got {ra.size} and {rb.size}")
+            raise InputError(f"paired trials need as many of each, got {ra.size} and {rb.size}")
         d = ra - rb
         half = 1.96 * float(d.std(ddof=1)) / math.sqrt(d.size) if d.size > 1 else math.nan
         out.update({"rmst_difference_ci95": [diff - half, diff + half],

@@ -23,6 +23,7 @@ import argparse
 import sys
 
 from herding import commands as world_commands
+from herding.errors import InputError
 from policies import commands as policy_commands
 from server import commands as server_commands
 
@@ -44,13 +45,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-USER_ERRORS = (ValueError, OSError)
-"""What a command raises for its user's mistake, printed as one line: a bad value (the
-project's errors, ``herding.config.ConfigError``, ``server.protocol.ProtocolError``,
-``herding.record.RecordingError`` and the others, are ValueErrors) or a file or port that
-cannot be used. Anything else (a TypeError, a KeyError, ...) is a bug and shows its
-traceback; a plain ValueError still counts as the user's, because much of the project raises
-it for bad input."""
+USER_ERRORS = (InputError, OSError)
+"""What a command raises for its user's mistake, printed as one line: the project's error
+(``herding.errors.InputError``, of which ``herding.config.ConfigError``,
+``server.protocol.ProtocolError``, ``herding.record.RecordingError`` and the others are kinds)
+or a file or port that cannot be used. Anything else (a plain ValueError, a TypeError, a
+KeyError, ...) is a bug and shows its traceback."""
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -60,6 +60,7 @@ from http import HTTPStatus
 
 import h11
 
+from herding.errors import InputError
 from server.ids import WORKER_NAME
 from server.limits import ACCEPT_BURST, MAX_BODY_BYTES, MAX_HEADER_BYTES, address_cap
 from server.owners import (
@@ -568,7 +569,7 @@ async def _read_all(src: asyncio.StreamReader) -> bytes:
     while data := await src.read(1 << 16):
         out += data
         if len(out) > MAX_ANSWER_BYTES:
-            raise ValueError("the answer is too large")
+            raise InputError("the answer is too large")
     return bytes(out)
 
 

@@ -45,6 +45,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, model_validator
 
+from herding.errors import InputError
 from herding.inputs import (
     POINTER_BOUND_M,
     STICK_BOUND,
@@ -100,7 +101,7 @@ class Pointer(_Message):
     @model_validator(mode="after")
     def _both_or_neither(self) -> Pointer:
         if (self.x is None) != (self.y is None):
-            raise ValueError("pointer x and y must both be numbers or both null")
+            raise InputError("pointer x and y must both be numbers or both null")
         return self
 
     def to_event(self, arrival_s: float) -> PointerEvent:

@@ -97,6 +97,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from herding.config import PRESETS, ConfigError, TaskConfig, preset
+from herding.errors import InputError
 
 __all__ = [
     "DEVICES",
@@ -137,7 +138,7 @@ PAIR_WAIT_S = 300.0
 """The default ``pair_wait_s``: how long a participant waits for a partner, s."""
 
 
-class ProtocolError(ValueError):
+class ProtocolError(InputError):
     """A protocol file is invalid; the message names the file and the field."""
 
 
@@ -157,15 +158,15 @@ class Question:
         """The answer, validated (ValueError saying why in plain words); None if skipped."""
         if value is None or value == "":
             if self.required:
-                raise ValueError(f"please answer: {self.text}")
+                raise InputError(f"please answer: {self.text}")
             return None
         if self.kind == "likert":
             if isinstance(value, bool) or not isinstance(value, int) \
                     or not 1 <= value <= self.points:
-                raise ValueError(f"choose one of 1 to {self.points} for: {self.text}")
+                raise InputError(f"choose one of 1 to {self.points} for: {self.text}")
             return value
         if not isinstance(value, str) or len(value) > MAX_ANSWER_CHARS:
-            raise ValueError(f"at most {MAX_ANSWER_CHARS} characters for: {self.text}")
+            raise InputError(f"at most {MAX_ANSWER_CHARS} characters for: {self.text}")
         return value
 
 
@@ -291,7 +292,7 @@ def latin_square_row(n: int, row: int) -> list[int]:
     the square and its mirror are used in turn (2n rows), which balances first-order carry-over.
     """
     if n < 1:
-        raise ValueError("a Latin square needs at least one condition")
+        raise InputError("a Latin square needs at least one condition")
     base = [0]
     lo, hi = 1, n - 1
     take_lo = True

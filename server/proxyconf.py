@@ -23,6 +23,7 @@ import re
 import urllib.parse
 from pathlib import Path
 
+from herding.errors import InputError
 from server.front import SESSION_PATHS
 from server.ids import WORKER_NAME
 
@@ -38,11 +39,11 @@ def parse_upstream(text: str, named: bool = True) -> Upstream:
     name, _, url = text.partition("=") if named else ("hub", "", text)
     parts = urllib.parse.urlsplit(url)
     if named and not WORKER_NAME.fullmatch(name):
-        raise ValueError(f"a worker name is a lower-case letter then up to 15 lower-case "
+        raise InputError(f"a worker name is a lower-case letter then up to 15 lower-case "
                          f"letters or digits, not {name!r} (in {text!r})")
     if parts.scheme != "http" or not parts.hostname or not parts.port or parts.path not in (
             "", "/"):
-        raise ValueError(f"expected {'NAME=' if named else ''}http://HOST:PORT, not {text!r}")
+        raise InputError(f"expected {'NAME=' if named else ''}http://HOST:PORT, not {text!r}")
     return name, parts.hostname, parts.port
 
 
@@ -60,10 +61,10 @@ def nginx_server(hub: Upstream, workers: list[Upstream], listen: str, server_nam
     files."""
     for value in (listen, server_name, str(cert), str(key)):
         if not value or re.search(r"[\s;{}'\"]", value):
-            raise ValueError(f"{value!r} cannot go into an nginx configuration")
+            raise InputError(f"{value!r} cannot go into an nginx configuration")
     names = [w[0] for w in workers]
     if len(set(names)) != len(names):
-        raise ValueError(f"two workers share a name: {names}")
+        raise InputError(f"two workers share a name: {names}")
     ups = [f"upstream herding_hub {{\n    server {_address(hub)};\n}}"]
     ups += [f"upstream herding_{w[0]} {{\n    server {_address(w)};\n}}" for w in workers]
     routes = "".join(
@@ -109,7 +110,7 @@ def nginx_standalone(server: str, prefix: Path) -> str:
     PREFIX -c PREFIX/nginx.conf``. The access log names the upstream each request went to."""
     p = prefix.resolve()
     if re.search(r"[\s;{}'\"]", str(p)):
-        raise ValueError(f"{p} cannot go into an nginx configuration")
+        raise InputError(f"{p} cannot go into an nginx configuration")
     temps = "".join(f"    {kind}_temp_path {p}/{kind};\n"
                     for kind in ("client_body", "proxy", "fastcgi", "uwsgi", "scgi"))
     body = "\n".join("    " + line if line else "" for line in server.splitlines())

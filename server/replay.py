@@ -25,6 +25,7 @@ import numpy as np
 from herding.config import TaskConfig
 from herding.drivers import Controller
 from herding.dynamics import containment
+from herding.errors import InputError
 from herding.machine import differences
 from herding.measures import inside
 from herding.outcome import classify_outcome
@@ -48,7 +49,7 @@ def rerun(trial: Trial, make_partner: Callable[[dict[str, Any]], Controller]) ->
     outcome is classified as the live one was (an aborted recording's reason carries over),
     with the re-run's own completion time."""
     if trial.config is None or trial.seed is None:
-        raise ValueError("only a simulated trial (with its config and seed) can be re-run")
+        raise InputError("only a simulated trial (with its config and seed) can be re-run")
     drivers = [_driver(trial, h, d, make_partner) for h, d in enumerate(trial.drivers)]
     out = run(trial.config, [trial.seed], drivers, max_frames=trial.frames - 1)
     n = out.herder_pos.shape[0]
@@ -72,7 +73,7 @@ def _driver(trial: Trial, herder: int, described: dict[str, Any],
     partner = make_partner(described)
     now = getattr(partner, "describe", dict)().get("sha256")
     if described.get("sha256") and now != described["sha256"]:
-        raise ValueError(f"herder {herder} was {described['name']} with model sha256 "
+        raise InputError(f"herder {herder} was {described['name']} with model sha256 "
                          f"{described['sha256'][:12]}…, but "
                          f"{described.get('path') or described['name']} is now "
                          f"{str(now)[:12]}…: the re-run would not be the same agent")
@@ -123,7 +124,7 @@ class ReplaySession(Stage):
     def __init__(self, trial: Trial, name: str) -> None:
         super().__init__()
         if trial.config is None:
-            raise ValueError("the recording has no task config to draw")
+            raise InputError("the recording has no task config to draw")
         self.trial = trial
         self.name = name
         self.code = ""

@@ -42,6 +42,7 @@ from pydantic import BaseModel, Field
 
 from herding.config import TaskConfig
 from herding.drivers import Controller
+from herding.errors import InputError
 from herding.files import atomic_write
 from herding.inputs import ReleaseEvent
 from herding.measures import inside
@@ -111,7 +112,7 @@ class SessionSettings:
 
     def __post_init__(self) -> None:
         if self.max_trials < 0:
-            raise ValueError(f"max_trials must be >= 0, got {self.max_trials}")
+            raise InputError(f"max_trials must be >= 0, got {self.max_trials}")
         if self.max_trials:
             self.slots = threading.BoundedSemaphore(self.max_trials)
 
@@ -137,7 +138,7 @@ class Session(Stage):
         self.settings = settings
         self.plan = plan if plan is not None else protocol.plan(participant_number)
         if not self.plan:
-            raise ValueError("a session needs at least one trial to play")
+            raise InputError("a session needs at least one trial to play")
         self.hooks = hooks
         self.after = after
         self.played: TrialPlan | None = None

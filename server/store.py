@@ -27,6 +27,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from herding.errors import InputError
 from herding.files import atomic_write_json, fsync_folder
 from herding.record import RecordingError
 from herding.salvage import salvage_partial
@@ -301,12 +302,12 @@ def recording_path(folder: Path, name: str) -> Path:
     the folder or is not a recording, FileNotFoundError if there is none."""
     root = folder.resolve()
     if "\x00" in name or name.startswith(("/", "\\")):
-        raise ValueError(f"not a recording name: {name!r}")
+        raise InputError(f"not a recording name: {name!r}")
     path = (root / name).resolve()
     if root not in path.parents:
-        raise ValueError(f"not a recording name: {name!r}")
+        raise InputError(f"not a recording name: {name!r}")
     if not (path.name.endswith(".jsonl.gz") or path.name.endswith(".jsonl.gz.partial")):
-        raise ValueError(f"not a recording name: {name!r}")
+        raise InputError(f"not a recording name: {name!r}")
     if not path.is_file():
         raise FileNotFoundError(name)
     return path

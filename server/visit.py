@@ -57,6 +57,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, Field, ValidationError
 
+from herding.errors import InputError
 from herding.files import atomic_write
 from server.export import ANSWER_COLUMNS, csv_table
 from server.protocol import PER_PARTICIPANT, Protocol, TrialPlan
@@ -351,7 +352,7 @@ class StudyVisit:
         limit = self.protocol.visit.max_rtt_ms
         with self.change() as record:
             if limit is None or not self.needs_check:
-                raise ValueError("this visit needs no connection check now")
+                raise InputError("this visit needs no connection check now")
             median = float(np.median(rtt_ms))
             check = ConnectionCheck(checked_unix=time.time(),
                                     rtt_ms=[round(x, 1) for x in rtt_ms],
@@ -419,18 +420,18 @@ class StudyVisit:
             if not self.owned_by(secret):
                 raise PermissionError("this visit is another browser's")
             if self.needs_check:
-                raise ValueError("the connection check comes first: reload this page")
+                raise InputError("the connection check comes first: reload this page")
             if step != record.step:
-                raise ValueError("this page was already answered; the study has moved on")
+                raise InputError("this page was already answered; the study has moved on")
             now = self.step
             if now.kind in ("consent", "play", "complete") or record.stopped is not None:
-                raise ValueError("this step cannot be passed this way")
+                raise InputError("this step cannot be passed this way")
             if now.kind == "questions":
                 block = next(p.block for p in self.plan if p.block_position == now.item)
                 given = answers or {}
                 unknown = set(given) - {q.id for q in block.questions}
                 if unknown:
-                    raise ValueError(f"no such question: {', '.join(sorted(unknown))}")
+                    raise InputError(f"no such question: {', '.join(sorted(unknown))}")
                 record.answers[block.name] = {q.id: q.check(given.get(q.id))
                                               for q in block.questions}
             record.step += 1

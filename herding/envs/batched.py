@@ -20,6 +20,7 @@ import numpy as np
 
 from herding.config import TaskConfig
 from herding.dynamics import step
+from herding.errors import InputError
 from herding.measures import frame_reward
 from herding.world import WorldState, reset, where
 
@@ -79,7 +80,7 @@ class BatchedHerding:
         seed: int = 0,
     ) -> None:
         if n_worlds < 1:
-            raise ValueError(f"n_worlds={n_worlds}: must be >= 1")
+            raise InputError(f"n_worlds={n_worlds}: must be >= 1")
         self.n_worlds = n_worlds
         self.make_model = make_model
         self._seed_next = 0
@@ -114,7 +115,7 @@ class BatchedHerding:
     def seed(self, seed: int) -> None:
         """Restart the trial-seed sequence of this run at ``seed``."""
         if seed < 0:
-            raise ValueError(f"seed={seed}: must be >= 0")
+            raise InputError(f"seed={seed}: must be >= 0")
         self._seed_base = TRAINING_SEED_BASE + seed * 10_000_000
         self._seed_next = 0
 
@@ -133,7 +134,7 @@ class BatchedHerding:
         unless it succeeded) and restarts under the new config (a curriculum stage)."""
         new = self.make_model(config)
         if new.observation_space.shape != self.observation_space.shape:
-            raise ValueError(
+            raise InputError(
                 f"config changes the observation from {self.observation_space.shape} to "
                 f"{new.observation_space.shape}; a policy cannot follow"
             )
@@ -162,7 +163,7 @@ class BatchedHerding:
             raise RuntimeError("call reset() before step()")
         actions = np.asarray(actions)
         if actions.shape[0] != self.num_rows:
-            raise ValueError(f"expected {self.num_rows} actions (one per row), got {actions.shape}")
+            raise InputError(f"expected {self.num_rows} actions (one per row), got {actions.shape}")
         cfg, state = self.config, self.state
         for h, m in enumerate(self.models):
             m.decide(state, cfg, h, actions[h::2])

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from herding.config import TaskConfig
+from herding.errors import InputError
 from herding.frames import own_frame
 from herding.world import WorldState
 
@@ -47,7 +48,7 @@ speed of 1.0000000000000009 m/s against a 1 m/s limit)."""
 def _check_herder(herder: int) -> None:
     """Raise ValueError unless ``herder`` is 0 or 1."""
     if herder not in (0, 1):
-        raise ValueError(f"herder must be 0 or 1, got {herder!r}")
+        raise InputError(f"herder must be 0 or 1, got {herder!r}")
 
 
 def observe(state: WorldState, config: TaskConfig, herder: int) -> np.ndarray:
@@ -58,7 +59,7 @@ def observe(state: WorldState, config: TaskConfig, herder: int) -> np.ndarray:
     """
     _check_herder(herder)
     if state.n_targets != config.n_targets:
-        raise ValueError(
+        raise InputError(
             f"state has {state.n_targets} targets but config.n_targets={config.n_targets}"
         )
     order = [herder, 1 - herder]
@@ -94,7 +95,7 @@ def action_to_world(action: Any, herder: int, batch: int | None = None) -> np.nd
     a = np.asarray(action, dtype=np.float64)
     expected = (2,) if batch is None else (batch, 2)
     if a.shape != expected:
-        raise ValueError(
+        raise InputError(
             f"an action is a velocity (vx, vy) in m/s of shape {expected}, got shape {a.shape}"
         )
     return own_frame(a, herder)

@@ -24,6 +24,7 @@ from herding.envs.observation import (
     observation_bounds,
     observe,
 )
+from herding.errors import InputError
 from herding.measures import frame_reward
 from herding.world import WorldState, reset
 
@@ -113,7 +114,7 @@ class HerdingParallelEnv(ParallelEnv[str, np.ndarray, np.ndarray]):  # type: ign
 
     def __init__(self, config: TaskConfig | None = None, render_mode: str | None = None) -> None:
         if render_mode is not None:
-            raise ValueError(f"render_mode={render_mode!r}: this environment does not render")
+            raise InputError(f"render_mode={render_mode!r}: this environment does not render")
         self.config = config if config is not None else preset("paper")
         self.render_mode = render_mode
         self.possible_agents: list[str] = list(AGENTS)
@@ -174,7 +175,7 @@ class HerdingParallelEnv(ParallelEnv[str, np.ndarray, np.ndarray]):  # type: ign
         missing = [a for a in self.agents if a not in actions]
         unknown = sorted(set(actions) - set(self.agents))
         if missing or unknown:
-            raise ValueError(
+            raise InputError(
                 f"step needs one action per agent {self.agents}; "
                 f"missing: {missing}, not agents: {unknown}"
             )

@@ -23,6 +23,7 @@ from herding.envs.observation import (
     observation_bounds,
     observe,
 )
+from herding.errors import InputError
 from herding.measures import frame_reward
 from herding.world import WorldState, reset
 
@@ -111,9 +112,9 @@ class HerdingEnv(gym.Env[np.ndarray, np.ndarray]):
         render_mode: str | None = None,
     ) -> None:
         if render_mode is not None:
-            raise ValueError(f"render_mode={render_mode!r}: this environment does not render")
+            raise InputError(f"render_mode={render_mode!r}: this environment does not render")
         if herder not in (0, 1):
-            raise ValueError(f"herder must be 0 or 1, got {herder!r}")
+            raise InputError(f"herder must be 0 or 1, got {herder!r}")
         partner = partner if partner is not None else StillController()
         if not isinstance(partner, Controller):
             raise TypeError(f"partner must be a herding.drivers.Controller, got {partner!r}")
@@ -141,7 +142,7 @@ class HerdingEnv(gym.Env[np.ndarray, np.ndarray]):
         """
         super().reset(seed=seed)
         if options:
-            raise ValueError(f"reset takes no options, got {sorted(options)}")
+            raise InputError(f"reset takes no options, got {sorted(options)}")
         trial_seed = seed if seed is not None else draw_seed(self.np_random)
         state = reset(self.config, trial_seed)
         self._state = state

@@ -39,6 +39,7 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
 from herding.config import TaskConfig
+from herding.errors import InputError
 from herding.measures.containment import OSC_WINDOW_S, herder_angles, inside, osc_fraction
 
 __all__ = [
@@ -157,7 +158,7 @@ def angular_sweep(
     n = theta.shape[0]
     w = round(window_s / config.dt)
     if w < 2:
-        raise ValueError(f"window_s={window_s!r} is shorter than 2 frames of dt={config.dt!r}")
+        raise InputError(f"window_s={window_s!r} is shorter than 2 frames of dt={config.dt!r}")
     if n < w:
         return np.zeros((0, 2))
     frames = np.flatnonzero(np.all(inside(target_pos, config), -1))

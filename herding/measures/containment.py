@@ -15,6 +15,7 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
 from herding.config import TaskConfig
+from herding.errors import InputError
 from herding.frames import SIGN, to_polar
 
 __all__ = [
@@ -99,7 +100,7 @@ def oscillating(
     n_frames = theta.shape[0]
     w = round(window_s / dt)
     if w < 4:
-        raise ValueError(f"window_s={window_s!r} is shorter than 4 frames of dt={dt!r}")
+        raise InputError(f"window_s={window_s!r} is shorter than 4 frames of dt={dt!r}")
     out = np.zeros(theta.shape, dtype=bool)
     if n_frames < w:
         return out

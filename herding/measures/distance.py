@@ -19,6 +19,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from herding.errors import InputError
+
 __all__ = ["bootstrap_distances", "pooled", "wasserstein"]
 
 
@@ -57,9 +59,9 @@ def bootstrap_distances(
     trials for completion time). A group with no trials is NaN throughout.
     """
     if replicates < 1:
-        raise ValueError(f"replicates must be >= 1, got {replicates}")
+        raise InputError(f"replicates must be >= 1, got {replicates}")
     if not reference:
-        raise ValueError("the reference group has no trials")
+        raise InputError("the reference group has no trials")
     out = np.full((replicates, len(groups)), np.nan)
     for r in range(replicates):
         ref = pooled(reference, rng.integers(0, len(reference), len(reference)))

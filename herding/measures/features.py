@@ -23,6 +23,7 @@ from typing import cast
 import numpy as np
 
 from herding.config import TaskConfig
+from herding.errors import InputError
 from herding.measures.behaviour import (
     angular_sweep,
     behind_distance,
@@ -107,7 +108,7 @@ def resample(time_s: np.ndarray, values: np.ndarray, step_s: float = STEP_S
     time_s = np.asarray(time_s, dtype=np.float64)
     values = np.asarray(values, dtype=np.float64)
     if step_s <= 0:
-        raise ValueError(f"step_s must be > 0, got {step_s!r}")
+        raise InputError(f"step_s must be > 0, got {step_s!r}")
     n = int(np.floor((time_s[-1] - time_s[0]) / step_s + 1e-9)) + 1
     grid = time_s[0] + step_s * np.arange(n)
     flat = values.reshape(values.shape[0], -1)

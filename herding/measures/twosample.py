@@ -35,6 +35,8 @@ from typing import Any, cast
 
 import numpy as np
 
+from herding.errors import InputError
+
 __all__ = [
     "CLASSIFIER_C",
     "Classifier",
@@ -111,10 +113,10 @@ def _check(features: np.ndarray, labels: np.ndarray, groups: Sequence[Any] | np.
     x = np.asarray(features, dtype=np.float64)
     y = np.asarray(labels)
     if x.ndim != 2 or y.shape != (x.shape[0],) or len(groups) != x.shape[0]:
-        raise ValueError(f"features must be (n, d) with n labels and n groups, got {x.shape}, "
+        raise InputError(f"features must be (n, d) with n labels and n groups, got {x.shape}, "
                          f"{y.shape} and {len(groups)}")
     if not np.isin(y, (0, 1)).all():
-        raise ValueError("labels must be 0 or 1")
+        raise InputError("labels must be 0 or 1")
     _, codes = np.unique(np.array([str(g) for g in groups]), return_inverse=True)
     return x, y.astype(int), codes
 
@@ -125,7 +127,7 @@ def _group_labels(y: np.ndarray, codes: np.ndarray) -> np.ndarray:
     for g in range(out.size):
         values = np.unique(y[codes == g])
         if values.size != 1:
-            raise ValueError(f"group {g} holds trials of both classes")
+            raise InputError(f"group {g} holds trials of both classes")
         out[g] = values[0]
     return out
 
@@ -147,7 +149,7 @@ def grouped_folds(labels: np.ndarray, groups: Sequence[Any] | np.ndarray, folds:
     for cls in (0, 1):
         members = np.flatnonzero(group_label == cls)
         if members.size < folds:
-            raise ValueError(f"class {cls} has {members.size} groups, fewer than {folds} folds")
+            raise InputError(f"class {cls} has {members.size} groups, fewer than {folds} folds")
         members = members[rng.permutation(members.size)]
         members = members[np.argsort(-sizes[members], kind="stable")]
         order = rng.permutation(folds)
@@ -279,9 +281,9 @@ def classifier_two_sample_test(
     n_groups = (int(np.count_nonzero(group_label == 0)), int(np.count_nonzero(group_label == 1)))
     k = min(folds, *n_groups)
     if k < 2:
-        raise ValueError(f"each class needs at least 2 groups, got {n_groups}")
+        raise InputError(f"each class needs at least 2 groups, got {n_groups}")
     if repeats < 1 or permutations < 0:
-        raise ValueError(f"repeats must be >= 1 and permutations >= 0, got {repeats}, "
+        raise InputError(f"repeats must be >= 1 and permutations >= 0, got {repeats}, "
                          f"{permutations}")
     rng = np.random.default_rng(seed)
     accuracies, right = _cross_validate(x, y, codes, k, repeats, rng)
@@ -321,7 +323,7 @@ def held_out_test(
     xt, yt, units = _check(test_features, test_labels, test_units)
     for name, lab in (("training", y), ("held-out", yt)):
         if np.unique(lab).size != 2:
-            raise ValueError(f"the {name} trials must hold both classes")
+            raise InputError(f"the {name} trials must hold both classes")
     rng = np.random.default_rng(seed)
     predicted = fit_classifier(x, y).predict(xt)
     observed = balanced_accuracy(yt, predicted)

@@ -12,10 +12,13 @@ from pathlib import Path
 import pytest
 
 from herding.config import ConfigError
+from herding.errors import InputError
+from herding.record import RecordingError
 from policies.registry import names
 from server import cli, commands, workers
 from server.coplay import ServerOptions
 from server.front import Worker
+from server.protocol import ProtocolError
 from server.serve_config import CONFIG_ENV, DEFAULTS, TOKEN_ENV, ServeConfig
 
 OTHER = ServeConfig(host="0.0.0.0", port=9001, partner="dpmp", trials=5, preset="lab-2020",
@@ -164,3 +167,26 @@ def test_a_bug_inside_serve_shows_its_traceback_not_a_usage_line(tmp_path, monke
     with pytest.raises(TypeError, match="a bug"):
         cli.main(["serve", "--workers", "1", "--partner", "dpmp", "--recordings",
                   str(tmp_path)])
+
+
+def test_only_the_projects_own_errors_are_one_line_usage_errors(tmp_path, monkeypatch, capsys):
+    """A plain ValueError (numpy's, a library's, a bug's) is not the user's: its traceback
+    shows; the project's InputError (and its kinds, e.g. ConfigError) is one line, exit 2."""
+    def bug(*args, **kwargs):
+        raise ValueError("operands could not be broadcast together")
+
+    monkeypatch.setattr(commands, "_load_protocols", bug)
+    with pytest.raises(ValueError, match="broadcast"):
+        cli.main(["serve", "--workers", "1", "--partner", "dpmp", "--recordings",
+                  str(tmp_path)])
+
+    def mistake(*args, **kwargs):
+        raise InputError("--protocol study.toml: no such block 'b3'")
+
+    monkeypatch.setattr(commands, "_load_protocols", mistake)
+    assert cli.main(["serve", "--workers", "1", "--partner", "dpmp", "--recordings",
+                     str(tmp_path)]) == 2
+    assert capsys.readouterr().err.strip() == ("herding serve: error: --protocol study.toml: "
+                                               "no such block 'b3'")
+    assert issubclass(ConfigError, InputError) and issubclass(ProtocolError, InputError)
+    assert issubclass(RecordingError, InputError)
