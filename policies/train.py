@@ -60,6 +60,7 @@ __all__ = [
     "paper_hyperparameters",
     "recipe_hyperparameters",
     "train",
+    "training_config",
 ]
 
 EVAL_SEEDS_START = 500_000
@@ -133,10 +134,23 @@ class Hyperparameters:
     is a different input in each stage); 'task': the paper task's field in every stage, so an
     input keeps its meaning, as raw positions would ([inferred]: the paper does not say how
     its inputs were scaled). Evaluation and play scale by the task played, i.e. as 'task'."""
+    train_trial_s: float = 0.0
+    """Training trials time out after this many seconds (truncated, so the learner bootstraps,
+    as at the task's own time-out); 0: the task's trial length (90 s). Evaluation always plays
+    the task's full trial. A variant, not the paper's: from scratch, targets reach the walls
+    within about 12 s, where the DPMP cannot fetch them, and the first seconds, where fetching
+    pays, are a small share of a 90 s trial (``benchmarks/results/scratch_audit.md``)."""
+    train_period: int = 0
+    """TS only: frames between two decisions in training; 0: TS's own 15 (the paper). The
+    agent is evaluated and played at 15 whatever the training period. A variant, not the
+    paper's: a uniformly random choice every 15 frames scatters the targets, and a choice
+    must be kept for seconds to bring one in (``benchmarks/results/scratch_audit.md``)."""
+
 
     def __post_init__(self) -> None:
         may_be_zero = {"ent_coef", "clone_worlds", "clone_epochs", "max_grad_norm",
-                       "normalize_reward", "value_clip", "success_bootstrap"}
+                       "normalize_reward", "value_clip", "success_bootstrap", "train_trial_s",
+                       "train_period"}
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name in CHOICES:
@@ -341,6 +355,13 @@ def curriculum_config(method: str, fraction: float, base: TaskConfig | None = No
     return base.replace(**changes)
 
 
+def training_config(method: str, fraction: float, hp: Hyperparameters) -> TaskConfig:
+    """The task a training row of ``method`` plays at ``fraction`` (0–1) of the run: the
+    stage of ``hp.curriculum``, its trials cut to ``hp.train_trial_s`` seconds if set."""
+    config = curriculum_config(method, fraction, curriculum=hp.curriculum)
+    return config.replace(trial_length_s=hp.train_trial_s) if hp.train_trial_s else config
+
+
 def stage_index(method: str, fraction: float, curriculum: str = "default") -> int:
     """Which stage of the curricula ``curriculum``'s [method] is running at ``fraction``."""
     return max(i for i, (start, _) in enumerate(curricula(curriculum)[method])
@@ -374,22 +395,22 @@ def evaluate_policy_success(policy: Any, method: str, seeds: list[int],
 
 
 class Curriculum(BaseCallback):
-    """Switches the task at the stage boundaries of the curricula named ``curriculum``
-    (``curricula``; fractions of ``total``). The env must be built with the stage of the step
-    training starts from (0, or a resumed step)."""
+    """Switches the task at the stage boundaries of ``hp.curriculum`` (``curricula``;
+    fractions of ``total``) to ``training_config``'s. The env must be built with the stage of
+    the step training starts from (0, or a resumed step)."""
 
     def __init__(self, method: str, total: int, log: Callable[[str], None],
-                 curriculum: str = "default") -> None:
+                 hp: Hyperparameters) -> None:
         super().__init__()
         self.method, self.total, self.log, self.stage = method, total, log, -1
-        self.curriculum = curriculum
+        self.hp, self.curriculum = hp, hp.curriculum
 
     def _apply(self) -> None:
         fraction = self.num_timesteps / self.total
         i = stage_index(self.method, fraction, self.curriculum)
         if i != self.stage:
             if self.stage >= 0:  # the first stage is the task the env was built with
-                cfg = curriculum_config(self.method, fraction, curriculum=self.curriculum)
+                cfg = training_config(self.method, fraction, self.hp)
                 # The VecNormalize and LengthMonitor wrappers pass it on to HerdingVecEnv.
                 cast(Any, self.training_env).set_config(cfg)
             self.stage = i
@@ -501,8 +522,14 @@ class TaskScaled:
 
 def training_decision_model(method: str, config: TaskConfig, hp: Hyperparameters) -> Any:
     """The decision model a training row of ``method`` plays ``config`` with: the method's own
-    (``policies.hybrid``), scaled by the paper task's field where ``hp.obs_scale == 'task'``."""
+    (``policies.hybrid``), scaled by the paper task's field where ``hp.obs_scale == 'task'``,
+    deciding every ``hp.train_period`` frames where that is set (TS only)."""
     model = make_decision_model(method, config)
+    if hp.train_period:
+        if method != "ts":
+            raise ValueError(f"train_period={hp.train_period}: only TS's decision period can "
+                             f"change (an action of {method!r} is a motion over its period)")
+        model.frames_per_decision = hp.train_period
     if hp.obs_scale == "task":
         return TaskScaled(model, preset("paper"))
     return model
@@ -630,8 +657,7 @@ def train(
     log(f"curriculum {hp.curriculum} (fraction of the run: task fields): "
         + "; ".join(f"{start:.3f}: {stage}" for start, stage in stages))
 
-    core = BatchedHerding(curriculum_config(method, done_before / steps,
-                                            curriculum=hp.curriculum),
+    core = BatchedHerding(training_config(method, done_before / steps, hp),
                           lambda cfg: training_decision_model(method, cfg, hp), hp.worlds, seed)
     # Returns of −25 would swamp the shared gradient-norm clip: PPO learns from rewards
     # scaled by a running estimate of the return's spread (training only; play is unchanged).
@@ -700,7 +726,7 @@ def train(
         return card
 
     every = max(1, int(steps * hp.checkpoint_every) // env.num_envs)
-    callbacks = [Curriculum(method, steps, log, hp.curriculum),
+    callbacks = [Curriculum(method, steps, log, hp),
                  Evaluate(method, steps, hp, eval_config, log, history, t0, cpu0),
                  Checkpoints(every, ckpt_dir, method, write_card)]
     if hp.schedule == "linear":

@@ -28,6 +28,7 @@ from policies.train import (
     recipe_hyperparameters,
     stage_index,
     train,
+    training_config,
     training_decision_model,
 )
 from server.cli import main
@@ -139,6 +140,43 @@ def test_success_can_bootstrap_like_a_time_out():
         assert all(i["TimeLimit.truncated"] is bootstraps for i in ended)
     assert Hyperparameters().success_bootstrap == 0
     assert paper_hyperparameters("ts").success_bootstrap == 0
+
+
+def test_training_trials_can_be_cut_short(tmp_path, monkeypatch):
+    for fraction in (0.0, 0.15, 1.0):  # every stage: its own spawn, trials cut to 0.6 s
+        cut = training_config("ts", fraction, override(paper_hyperparameters("ts"),
+                                                       train_trial_s=0.6))
+        stage = curriculum_config("ts", fraction, curriculum="paper")
+        assert cut == stage.replace(trial_length_s=0.6)
+        assert training_config("ts", fraction, paper_hyperparameters("ts")) == stage
+    assert Hyperparameters().train_trial_s == paper_hyperparameters("ts").train_trial_s == 0.0
+    from policies.vec import HerdingVecEnv
+
+    _short_evaluations(monkeypatch)  # 0.6 s is 2 decisions of TS (15 frames of 0.02 s)
+    stages: list = []  # the tasks the curriculum switches to: each stage's trials cut too
+    switch = HerdingVecEnv.set_config
+    monkeypatch.setattr(HerdingVecEnv, "set_config",
+                        lambda env, config: (stages.append(config), switch(env, config))[1])
+    card = train("ts", 1500, 0, tmp_path, override(paper_hyperparameters("ts"), **TINY,
+                                                   train_trial_s=0.6),
+                 progress_bar=False, log=lambda _msg: None, recipe="paper")
+    assert card["mean_episode_length_last_2.5pct"] <= 2.0
+    assert len(stages) == 3 and all(c.trial_length_s == 0.6 for c in stages)
+
+
+def test_ts_can_train_with_a_longer_decision_period():
+    paper, hp = preset("paper"), override(paper_hyperparameters("ts"), train_period=45)
+    assert training_decision_model("ts", paper, paper_hyperparameters("ts")
+                                   ).frames_per_decision == 15
+    core = BatchedHerding(paper, lambda c: training_decision_model("ts", c, hp), 2, seed=0)
+    core.reset()
+    core.step(np.zeros(4, dtype=np.int64))
+    assert core.frames_per_decision == 45
+    assert core.state is not None and (core.state.frame == 45).all()  # one decision: 45 frames
+    with pytest.raises(ValueError, match="only TS's decision period"):
+        training_decision_model("ad", paper, override(paper_hyperparameters("ad"),
+                                                      train_period=15))
+    assert Hyperparameters().train_period == paper_hyperparameters("ts").train_period == 0
 
 
 def _short_evaluations(monkeypatch):
