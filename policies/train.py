@@ -41,6 +41,7 @@ from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
 from herding.config import TaskConfig, preset
 from herding.envs.batched import BatchedHerding, DecisionModel
+from herding.errors import InputError
 from herding.files import atomic_write, atomic_write_json
 from herding.world import WorldState
 from policies.hybrid import METHODS, HybridController, card_path, file_sha256, make_decision_model
@@ -146,7 +147,6 @@ class Hyperparameters:
     paper's: a uniformly random choice every 15 frames scatters the targets, and a choice
     must be kept for seconds to bring one in (``benchmarks/results/scratch_audit.md``)."""
 
-
     def __post_init__(self) -> None:
         may_be_zero = {"ent_coef", "clone_worlds", "clone_epochs", "max_grad_norm",
                        "normalize_reward", "value_clip", "success_bootstrap", "train_trial_s",
@@ -155,18 +155,18 @@ class Hyperparameters:
             v = getattr(self, f.name)
             if f.name in CHOICES:
                 if v not in CHOICES[f.name]:
-                    raise ValueError(f"hyperparameter {f.name}={v!r}: choose one of "
+                    raise InputError(f"hyperparameter {f.name}={v!r}: choose one of "
                                      f"{', '.join(CHOICES[f.name])}")
                 continue
             if f.name == "log_std_init":  # a logarithm: any finite value
                 if not np.isfinite(v):
-                    raise ValueError(f"hyperparameter {f.name}={v!r} must be finite")
+                    raise InputError(f"hyperparameter {f.name}={v!r} must be finite")
                 continue
             if not np.isfinite(v) or v < 0 or (v == 0 and f.name not in may_be_zero):
-                raise ValueError(f"hyperparameter {f.name}={v!r} must be positive and finite")
+                raise InputError(f"hyperparameter {f.name}={v!r} must be positive and finite")
         for name in ("normalize_reward", "value_clip", "success_bootstrap"):
             if getattr(self, name) not in (0, 1):
-                raise ValueError(f"hyperparameter {name}={getattr(self, name)!r}: 0 or 1")
+                raise InputError(f"hyperparameter {name}={getattr(self, name)!r}: 0 or 1")
 
 
 CHOICES: dict[str, tuple[str, ...]] = {
@@ -206,7 +206,7 @@ def default_hyperparameters(method: str) -> Hyperparameters:
     if method == "e2e":  # AD's settings; no heuristic to imitate: from scratch, as the paper
         return Hyperparameters(gamma=0.98, learning_rate=1e-3, n_epochs=10, ent_coef=0.0,
                                clone_worlds=0)
-    raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    raise InputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
 
 
 def paper_hyperparameters(method: str) -> Hyperparameters:
@@ -221,7 +221,7 @@ def paper_hyperparameters(method: str) -> Hyperparameters:
     Swish), orthogonal initialisation, advantages normalised per minibatch, and SB3's form of
     the value clip (``benchmarks/results/scratch_audit.md`` lists every difference)."""
     if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+        raise InputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     return Hyperparameters(
         worlds=80, n_steps=64, batch_size=1024, n_epochs=3, learning_rate=3e-4, gamma=0.99,
         gae_lambda=0.95, clip_range=0.2, ent_coef=5e-3, vf_coef=0.5, max_grad_norm=0.0,
@@ -241,7 +241,7 @@ def recipe_hyperparameters(recipe: str, method: str) -> Hyperparameters:
     try:
         make = RECIPES[recipe]
     except KeyError:
-        raise ValueError(f"unknown recipe {recipe!r}; choose one of "
+        raise InputError(f"unknown recipe {recipe!r}; choose one of "
                          f"{', '.join(RECIPES)}") from None
     return make(method)
 
@@ -339,7 +339,7 @@ def curricula(name: str = "default") -> dict[str, list[tuple[float, dict[str, An
     try:
         return _CURRICULA_BY_NAME[name]
     except KeyError:
-        raise ValueError(f"unknown curriculum {name!r}; choose one of "
+        raise InputError(f"unknown curriculum {name!r}; choose one of "
                          f"{', '.join(_CURRICULA_BY_NAME)}") from None
 
 
@@ -527,7 +527,7 @@ def training_decision_model(method: str, config: TaskConfig, hp: Hyperparameters
     model = make_decision_model(method, config)
     if hp.train_period:
         if method != "ts":
-            raise ValueError(f"train_period={hp.train_period}: only TS's decision period can "
+            raise InputError(f"train_period={hp.train_period}: only TS's decision period can "
                              f"change (an action of {method!r} is a motion over its period)")
         model.frames_per_decision = hp.train_period
     if hp.obs_scale == "task":
@@ -627,12 +627,12 @@ def train(
     checkpoint, with the run's record up to it (``run_card``); a resumed run's cards span its
     earlier parts (``merge_resumed_card``)."""
     if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+        raise InputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
     if method == "e2e" and (hp or default_hyperparameters(method)).clone_worlds:
-        raise ValueError("e2e has no heuristic to imitate: it trains from scratch "
+        raise InputError("e2e has no heuristic to imitate: it trains from scratch "
                          "(clone_worlds=0)")
     if steps < 1:
-        raise ValueError(f"steps={steps}: must be >= 1")
+        raise InputError(f"steps={steps}: must be >= 1")
     hp = hp or default_hyperparameters(method)
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     out = Path(out)
@@ -646,7 +646,7 @@ def train(
         latest, done_before = found
     before = _earlier_card(out, method, latest) if latest is not None else None
     if before is not None and before.get("recipe", "default") != recipe:
-        raise ValueError(f"--resume: the run in {out} was started with recipe "
+        raise InputError(f"--resume: the run in {out} was started with recipe "
                          f"{before.get('recipe', 'default')!r}, not {recipe!r}")
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(hp.torch_threads)
@@ -822,7 +822,7 @@ def _latest_checkpoint(folder: Path, method: str,
             data, params, _ = load_from_zip_file(path, device="cpu")
             # A truncated zip can read as the network file stored inside it: no model data.
             if data is None or "num_timesteps" not in data or "policy" not in params:
-                raise ValueError("no model data in it")
+                raise InputError("no model data in it")
         except (OSError, ValueError, RuntimeError, EOFError, pickle.UnpicklingError) as e:
             log(f"skipping checkpoint {path}: cannot be read ({e})")
             continue
@@ -836,11 +836,11 @@ def _typed(name: str, kind: type, value: Any) -> int | float | str:
     e.g. 12.7 for an int, is a ValueError naming the field and the value."""
     if kind is str:
         if not isinstance(value, str):
-            raise ValueError(f"hyperparameter {name}={value!r}: expected a name "
+            raise InputError(f"hyperparameter {name}={value!r}: expected a name "
                              f"({', '.join(CHOICES[name])})")
         return value.strip()
     wanted = "an integer" if kind is int else "a number"
-    wrong = ValueError(f"hyperparameter {name}={value}: expected {wanted} "
+    wrong = InputError(f"hyperparameter {name}={value}: expected {wanted} "
                        f"({name} is declared {kind.__name__})")
     if isinstance(value, str):
         try:
@@ -859,7 +859,7 @@ def override(hp: Hyperparameters, **changes: Any) -> Hyperparameters:
     wrong type (``worlds=12.7``) raise ValueError naming the field and the value."""
     unknown = sorted(set(changes) - {f.name for f in fields(hp)})
     if unknown:
-        raise ValueError(f"unknown hyperparameter(s): {', '.join(unknown)}; known: "
+        raise InputError(f"unknown hyperparameter(s): {', '.join(unknown)}; known: "
                          f"{', '.join(f.name for f in fields(hp))}")
     types = get_type_hints(Hyperparameters)
     typed: dict[str, Any] = {k: _typed(k, types[k], v) for k, v in changes.items()}
