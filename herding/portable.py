@@ -220,7 +220,7 @@ def cos(x: np.ndarray | float) -> np.ndarray:
 def atan2(y: np.ndarray | float, x: np.ndarray | float) -> np.ndarray:
     """The angle of (x, y) in (−π, π], as ``np.arctan2(y, x)`` (signed zeros included);
     finite arguments. On the compiled kernels (``herding.jit``) a loop of ``atan2_scalar``
-    (the same bits; a batch of one in about 1 µs instead of 60 µs), else ``atan2_array``."""
+    (the same bits; a batch of one in about 6 µs instead of 50 µs), else ``atan2_array``."""
     if active() == "numba":
         ensure()
         y, x = np.broadcast_arrays(_as_float(y), _as_float(x))
