@@ -267,18 +267,39 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------------- reproduce
+def _per_method(values: list[str] | None, flag: str) -> int | dict[str, int] | None:
+    """``--seeds 5`` → 5 (every method); ``--seeds ts=5 --seeds ad=2`` → {"ts": 5, "ad": 2}."""
+    if not values:
+        return None
+    if len(values) == 1 and "=" not in values[0]:
+        try:
+            return int(values[0])
+        except ValueError:
+            raise ConfigError(f"{flag} {values[0]!r}: expected a whole number N or METHOD=N"
+                              ) from None
+    given = assignments(values, flag)
+    wrong = [f"{k}={v!r}" for k, v in given.items() if not isinstance(v, int)]
+    if wrong:
+        raise ConfigError(f"{flag} {', '.join(wrong)}: expected METHOD=N, N a whole number "
+                          "(one N alone applies to every method)")
+    return given
+
+
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from policies.reproduce import format_reproduce, reproduce
 
     if args.ray is not None and args.workers is not None:
         raise ConfigError("--workers counts processes on this machine; with --ray the "
                           "cluster's CPUs decide")
-    table = reproduce(Path(args.out), seeds=args.seeds, steps=args.steps, keep=args.keep,
-                      trials=args.trials, workers=args.workers,
-                      hp_overrides=assignments(args.hp, "--hp", parse=False),
-                      ray_address=args.ray, progress=progress_bar("training", unit="run"))
+    table = reproduce(Path(args.out), protocol=args.protocol,
+                      seeds=_per_method(args.seeds, "--seeds"),
+                      steps=_per_method(args.steps, "--steps"), keep=args.keep,
+                      trials=args.trials, dpmp_trials=args.dpmp_trials, recipe=args.recipe,
+                      workers=args.workers, hp_overrides=assignments(args.hp, "--hp", parse=False),
+                      ray_address=args.ray, beside=args.beside or (),
+                      progress=progress_bar("training", unit="run"))
     print(format_reproduce(table))
-    print(f"wrote {Path(args.out) / 'table.json'} and the Fig. 3 boxplots", file=sys.stderr)
+    print(f"wrote {Path(args.out) / 'table.json'}, table.txt and figure.png", file=sys.stderr)
     return 0
 
 
@@ -459,28 +480,49 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     tr.add_argument("--out", required=True, help="output folder (created if missing)")
     tr.set_defaults(func=_cmd_train)
 
+    from policies.reproduce import PROTOCOLS
+
+    paper = PROTOCOLS["paper"]
     rp = sub.add_parser(
-        "reproduce", help="the paper's protocol: train K agents per method, compare the best",
-        description="Train --seeds agents per method (ts, ad) in parallel processes (or as Ray "
-        "tasks on a cluster, --ray), keep the "
-        "--keep with the shortest mean episode length over the last 2.5% of training, run "
-        "--trials trials of each on fresh seeds (from 2000) and --keep × --trials DPMP trials; "
-        "prints the paper's table and writes OUT/table.json and Fig. 3's boxplots.",
+        "reproduce", help="a training protocol: train K agents per method, compare the best",
+        description="Run a protocol: train --seeds agents per method in parallel processes (or "
+        "as Ray tasks on a cluster, --ray), keep the --keep with the shortest mean episode "
+        "length over their last 0.25 M steps, play --trials trials of each on fresh seeds (from "
+        "2000) and --dpmp-trials DPMP trials on the same seeds; print the table and write "
+        "OUT/table.json, OUT/table.txt and OUT/figure.png (every run's learning curve, Fig. 3). "
+        "The paper's protocol takes about 19 CPU-hours. "
+        + " ".join(f"'{p.name}': {p.description}." for p in PROTOCOLS.values()) + " Stopped, "
+        "it resumes: run the same command again; every change from the "
+        "protocol is listed in the table as a deviation.",
     )
-    rp.add_argument("--seeds", type=int, default=3,
-                    help="agents per method (default 3; the paper: 20)")
-    rp.add_argument("--steps", type=int, default=2_000_000,
-                    help="steps per agent (default 2,000,000)")
-    rp.add_argument("--keep", type=int, default=3, help="best agents kept per method (default 3)")
-    rp.add_argument("--trials", type=int, default=20,
-                    help="trials per kept agent (default 20)")
+    rp.add_argument("--protocol", choices=sorted(PROTOCOLS), default="quick",
+                    help="which protocol (default quick; paper: the paper's)")
+    rp.add_argument("--seeds", action="append", metavar="[METHOD=]N",
+                    help="runs per method: N for every method, or METHOD=N (repeatable); "
+                    "default the protocol's (paper: "
+                    + ", ".join(f"{m}={n}" for m, n in paper.runs.items()) + ")")
+    rp.add_argument("--steps", action="append", metavar="[METHOD=]N",
+                    help="steps per run, as --seeds; default the protocol's (paper: "
+                    + ", ".join(f"{m}={n}" for m, n in paper.steps.items()) + ")")
+    rp.add_argument("--keep", type=int,
+                    help=f"best runs kept per method (default {paper.keep})")
+    rp.add_argument("--trials", type=int,
+                    help=f"trials per kept run (default {paper.trials})")
+    rp.add_argument("--dpmp-trials", type=int,
+                    help=f"trials of the DPMP pair (default {paper.dpmp_trials})")
+    rp.add_argument("--recipe", help="the runs' recipe (default the protocol's: paper or "
+                    "default; see herding train --recipe)")
+    rp.add_argument("--beside", action="append", metavar="AGENT",
+                    help="an agent (registered name or model zip) shown beside the protocol's "
+                    "on the DPMP's seeds, labelled with how it was trained (repeatable)")
     rp.add_argument("--workers", type=int,
                     help="parallel training processes (default: the number of cores)")
     add_ray_option(rp, "the training runs")
     rp.add_argument("--hp", action="append", metavar="NAME=VALUE",
                     help="override a hyperparameter of every run, read as its declared type "
                     "(repeatable)")
-    rp.add_argument("--out", required=True, help="output folder (created if missing)")
+    rp.add_argument("--out", required=True,
+                    help="output folder (created if missing; an earlier run there resumes)")
     rp.set_defaults(func=_cmd_reproduce)
 
     sh = sub.add_parser(

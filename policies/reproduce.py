@@ -1,32 +1,50 @@
-"""The paper's protocol (§4.2): train several agents per method, keep the best, compare.
+"""Training protocols (§4.2): train several agents per method, keep the best, compare.
 
-For each method (ts, ad): train ``seeds`` agents (run seeds 0 … K−1, in parallel processes, or
-as Ray tasks on a cluster: ``policies.sweep``), keep the ``keep`` with the shortest mean episode
-length over the last 2.5 % of training, and run ``trials`` trials of each on fresh seeds; the
-DPMP pair gets keep × trials trials on the same seeds. Output: the success table with 95 %
-intervals (printed and ``table.json``), and Fig. 3's two boxplots, completion time and %OSC
-(``fig3_completion_time.png``, ``fig3_osc.png``).
+A protocol (``PROTOCOLS``) names the recipe, the methods with their number of runs and steps
+each, how many runs are kept and how many trials each plays:
+
+- 'paper', the paper's: from scratch (the 'paper' recipe), TS 20 runs of 10 M steps, AD 20 of
+  25 M, and e2e (a single network, the paper's negative control) 3 of 25 M; the 3 of each
+  method with the shortest mean episode length over their last 0.25 M steps
+  (``policies.train.SELECTION_WINDOW_STEPS``) play 20 trials each on fresh seeds, and the DPMP
+  pair 60 trials on the same seeds.
+- 'quick', the project's own check, not the paper's: TS and AD, 3 runs of 2 M steps each with
+  the default recipe (the cloning warm start), the same selection and comparison.
+
+Every option may be changed (``reproduce``'s arguments, the command line's flags); the result
+lists each change from the protocol under "deviations". Each run trains into
+``out/METHOD_seedK`` in a process of its own (or as a Ray task, ``policies.sweep``), with its
+checkpoints, so a stopped protocol resumes where it stopped: a run whose final card is there
+is not trained again, a run with checkpoints resumes from its newest one. ``out/plan.json``
+holds what the runs were started with; a later call with other training settings is refused
+rather than mixing two protocols in one folder.
+
+Outputs in ``out``: ``table.json`` (the table, every run's learning curve, CPU seconds and
+selection figure, and the tests against the DPMP), ``table.txt`` (``format_reproduce``) and
+``figure.png`` (the learning curves, and Fig. 3: completion time and %OSC by method).
 """
 
 from __future__ import annotations
 
+import json
 import math
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from herding.config import TaskConfig, preset
 from herding.errors import InputError
 from herding.files import atomic_write, atomic_write_json
-from policies.evaluate import PAPER_SUCCESS, PairResult, evaluate_pair
-from policies.stats import wilson
-from policies.sweep import as_finished, connect
 
-__all__ = ["REPRODUCE_SEEDS_START", "format_reproduce", "reproduce"]
+if TYPE_CHECKING:  # the command line reads PROTOCOLS without loading the evaluation
+    from policies.evaluate import PairResult
+
+__all__ = ["PROTOCOLS", "REPRODUCE_SEEDS_START", "Protocol", "format_reproduce", "reproduce"]
 
 REPRODUCE_SEEDS_START = 2000
 """The comparison trials use seeds from here on (never used in training or its evaluations)."""
@@ -34,139 +52,376 @@ FINAL_CHECK_SEED = 1000
 """Each run's own card gets a one-trial check only: the comparison is the evaluation."""
 
 
-def _train_one(job: tuple[str, int, int, str | None, dict[str, Any], TaskConfig]
-               ) -> dict[str, Any]:
-    """Train one run of the protocol, job = (method, seed, steps, folder, hyperparameter
-    changes, task of the evaluations), into the run's folder. With no folder (a Ray task, maybe
-    on another machine) it trains into a temporary one, and the result's "files" bring back
-    everything written there ({path relative to the run's folder: bytes})."""
-    from policies.train import default_hyperparameters, override, train
+@dataclass(frozen=True)
+class Protocol:
+    """A training-and-comparison protocol: the recipe (``policies.train.RECIPES``), per method
+    the number of runs and their steps (decisions summed over rows), how many runs of each are
+    kept (the shortest mean episode length over their last 0.25 M steps), the trials each
+    kept run plays, and the DPMP pair's trials (on the same seeds as the kept runs')."""
 
-    method, seed, steps, out, changes, config = job
-    if out is None:
+    name: str
+    recipe: str
+    runs: dict[str, int]
+    steps: dict[str, int]
+    keep: int = 3
+    trials: int = 20
+    dpmp_trials: int = 60
+    description: str = ""
+
+
+PROTOCOLS: dict[str, Protocol] = {
+    "paper": Protocol(
+        "paper", "paper", runs={"ts": 20, "ad": 20, "e2e": 3},
+        steps={"ts": 10_000_000, "ad": 25_000_000, "e2e": 25_000_000},
+        description="the paper's (§4.2): from scratch, TS 20 × 10 M, AD 20 × 25 M, e2e "
+                    "3 × 25 M; the top 3 by mean episode length over the last 0.25 M steps, "
+                    "20 trials each, 60 DPMP trials"),
+    "quick": Protocol(
+        "quick", "default", runs={"ts": 3, "ad": 3}, steps={"ts": 2_000_000, "ad": 2_000_000},
+        description="the project's quick check, not the paper's: the default recipe (cloning "
+                    "warm start), TS and AD 3 × 2 M, the same selection and comparison"),
+}
+"""The protocols by name (``herding reproduce --protocol NAME``)."""
+
+
+@dataclass(frozen=True)
+class _Job:
+    """One training run of a protocol: ``folder`` None trains in a temporary folder (a Ray
+    task, maybe on another machine) and brings its files back in the result."""
+
+    method: str
+    seed: int
+    steps: int
+    folder: str | None
+    recipe: str
+    changes: dict[str, Any]
+    config: TaskConfig
+
+
+def _record(job: _Job, card: dict[str, Any], path: Path) -> dict[str, Any]:
+    """What the protocol keeps of a finished run: its selection figure, cost and curve."""
+    window = card.get("episode_window") or {}
+    final = card.get("final_evaluation") or {}
+    return {"method": job.method, "seed": job.seed, "path": str(path), "steps": card["steps"],
+            "from_scratch": card["hyperparameters"].get("clone_worlds", 0) == 0,
+            "mean_episode_length": window.get("mean_length"),
+            "cpu_s": card.get("cpu_time_s"), "wall_s": card.get("wall_time_s"),
+            "curve": [[h["steps"], h["success_rate"]] for h in card.get("evaluations", [])],
+            "final_check_success": final.get("success_rate")}
+
+
+def _train_one(job: _Job) -> dict[str, Any]:
+    """Train one run of the protocol into its folder, resuming from its newest checkpoint if it
+    has one, or take the run as it is if its final model has the steps; returns ``_record``
+    (with "files": {path relative to the folder: bytes} when trained in a temporary folder)."""
+    from policies.hybrid import card_path
+    from policies.train import override, recipe_hyperparameters, train
+
+    if job.folder is None:
         with tempfile.TemporaryDirectory() as tmp:
-            result = _train_one((method, seed, steps, tmp, changes, config))
+            result = _train_one(replace(job, folder=tmp))
             result["files"] = {p.relative_to(tmp).as_posix(): p.read_bytes()
                                for p in sorted(Path(tmp).rglob("*")) if p.is_file()}
         return result
-    hp = override(default_hyperparameters(method), **{"torch_threads": 1, **changes})
-    card = train(method, steps, seed, Path(out), hp, progress_bar=False,
-                 log=lambda msg: print(f"[{method} seed {seed}] {msg}", flush=True),
-                 eval_config=config, final_eval_seeds=[FINAL_CHECK_SEED])
-    return {"method": method, "seed": seed,
-            "mean_episode_length": card["mean_episode_length_last_2.5pct"]}
+    folder = Path(job.folder)
+    final = folder / f"{job.method}.zip"
+    if card_path(final).exists():
+        card = json.loads(card_path(final).read_text())
+        if card.get("steps", 0) >= job.steps and "final_evaluation" in card:
+            print(f"[{job.method} seed {job.seed}] trained before: {card['steps']:,} steps",
+                  flush=True)
+            return _record(job, card, final)
+    hp = override(recipe_hyperparameters(job.recipe, job.method),
+                  **{"torch_threads": 1, **job.changes})
+    resume = any((folder / "checkpoints").glob(f"{job.method}_*_steps.zip"))
+    card = train(job.method, job.steps, job.seed, folder, hp, resume=resume, progress_bar=False,
+                 log=lambda msg: print(f"[{job.method} seed {job.seed}] {msg}", flush=True),
+                 eval_config=job.config, final_eval_seeds=[FINAL_CHECK_SEED],
+                 recipe=job.recipe)
+    return _record(job, card, final)
 
 
-def reproduce(out: Path, seeds: int = 3, steps: int = 2_000_000, keep: int = 3,
-              trials: int = 20, workers: int | None = None,
+def _plan(protocol: Protocol, seeds: int | dict[str, int] | None,
+          steps: int | dict[str, int] | None, keep: int | None, trials: int | None,
+          dpmp_trials: int | None, recipe: str | None) -> tuple[Protocol, list[str]]:
+    """The protocol with the given changes applied (an int for every method, a dict per
+    method), and the list of changes in words."""
+    def per_method(given: int | dict[str, int] | None, base: dict[str, int],
+                   what: str) -> dict[str, int]:
+        if given is None:
+            return dict(base)
+        if isinstance(given, int):
+            return {m: given for m in base}
+        unknown = sorted(set(given) - set(base))
+        if unknown:
+            raise InputError(f"{what}: protocol {protocol.name!r} trains "
+                             f"{', '.join(base)}, not {', '.join(unknown)}")
+        return {**base, **given}
+
+    plan = replace(protocol, runs=per_method(seeds, protocol.runs, "--seeds"),
+                   steps=per_method(steps, protocol.steps, "--steps"),
+                   keep=protocol.keep if keep is None else keep,
+                   trials=protocol.trials if trials is None else trials,
+                   dpmp_trials=protocol.dpmp_trials if dpmp_trials is None else dpmp_trials,
+                   recipe=protocol.recipe if recipe is None else recipe)
+    counts = [*plan.runs.values(), *plan.steps.values(), plan.keep, plan.trials,
+              plan.dpmp_trials]
+    if min(counts) < 1:
+        raise InputError("seeds, steps, keep, trials and DPMP trials must all be >= 1")
+    deviations = [f"{name}: {getattr(plan, name)} (the protocol: {getattr(protocol, name)})"
+                  for name in ("recipe", "runs", "steps", "keep", "trials", "dpmp_trials")
+                  if getattr(plan, name) != getattr(protocol, name)]
+    return plan, deviations
+
+
+def _check_plan(out: Path, started: dict[str, Any]) -> None:
+    """Refuse to go on in ``out`` with other training settings than its runs started with
+    (the number of runs may change: more are added, fewer leave the rest unused)."""
+    path = out / "plan.json"
+    started = json.loads(json.dumps(started))  # as it reads back: lists, not tuples
+    if path.exists():
+        before = json.loads(path.read_text())
+        differ = sorted(k for k in started if k != "runs" and before.get(k) != started[k])
+        if differ:
+            raise InputError(f"{out} holds runs started with other settings ({', '.join(differ)}"
+                             f" differ; see {path}): use a new --out, or the same settings")
+        started["runs"] = {m: max(n, before["runs"].get(m, 0))
+                           for m, n in started["runs"].items()}
+    atomic_write_json(path, started)
+
+
+def reproduce(out: Path, protocol: str = "quick", seeds: int | dict[str, int] | None = None,
+              steps: int | dict[str, int] | None = None, keep: int | None = None,
+              trials: int | None = None, dpmp_trials: int | None = None,
+              recipe: str | None = None, workers: int | None = None,
               hp_overrides: dict[str, Any] | None = None,
               config: TaskConfig | None = None, ray_address: str | None = None,
+              beside: Sequence[str] = (),
               progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
-    """Run the protocol; returns the table as a dict (also written to ``out/table.json``).
+    """Run ``protocol`` (``PROTOCOLS``) into ``out``, resuming what an earlier call there left;
+    returns the table as a dict (also ``out/table.json``, ``table.txt``, ``figure.png``).
 
-    hp_overrides: hyperparameter changes for every run. config: the task of the comparison
+    seeds, steps (an int: every method; a dict: per method), keep, trials, dpmp_trials and
+    recipe change the protocol's (recorded as deviations). hp_overrides: hyperparameter
+    changes for every run. config: the task of the comparison and of the runs' evaluations
     (default the paper's; training follows the curricula). workers: training processes on
     this machine (default one per core). ray_address: train as Ray tasks on that cluster
-    instead (``policies.sweep.connect``); each run's folder comes back into ``out`` as the run
-    finishes, and the table is the one a local run gives. progress(done, total): after each
-    training run (runs)."""
-    if seeds < 1 or keep < 1 or trials < 1 or steps < 1:
-        raise InputError("seeds, keep, trials and steps must all be >= 1")
-    from policies.train import default_hyperparameters, override
+    (``policies.sweep.connect``; a run stopped midway there restarts from its start); each
+    run's folder comes back into ``out`` as the run finishes. beside: agents (registered
+    names or model zips) shown beside the protocol's, each playing the DPMP's seeds, labelled
+    with how they were trained. progress(done, total): after each training run (runs)."""
+    from policies.registry import make
+    from policies.sweep import as_finished, connect
+    from policies.train import override, recipe_hyperparameters
 
-    for method in ("ts", "ad"):  # a bad --hp is an error now, not in every worker later
-        override(default_hyperparameters(method), **(hp_overrides or {}))
+    if protocol not in PROTOCOLS:
+        raise InputError(f"unknown protocol {protocol!r}; choose one of {', '.join(PROTOCOLS)}")
+    plan, deviations = _plan(PROTOCOLS[protocol], seeds, steps, keep, trials, dpmp_trials,
+                             recipe)
+    hp_overrides = dict(hp_overrides or {})
+    for method in plan.runs:  # a bad --hp or recipe is an error now, not in every worker later
+        override(recipe_hyperparameters(plan.recipe, method), **hp_overrides)
+    for name in beside:
+        make(name)  # a missing or broken agent is an error before hours of training
     if ray_address is not None:
         connect(ray_address)  # an unreachable cluster is an error before anything is written
-    keep = min(keep, seeds)
-    out.mkdir(parents=True, exist_ok=True)
     cfg = config or preset("paper")
-    runs = [(m, s) for m in ("ts", "ad") for s in range(seeds)]
-    jobs = [(m, s, steps, None if ray_address is not None else str(out / f"{m}_seed{s}"),
-             dict(hp_overrides or {}), cfg) for m, s in runs]
+    out.mkdir(parents=True, exist_ok=True)
+    _check_plan(out, {"protocol": plan.name, "recipe": plan.recipe, "steps": plan.steps,
+                      "runs": plan.runs, "hp_overrides": hp_overrides,
+                      "config": cfg.to_dict()})
+    runs = [(m, s) for m, n in plan.runs.items() for s in range(n)]
+    jobs = [_Job(m, s, plan.steps[m],
+                 None if ray_address is not None else str(out / f"{m}_seed{s}"),
+                 plan.recipe, hp_overrides, cfg) for m, s in runs]
     trained: list[dict[str, Any]] = [{} for _ in runs]
     for done, (i, result) in enumerate(as_finished(_train_one, jobs, ray_address, workers), 1):
         method, seed = runs[i]
         for name, data in result.pop("files", {}).items():
             atomic_write(out / f"{method}_seed{seed}" / name, data)
-        trained[i] = {"method": method, "seed": seed,
-                      "path": str(out / f"{method}_seed{seed}" / f"{method}.zip"),
-                      "mean_episode_length": result["mean_episode_length"]}
+        result["path"] = str(out / f"{method}_seed{seed}" / f"{method}.zip")
+        trained[i] = result
         if progress:
             progress(done, len(jobs))
-    eval_seeds = list(range(REPRODUCE_SEEDS_START, REPRODUCE_SEEDS_START + trials))
-    rows: list[dict[str, Any]] = []
-    results: dict[str, list[PairResult]] = {}
-    for method in ("ts", "ad"):
+    return _compare(out, plan, deviations, trained, cfg, beside)
+
+
+def _compare(out: Path, plan: Protocol, deviations: list[str], trained: list[dict[str, Any]],
+             cfg: TaskConfig, beside: Sequence[str]) -> dict[str, Any]:
+    """Select, play the comparison trials, and write the table and the figure."""
+    from policies.evaluate import evaluate_pair, pair_tests
+    from policies.registry import make
+
+    start = REPRODUCE_SEEDS_START
+    dpmp = evaluate_pair(("dpmp", "dpmp"), cfg, list(range(start, start + plan.dpmp_trials)))
+    methods: dict[str, Any] = {}
+    pooled: dict[str, PairResult] = {"dpmp": dpmp}
+    for method in plan.runs:
         ranked = sorted((t for t in trained if t["method"] == method),
-                        key=lambda t: math.inf if t["mean_episode_length"] is None
-                        else t["mean_episode_length"])
-        chosen = ranked[:keep]
-        results[method] = [evaluate_pair((t["path"], t["path"]), cfg, eval_seeds)
-                           for t in chosen]
-        rows.append(_row(method, results[method], [t["seed"] for t in chosen]))
-    dpmp_seeds = list(range(REPRODUCE_SEEDS_START, REPRODUCE_SEEDS_START + keep * trials))
-    results["dpmp"] = [evaluate_pair(("dpmp", "dpmp"), cfg, dpmp_seeds)]
-    rows.insert(0, _row("dpmp", results["dpmp"], []))
-    table = {"rows": rows, "trained": trained, "steps": steps, "seeds_per_method": seeds,
-             "kept": keep, "trials_per_agent": trials}
+                        key=lambda t: (math.inf if t["mean_episode_length"] is None
+                                       else t["mean_episode_length"], t["seed"]))
+        chosen = ranked[:min(plan.keep, len(ranked))]
+        results = [evaluate_pair((t["path"], t["path"]), cfg,
+                                 list(range(start + k * plan.trials,
+                                            start + (k + 1) * plan.trials)))
+                   for k, t in enumerate(chosen)]
+        pooled[method] = _pooled(method, results)
+        cpu = [t["cpu_s"] for t in ranked]
+        methods[method] = {
+            **_row(pooled[method]), "runs": len(ranked), "steps": plan.steps[method],
+            "from_scratch": all(t["from_scratch"] for t in ranked),
+            "selected": [t["seed"] for t in chosen],
+            "selected_success": [r.success_rate for r in results],
+            "cpu_s": None if None in cpu else round(float(sum(cpu)), 1),
+            "vs_dpmp": pair_tests(pooled[method], dpmp)}
+    shown = {}
+    for name in beside:
+        card = getattr(make(name), "card", None) or {}
+        result = evaluate_pair((name, name), cfg, dpmp.seeds)
+        pooled[f"beside: {name}"] = result
+        shown[name] = {**_row(result), "trained": _how_trained(card),
+                       "steps": card.get("steps"), "vs_dpmp": pair_tests(result, dpmp)}
+    table = {"protocol": plan.name, "description": PROTOCOLS[plan.name].description,
+             "deviations": deviations, "recipe": plan.recipe, "kept": plan.keep,
+             "trials_per_agent": plan.trials, "comparison_seeds_start": start,
+             "task": cfg.to_dict(), "dpmp": _row(dpmp), "methods": methods, "beside": shown,
+             "runs": sorted(trained, key=lambda t: (t["method"], t["seed"]))}
     atomic_write_json(out / "table.json", table)
-    _figures(results, out)
+    atomic_write(out / "table.txt", (format_reproduce(table) + "\n").encode())
+    _figure(table, pooled, out / "figure.png")
     return table
 
 
-def _row(method: str, results: list[PairResult], seeds: list[int]) -> dict[str, Any]:
-    ok = np.concatenate([r.success for r in results])
-    times = np.concatenate([r.times for r in results])
-    osc = np.concatenate([r.osc_fraction for r in results])
+def _how_trained(card: dict[str, Any]) -> str:
+    """'warm start (recipe R)' or 'from scratch (recipe R)' from a model's card."""
+    if not card:
+        return "not trained (a controller)"
+    hp = card.get("hyperparameters", {})
+    start = "from scratch" if hp.get("clone_worlds", 0) == 0 else "cloning warm start"
+    return f"{start}, recipe {card.get('recipe', 'default')}"
+
+
+def _pooled(method: str, results: list[PairResult]) -> PairResult:
+    """The kept runs' trials as one pair's (their seeds follow on from each other)."""
+    def cat(get: Callable[[PairResult], np.ndarray]) -> np.ndarray:
+        return np.concatenate([get(r) for r in results])
+
+    first = results[0]
+    return replace(first, pair=(method, method), seeds=[s for r in results for s in r.seeds],
+                   success=cat(lambda r: r.success),
+                   completion_time_s=cat(lambda r: r.completion_time_s),
+                   containment_fraction=cat(lambda r: r.containment_fraction),
+                   osc_fraction=cat(lambda r: r.osc_fraction),
+                   wall_s=float(sum(r.wall_s for r in results)),
+                   osc_by_window={w: np.concatenate([r.osc_by_window[w] for r in results])
+                                  for w in first.osc_by_window},
+                   drivers=[d for r in results for d in r.drivers], rollout=None)
+
+
+def _row(result: PairResult) -> dict[str, Any]:
+    """A row of the table: success with its Wilson interval, completion time (failures
+    censored at the trial length: Kaplan–Meier median and restricted mean, with intervals;
+    and the successful trials' median) and %OSC, with the per-trial values."""
+    from policies.evaluate import PAPER_SUCCESS
+    from policies.stats import wilson
+
+    ok = result.success
     lo, hi = wilson(int(ok.sum()), ok.size)
-    return {
-        "method": method, "agents": seeds, "trials": int(ok.size),
-        "success_rate": float(ok.mean()), "ci95": [lo, hi],
-        "paper_success_rate": PAPER_SUCCESS.get((method, method)),
-        "median_time_s": float(np.median(times)) if times.size else None,
-        "osc_fraction": float(np.nanmean(osc)) if np.isfinite(osc).any() else None,
-        "completion_times_s": [float(t) for t in times],
-        "osc_per_trial": [float(v) for v in osc[np.isfinite(osc)]],
-    }
+    osc = result.osc_fraction
+    return {"trials": int(ok.size), "success_rate": float(ok.mean()), "ci95": [lo, hi],
+            "paper_success_rate": PAPER_SUCCESS.get(result.pair),
+            "completion_time": result.censored_summary(),
+            "median_time_successes_s": float(np.median(result.times)) if result.times.size
+            else None,
+            "osc_fraction": float(np.nanmean(osc)) if np.isfinite(osc).any() else None,
+            "success_per_trial": [bool(v) for v in ok],
+            "completion_times_s": [None if math.isnan(t) else float(t)
+                                   for t in result.completion_time_s],
+            "osc_per_trial": [None if math.isnan(v) else float(v) for v in osc]}
 
 
 def format_reproduce(table: dict[str, Any]) -> str:
-    """The paper's table: success per method with 95 % intervals, times and %OSC."""
-    head = f"{'method':<8} {'trials':>6} {'success':>8} {'95% CI':>15} {'paper':>8} " \
-           f"{'median s':>9} {'%OSC':>6}"
-    lines = [head, "-" * len(head)]
-    for r in table["rows"]:
+    """The paper's table: per method the runs, their CPU time, the kept seeds, success with
+    its 95 % interval, completion time (Kaplan–Meier median [95 %] and restricted mean, failures
+    censored at the trial length) and %OSC; then each method against the DPMP (paired where
+    they played the same seeds) and every run's selection figure and cost."""
+    from policies.evaluate import format_censored, format_tests
+
+    head = (f"{'row':<22} {'runs':>4} {'steps':>11} {'CPU h':>6} {'kept':<10} {'trials':>6} "
+            f"{'success':>8} {'95% CI':>14} {'paper':>7}  {'KM median [95%] RMST s':<24} "
+            f"{'%OSC':>5}")
+    lines = [f"protocol {table['protocol']}: {table['description']}",
+             "deviations: " + ("; ".join(table["deviations"]) or "none"),
+             f"comparison trials on seeds from {table['comparison_seeds_start']}", "",
+             head, "-" * len(head)]
+
+    def line(label: str, r: dict[str, Any], runs: str = "", steps: str = "", cpu: str = "",
+             kept: str = "") -> str:
         lo, hi = r["ci95"]
-        paper = "—" if r["paper_success_rate"] is None else f"{100 * r['paper_success_rate']:.2f}%"
-        median = "—" if r["median_time_s"] is None else f"{r['median_time_s']:.1f}"
+        paper = ("—" if r.get("paper_success_rate") is None
+                 else f"{100 * r['paper_success_rate']:.2f}%")
         osc = "—" if r["osc_fraction"] is None else f"{100 * r['osc_fraction']:.1f}"
-        ci = f"[{100 * lo:.1f}, {100 * hi:.1f}]"
-        lines.append(f"{r['method']:<8} {r['trials']:>6} {100 * r['success_rate']:>7.2f}% "
-                     f"{ci:>15} {paper:>8} {median:>9} {osc:>6}")
+        return (f"{label:<22} {runs:>4} {steps:>11} {cpu:>6} {kept:<10} {r['trials']:>6} "
+                f"{100 * r['success_rate']:>7.2f}% {f'[{100 * lo:.1f}, {100 * hi:.1f}]':>14} "
+                f"{paper:>7}  {format_censored(r['completion_time']):<24} {osc:>5}")
+
+    lines.append(line("dpmp", table["dpmp"]))
+    for method, r in table["methods"].items():
+        start = "scratch" if r["from_scratch"] else "warm"
+        cpu = "—" if r["cpu_s"] is None else f"{r['cpu_s'] / 3600:.1f}"
+        lines.append(line(f"{method} ({start})", r, str(r["runs"]), f"{r['steps']:,}", cpu,
+                          ",".join(map(str, r["selected"]))))
+    for name, r in table["beside"].items():
+        lines.append(line(f"beside: {name}", r, kept=r["trained"].split(",")[0]))
+    tests = [r["vs_dpmp"] for r in [*table["methods"].values(), *table["beside"].values()]]
+    lines += ["", "against the DPMP pair:", format_tests(tests), "",
+              f"{'run':<14} {'steps':>11} {'mean episode length (last 0.25 M)':>34} "
+              f"{'CPU s':>8} {'best held-out success':>22}"]
+    for t in table["runs"]:
+        length = "—" if t["mean_episode_length"] is None else f"{t['mean_episode_length']:.1f}"
+        cpu = "—" if t["cpu_s"] is None else f"{t['cpu_s']:.0f}"
+        best = max((s for _, s in t["curve"]), default=None)
+        lines.append(f"{t['method'] + ' seed ' + str(t['seed']):<14} {t['steps']:>11,} "
+                     f"{length:>34} {cpu:>8} "
+                     f"{'—' if best is None else f'{100 * best:.0f}%':>22}")
     return "\n".join(lines)
 
 
-def _figures(results: dict[str, list[PairResult]], out: Path) -> None:
+def _figure(table: dict[str, Any], pooled: dict[str, PairResult], path: Path) -> None:
+    """Every run's held-out success by step (the kept runs drawn thick), and Fig. 3: the
+    completion times of the successful trials and %OSC by row, success over each box."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    labels = list(results)
-    for key, ylabel, name in (("times", "completion time (s)", "fig3_completion_time.png"),
-                              ("osc", "%OSC", "fig3_osc.png")):
-        data = []
-        for m in labels:
-            if key == "times":
-                data.append(np.concatenate([r.times for r in results[m]]))
-            else:
-                v = np.concatenate([r.osc_fraction for r in results[m]]) * 100
-                data.append(v[np.isfinite(v)])
-        fig, ax = plt.subplots(figsize=(5, 4))
+    methods = list(table["methods"])
+    fig, axes = plt.subplots(1, len(methods) + 2, figsize=(4 * (len(methods) + 2), 4))
+    for ax, method in zip(axes, methods, strict=False):
+        kept = set(table["methods"][method]["selected"])
+        for t in (t for t in table["runs"] if t["method"] == method):
+            if t["curve"]:
+                x, y = zip(*t["curve"], strict=True)
+                ax.plot(np.array(x) / 1e6, 100 * np.array(y), lw=2 if t["seed"] in kept else 0.6,
+                        alpha=1 if t["seed"] in kept else 0.5)
+        ax.set(title=f"{method}: held-out success by step", xlabel="steps (M)",
+               ylabel="success (%)", ylim=(-3, 103))
+    labels = list(pooled)
+    for ax, key, ylabel in ((axes[-2], "times", "completion time, successes (s)"),
+                            (axes[-1], "osc", "%OSC")):
+        data = [pooled[k].times if key == "times" else
+                100 * pooled[k].osc_fraction[np.isfinite(pooled[k].osc_fraction)]
+                for k in labels]
         ax.boxplot([d if d.size else [np.nan] for d in data], tick_labels=labels)
+        for i, k in enumerate(labels, 1):
+            ax.annotate(f"{100 * pooled[k].success_rate:.0f}%", (i, 1.0),
+                        xycoords=("data", "axes fraction"), ha="center", va="bottom",
+                        fontsize=8)
         ax.set_ylabel(ylabel)
-        ax.set_title(f"Fig. 3: {ylabel} by method")
-        fig.tight_layout()
-        atomic_write(out / name, partial(fig.savefig, dpi=120))
-        plt.close(fig)
+        ax.tick_params(axis="x", labelrotation=30, labelsize=8)
+    axes[-2].set_title("Fig. 3: completion time (success % above)", fontsize=9, pad=14)
+    axes[-1].set_title("Fig. 3: %OSC", fontsize=9, pad=14)
+    fig.tight_layout()
+    atomic_write(path, partial(fig.savefig, dpi=110))
+    plt.close(fig)
+

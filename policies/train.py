@@ -53,6 +53,7 @@ __all__ = [
     "FINAL_EVAL_SEEDS",
     "PAPER_CURRICULA",
     "RECIPES",
+    "SELECTION_WINDOW_STEPS",
     "Hyperparameters",
     "LinearDecay",
     "curricula",
@@ -581,27 +582,46 @@ class Checkpoints(BaseCallback):
         return True
 
 
-class LengthMonitor(VecMonitor):
-    """SB3's VecMonitor, also keeping every episode length (in decisions) for the card."""
+SELECTION_WINDOW_STEPS = 250_000
+"""The paper's selection window (§4.2): runs are ranked by their mean episode length over
+their last 0.25 M steps (decisions summed over rows)."""
 
-    def __init__(self, venv: Any) -> None:
+
+class LengthMonitor(VecMonitor):
+    """SB3's VecMonitor, also keeping the episodes that ended in the last
+    ``SELECTION_WINDOW_STEPS`` steps, as (step at its end, length in decisions), for the card.
+    ``steps``: the run's step count at the start (a resumed run's); ``earlier``: the episodes
+    its earlier part recorded (``episode_window``'s "episodes")."""
+
+    def __init__(self, venv: Any, steps: int = 0,
+                 earlier: list[list[int]] | None = None) -> None:
         super().__init__(venv)
-        self.length_history: list[int] = []
+        self.steps = steps
+        self.episodes: list[tuple[int, int]] = [(int(e), int(n)) for e, n in earlier or []]
 
     def step_wait(self) -> Any:
         obs, rewards, dones, infos = super().step_wait()
+        self.steps += self.num_envs
         for info in infos:
             if "episode" in info:
-                self.length_history.append(int(info["episode"]["l"]))
+                self.episodes.append((self.steps, int(info["episode"]["l"])))
+        if len(self.episodes) > 4096 and self.episodes[0][0] <= self.steps - 2 * \
+                SELECTION_WINDOW_STEPS:  # keep the list short: drop what left the window
+            self.episodes = self.window()
         return obs, rewards, dones, infos
 
+    def window(self) -> list[tuple[int, int]]:
+        """The episodes that ended in the last ``SELECTION_WINDOW_STEPS`` steps."""
+        return [(e, n) for e, n in self.episodes if e > self.steps - SELECTION_WINDOW_STEPS]
 
-def _lengths_tail(monitor: LengthMonitor, keep: float) -> float | None:
-    buf = monitor.length_history
-    if not buf:
-        return None
-    n = max(1, int(len(buf) * keep))
-    return float(np.mean(buf[-n:]))
+
+def episode_window(monitor: LengthMonitor) -> dict[str, Any]:
+    """The card's record of the selection window: its size (steps), the mean episode length
+    over it (decisions; None before any episode ended) and its episodes [[end step, length]]."""
+    kept = monitor.window()
+    return {"steps": SELECTION_WINDOW_STEPS,
+            "mean_length": float(np.mean([n for _, n in kept])) if kept else None,
+            "episodes": [[e, n] for e, n in kept]}
 
 
 def train(
@@ -663,7 +683,9 @@ def train(
     # scaled by a running estimate of the return's spread (training only; play is unchanged).
     # With normalize_reward=0 the wrapper passes the rewards through (it still keeps the
     # statistics, so checkpoints and resumes are the same either way).
-    env = VecNormalize(LengthMonitor(HerdingVecEnv(core, bool(hp.success_bootstrap))),
+    earlier = (before or {}).get("episode_window", {}).get("episodes")
+    env = VecNormalize(LengthMonitor(HerdingVecEnv(core, bool(hp.success_bootstrap)),
+                                     done_before, earlier),
                        norm_obs=False,
                        norm_reward=bool(hp.normalize_reward), gamma=hp.gamma)
     schedules = _schedules(hp)
@@ -711,7 +733,7 @@ def train(
         (the final evaluation) for the final model; a checkpoint's card says "checkpoint"."""
         wall = time.perf_counter() - t0
         card = run_card(method, int(model.num_timesteps), seed, hp, history,
-                        _lengths_tail(cast(LengthMonitor, env.venv), 0.025), wall,
+                        episode_window(cast(LengthMonitor, env.venv)), wall,
                         time.process_time() - cpu0,
                         (model.num_timesteps - done_before) / max(wall, 1e-9), path, recipe)
         if final is None:
@@ -745,13 +767,13 @@ def train(
 
 
 def run_card(method: str, steps: int, seed: int, hp: Hyperparameters,
-             history: list[dict[str, Any]], mean_length: float | None, wall_s: float,
+             history: list[dict[str, Any]], window: dict[str, Any], wall_s: float,
              cpu_s: float, steps_per_s: float, path: Path,
              recipe: str = "default") -> dict[str, Any]:
     """The card of a model a run has written at ``path`` after ``steps`` decisions: the method
     and task, the curriculum, the recipe and the hyperparameters, the periodic evaluations so
-    far, the mean
-    episode length (decisions) over the last 2.5 % of episodes, the run's wall time and its
+    far, the selection window (``episode_window``: the mean episode length in decisions over
+    the last ``SELECTION_WINDOW_STEPS`` steps, and those episodes), the run's wall time and its
     process's CPU time (s; the CPU time is what a pause or other work on the machine does not
     inflate), its speed (steps/s), the package versions and the zip's SHA-256."""
     return {
@@ -767,7 +789,7 @@ def run_card(method: str, steps: int, seed: int, hp: Hyperparameters,
         "hyperparameters": asdict(hp),
         "evaluations": list(history),
         "first_95_percent": next((h for h in history if h["success_rate"] >= 0.95), None),
-        "mean_episode_length_last_2.5pct": mean_length,
+        "episode_window": window,
         "wall_time_s": round(wall_s, 1),
         "cpu_time_s": round(cpu_s, 1),
         "steps_per_s": round(steps_per_s, 1),

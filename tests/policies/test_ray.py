@@ -15,7 +15,7 @@ import pytest
 from herding.humans import read_human_dir
 from server.cli import main
 from tests.policies.test_fit import CONFIG, TINY, write_humans
-from tests.policies.test_training import TINY_REPRODUCE
+from tests.policies.test_reproduce import TINY_REPRODUCE
 
 SHORT = ["--set", "trial_length_s=4", "--set", "success_hold_s=1"]
 
@@ -42,10 +42,16 @@ def test_reproduce_on_ray_gives_the_local_table(cluster: str, tmp_path: Path) ->
     on_ray = reproduce(tmp_path / "ray", ray_address=cluster,
                        progress=lambda done, total: finished.append((done, total)),
                        **TINY_REPRODUCE)
-    assert on_ray["rows"] == local["rows"]  # the table and both figures' data
-    for a, b in zip(on_ray["trained"], local["trained"], strict=True):
+    def without_cpu(methods: dict) -> dict:  # the CPU time of a run is its own
+        return {m: {k: v for k, v in row.items() if k != "cpu_s"} for m, row in methods.items()}
+
+    assert on_ray["dpmp"] == local["dpmp"]  # the table and the figure's data
+    assert without_cpu(on_ray["methods"]) == without_cpu(local["methods"])
+    for a, b in zip(on_ray["runs"], local["runs"], strict=True):
         assert a.pop("path") == str(tmp_path / "ray" / Path(b.pop("path")).relative_to(
             tmp_path / "local"))
+        for run in (a, b):
+            del run["cpu_s"], run["wall_s"]
         assert a == b
     assert finished == [(1, 4), (2, 4), (3, 4), (4, 4)]
     # every run's folder came back from the Ray workers as it was written there
@@ -55,8 +61,8 @@ def test_reproduce_on_ray_gives_the_local_table(cluster: str, tmp_path: Path) ->
                           for p in (root / run).rglob("*") if p.is_file() and "tb" not in p.parts)
         assert files(tmp_path / "ray") == files(tmp_path / "local") != []
     table = json.loads((tmp_path / "ray" / "table.json").read_text())
-    assert table["rows"] == local["rows"]
-    assert (tmp_path / "ray" / "fig3_osc.png").stat().st_size > 0
+    assert without_cpu(table["methods"]) == json.loads(json.dumps(without_cpu(local["methods"])))
+    assert (tmp_path / "ray" / "figure.png").stat().st_size > 0
 
 
 def test_crossplay_on_ray_gives_the_local_cells(cluster: str, tmp_path: Path) -> None:

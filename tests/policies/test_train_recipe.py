@@ -18,6 +18,7 @@ from policies.hybrid import card_path, make_decision_model
 from policies.train import (
     CURRICULA,
     PAPER_CURRICULA,
+    SELECTION_WINDOW_STEPS,
     Hyperparameters,
     LinearDecay,
     TaskScaled,
@@ -160,8 +161,26 @@ def test_training_trials_can_be_cut_short(tmp_path, monkeypatch):
     card = train("ts", 1500, 0, tmp_path, override(paper_hyperparameters("ts"), **TINY,
                                                    train_trial_s=0.6),
                  progress_bar=False, log=lambda _msg: None, recipe="paper")
-    assert card["mean_episode_length_last_2.5pct"] <= 2.0
+    window = card["episode_window"]
+    assert window["mean_length"] <= 2.0 and window["steps"] == SELECTION_WINDOW_STEPS
+    assert all(n <= 2 and 0 < end <= card["steps"] for end, n in window["episodes"])
     assert len(stages) == 3 and all(c.trial_length_s == 0.6 for c in stages)
+
+
+def test_the_selection_window_spans_a_resume(tmp_path, monkeypatch):
+    _short_evaluations(monkeypatch)
+    hp = override(paper_hyperparameters("ts"), **TINY, train_trial_s=0.6)
+    first = train("ts", 1024, 0, tmp_path, hp, progress_bar=False, log=lambda _msg: None,
+                  recipe="paper")
+    assert first["episode_window"]["episodes"]
+    resumed = train("ts", 2048, 0, tmp_path, hp, resume=True, progress_bar=False,
+                    log=lambda _msg: None, recipe="paper")
+    kept = resumed["episode_window"]["episodes"]
+    # The episodes the first part recorded are still in the window, then the later ones.
+    assert kept[:len(first["episode_window"]["episodes"])] == first["episode_window"]["episodes"]
+    assert kept[-1][0] > first["steps"] and kept == sorted(kept)
+    lengths = [n for _, n in kept]
+    assert resumed["episode_window"]["mean_length"] == pytest.approx(np.mean(lengths))
 
 
 def test_ts_can_train_with_a_longer_decision_period():

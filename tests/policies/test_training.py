@@ -207,25 +207,6 @@ def test_goal_seeking_demonstrator_moves_behind_its_target():
     assert a.shape == (1, 2) and np.all(np.abs(a) <= 1.0) and np.any(a != 0)
 
 
-TINY_REPRODUCE = {"seeds": 2, "steps": 200, "keep": 1, "trials": 2, "config": SHORT,
-                  "hp_overrides": {"worlds": 4, "n_steps": 8, "batch_size": 64, "n_epochs": 1,
-                                   "eval_every": 2.0, "eval_trials": 1, "clone_worlds": 0,
-                                   "checkpoint_every": 1.0}}
-"""The protocol at its smallest: ``reproduce(out, **TINY_REPRODUCE)``."""
-
-
-def test_reproduce_protocol_end_to_end(tmp_path):
-    from policies.reproduce import format_reproduce, reproduce
-
-    table = reproduce(tmp_path, workers=2, **TINY_REPRODUCE)
-    methods = [r["method"] for r in table["rows"]]
-    assert methods == ["dpmp", "ts", "ad"]
-    assert table["rows"][1]["trials"] == 2 and table["rows"][0]["trials"] == 2
-    assert (tmp_path / "table.json").exists()
-    assert (tmp_path / "fig3_completion_time.png").exists() and (tmp_path / "fig3_osc.png").exists()
-    assert "dpmp" in format_reproduce(table)
-
-
 # ---------------------------------------------------------------- checkpoint cards and ship
 def test_every_checkpoint_has_a_card_and_loads_as_a_model(tiny_models):
     out, _ = tiny_models
