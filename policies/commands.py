@@ -1,5 +1,5 @@
-"""The policies' ``herding`` subcommands: eval, compare, crossplay, train, reproduce, ship,
-fit.
+"""The policies' ``herding`` subcommands: eval, compare, crossplay, train, reproduce, tune,
+ship, fit.
 
 Each handler imports what it needs (the registry, torch and stable-baselines3 through the
 hybrid agents) when it runs, so that ``herding --help`` and the other commands stay fast.
@@ -303,6 +303,19 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------------- tune
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from policies.tune import format_tune, tune
+
+    summary = tune(args.method, Path(args.out), candidates=args.candidates, seeds=args.seeds,
+                   steps=args.steps, recipe=args.recipe,
+                   fixed=assignments(args.hp, "--hp", parse=False), seed=args.seed,
+                   log=lambda line: print(line, file=sys.stderr, flush=True))
+    print(format_tune(summary))
+    print(f"wrote {Path(args.out) / 'tune.json'}, tune.txt and curves.png", file=sys.stderr)
+    return 0
+
+
 # ---------------------------------------------------------------------------------- ship
 def _cmd_ship(args: argparse.Namespace) -> int:
     from policies.hybrid import trained_dir
@@ -524,6 +537,35 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     rp.add_argument("--out", required=True,
                     help="output folder (created if missing; an earlier run there resumes)")
     rp.set_defaults(func=_cmd_reproduce)
+
+    tu = sub.add_parser(
+        "tune", help="search a training recipe's hyperparameters (Optuna, pruned, resumable)",
+        description="Search what the paper leaves open (policies/tune.py, SPACES: learning rate, "
+        "gamma, entropy, epochs, lambda, reward scaling, training trial length, and TS's "
+        "training decision period or AD's initial action noise) on top of --recipe with "
+        "Optuna's TPE sampler. Each candidate trains --seeds runs of --steps steps (training "
+        "seeds from 100) and scores each by its final model's held-out success on 40 trials "
+        "(seeds 700000-700039); a candidate below the median of the earlier ones after a run "
+        "is stopped there. Stopped, it resumes: run the same command again. Writes "
+        "OUT/tune.json, OUT/tune.txt (best first, with the best's --hp flags) and "
+        "OUT/curves.png.",
+    )
+    tu.add_argument("method", choices=["ts", "ad", "e2e"], help="which agent")
+    tu.add_argument("--candidates", type=int, default=20,
+                    help="candidates to finish or prune (default 20; more on a later call)")
+    tu.add_argument("--seeds", type=int, default=3, help="runs per candidate (default 3)")
+    tu.add_argument("--steps", type=int, default=1_000_000,
+                    help="steps per run (default 1,000,000; the paper's budgets are 10 M and "
+                    "25 M)")
+    tu.add_argument("--recipe", default="paper",
+                    help="the recipe searched on top of (default paper: from scratch)")
+    tu.add_argument("--hp", action="append", metavar="NAME=VALUE",
+                    help="fix a hyperparameter of every run (taken out of the search; "
+                    "repeatable)")
+    tu.add_argument("--seed", type=int, default=0, help="the sampler's seed (default 0)")
+    tu.add_argument("--out", required=True,
+                    help="output folder (created if missing; a search there resumes)")
+    tu.set_defaults(func=_cmd_tune)
 
     sh = sub.add_parser(
         "ship", help="choose a model of a training run by a recorded rule and ship it",
