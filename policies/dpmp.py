@@ -95,6 +95,12 @@ class DPMPParams:
     """Coupling gain of the ω dynamics (PNAS code)."""
     omega_pref: float = 5.652
     """Preferred containment frequency ω, rad/s (≈ 0.9 Hz; PNAS code)."""
+    role_split: float = 0.0
+    """Difference between the two herders' stand-off distances, m: herder 0 aims r_min +
+    role_split/2 beyond its target (and orbits that much farther out in containment), herder 1
+    r_min − role_split/2. [inferred] Not in PNAS (0: both herders alike); a widening for
+    fitting human pairs, whose two herders keep different distances from the centre (the
+    experts' median gap 2.6–3.0 cm, the DPMP's 1.5 cm; issue 24)."""
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -103,6 +109,10 @@ class DPMPParams:
                 raise InputError(f"DPMP parameter {f.name}={v!r} must be finite")
         if self.substeps < 1:
             raise InputError(f"DPMP parameter substeps={self.substeps!r} must be >= 1")
+        if not 0 <= self.role_split < 2 * self.r_min:
+            raise InputError(f"DPMP parameter role_split={self.role_split!r} must be in "
+                             f"[0, 2 r_min) = [0, {2 * self.r_min!r}) (both stand-offs "
+                             "positive)")
         if not 0 <= self.delay_min_s <= self.delay_max_s:
             raise InputError(
                 f"DPMP delays must satisfy 0 <= delay_min_s <= delay_max_s, got "
@@ -141,7 +151,13 @@ class DPMP:
             raise InputError(f"unknown {self.name} parameter(s): {', '.join(unknown)}")
         self.params = replace(self.default_params, **params)
         self._s: dict[str, np.ndarray] = {}
-        self._kernel_params: np.ndarray | None = None
+        half = self.params.role_split / 2
+        self._herder_params = (
+            replace(self.params, r_min=self.params.r_min + half, role_split=0.0),
+            replace(self.params, r_min=self.params.r_min - half, role_split=0.0))
+        """Each herder's parameters: ``params`` with its share of the role split (with none,
+        both are ``params``, bit for bit: r_min ± 0.0 is r_min)."""
+        self._kernel_params: dict[int, np.ndarray] = {}
 
     def describe(self) -> dict[str, Any]:
         """Name, parameters and arithmetic, for recordings and summaries."""
@@ -154,7 +170,7 @@ class DPMP:
         self, state: WorldState, config: TaskConfig, herder: int, mask: np.ndarray | None = None
     ) -> None:
         """Start the oscillator at the herder's actual position, at rest, with a new delay."""
-        p = self.params
+        p = self._herder_params[herder]
         b = state.batch
         if mask is None or self._s.get("r", np.empty(0)).shape[0] != b:
             mask = np.ones(b, dtype=bool)
@@ -179,10 +195,10 @@ class DPMP:
 
     # ------------------------------------------------------------------ the dynamics
     def _accelerations(
-        self, s: dict[str, np.ndarray], env: dict[str, np.ndarray]
+        self, s: dict[str, np.ndarray], env: dict[str, np.ndarray], p: DPMPParams
     ) -> tuple[np.ndarray | float, ...]:
-        """(r̈, θ̈, ḃ_θ, ω̇) of the simplified model: S&R only, b_θ and ω constant."""
-        p = self.params
+        """(r̈, θ̈, ḃ_θ, ω̇) of the simplified model with the herder's parameters ``p``: S&R
+        only, b_θ and ω constant."""
         thd = s["thd"]
         rdd = -p.b_r * s["rd"] - p.eps_r * (s["r"] - env["r_t"] - p.r_min) + env["xi_r"]
         thdd = (
@@ -209,7 +225,7 @@ class DPMP:
 
     def act(self, state: WorldState, config: TaskConfig, herder: int) -> np.ndarray:
         """Integrate one frame and command the herder towards its intended position."""
-        p = self.params
+        p = self._herder_params[herder]
         s = self._s
         full = self._kernel(state)
         if full is not None:
@@ -247,7 +263,7 @@ class DPMP:
         # Explicit Euler (positions with the old velocities), ``substeps`` per frame.
         h = config.dt / p.substeps
         for _ in range(p.substeps):
-            rdd, thdd, bd, omd = self._accelerations(s, env)
+            rdd, thdd, bd, omd = self._accelerations(s, env, p)
             s["r"] = s["r"] + h * s["rd"]
             s["th"] = s["th"] + h * s["thd"]
             s["rd"] = s["rd"] + h * rdd
@@ -271,10 +287,10 @@ class DPMP:
         """``act`` by the compiled kernels: the simplified model (full=False) or the full one
         (full=True, its θ̇³ one numpy ``**`` per substep under cube='power'). The per-world
         memory is updated in place."""
-        p = self.params
-        vec = self._kernel_params
+        p = self._herder_params[herder]
+        vec = self._kernel_params.get(herder)
         if vec is None:
-            vec = self._kernel_params = _kernel_vector(p)
+            vec = self._kernel_params[herder] = _kernel_vector(p)
         k = np.ascontiguousarray(self.select(state, config, herder, p.lookahead_s), np.int64)
         ensure()
         s = self._s
@@ -361,9 +377,8 @@ class DPMPCOC(DPMP):
         return {**super().describe(), "cube": self.cube}
 
     def _accelerations(
-        self, s: dict[str, np.ndarray], env: dict[str, np.ndarray]
+        self, s: dict[str, np.ndarray], env: dict[str, np.ndarray], p: DPMPParams
     ) -> tuple[np.ndarray, ...]:
-        p = self.params
         sr = env["r_t"] >= p.r_c  # H = 1
         r_goal = np.where(sr, env["r_t"] + p.r_min, p.r_c + p.r_min)
         rdd = -p.b_r * s["rd"] - p.eps_r * (s["r"] - r_goal) + env["xi_r"]

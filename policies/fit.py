@@ -72,8 +72,8 @@ from policies.dpmp import DPMPCOC, DPMPParams
 from policies.fitted import model_document, read_model, write_model
 from policies.sweep import add_ray_option, connect, map_jobs
 
-__all__ = ["LOSSES", "PARAMETERS", "SPACES", "WIDE", "FitSettings", "Param", "add_arguments",
-           "fit", "leave_pair_out", "loss_terms", "run", "score"]
+__all__ = ["LOSSES", "PARAMETERS", "ROLES", "SPACES", "WIDE", "FitSettings", "Param",
+           "add_arguments", "fit", "leave_pair_out", "loss_terms", "run", "score"]
 
 
 @dataclass(frozen=True)
@@ -175,10 +175,17 @@ WIDE: tuple[Param, ...] = tuple(
 """The ``wide`` space: every parameter of ``PARAMETERS``, the ranges widened where the data
 ask (where the shipped fit ended at an edge, or the experts lie beyond what a range allows;
 each reason says which), and the two COC parameters the shipped fit leaves at PNAS's values,
-b_θ's initial value and κ_r. The DPMP has no role split (both herders share one parameter
-set), so none is fitted."""
+b_θ's initial value and κ_r. Both herders share one parameter set (``roles`` adds a split)."""
 
-SPACES: dict[str, tuple[Param, ...]] = {"shipped": PARAMETERS, "wide": WIDE}
+ROLES: tuple[Param, ...] = (*WIDE, Param(
+    "role_split", 0.0, 0.05,
+    "difference of the two herders' stand-off distances (r_min ± half of it), m: 0 (PNAS: both "
+    "alike) to 5 cm; the experts' two herders keep a median 2.6–3.0 cm apart in their "
+    "distances from the centre, the DPMP's 1.5 cm (below 2 × the lowest r_min, 0.06)"))
+"""The ``roles`` space: ``WIDE`` and the role split between the two herders
+(``policies.dpmp.DPMPParams.role_split``)."""
+
+SPACES: dict[str, tuple[Param, ...]] = {"shipped": PARAMETERS, "wide": WIDE, "roles": ROLES}
 """The parameter spaces ``herding fit --space`` chooses from."""
 
 LOSSES = ("measures", "measures+features", "measures+c2st")
@@ -931,9 +938,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         f"optimiser and the trials (default {d.seed})")
     parser.add_argument("--space", default=d.space, choices=list(SPACES),
                         help="the parameters fitted and their ranges: shipped (those of "
-                        "trained/human-fit.json) or wide (ranges widened where the data ask, "
-                        f"and b_theta, kappa_r; each reason in policies/fit.py) (default "
-                        f"{d.space})")
+                        "trained/human-fit.json), wide (ranges widened where the data ask, "
+                        "and b_theta, kappa_r) or roles (wide and a role split between the two "
+                        f"herders); each reason in policies/fit.py (default {d.space})")
     parser.add_argument("--loss", default=d.loss, choices=list(LOSSES),
                         help="what is minimised: measures (the 7 measures over the novice "
                         "yardstick), measures+features (and the 27 trial features' distances, "

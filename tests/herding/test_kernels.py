@@ -75,6 +75,7 @@ def test_physics_step_is_the_numpy_step_bit_for_bit(cfg):
     ("paper", ("dpmp", "dpmp-coc"), {"arithmetic": "portable"}),
     ("lab-2020", ("dpmp-coc", "dpmp-coc"), {"arithmetic": "portable", "lookahead_s": 1.0}),
     ("paper", ("ts", "human-fit"), {"arithmetic": "portable"}),
+    ("paper", ("dpmp-coc", "dpmp-coc"), {"role_split": 0.03}),
 ])
 def test_dpmp_trials_are_the_numpy_trials_bit_for_bit(task, pair, params):
     cfg = preset(task, trial_length_s=12.0)
@@ -89,8 +90,8 @@ def test_a_selector_of_its_own_and_a_subclass_work_under_either_kernel():
     cfg = preset("paper", trial_length_s=4.0)
 
     class Odd(DPMP):
-        def _accelerations(self, s, env):
-            rdd, thdd, bd, omd = super()._accelerations(s, env)
+        def _accelerations(self, s, env, p):
+            rdd, thdd, bd, omd = super()._accelerations(s, env, p)
             return rdd, 0.5 * thdd, bd, omd
 
     def pair():

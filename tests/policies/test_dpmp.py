@@ -112,3 +112,23 @@ def test_dpmp_survives_non_finite_observations():
     c._s["thd"][:] = np.nan  # a corrupted oscillator restarts at rest
     cmd = c.act(s, cfg, 0)
     assert np.all(np.isfinite(cmd))
+
+
+def test_a_role_split_gives_the_two_herders_their_own_containment_radius():
+    from herding.measures.containment import inside
+
+    cfg = preset("paper", trial_length_s=40.0, end_on_success=False)
+    seeds = np.arange(900, 912)
+    radii = {}
+    for split in (0.0, 0.03):
+        r = run(cfg, seeds, [DPMPCOC(role_split=split), DPMPCOC(role_split=split)])
+        held = np.all(inside(r.target_pos, cfg), -1)  # (F, B): every target in
+        dist = np.hypot(r.herder_pos[..., 0] - cfg.region_x, r.herder_pos[..., 1] - cfg.region_y)
+        radii[split] = [float(np.median(dist[..., h][held])) for h in (0, 1)]
+    # alike without a split; herder 0 out and herder 1 in with one, about as split
+    assert abs(radii[0.0][0] - radii[0.0][1]) < 0.005
+    gap = radii[0.03][0] - radii[0.03][1]
+    assert 0.015 < gap < 0.045, radii
+    with pytest.raises(ValueError, match="role_split"):
+        DPMPCOC(role_split=0.2)  # herder 1's stand-off would be negative
+    assert DPMPCOC(role_split=0.0)._herder_params[0] == DPMPCOC()._herder_params[1]

@@ -87,6 +87,19 @@ def test_the_wide_space_holds_the_shipped_one_and_b_theta_kappa_r():
     assert to_params(to_unit(published, WIDE), WIDE) == pytest.approx(published)
 
 
+def test_the_roles_space_adds_the_role_split_and_every_corner_is_a_model():
+    from policies.fit import ROLES
+
+    assert SPACES["roles"] is ROLES and ROLES[:len(WIDE)] == WIDE
+    split = ROLES[-1]
+    assert split.name == "role_split" and split.lo == 0.0 and len(split.reason) > 30
+    assert start_params(space=ROLES)["role_split"] == 0.0  # PNAS: both herders alike
+    r_min = next(p for p in WIDE if p.name == "r_min")
+    assert split.hi < 2 * r_min.lo  # the closer herder's stand-off stays positive
+    for corner in (0.0, 1.0):
+        DPMPCOC(**to_params([corner] * len(ROLES), ROLES))
+
+
 def test_start_from_a_fitted_model(tmp_path: Path):
     from policies.fitted import model_document, write_model
 
