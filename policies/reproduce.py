@@ -110,11 +110,21 @@ def _record(job: _Job, card: dict[str, Any], path: Path) -> dict[str, Any]:
             "final_check_success": final.get("success_rate")}
 
 
+def _finished(folder: Path, method: str, steps: int) -> dict[str, Any] | None:
+    """The final card of the run in ``folder`` if it has trained ``steps`` steps, else None."""
+    from policies.hybrid import card_path
+
+    final = card_path(folder / f"{method}.zip")
+    if not final.exists():
+        return None
+    card: dict[str, Any] = json.loads(final.read_text())
+    return card if card.get("steps", 0) >= steps and "final_evaluation" in card else None
+
+
 def _train_one(job: _Job) -> dict[str, Any]:
     """Train one run of the protocol into its folder, resuming from its newest checkpoint if it
     has one, or take the run as it is if its final model has the steps; returns ``_record``
     (with "files": {path relative to the folder: bytes} when trained in a temporary folder)."""
-    from policies.hybrid import card_path
     from policies.train import override, recipe_hyperparameters, train
 
     if job.folder is None:
@@ -125,12 +135,11 @@ def _train_one(job: _Job) -> dict[str, Any]:
         return result
     folder = Path(job.folder)
     final = folder / f"{job.method}.zip"
-    if card_path(final).exists():
-        card = json.loads(card_path(final).read_text())
-        if card.get("steps", 0) >= job.steps and "final_evaluation" in card:
-            print(f"[{job.method} seed {job.seed}] trained before: {card['steps']:,} steps",
-                  flush=True)
-            return _record(job, card, final)
+    done = _finished(folder, job.method, job.steps)
+    if done is not None:
+        print(f"[{job.method} seed {job.seed}] trained before: {done['steps']:,} steps",
+              flush=True)
+        return _record(job, done, final)
     hp = override(recipe_hyperparameters(job.recipe, job.method),
                   **{"torch_threads": 1, **job.changes})
     resume = any((folder / "checkpoints").glob(f"{job.method}_*_steps.zip"))
@@ -230,19 +239,26 @@ def reproduce(out: Path, protocol: str = "quick", seeds: int | dict[str, int] | 
     _check_plan(out, {"protocol": plan.name, "recipe": plan.recipe, "steps": plan.steps,
                       "runs": plan.runs, "hp_overrides": hp_overrides,
                       "config": cfg.to_dict()})
-    runs = [(m, s) for m, n in plan.runs.items() for s in range(n)]
-    jobs = [_Job(m, s, plan.steps[m],
-                 None if ray_address is not None else str(out / f"{m}_seed{s}"),
-                 plan.recipe, hp_overrides, cfg) for m, s in runs]
-    trained: list[dict[str, Any]] = [{} for _ in runs]
-    for done, (i, result) in enumerate(as_finished(_train_one, jobs, ray_address, workers), 1):
-        method, seed = runs[i]
+    jobs = [_Job(m, s, plan.steps[m], str(out / f"{m}_seed{s}"), plan.recipe, hp_overrides,
+                 cfg) for m, n in plan.runs.items() for s in range(n)]
+    trained: list[dict[str, Any]] = []
+    todo: list[_Job] = []
+    for job in jobs:  # a finished run is taken as it is, here or on a cluster
+        card = _finished(Path(str(job.folder)), job.method, job.steps)
+        if card is None:
+            todo.append(job if ray_address is None else replace(job, folder=None))
+        else:
+            trained.append(_record(job, card, Path(str(job.folder)) / f"{job.method}.zip"))
+    if progress and trained:
+        progress(len(trained), len(jobs))
+    for i, result in as_finished(_train_one, todo, ray_address, workers):
+        folder = out / f"{todo[i].method}_seed{todo[i].seed}"
         for name, data in result.pop("files", {}).items():
-            atomic_write(out / f"{method}_seed{seed}" / name, data)
-        result["path"] = str(out / f"{method}_seed{seed}" / f"{method}.zip")
-        trained[i] = result
+            atomic_write(folder / name, data)
+        result["path"] = str(folder / f"{todo[i].method}.zip")
+        trained.append(result)
         if progress:
-            progress(done, len(jobs))
+            progress(len(trained), len(jobs))
     return _compare(out, plan, deviations, trained, cfg, beside)
 
 

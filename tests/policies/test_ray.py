@@ -63,6 +63,11 @@ def test_reproduce_on_ray_gives_the_local_table(cluster: str, tmp_path: Path) ->
     table = json.loads((tmp_path / "ray" / "table.json").read_text())
     assert without_cpu(table["methods"]) == json.loads(json.dumps(without_cpu(local["methods"])))
     assert (tmp_path / "ray" / "figure.png").stat().st_size > 0
+    # run again, it finds every run finished and sends nothing to the cluster
+    again: list[tuple[int, int]] = []
+    rerun = reproduce(tmp_path / "ray", ray_address=cluster,
+                      progress=lambda done, total: again.append((done, total)), **TINY_REPRODUCE)
+    assert again == [(4, 4)] and rerun["methods"] == on_ray["methods"]
 
 
 def test_crossplay_on_ray_gives_the_local_cells(cluster: str, tmp_path: Path) -> None:
