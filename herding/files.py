@@ -4,19 +4,25 @@
 (``atomic_write(path, lambda tmp: model.save(tmp))``), to a temporary file in the same folder,
 flushes it to disk (fsync), renames it over ``path`` (``os.replace``, atomic on POSIX and
 Windows within one file system) and syncs the folder, so the rename survives a power cut too.
+
+``held_alone(folder)`` keeps a second process out of a folder that a long, resumable command
+(``herding tune``, ``herding reproduce``) is writing.
 """
 
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import json
 import os
 import secrets
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_write", "atomic_write_json", "fsync_folder"]
+from herding.errors import InputError
+
+__all__ = ["atomic_write", "atomic_write_json", "fsync_folder", "held_alone"]
 
 
 def _fsync_file(path: Path) -> None:
@@ -66,3 +72,25 @@ def atomic_write(path: str | Path, data: str | bytes | Callable[[Path], Any],
 def atomic_write_json(path: str | Path, data: Any, indent: int = 2) -> Path:
     """``data`` as indented JSON with a final newline, written atomically; returns the path."""
     return atomic_write(path, json.dumps(data, indent=indent) + "\n")
+
+
+@contextlib.contextmanager
+def held_alone(folder: Path, what: str) -> Iterator[None]:
+    """Hold ``folder`` for this process for the block: an exclusive ``flock`` on
+    ``folder/.lock`` (which then says ``what`` runs there, e.g. "a search", and this process's
+    id), released when the block ends or the process dies. If another process holds it, raise
+    ``InputError`` at once, naming what runs there, rather than letting two write the same
+    files."""
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / ".lock", "a+") as guard:
+        try:
+            fcntl.flock(guard, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            guard.seek(0)
+            holder = guard.read().strip() or "another process"
+            raise InputError(f"{folder} is in use by {holder}; wait for it to end, or stop "
+                             "it, and run the command again") from None
+        guard.truncate(0)
+        guard.write(f"{what} (process {os.getpid()})\n")
+        guard.flush()
+        yield

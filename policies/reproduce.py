@@ -39,7 +39,7 @@ import numpy as np
 
 from herding.config import TaskConfig, preset
 from herding.errors import InputError
-from herding.files import atomic_write, atomic_write_json
+from herding.files import atomic_write, atomic_write_json, held_alone
 
 if TYPE_CHECKING:  # the command line reads PROTOCOLS without loading the evaluation
     from policies.evaluate import PairResult
@@ -235,31 +235,31 @@ def reproduce(out: Path, protocol: str = "quick", seeds: int | dict[str, int] | 
     if ray_address is not None:
         connect(ray_address)  # an unreachable cluster is an error before anything is written
     cfg = config or preset("paper")
-    out.mkdir(parents=True, exist_ok=True)
-    _check_plan(out, {"protocol": plan.name, "recipe": plan.recipe, "steps": plan.steps,
-                      "runs": plan.runs, "hp_overrides": hp_overrides,
-                      "config": cfg.to_dict()})
-    jobs = [_Job(m, s, plan.steps[m], str(out / f"{m}_seed{s}"), plan.recipe, hp_overrides,
-                 cfg) for m, n in plan.runs.items() for s in range(n)]
-    trained: list[dict[str, Any]] = []
-    todo: list[_Job] = []
-    for job in jobs:  # a finished run is taken as it is, here or on a cluster
-        card = _finished(Path(str(job.folder)), job.method, job.steps)
-        if card is None:
-            todo.append(job if ray_address is None else replace(job, folder=None))
-        else:
-            trained.append(_record(job, card, Path(str(job.folder)) / f"{job.method}.zip"))
-    if progress and trained:
-        progress(len(trained), len(jobs))
-    for i, result in as_finished(_train_one, todo, ray_address, workers):
-        folder = out / f"{todo[i].method}_seed{todo[i].seed}"
-        for name, data in result.pop("files", {}).items():
-            atomic_write(folder / name, data)
-        result["path"] = str(folder / f"{todo[i].method}.zip")
-        trained.append(result)
-        if progress:
+    with held_alone(out, "a protocol"):  # one process at a time in out
+        _check_plan(out, {"protocol": plan.name, "recipe": plan.recipe, "steps": plan.steps,
+                          "runs": plan.runs, "hp_overrides": hp_overrides,
+                          "config": cfg.to_dict()})
+        jobs = [_Job(m, s, plan.steps[m], str(out / f"{m}_seed{s}"), plan.recipe, hp_overrides,
+                     cfg) for m, n in plan.runs.items() for s in range(n)]
+        trained: list[dict[str, Any]] = []
+        todo: list[_Job] = []
+        for job in jobs:  # a finished run is taken as it is, here or on a cluster
+            card = _finished(Path(str(job.folder)), job.method, job.steps)
+            if card is None:
+                todo.append(job if ray_address is None else replace(job, folder=None))
+            else:
+                trained.append(_record(job, card, Path(str(job.folder)) / f"{job.method}.zip"))
+        if progress and trained:
             progress(len(trained), len(jobs))
-    return _compare(out, plan, deviations, trained, cfg, beside)
+        for i, result in as_finished(_train_one, todo, ray_address, workers):
+            folder = out / f"{todo[i].method}_seed{todo[i].seed}"
+            for name, data in result.pop("files", {}).items():
+                atomic_write(folder / name, data)
+            result["path"] = str(folder / f"{todo[i].method}.zip")
+            trained.append(result)
+            if progress:
+                progress(len(trained), len(jobs))
+        return _compare(out, plan, deviations, trained, cfg, beside)
 
 
 def _compare(out: Path, plan: Protocol, deviations: list[str], trained: list[dict[str, Any]],

@@ -8,7 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from herding.files import atomic_write, atomic_write_json
+from herding.errors import InputError
+from herding.files import atomic_write, atomic_write_json, held_alone
 
 
 def test_text_bytes_and_json_are_written_whole(tmp_path: Path) -> None:
@@ -60,3 +61,24 @@ def test_a_callback_that_writes_nothing_is_an_error(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError):
         atomic_write(tmp_path / "none.txt", lambda tmp: None)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_held_folder_is_refused_to_a_second_process_and_free_again_after(
+        tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    child = ("import sys; from pathlib import Path; from herding.files import held_alone\n"
+             "with held_alone(Path(sys.argv[1]), 'a test'):\n"
+             "    print('holding', flush=True); sys.stdin.read()\n")
+    proc = subprocess.Popen([sys.executable, "-c", child, str(tmp_path)], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline() == "holding\n"  # the child holds the folder now
+        with pytest.raises(InputError, match=rf"in use by a test \(process {proc.pid}\); wait"):
+            with held_alone(tmp_path, "a search"):
+                pass
+    finally:
+        proc.communicate("")  # the child lets go and ends
+    with held_alone(tmp_path, "a search"):  # free again
+        assert (tmp_path / ".lock").read_text() == f"a search (process {os.getpid()})\n"
