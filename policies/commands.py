@@ -479,12 +479,14 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     tr.add_argument("--envs", type=int,
                     help="parallel worlds, 2 rows each (default: the recipe's, 128 or for the "
                     "paper recipe 80; the same as --hp worlds=N)")
-    tr.add_argument("--recipe", choices=["default", "paper"], default="default",
+    tr.add_argument("--recipe", default="default",
                     help="the hyperparameters to start from (--hp changes them): default (the "
-                    "project's tuned settings, with the cloning warm start) or paper (the "
+                    "project's tuned settings, with the cloning warm start), paper (the "
                     "paper's training as it states it: from scratch, the curricula as §4.2 "
                     "writes them, PPO with Unity ML-Agents' defaults; "
-                    "policies.train.paper_hyperparameters). A --resume names the run's recipe")
+                    "policies.train.paper_hyperparameters) or scratch (the paper's with what "
+                    "the search of TS from scratch found; AD and e2e: the paper's; "
+                    "policies.train.scratch_hyperparameters). A --resume names the run's recipe")
     tr.add_argument("--hp", action="append", metavar="NAME=VALUE",
                     help="override a hyperparameter (a field of policies.train.Hyperparameters, "
                     "read as its declared type), e.g. --hp learning_rate=1e-3 (repeatable)")
@@ -503,7 +505,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "length over their last 0.25 M steps, play --trials trials of each on fresh seeds (from "
         "2000) and --dpmp-trials DPMP trials on the same seeds; print the table and write "
         "OUT/table.json, OUT/table.txt and OUT/figure.png (every run's learning curve, Fig. 3). "
-        "The paper's protocol takes about 19 CPU-hours. "
+        "The paper's protocol takes 13-18 CPU-hours by the runs so far. "
         + " ".join(f"'{p.name}': {p.description}." for p in PROTOCOLS.values()) + " Stopped, "
         "it resumes: run the same command again; every change from the "
         "protocol is listed in the table as a deviation.",

@@ -9,9 +9,10 @@ evaluations, wall time, package versions).
 ``policies.ship`` then chooses which of them to ship.
 
 Recipes (``RECIPES``, ``herding train --recipe NAME``) are named starting points for the
-hyperparameters: 'default' (the project's tuned settings, with the cloning warm start) and
+hyperparameters: 'default' (the project's tuned settings, with the cloning warm start),
 'paper' (``paper_hyperparameters``: from scratch, the curricula as §4.2 writes them, and PPO as
-Unity ML-Agents runs it by default). ``--hp`` overrides apply on top of either.
+Unity ML-Agents runs it by default) and 'scratch' (``scratch_hyperparameters``: the paper's
+with what the search of TS from scratch found). ``--hp`` overrides apply on top of any.
 
 Seeds: training trials use seeds ≥ 10⁹ (``TRAINING_SEED_BASE``); the periodic evaluation uses
 ``EVAL_SEEDS`` (from 500 000) and the card's final evaluation seeds 1000–1059, so no evaluation
@@ -61,6 +62,7 @@ __all__ = [
     "default_hyperparameters",
     "paper_hyperparameters",
     "recipe_hyperparameters",
+    "scratch_hyperparameters",
     "train",
     "training_config",
 ]
@@ -231,14 +233,34 @@ def paper_hyperparameters(method: str) -> Hyperparameters:
         value_clip=1, curriculum="paper", obs_scale="task")
 
 
+SEARCHED_TS: dict[str, Any] = {
+    "learning_rate": 0.0006466422717414558, "gamma": 0.9679429898053798,
+    "ent_coef": 0.004234871839273794, "n_epochs": 7, "gae_lambda": 0.8804944118743919,
+    "normalize_reward": 0, "train_trial_s": 20.0, "train_period": 75}
+"""What the search of TS from scratch found (``herding tune ts``, candidate 0 of
+``benchmarks/results/tune_ts.txt``: 3 runs × 1 M steps, mean held-out success 35.8 %), the
+values as drawn."""
+
+
+def scratch_hyperparameters(method: str) -> Hyperparameters:
+    """From scratch as the project trains it where the paper's recipe does not learn: the
+    paper recipe (``paper_hyperparameters``) with, for TS, what the search found
+    (``SEARCHED_TS``: among them a choice every 75 frames in training and training trials cut
+    at 20 s, both training-only variants the paper does not describe; play stays at 15 frames
+    and the task's 90 s). AD and e2e have not been searched: theirs is the paper recipe."""
+    hp = paper_hyperparameters(method)
+    return replace(hp, **SEARCHED_TS) if method == "ts" else hp
+
+
 RECIPES: dict[str, Callable[[str], Hyperparameters]] = {
-    "default": default_hyperparameters, "paper": paper_hyperparameters}
+    "default": default_hyperparameters, "paper": paper_hyperparameters,
+    "scratch": scratch_hyperparameters}
 """Named starting points for a run's hyperparameters (``herding train --recipe NAME``);
 ``--hp`` overrides apply on top."""
 
 
 def recipe_hyperparameters(recipe: str, method: str) -> Hyperparameters:
-    """The hyperparameters of ``recipe`` ('default' or 'paper') for ``method``."""
+    """The hyperparameters of ``recipe`` ('default', 'paper' or 'scratch') for ``method``."""
     try:
         make = RECIPES[recipe]
     except KeyError:

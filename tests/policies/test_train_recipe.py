@@ -245,3 +245,17 @@ def test_train_recipe_paper_through_the_command_line(tmp_path, monkeypatch, caps
         ckpt = PPO.load(path, device="cpu")
         assert abs(ckpt._current_progress_remaining - (1 - n / 2000)) <= 128 / 2000 + 1e-9
         assert beta(1 - n / 2000) <= ckpt.ent_coef <= beta(1 - (n - 128) / 2000) + 1e-12
+
+
+def test_the_scratch_recipe_is_the_paper_s_with_what_the_search_found(capsys):
+    from dataclasses import replace as changed
+
+    from policies.train import SEARCHED_TS, scratch_hyperparameters
+
+    assert scratch_hyperparameters("ts") == changed(paper_hyperparameters("ts"), **SEARCHED_TS)
+    assert scratch_hyperparameters("ts").clone_worlds == 0  # from scratch
+    for method in ("ad", "e2e"):  # not searched: the paper's
+        assert recipe_hyperparameters("scratch", method) == paper_hyperparameters(method)
+    assert main(["train", "ts", "--recipe", "mine", "--out", "/nonexistent/x"]) == 2
+    assert "unknown recipe 'mine'; choose one of default, paper, scratch" in \
+        capsys.readouterr().err
