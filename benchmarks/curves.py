@@ -77,17 +77,19 @@ def main() -> int:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    fig, ax = plt.subplots(figsize=(8, 4.8))
-    for r in records:
+    fig, ax = plt.subplots(figsize=(9, 5))
+    colours = plt.get_cmap("tab20")
+    for i, r in enumerate(records):
         if r["curve"]:
             x, y = zip(*r["curve"], strict=True)
-            ax.plot(np.array(x) / 1e6, 100 * np.array(y), lw=1.4, label=r["label"])
+            ax.plot(np.array(x) / 1e6, 100 * np.array(y), lw=1.4, color=colours(i % 20),
+                    linestyle=("-", "--", ":")[i // 20 % 3], label=r["label"])
         best = max((s for _, s in r["curve"]), default=0.0)
         cpu = "—" if r["cpu_s"] is None else f"{r['cpu_s']:.0f}"
         print(f"{r['label']:<28} {r['steps']:>11,} steps  best {100 * best:5.1f}%  "
               f"CPU {cpu:>6} s  {r['changes']}")
     ax.set(xlabel="steps (M)", ylabel="held-out success (%)", ylim=(-3, 103), title=args.title)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
     fig.tight_layout()
     atomic_write(out.with_suffix(".png"), partial(fig.savefig, dpi=110))
     plt.close(fig)
