@@ -220,7 +220,7 @@ def reproduce(out: Path, protocol: str = "quick", seeds: int | dict[str, int] | 
     names or model zips) shown beside the protocol's, each playing the DPMP's seeds, labelled
     with how they were trained. progress(done, total): after each training run (runs)."""
     from policies.registry import make
-    from policies.sweep import as_finished, connect
+    from policies.sweep import connect
     from policies.train import override, recipe_hyperparameters
 
     if protocol not in PROTOCOLS:
@@ -236,30 +236,41 @@ def reproduce(out: Path, protocol: str = "quick", seeds: int | dict[str, int] | 
         connect(ray_address)  # an unreachable cluster is an error before anything is written
     cfg = config or preset("paper")
     with held_alone(out, "a protocol"):  # one process at a time in out
-        _check_plan(out, {"protocol": plan.name, "recipe": plan.recipe, "steps": plan.steps,
-                          "runs": plan.runs, "hp_overrides": hp_overrides,
-                          "config": cfg.to_dict()})
-        jobs = [_Job(m, s, plan.steps[m], str(out / f"{m}_seed{s}"), plan.recipe, hp_overrides,
-                     cfg) for m, n in plan.runs.items() for s in range(n)]
-        trained: list[dict[str, Any]] = []
-        todo: list[_Job] = []
-        for job in jobs:  # a finished run is taken as it is, here or on a cluster
-            card = _finished(Path(str(job.folder)), job.method, job.steps)
-            if card is None:
-                todo.append(job if ray_address is None else replace(job, folder=None))
-            else:
-                trained.append(_record(job, card, Path(str(job.folder)) / f"{job.method}.zip"))
-        if progress and trained:
+        return _run_protocol(out, plan, deviations, hp_overrides, cfg, ray_address, workers,
+                             beside, progress)
+
+
+def _run_protocol(out: Path, plan: Protocol, deviations: list[str], hp_overrides: dict[str, Any],
+                  cfg: TaskConfig, ray_address: str | None, workers: int | None,
+                  beside: Sequence[str],
+                  progress: Callable[[int, int], None] | None) -> dict[str, Any]:
+    """``reproduce``'s runs and comparison, once it holds ``out``."""
+    from policies.sweep import as_finished
+
+    _check_plan(out, {"protocol": plan.name, "recipe": plan.recipe, "steps": plan.steps,
+                      "runs": plan.runs, "hp_overrides": hp_overrides,
+                      "config": cfg.to_dict()})
+    jobs = [_Job(m, s, plan.steps[m], str(out / f"{m}_seed{s}"), plan.recipe, hp_overrides,
+                 cfg) for m, n in plan.runs.items() for s in range(n)]
+    trained: list[dict[str, Any]] = []
+    todo: list[_Job] = []
+    for job in jobs:  # a finished run is taken as it is, here or on a cluster
+        card = _finished(Path(str(job.folder)), job.method, job.steps)
+        if card is None:
+            todo.append(job if ray_address is None else replace(job, folder=None))
+        else:
+            trained.append(_record(job, card, Path(str(job.folder)) / f"{job.method}.zip"))
+    if progress and trained:
+        progress(len(trained), len(jobs))
+    for i, result in as_finished(_train_one, todo, ray_address, workers):
+        folder = out / f"{todo[i].method}_seed{todo[i].seed}"
+        for name, data in result.pop("files", {}).items():
+            atomic_write(folder / name, data)
+        result["path"] = str(folder / f"{todo[i].method}.zip")
+        trained.append(result)
+        if progress:
             progress(len(trained), len(jobs))
-        for i, result in as_finished(_train_one, todo, ray_address, workers):
-            folder = out / f"{todo[i].method}_seed{todo[i].seed}"
-            for name, data in result.pop("files", {}).items():
-                atomic_write(folder / name, data)
-            result["path"] = str(folder / f"{todo[i].method}.zip")
-            trained.append(result)
-            if progress:
-                progress(len(trained), len(jobs))
-        return _compare(out, plan, deviations, trained, cfg, beside)
+    return _compare(out, plan, deviations, trained, cfg, beside)
 
 
 def _compare(out: Path, plan: Protocol, deviations: list[str], trained: list[dict[str, Any]],

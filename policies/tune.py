@@ -130,11 +130,6 @@ def tune(method: str, out: Path, candidates: int = 20, seeds: int = 3,
 
     seeds: runs per candidate; steps: each run's steps (decisions summed over rows); seed: the
     sampler's. log: one line per event (default: stderr)."""
-    import optuna
-    from optuna.storages import JournalStorage
-    from optuna.storages.journal import JournalFileBackend
-    from optuna.trial import TrialState
-
     from policies.train import override, recipe_hyperparameters
 
     if method not in SPACES:
@@ -146,59 +141,71 @@ def tune(method: str, out: Path, candidates: int = 20, seeds: int = 3,
     space = [d for d in SPACES[method] if d.name not in fixed]
     say: Callable[[str], None] = log or (lambda msg: print(msg, flush=True))
     with held_alone(out, "a search"):  # one process at a time in out
-        setup = {"method": method, "recipe": recipe, "fixed": fixed, "seeds": seeds,
-                 "steps": steps, "seed": seed, "space": [d.name for d in space]}
-        setup = json.loads(json.dumps(setup))
-        setup_path = out / "setup.json"
-        if setup_path.exists() and json.loads(setup_path.read_text()) != setup:
-            raise InputError(f"{out} holds a search with other settings (see {setup_path}): use a "
-                             "new --out, or the same settings")
-        atomic_write_json(setup_path, setup)
-        optuna.logging.set_verbosity(optuna.logging.WARNING)
-        storage = JournalStorage(JournalFileBackend(str(out / "study.journal")))
-        study = optuna.create_study(
-            study_name="tune", direction="maximize", load_if_exists=True, storage=storage,
-            sampler=optuna.samplers.TPESampler(seed=seed),
-            pruner=optuna.pruners.MedianPruner(n_startup_trials=PRUNE_AFTER, n_warmup_steps=0))
-        for stale in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
-            # stopped while it ran: fail it, and try the same parameters again (its runs resume)
-            storage.set_trial_state_values(storage.get_trial_id_from_study_id_trial_number(
-                storage.get_study_id_from_name("tune"), stale.number), TrialState.FAIL)
-            study.enqueue_trial(stale.params)
-            say(f"candidate {stale.number} was stopped while it ran: tried again")
+        return _search(method, out, candidates, seeds, steps, recipe, fixed, seed, space, say)
 
-        def objective(trial: Any) -> float:
-            params = {d.name: d.suggest(trial) for d in space}
-            folder = out / _folder_name(params)
-            trial.set_user_attr("folder", folder.name)
-            scores: list[float] = []
-            for k in range(seeds):
-                run_seed = TUNE_SEED_START + k
 
-                def run_log(msg: str, prefix: str = f"[candidate {trial.number} run {k}] ") -> None:
-                    say(prefix + msg)
+def _search(method: str, out: Path, candidates: int, seeds: int, steps: int, recipe: str,
+            fixed: dict[str, Any], seed: int, space: list[Dimension],
+            say: Callable[[str], None]) -> dict[str, Any]:
+    """``tune``'s search, once it holds ``out``."""
+    import optuna
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend
+    from optuna.trial import TrialState
 
-                card = _run(method, steps, run_seed, folder / f"seed{run_seed}", recipe,
-                            {**fixed, **params}, run_log)
-                scores.append(float(card["final_evaluation"]["success_rate"]))
-                trial.report(float(np.mean(scores)), k)
-                say(f"candidate {trial.number}: run {k} success {100 * scores[-1]:.0f}% "
-                    f"({params})")
-                if k + 1 < seeds and trial.should_prune():
-                    raise optuna.TrialPruned()
-            return float(np.mean(scores))
+    setup = {"method": method, "recipe": recipe, "fixed": fixed, "seeds": seeds,
+             "steps": steps, "seed": seed, "space": [d.name for d in space]}
+    setup = json.loads(json.dumps(setup))
+    setup_path = out / "setup.json"
+    if setup_path.exists() and json.loads(setup_path.read_text()) != setup:
+        raise InputError(f"{out} holds a search with other settings (see {setup_path}): use a "
+                         "new --out, or the same settings")
+    atomic_write_json(setup_path, setup)
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    storage = JournalStorage(JournalFileBackend(str(out / "study.journal")))
+    study = optuna.create_study(
+        study_name="tune", direction="maximize", load_if_exists=True, storage=storage,
+        sampler=optuna.samplers.TPESampler(seed=seed),
+        pruner=optuna.pruners.MedianPruner(n_startup_trials=PRUNE_AFTER, n_warmup_steps=0))
+    for stale in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        # stopped while it ran: fail it, and try the same parameters again (its runs resume)
+        storage.set_trial_state_values(storage.get_trial_id_from_study_id_trial_number(
+            storage.get_study_id_from_name("tune"), stale.number), TrialState.FAIL)
+        study.enqueue_trial(stale.params)
+        say(f"candidate {stale.number} was stopped while it ran: tried again")
 
-        def done() -> int:
-            return len(study.get_trials(deepcopy=False,
-                                        states=(TrialState.COMPLETE, TrialState.PRUNED)))
+    def objective(trial: Any) -> float:
+        params = {d.name: d.suggest(trial) for d in space}
+        folder = out / _folder_name(params)
+        trial.set_user_attr("folder", folder.name)
+        scores: list[float] = []
+        for k in range(seeds):
+            run_seed = TUNE_SEED_START + k
 
-        while done() < candidates:
-            study.optimize(objective, n_trials=1)
-        summary = _summary(study, out, method, setup, space)
-        atomic_write_json(out / "tune.json", summary)
-        atomic_write(out / "tune.txt", (format_tune(summary) + "\n").encode())
-        _curves(summary, out / "curves.png")
-        return summary
+            def run_log(msg: str, prefix: str = f"[candidate {trial.number} run {k}] ") -> None:
+                say(prefix + msg)
+
+            card = _run(method, steps, run_seed, folder / f"seed{run_seed}", recipe,
+                        {**fixed, **params}, run_log)
+            scores.append(float(card["final_evaluation"]["success_rate"]))
+            trial.report(float(np.mean(scores)), k)
+            say(f"candidate {trial.number}: run {k} success {100 * scores[-1]:.0f}% "
+                f"({params})")
+            if k + 1 < seeds and trial.should_prune():
+                raise optuna.TrialPruned()
+        return float(np.mean(scores))
+
+    def done() -> int:
+        return len(study.get_trials(deepcopy=False,
+                                    states=(TrialState.COMPLETE, TrialState.PRUNED)))
+
+    while done() < candidates:
+        study.optimize(objective, n_trials=1)
+    summary = _summary(study, out, method, setup, space)
+    atomic_write_json(out / "tune.json", summary)
+    atomic_write(out / "tune.txt", (format_tune(summary) + "\n").encode())
+    _curves(summary, out / "curves.png")
+    return summary
 
 
 def _summary(study: Any, out: Path, method: str, setup: dict[str, Any],

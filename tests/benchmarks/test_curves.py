@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import sys
 from dataclasses import asdict
@@ -11,15 +10,12 @@ from pathlib import Path
 import pytest
 
 from policies.train import paper_hyperparameters
-from tests.helpers import ROOT
+from tests.helpers import load_benchmark
 
 
 @pytest.fixture(scope="module")
 def curves():
-    spec = importlib.util.spec_from_file_location("curves", ROOT / "benchmarks/curves.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("curves")
 
 
 def _card(path: Path, steps: int, curve: list[tuple[int, float]], **changes) -> None:

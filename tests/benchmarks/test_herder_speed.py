@@ -3,7 +3,6 @@ of known herder paths."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import sys
 from types import ModuleType
@@ -13,7 +12,7 @@ import numpy as np
 import pytest
 
 from herding.humans import read_human_dir
-from tests.helpers import ROOT
+from tests.helpers import load_benchmark
 from tests.herding.test_humans import lab_dict, write_lab, xyz
 
 DT = 0.02
@@ -23,11 +22,7 @@ STEP = 0.008
 
 @pytest.fixture(scope="module")
 def hs() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("herder_speed",
-                                                  ROOT / "benchmarks/herder_speed.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("herder_speed")
 
 
 def lab_trial(updates: list[int], repeats: int, kind: str) -> dict[str, Any]:

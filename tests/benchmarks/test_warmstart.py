@@ -2,21 +2,17 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
 
-from tests.helpers import ROOT
+from tests.helpers import load_benchmark
 
 
 @pytest.fixture(scope="module")
 def warmstart():
-    spec = importlib.util.spec_from_file_location("warmstart", ROOT / "benchmarks/warmstart.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("warmstart")
 
 
 def _card(folder: Path, name: str, steps: int, curve: list[tuple[int, float, float]],
