@@ -13,7 +13,9 @@ is re-synchronised with the actual one; the oscillator's velocities carry on.
 
 ``DPMPCOC`` is the full model with coupled oscillatory containment: when the selected target
 is within r_c of the centre it switches to containment (H = 0), with a Hopf bifurcation on
-b_θ and a coupling to the partner (see the class docstring). θ − θ_T is not wrapped: a herder
+b_θ and a coupling to the partner (see the class docstring); ``gamma_sr`` and ``alpha_b_sr``
+may give γ and α_b values of their own while recovering ([inferred], for fitting people; by
+default PNAS's one value in both modes). θ − θ_T is not wrapped: a herder
 goes round by its own side, never across the partner's.
 
 With numba installed both models run as compiled loops (the kernels at the end of this
@@ -101,10 +103,33 @@ class DPMPParams:
     r_min − role_split/2. [inferred] Not in PNAS (0: both herders alike); a widening for
     fitting human pairs, whose two herders keep different distances from the centre (the
     experts' median gap 2.6–3.0 cm, the DPMP's 1.5 cm; issue 24)."""
+    gamma_sr: float | None = None
+    """Van der Pol coefficient while searching & recovering (H = 1; the simplified model's
+    only mode); None: ``gamma`` (PNAS: one γ in both modes). [inferred] Not in PNAS; a
+    widening for fitting human pairs (issue 24): one γ both bounds the containment sweep and
+    damps the recovery runs (γ θ² θ̇ with θ up to π), so a fit that narrows the sweep slows the
+    gathering. As ``omega_sr`` gives ω its own value while recovering."""
+    alpha_b_sr: float | None = None
+    """Gain of b_θ on the target's distance while searching & recovering (H = 1), s⁻¹ m⁻¹;
+    None: ``alpha_b`` (PNAS). [inferred] Not in PNAS; a widening for fitting human pairs
+    (issue 24): with one α_b, a strong containment cycle (b_θ < 0 near the centre) means heavy
+    angular damping (b_θ ≫ 0) while a far target is recovered. Full model only."""
+
+    @property
+    def gamma_recovering(self) -> float:
+        """γ while searching & recovering: ``gamma_sr``, or ``gamma`` when it is None."""
+        return self.gamma if self.gamma_sr is None else self.gamma_sr
+
+    @property
+    def alpha_b_recovering(self) -> float:
+        """α_b while searching & recovering: ``alpha_b_sr``, or ``alpha_b`` when it is None."""
+        return self.alpha_b if self.alpha_b_sr is None else self.alpha_b_sr
 
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
+            if v is None and f.name in ("gamma_sr", "alpha_b_sr"):
+                continue
             if not np.isfinite(v):
                 raise InputError(f"DPMP parameter {f.name}={v!r} must be finite")
         if self.substeps < 1:
@@ -202,7 +227,7 @@ class DPMP:
         thd = s["thd"]
         rdd = -p.b_r * s["rd"] - p.eps_r * (s["r"] - env["r_t"] - p.r_min) + env["xi_r"]
         thdd = (
-            -(s["b"] + p.beta * thd * thd + p.gamma * s["th"] ** 2) * thd
+            -(s["b"] + p.beta * thd * thd + p.gamma_recovering * s["th"] ** 2) * thd
             - p.omega_sr**2 * (s["th"] - env["th_t"])
             + env["xi_th"]
         )
@@ -387,15 +412,17 @@ class DPMPCOC(DPMP):
         dth = s["th"] - env["th_j"]
         coupling = np.where(sr, 0.0, (s["thd"] - env["thd_j"]) * (p.alpha_c + p.beta_c * dth**2))
         cube = s["thd"] ** 3 if self.cube == "power" else s["thd"] * s["thd"] * s["thd"]
+        gamma = np.where(sr, p.gamma_recovering, p.gamma)
         thdd = (
             -s["b"] * s["thd"]
             - p.beta * cube
-            - p.gamma * s["th"] ** 2 * s["thd"]
+            - gamma * s["th"] ** 2 * s["thd"]
             - omega**2 * (s["th"] - th_goal)
             + coupling
             + env["xi_th"]
         )
-        bd = -p.delta * (s["b"] - p.alpha_b * (env["r_t"] - (p.r_c + p.r_min)))
+        alpha_b = np.where(sr, p.alpha_b_recovering, p.alpha_b)
+        bd = -p.delta * (s["b"] - alpha_b * (env["r_t"] - (p.r_c + p.r_min)))
         phase = s["thd"] / np.sqrt(np.maximum(s["th"] ** 2 + s["thd"] ** 2, 1e-18))
         omd = p.kappa_r * (p.omega_pref - s["om"]) + np.where(
             sr, 0.0, p.kappa_c * env["th_j"] * phase
@@ -418,7 +445,8 @@ def _kernel_vector(p: DPMPParams) -> np.ndarray:
     """The DPMPParams numbers the kernels read, computed as the numpy code computes them."""
     return np.array([p.b_r, p.eps_r, p.r_min, p.beta, p.gamma, p.omega_sr**2, p.omega_sr,
                      p.r_c, p.r_c + p.r_min, p.alpha_c, p.beta_c, p.delta, p.alpha_b, p.kappa_r,
-                     p.kappa_c, p.omega_pref], dtype=np.float64)
+                     p.kappa_c, p.omega_pref, p.gamma_recovering, p.alpha_b_recovering],
+                    dtype=np.float64)
 
 
 @jit
@@ -477,7 +505,7 @@ def _simple_substeps(p: np.ndarray, h: float, substeps: int, r: np.ndarray, th: 
                      rd: np.ndarray, thd: np.ndarray, b: np.ndarray, om: np.ndarray,
                      env: np.ndarray) -> None:
     """``DPMP._accelerations`` and the Euler steps of the simplified model, per world."""
-    b_r, eps_r, r_min, beta, gamma, om2 = p[0], p[1], p[2], p[3], p[4], p[5]
+    b_r, eps_r, r_min, beta, gamma, om2 = p[0], p[1], p[2], p[3], p[16], p[5]
     for w in range(r.shape[0]):
         r_t, th_t, xi_r, xi_th = env[0, w], env[1, w], env[4, w], env[5, w]
         rw, tw, rdw, tdw, bw, ow = r[w], th[w], rd[w], thd[w], b[w], om[w]
@@ -499,8 +527,9 @@ def _coc_rates(p: np.ndarray, env: np.ndarray, w: int, rw: float, tw: float, rdw
                cube: float) -> tuple[float, float, float, float]:
     """(r̈, θ̈, ḃ_θ, ω̇) of ``DPMPCOC._accelerations`` in world w, given its θ̇³ (cube)."""
     (b_r, eps_r, r_min, beta, gamma, omega_sr, r_c, rcm, alpha_c, beta_c, delta, alpha_b,
-     kappa_r, kappa_c, omega_pref) = (p[0], p[1], p[2], p[3], p[4], p[6], p[7], p[8], p[9],
-                                      p[10], p[11], p[12], p[13], p[14], p[15])
+     kappa_r, kappa_c, omega_pref, gamma_sr, alpha_b_sr) = (
+        p[0], p[1], p[2], p[3], p[4], p[6], p[7], p[8], p[9], p[10], p[11], p[12], p[13],
+        p[14], p[15], p[16], p[17])
     r_t, th_t, th_j, thd_j, xi_r, xi_th = (env[0, w], env[1, w], env[2, w], env[3, w],
                                            env[4, w], env[5, w])
     sr = r_t >= r_c
@@ -510,9 +539,9 @@ def _coc_rates(p: np.ndarray, env: np.ndarray, w: int, rw: float, tw: float, rdw
     th_goal = th_t if sr else 0.0
     dth = tw - th_j
     coupling = 0.0 if sr else (tdw - thd_j) * (alpha_c + beta_c * (dth * dth))
-    thdd = ((-bw) * tdw - beta * cube - gamma * (tw * tw) * tdw
+    thdd = ((-bw) * tdw - beta * cube - (gamma_sr if sr else gamma) * (tw * tw) * tdw
             - (omega * omega) * (tw - th_goal) + coupling + xi_th)
-    bd = -delta * (bw - alpha_b * (r_t - rcm))
+    bd = -delta * (bw - (alpha_b_sr if sr else alpha_b) * (r_t - rcm))
     phase = tdw / np.sqrt(max(tw * tw + tdw * tdw, 1e-18))
     omd = kappa_r * (omega_pref - ow) + (0.0 if sr else kappa_c * th_j * phase)
     return rdd, thdd, bd, omd

@@ -41,7 +41,7 @@ import pickle
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any, cast
 
@@ -72,7 +72,7 @@ from policies.dpmp import DPMPCOC, DPMPParams
 from policies.fitted import model_document, read_model, write_model
 from policies.sweep import add_ray_option, connect, map_jobs
 
-__all__ = ["LOSSES", "PARAMETERS", "ROLES", "SPACES", "WIDE", "FitSettings", "Param",
+__all__ = ["LOSSES", "PARAMETERS", "PHASES", "ROLES", "SPACES", "WIDE", "FitSettings", "Param",
            "add_arguments", "fit", "leave_pair_out", "loss_terms", "run", "score"]
 
 
@@ -185,7 +185,27 @@ ROLES: tuple[Param, ...] = (*WIDE, Param(
 """The ``roles`` space: ``WIDE`` and the role split between the two herders
 (``policies.dpmp.DPMPParams.role_split``)."""
 
-SPACES: dict[str, tuple[Param, ...]] = {"shipped": PARAMETERS, "wide": WIDE, "roles": ROLES}
+PHASES: tuple[Param, ...] = tuple(
+    Param("gamma", 0.5, 60.0, "van der Pol coefficient in containment: 0.07–8× PNAS's 7.22; "
+          "the roles fit ended at 20.0 of its 20 with the sweep still wider than the experts' "
+          "(179 against 156°), and with gamma_sr recovery no longer pays for it")
+    if p.name == "gamma" else p for p in ROLES
+) + (
+    Param("gamma_sr", 0.0, 20.0,
+          "van der Pol coefficient while searching & recovering: 0–2.8× PNAS's 7.22 (0: no "
+          "amplitude damping on the recovery runs); with one γ the roles fit's 20 damps "
+          "γ θ² θ̇ by up to 200 s⁻¹ on a target across the field"),
+    Param("alpha_b_sr", 0.0, 400.0,
+          "gain of b_θ on a far target's distance while recovering, s⁻¹ m⁻¹: 0–5× PNAS's "
+          "80.6; the roles fit's one α_b of 344 (for a strong containment cycle) drives b_θ to "
+          "≈ 100 s⁻¹ on a target 0.4 m out"),
+)
+"""The ``phases`` space: ``ROLES`` (γ's range widened) with γ and α_b of their own while
+searching & recovering (``DPMPParams.gamma_sr``, ``alpha_b_sr``): the experts gather twice as
+fast as every fit so far (0.30 against 0.14 m/s), and one γ and α_b serve both modes."""
+
+SPACES: dict[str, tuple[Param, ...]] = {"shipped": PARAMETERS, "wide": WIDE, "roles": ROLES,
+                                        "phases": PHASES}
 """The parameter spaces ``herding fit --space`` chooses from."""
 
 LOSSES = ("measures", "measures+features", "measures+c2st")
@@ -287,14 +307,15 @@ def start_params(model: str = "dpmp-coc", space: Sequence[Param] = PARAMETERS,
     """Where the search starts: the model's published values of the fitted parameters, or
     those of the fitted model file ``start`` (its model must be ``model``)."""
     base = DPMPCOC.default_params if model == "dpmp-coc" else DPMPParams()
-    values = {p.name: float(getattr(base, p.name)) for p in space}
     if start:
         doc, _ = read_model(start)
         if doc["model"] != model:
             raise InputError(f"--start {start}: a {doc['model']} model, not {model}")
-        values.update({p.name: float(doc["params"][p.name]) for p in space
-                       if p.name in doc["params"]})
-    return values
+        base = replace(base, **doc["params"])
+    # a recovering value left unset (None) starts where the model has it: the shared value
+    shared = {"gamma_sr": base.gamma_recovering, "alpha_b_sr": base.alpha_b_recovering}
+    return {p.name: float(shared[p.name] if getattr(base, p.name) is None
+                          else getattr(base, p.name)) for p in space}
 
 
 # ---------------------------------------------------------------------------- simulation
@@ -939,8 +960,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--space", default=d.space, choices=list(SPACES),
                         help="the parameters fitted and their ranges: shipped (those of "
                         "trained/human-fit.json), wide (ranges widened where the data ask, "
-                        "and b_theta, kappa_r) or roles (wide and a role split between the two "
-                        f"herders); each reason in policies/fit.py (default {d.space})")
+                        "and b_theta, kappa_r), roles (wide and a role split between the two "
+                        "herders) or phases (roles, and gamma and alpha_b of their own while "
+                        "recovering a target); each reason in policies/fit.py (default "
+                        f"{d.space})")
     parser.add_argument("--loss", default=d.loss, choices=list(LOSSES),
                         help="what is minimised: measures (the 7 measures over the novice "
                         "yardstick), measures+features (and the 27 trial features' distances, "

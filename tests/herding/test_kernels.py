@@ -76,6 +76,9 @@ def test_physics_step_is_the_numpy_step_bit_for_bit(cfg):
     ("lab-2020", ("dpmp-coc", "dpmp-coc"), {"arithmetic": "portable", "lookahead_s": 1.0}),
     ("paper", ("ts", "human-fit"), {"arithmetic": "portable"}),
     ("paper", ("dpmp-coc", "dpmp-coc"), {"role_split": 0.03}),
+    ("paper", ("dpmp-coc", "dpmp-coc"), {"gamma_sr": 1.5, "alpha_b_sr": 20.0}),
+    ("paper", ("dpmp-coc", "dpmp-coc"), {"gamma_sr": 1.5, "cube": "power"}),
+    ("paper", ("dpmp", "dpmp"), {"gamma_sr": 2.0}),
 ])
 def test_dpmp_trials_are_the_numpy_trials_bit_for_bit(task, pair, params):
     cfg = preset(task, trial_length_s=12.0)

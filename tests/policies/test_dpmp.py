@@ -132,3 +132,28 @@ def test_a_role_split_gives_the_two_herders_their_own_containment_radius():
     with pytest.raises(ValueError, match="role_split"):
         DPMPCOC(role_split=0.2)  # herder 1's stand-off would be negative
     assert DPMPCOC(role_split=0.0)._herder_params[0] == DPMPCOC()._herder_params[1]
+
+
+def test_recovering_values_of_gamma_and_alpha_b_default_to_the_shared_ones():
+    cfg = preset("paper", trial_length_s=12.0)
+    seeds = np.arange(920, 928)
+    base = DPMPCOC(gamma=12.0, alpha_b=150.0)
+    same = DPMPCOC(gamma=12.0, alpha_b=150.0, gamma_sr=12.0, alpha_b_sr=150.0)
+    a, b = (run(cfg, seeds, [c, type(c)(**c.describe()["params"])]) for c in (base, same))
+    assert np.array_equal(a.herder_pos, b.herder_pos)  # None means the shared value, bit for bit
+    assert base.params.gamma_recovering == 12.0 and base.params.alpha_b_recovering == 150.0
+
+
+def test_less_damped_recovery_gathers_faster():
+    """γ θ² θ̇ and a large α_b damp the recovery runs; values of their own while recovering
+    (gamma_sr, alpha_b_sr) speed the gathering up and leave containment's values alone."""
+    cfg = preset("paper", trial_length_s=6.0, end_on_success=False)
+    seeds = np.arange(940, 964)
+    speeds = {}
+    for name, extra in (("shared", {}), ("own", {"gamma_sr": 0.0, "alpha_b_sr": 0.0})):
+        pair = [DPMPCOC(gamma=20.0, alpha_b=340.0, **extra) for _ in range(2)]
+        r = run(cfg, seeds, pair)
+        speeds[name] = float(np.median(np.hypot(*np.moveaxis(r.herder_vel, -1, 0))))
+    assert speeds["own"] > 2 * speeds["shared"], speeds  # measured: 6.9x on these seeds
+    with pytest.raises(ValueError, match="gamma_sr"):
+        DPMPCOC(gamma_sr=float("nan"))

@@ -34,6 +34,7 @@ from policies.fit import (
     to_params,
     to_unit,
 )
+from policies.fitted import FORMAT, VERSION
 from server.cli import main
 from tests.helpers import ROOT
 from tests.herding.test_humans import write_lab
@@ -98,6 +99,25 @@ def test_the_roles_space_adds_the_role_split_and_every_corner_is_a_model():
     assert split.hi < 2 * r_min.lo  # the closer herder's stand-off stays positive
     for corner in (0.0, 1.0):
         DPMPCOC(**to_params([corner] * len(ROLES), ROLES))
+
+
+def test_the_phases_space_gives_recovery_its_own_gamma_and_alpha_b(tmp_path: Path):
+    from policies.fit import PHASES, ROLES
+
+    assert SPACES["phases"] is PHASES
+    assert [p.name for p in PHASES] == [p.name for p in ROLES] + ["gamma_sr", "alpha_b_sr"]
+    # unset, a recovering value starts at the shared one (the published model: PNAS's γ, α_b)
+    start = start_params(space=PHASES)
+    assert start["gamma_sr"] == start["gamma"] == DPMPCOC.default_params.gamma
+    assert start["alpha_b_sr"] == start["alpha_b"] == DPMPCOC.default_params.alpha_b
+    model = tmp_path / "m.json"  # a model fitted without them starts at its own shared ones
+    model.write_text(json.dumps({"format": FORMAT, "version": VERSION,
+                                 "model": "dpmp-coc", "cube": "product",
+                                 "params": {"gamma": 15.0, "alpha_b": 200.0}}))
+    start = start_params(space=PHASES, start=str(model))
+    assert (start["gamma_sr"], start["alpha_b_sr"]) == (15.0, 200.0)
+    for corner in (0.0, 1.0):  # every corner of the space is a model
+        DPMPCOC(**to_params([corner] * len(PHASES), PHASES))
 
 
 def test_start_from_a_fitted_model(tmp_path: Path):
