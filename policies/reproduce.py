@@ -30,7 +30,7 @@ import json
 import math
 import tempfile
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -185,15 +185,26 @@ def _plan(protocol: Protocol, seeds: int | dict[str, int] | None,
 
 def _check_plan(out: Path, started: dict[str, Any]) -> None:
     """Refuse to go on in ``out`` with other training settings than its runs started with
-    (the number of runs may change: more are added, fewer leave the rest unused)."""
+    (the number of runs may change: more are added, fewer leave the rest unused). The
+    settings include each method's hyperparameters as its recipe gives them now, so a recipe
+    whose definition changed between two calls is refused too (a plan written before they
+    were recorded is checked on the rest, and records them from now on)."""
     path = out / "plan.json"
     started = json.loads(json.dumps(started))  # as it reads back: lists, not tuples
     if path.exists():
         before = json.loads(path.read_text())
-        differ = sorted(k for k in started if k != "runs" and before.get(k) != started[k])
+        differ = sorted(k for k in started if k != "runs" and before.get(k) != started[k]
+                        and (k in before or k != "hyperparameters"))
+        if "hyperparameters" in differ:
+            old, new = before["hyperparameters"], started["hyperparameters"]
+            differ.remove("hyperparameters")
+            differ += [f"{m} {f}: {old.get(m, {}).get(f)!r} then, {new[m].get(f)!r} now"
+                       for m in sorted(new) for f in sorted(new[m])
+                       if old.get(m, {}).get(f) != new[m][f]]
         if differ:
-            raise InputError(f"{out} holds runs started with other settings ({', '.join(differ)}"
-                             f" differ; see {path}): use a new --out, or the same settings")
+            raise InputError(f"{out} holds runs started with other settings (these differ: "
+                             f"{'; '.join(differ)}; see {path}): use a new --out, or the same "
+                             "settings")
         started["runs"] = {m: max(n, before["runs"].get(m, 0))
                            for m, n in started["runs"].items()}
     atomic_write_json(path, started)
@@ -246,10 +257,14 @@ def _run_protocol(out: Path, plan: Protocol, deviations: list[str], hp_overrides
                   progress: Callable[[int, int], None] | None) -> dict[str, Any]:
     """``reproduce``'s runs and comparison, once it holds ``out``."""
     from policies.sweep import as_finished
+    from policies.train import override, recipe_hyperparameters
 
     _check_plan(out, {"protocol": plan.name, "recipe": plan.recipe, "steps": plan.steps,
                       "runs": plan.runs, "hp_overrides": hp_overrides,
-                      "config": cfg.to_dict()})
+                      "config": cfg.to_dict(),
+                      "hyperparameters": {
+                          m: asdict(override(recipe_hyperparameters(plan.recipe, m),
+                                             **hp_overrides)) for m in plan.runs}})
     jobs = [_Job(m, s, plan.steps[m], str(out / f"{m}_seed{s}"), plan.recipe, hp_overrides,
                  cfg) for m, n in plan.runs.items() for s in range(n)]
     trained: list[dict[str, Any]] = []

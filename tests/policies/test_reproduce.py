@@ -109,11 +109,32 @@ def test_other_training_settings_in_the_same_folder_are_refused(paper) -> None:
 
     out, _ = paper
     before = (out / "plan.json").read_text()
-    with pytest.raises(InputError, match=r"other settings \(steps differ"):
+    with pytest.raises(InputError, match=r"these differ: steps"):
         reproduce(out, **{**TINY_PAPER, "steps": 512})
-    with pytest.raises(InputError, match="hp_overrides differ"):
+    with pytest.raises(InputError, match="hp_overrides; ad n_epochs: 1 then, 2 now"):
         reproduce(out, **{**TINY_PAPER, "hp_overrides": {**TINY_HP, "n_epochs": 2}})
     assert (out / "plan.json").read_text() == before
+
+
+def test_a_recipe_redefined_between_two_calls_is_refused(paper, monkeypatch) -> None:
+    """The plan holds each method's hyperparameters as the recipe gave them: a recipe whose
+    definition changed (a new default, say) cannot mix its runs with the old ones."""
+    import dataclasses
+
+    from policies import train
+    from policies.reproduce import reproduce
+
+    out, _ = paper
+    plan = json.loads((out / "plan.json").read_text())
+    assert plan["hyperparameters"]["ad"]["n_epochs"] == TINY_HP["n_epochs"]
+    del plan["hyperparameters"]  # a plan of older code: checked on the rest, then recorded
+    (out / "plan.json").write_text(json.dumps(plan))
+    reproduce(out, **TINY_PAPER)
+    assert "hyperparameters" in json.loads((out / "plan.json").read_text())
+    old = train.RECIPES["paper"]
+    monkeypatch.setitem(train.RECIPES, "paper", lambda m: dataclasses.replace(old(m), gamma=0.5))
+    with pytest.raises(InputError, match=r"ad gamma: 0\.99 then, 0\.5 now"):
+        reproduce(out, **TINY_PAPER)
 
 
 @pytest.mark.parametrize(("args", "said"), [
