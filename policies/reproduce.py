@@ -187,19 +187,21 @@ def _check_plan(out: Path, started: dict[str, Any]) -> None:
     """Refuse to go on in ``out`` with other training settings than its runs started with
     (the number of runs may change: more are added, fewer leave the rest unused). The
     settings include each method's hyperparameters as its recipe gives them now, so a recipe
-    whose definition changed between two calls is refused too (a plan written before they
-    were recorded is checked on the rest, and records them from now on)."""
+    whose definition changed between two calls is refused too, for a method with a run
+    started in ``out`` (a method none of whose runs has begun takes its recipe as it is now);
+    a plan written before they were recorded is checked on the rest, and records them from
+    now on."""
     path = out / "plan.json"
     started = json.loads(json.dumps(started))  # as it reads back: lists, not tuples
     if path.exists():
         before = json.loads(path.read_text())
-        differ = sorted(k for k in started if k != "runs" and before.get(k) != started[k]
-                        and (k in before or k != "hyperparameters"))
-        if "hyperparameters" in differ:
-            old, new = before["hyperparameters"], started["hyperparameters"]
-            differ.remove("hyperparameters")
+        differ = sorted(k for k in started
+                        if k not in ("runs", "hyperparameters") and before.get(k) != started[k])
+        old, new = before.get("hyperparameters"), started["hyperparameters"]
+        if old is not None:
+            begun = [m for m in sorted(new) if any(out.glob(f"{m}_seed*"))]
             differ += [f"{m} {f}: {old.get(m, {}).get(f)!r} then, {new[m].get(f)!r} now"
-                       for m in sorted(new) for f in sorted(new[m])
+                       for m in begun for f in sorted(new[m])
                        if old.get(m, {}).get(f) != new[m][f]]
         if differ:
             raise InputError(f"{out} holds runs started with other settings (these differ: "

@@ -116,7 +116,8 @@ def test_other_training_settings_in_the_same_folder_are_refused(paper) -> None:
     assert (out / "plan.json").read_text() == before
 
 
-def test_a_recipe_redefined_between_two_calls_is_refused(paper, monkeypatch) -> None:
+def test_a_recipe_redefined_between_two_calls_is_refused(paper, monkeypatch,
+                                                         tmp_path: Path) -> None:
     """The plan holds each method's hyperparameters as the recipe gave them: a recipe whose
     definition changed (a new default, say) cannot mix its runs with the old ones."""
     import dataclasses
@@ -124,7 +125,8 @@ def test_a_recipe_redefined_between_two_calls_is_refused(paper, monkeypatch) -> 
     from policies import train
     from policies.reproduce import reproduce
 
-    out, _ = paper
+    out = tmp_path / "copy"
+    shutil.copytree(paper[0], out)
     plan = json.loads((out / "plan.json").read_text())
     assert plan["hyperparameters"]["ad"]["n_epochs"] == TINY_HP["n_epochs"]
     del plan["hyperparameters"]  # a plan of older code: checked on the rest, then recorded
@@ -135,6 +137,13 @@ def test_a_recipe_redefined_between_two_calls_is_refused(paper, monkeypatch) -> 
     monkeypatch.setitem(train.RECIPES, "paper", lambda m: dataclasses.replace(old(m), gamma=0.5))
     with pytest.raises(InputError, match=r"ad gamma: 0\.99 then, 0\.5 now"):
         reproduce(out, **TINY_PAPER)
+    # a method none of whose runs has begun takes the recipe as it is now
+    monkeypatch.setitem(train.RECIPES, "paper", lambda m: dataclasses.replace(
+        old(m), gamma=0.5) if m == "e2e" else old(m))
+    for run in out.glob("e2e_seed*"):
+        shutil.rmtree(run)
+    reproduce(out, **TINY_PAPER)
+    assert json.loads((out / "plan.json").read_text())["hyperparameters"]["e2e"]["gamma"] == 0.5
 
 
 @pytest.mark.parametrize(("args", "said"), [
