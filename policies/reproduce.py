@@ -43,6 +43,7 @@ from herding.files import atomic_write, atomic_write_json, held_alone
 
 if TYPE_CHECKING:  # the command line reads PROTOCOLS without loading the evaluation
     from policies.evaluate import PairResult
+    from policies.train import Hyperparameters
 
 __all__ = ["PROTOCOLS", "REPRODUCE_SEEDS_START", "Protocol", "format_reproduce", "reproduce"]
 
@@ -121,11 +122,19 @@ def _finished(folder: Path, method: str, steps: int) -> dict[str, Any] | None:
     return card if card.get("steps", 0) >= steps and "final_evaluation" in card else None
 
 
+def _run_hyperparameters(recipe: str, method: str, changes: dict[str, Any]) -> Hyperparameters:
+    """A protocol run's hyperparameters: the recipe's for the method, one torch thread (each
+    run has a core), then the --hp changes."""
+    from policies.train import override, recipe_hyperparameters
+
+    return override(recipe_hyperparameters(recipe, method), **{"torch_threads": 1, **changes})
+
+
 def _train_one(job: _Job) -> dict[str, Any]:
     """Train one run of the protocol into its folder, resuming from its newest checkpoint if it
     has one, or take the run as it is if its final model has the steps; returns ``_record``
     (with "files": {path relative to the folder: bytes} when trained in a temporary folder)."""
-    from policies.train import override, recipe_hyperparameters, train
+    from policies.train import train
 
     if job.folder is None:
         with tempfile.TemporaryDirectory() as tmp:
@@ -140,8 +149,7 @@ def _train_one(job: _Job) -> dict[str, Any]:
         print(f"[{job.method} seed {job.seed}] trained before: {done['steps']:,} steps",
               flush=True)
         return _record(job, done, final)
-    hp = override(recipe_hyperparameters(job.recipe, job.method),
-                  **{"torch_threads": 1, **job.changes})
+    hp = _run_hyperparameters(job.recipe, job.method, job.changes)
     resume = any((folder / "checkpoints").glob(f"{job.method}_*_steps.zip"))
     card = train(job.method, job.steps, job.seed, folder, hp, resume=resume, progress_bar=False,
                  log=lambda msg: print(f"[{job.method} seed {job.seed}] {msg}", flush=True),
@@ -259,14 +267,12 @@ def _run_protocol(out: Path, plan: Protocol, deviations: list[str], hp_overrides
                   progress: Callable[[int, int], None] | None) -> dict[str, Any]:
     """``reproduce``'s runs and comparison, once it holds ``out``."""
     from policies.sweep import as_finished
-    from policies.train import override, recipe_hyperparameters
-
     _check_plan(out, {"protocol": plan.name, "recipe": plan.recipe, "steps": plan.steps,
                       "runs": plan.runs, "hp_overrides": hp_overrides,
                       "config": cfg.to_dict(),
                       "hyperparameters": {
-                          m: asdict(override(recipe_hyperparameters(plan.recipe, m),
-                                             **hp_overrides)) for m in plan.runs}})
+                          m: asdict(_run_hyperparameters(plan.recipe, m, hp_overrides))
+                          for m in plan.runs}})
     jobs = [_Job(m, s, plan.steps[m], str(out / f"{m}_seed{s}"), plan.recipe, hp_overrides,
                  cfg) for m, n in plan.runs.items() for s in range(n)]
     trained: list[dict[str, Any]] = []
