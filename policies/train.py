@@ -203,7 +203,11 @@ class LinearDecay:
 def default_hyperparameters(method: str) -> Hyperparameters:
     """The chosen defaults per method."""
     if method == "ad":  # a decision every 0.1 s: γ = 0.98 looks ≈ 5 s ahead
-        return Hyperparameters(gamma=0.98, learning_rate=1e-3, n_epochs=10, ent_coef=0.0)
+        # The learning rate and clip decay linearly (1e-3 → 0, 0.2 → 0.1): 2 of 2 fresh seeds
+        # reach 95 % of the 60 test trials at 25 M (95.0, 96.7 %), the constant rate 30–45 %
+        # (docs/claims.md, "A reliable default recipe").
+        return Hyperparameters(gamma=0.98, learning_rate=1e-3, n_epochs=10, ent_coef=0.0,
+                               schedule="linear")
     if method == "ts":  # a decision every 0.3 s: γ = 0.95 looks ≈ 6 s ahead
         return Hyperparameters(gamma=0.95, learning_rate=1e-3, n_epochs=10, ent_coef=0.01)
     if method == "e2e":  # AD's settings; no heuristic to imitate: from scratch, as the paper

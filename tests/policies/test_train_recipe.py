@@ -259,3 +259,11 @@ def test_the_scratch_recipe_is_the_paper_s_with_what_the_search_found(capsys):
     assert main(["train", "ts", "--recipe", "mine", "--out", "/nonexistent/x"]) == 2
     assert "unknown recipe 'mine'; choose one of default, paper, scratch" in \
         capsys.readouterr().err
+
+
+def test_ads_default_decays_its_schedules_and_the_others_keep_a_constant_rate():
+    from policies.train import default_hyperparameters
+
+    assert default_hyperparameters("ad").schedule == "linear"  # 2 of 2 fresh seeds to 95 %
+    assert default_hyperparameters("ts").schedule == "constant"
+    assert default_hyperparameters("e2e").schedule == "constant"
