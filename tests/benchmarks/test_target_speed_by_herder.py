@@ -1,0 +1,35 @@
+"""Target speed by the nearest herder's distance (benchmarks/target_speed_by_herder.py), on a
+hand-made trial with known speeds and distances."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from herding.config import preset
+from tests.helpers import load_benchmark
+
+
+def test_a_hand_made_trial_lands_in_its_bins_at_its_speeds():
+    tsh = load_benchmark("target_speed_by_herder")
+    cfg = preset("lab-2020")
+    f = 11
+    time_s = np.arange(f) * 0.02
+    herders = np.zeros((f, 2, 2))
+    herders[:, 0] = [0.0, -0.10]  # herder 0 10 cm below the centre, herder 1 far away
+    herders[:, 1] = [0.8, 0.4]
+    targets = np.zeros((f, 2, 2))
+    targets[:, 0, 0] = 0.001 * np.arange(f)  # 0.05 m/s along x, about 10 cm from herder 0
+    targets[:, 1] = [-0.5, 0.3]  # still, outside the region, 0.3-2 m from both herders
+    rows = tsh.pooled([tsh.speeds_by_distance(herders, targets, time_s, cfg)])
+    by_bin = {(r["from_m"], r["to_m"]): r for r in rows}
+    moving = by_bin[(0.09, 0.12)]
+    assert moving["n"] == f - 1 and abs(moving["median_m_s"] - 0.05) < 1e-12
+    assert moving["contained_n"] == 0  # the other target is out: no frame has every one inside
+    still = by_bin[(0.30, 2.0)]
+    assert still["n"] == f - 1 and still["median_m_s"] == 0.0
+    assert sum(r["n"] for r in rows) == 2 * (f - 1)
+    assert by_bin[(0.0, 0.03)]["median_m_s"] is None
+    # alone, the moving target is inside the region in every frame: all its frames count
+    alone = tsh.pooled([tsh.speeds_by_distance(herders, targets[:, :1], time_s, cfg)])
+    held = {(r["from_m"], r["to_m"]): r for r in alone}[(0.09, 0.12)]
+    assert held["contained_n"] == f - 1 and abs(held["contained_median_m_s"] - 0.05) < 1e-12
