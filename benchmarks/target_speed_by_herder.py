@@ -11,7 +11,9 @@ shows whichever herders drive them:
 - a target's speed in frame k = |x_{k+1} − x_k| / (t_{k+1} − t_k), m/s, binned by the distance
   from its centre to the nearest herder's centre in frame k, m;
 - per bin: the median speed over all frames and targets, and over the frames in which every
-  target is inside the region (``config.inside_rule``), with the sample counts.
+  target is inside the region (``config.inside_rule``), with the sample counts;
+- then, for the contained frames with the nearest herder 9–15 cm away, the median speed by the
+  distance to the nearest other target (touching or not).
 
     .venv/bin/python benchmarks/target_speed_by_herder.py               # experts, human-fit, ts
     .venv/bin/python benchmarks/target_speed_by_herder.py --agent dpmp-coc --json out.json
@@ -49,6 +51,40 @@ def speeds_by_distance(herder_pos: np.ndarray, target_pos: np.ndarray, time_s: n
             for lo, hi in itertools.pairwise(EDGES_M)]
 
 
+NEIGHBOUR_EDGES_M = (0.0, 0.03, 0.04, 2.0)
+"""Bin edges of the nearest other target's distance, m (0.025: two targets touch)."""
+HELD_AWAY_M = (0.09, 0.15)
+"""The nearest herder's distance of the contained frames split by neighbour, m (where most
+contained frames are)."""
+
+
+def speeds_by_neighbour(herder_pos: np.ndarray, target_pos: np.ndarray, time_s: np.ndarray,
+                        config: TaskConfig) -> list[np.ndarray]:
+    """Per bin of ``NEIGHBOUR_EDGES_M``: the speeds, m/s, of targets in frames with every
+    target inside and the nearest herder ``HELD_AWAY_M`` away, binned by the distance to the
+    nearest other target (centre to centre, m)."""
+    d = np.linalg.norm(target_pos[:, :, None] - herder_pos[:, None], axis=-1).min(-1)[:-1]
+    gaps = np.linalg.norm(target_pos[:, :, None] - target_pos[:, None], axis=-1)
+    n = target_pos.shape[1]
+    gaps[:, np.arange(n), np.arange(n)] = np.inf
+    near = gaps.min(-1)[:-1]
+    v = np.linalg.norm(np.diff(target_pos, axis=0), axis=-1) / np.diff(time_s)[:, None]
+    held = np.all(inside(target_pos, config), -1)[:-1, None] & (d >= HELD_AWAY_M[0]) \
+        & (d < HELD_AWAY_M[1])
+    return [v[held & (near >= lo) & (near < hi)]
+            for lo, hi in itertools.pairwise(NEIGHBOUR_EDGES_M)]
+
+
+def pooled_by_neighbour(trials: list[list[np.ndarray]]) -> list[dict[str, Any]]:
+    """Per bin: median speed and count."""
+    rows = []
+    for i, (lo, hi) in enumerate(itertools.pairwise(NEIGHBOUR_EDGES_M)):
+        v = np.concatenate([t[i] for t in trials])
+        rows.append({"from_m": lo, "to_m": hi, "n": int(v.size),
+                     "median_m_s": float(np.median(v)) if v.size else None})
+    return rows
+
+
 def pooled(trials: list[list[tuple[np.ndarray, np.ndarray]]]) -> list[dict[str, Any]]:
     """Per bin: median speed and count over all target-frames and over the contained ones."""
     rows = []
@@ -82,14 +118,21 @@ def main() -> int:
     experts = [t for t in read_human_dir(args.humans) if human_group(t) == "expert"]
     if not experts:
         ap.error(f"{args.humans} holds no expert trials")
-    tables = {"experts": pooled([speeds_by_distance(t.herder_pos, t.target_pos, t.time_s,
-                                                    t.config) for t in experts])}
+    def both(frames: list[tuple[np.ndarray, np.ndarray, np.ndarray, TaskConfig]]
+             ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+        return (pooled([speeds_by_distance(*f) for f in frames]),
+                pooled_by_neighbour([speeds_by_neighbour(*f) for f in frames]))
+
+    tables, neighbours = {}, {}
+    tables["experts"], neighbours["experts"] = both(
+        [(t.herder_pos, t.target_pos, t.time_s, t.config) for t in experts])
     cfg = preset("lab-2020", trial_length_s=args.seconds, end_on_success=False)
     for name in args.agent or ["human-fit", "ts"]:
         roll = run(cfg, np.arange(3000, 3000 + args.trials), [make(name), make(name)])
         t = np.arange(roll.herder_pos.shape[0]) * cfg.dt
-        tables[name] = pooled([speeds_by_distance(roll.herder_pos[:, b], roll.target_pos[:, b],
-                                                  t, cfg) for b in range(args.trials)])
+        tables[name], neighbours[name] = both(
+            [(roll.herder_pos[:, b], roll.target_pos[:, b], t, cfg)
+             for b in range(args.trials)])
     print(f"target speed by the nearest herder's distance: median m/s (target-frames); "
           f"{len(experts)} expert trials, {args.trials} trials of {args.seconds:g} s per agent")
     print("all frames / frames with every target inside")
@@ -103,10 +146,19 @@ def main() -> int:
             cells.append(f"{_cell(r['median_m_s'], r['n'])} / "
                          f"{_cell(r['contained_median_m_s'], r['contained_n'])}")
         print(" | ".join(cells))
+    lo, hi = HELD_AWAY_M
+    print(f"\nevery target inside, the nearest herder {100 * lo:.0f}–{100 * hi:.0f} cm away, by "
+          "the nearest other target: median m/s (target-frames)")
+    print(" | ".join(["other target within"] + list(neighbours)))
+    for i, (a, b) in enumerate(itertools.pairwise(NEIGHBOUR_EDGES_M)):
+        print(" | ".join([f"{100 * a:.0f}–{100 * b:.0f} cm"]
+                         + [_cell(rows[i]["median_m_s"], rows[i]["n"])
+                            for rows in neighbours.values()]))
     if args.json:
-        Path(args.json).write_text(json.dumps({"edges_m": EDGES_M, "tables": tables,
-                                               "trials": args.trials,
-                                               "seconds": args.seconds}, indent=1))
+        Path(args.json).write_text(json.dumps({
+            "edges_m": EDGES_M, "tables": tables, "neighbour_edges_m": NEIGHBOUR_EDGES_M,
+            "held_away_m": HELD_AWAY_M, "by_neighbour": neighbours, "trials": args.trials,
+            "seconds": args.seconds}, indent=1))
     return 0
 
 

@@ -33,3 +33,22 @@ def test_a_hand_made_trial_lands_in_its_bins_at_its_speeds():
     alone = tsh.pooled([tsh.speeds_by_distance(herders, targets[:, :1], time_s, cfg)])
     held = {(r["from_m"], r["to_m"]): r for r in alone}[(0.09, 0.12)]
     assert held["contained_n"] == f - 1 and abs(held["contained_median_m_s"] - 0.05) < 1e-12
+
+
+def test_contained_targets_are_split_by_their_nearest_neighbour():
+    tsh = load_benchmark("target_speed_by_herder")
+    cfg = preset("lab-2020")
+    f = 6
+    time_s = np.arange(f) * 0.02
+    herders = np.zeros((f, 2, 2))
+    herders[:, 0] = [0.0, -0.12]  # 10-12 cm from the targets: inside HELD_AWAY_M
+    herders[:, 1] = [0.8, 0.4]
+    targets = np.zeros((f, 3, 2))
+    targets[:, 0, 0] = -0.0125 + 0.0005 * np.arange(f)  # 0.025 m/s, touching target 1
+    targets[:, 1, 0] = 0.0125
+    targets[:, 2] = [0.05, -0.03]  # 4.8 cm and more from both: alone
+    rows = tsh.pooled_by_neighbour([tsh.speeds_by_neighbour(herders, targets, time_s, cfg)])
+    touching, between, alone = rows
+    assert touching["n"] == 2 * (f - 1) and abs(touching["median_m_s"] - 0.0125) < 1e-12
+    assert between["n"] == 0 and between["median_m_s"] is None
+    assert alone["n"] == f - 1 and alone["median_m_s"] == 0.0
