@@ -8,16 +8,22 @@ import numpy as np
 from herding.config import preset
 from tests.helpers import load_benchmark
 
+CFG = preset("lab-2020")
+
+
+def _scene(frames: int, herder_y: float, targets: int) -> tuple[np.ndarray, ...]:
+    """Frame times (s), herder 0 still at (0, herder_y) and herder 1 far off in a corner,
+    and a (frames, targets, 2) array of target positions at the centre to fill in, m."""
+    herders = np.zeros((frames, 2, 2))
+    herders[:, 0] = [0.0, herder_y]
+    herders[:, 1] = [0.8, 0.4]
+    return np.arange(frames) * 0.02, herders, np.zeros((frames, targets, 2))
+
 
 def test_a_hand_made_trial_lands_in_its_bins_at_its_speeds():
     tsh = load_benchmark("target_speed_by_herder")
-    cfg = preset("lab-2020")
-    f = 11
-    time_s = np.arange(f) * 0.02
-    herders = np.zeros((f, 2, 2))
-    herders[:, 0] = [0.0, -0.10]  # herder 0 10 cm below the centre, herder 1 far away
-    herders[:, 1] = [0.8, 0.4]
-    targets = np.zeros((f, 2, 2))
+    f, cfg = 11, CFG
+    time_s, herders, targets = _scene(f, -0.10, 2)  # herder 0 10 cm below the centre
     targets[:, 0, 0] = 0.001 * np.arange(f)  # 0.05 m/s along x, about 10 cm from herder 0
     targets[:, 1] = [-0.5, 0.3]  # still, outside the region, 0.3-2 m from both herders
     rows = tsh.pooled([tsh.speeds_by_distance(herders, targets, time_s, cfg)])
@@ -37,13 +43,8 @@ def test_a_hand_made_trial_lands_in_its_bins_at_its_speeds():
 
 def test_contained_targets_are_split_by_their_nearest_neighbour():
     tsh = load_benchmark("target_speed_by_herder")
-    cfg = preset("lab-2020")
-    f = 6
-    time_s = np.arange(f) * 0.02
-    herders = np.zeros((f, 2, 2))
-    herders[:, 0] = [0.0, -0.12]  # 10-12 cm from the targets: inside HELD_AWAY_M
-    herders[:, 1] = [0.8, 0.4]
-    targets = np.zeros((f, 3, 2))
+    f, cfg = 6, CFG
+    time_s, herders, targets = _scene(f, -0.12, 3)  # 10-12 cm away: inside HELD_AWAY_M
     targets[:, 0, 0] = -0.0125 + 0.0005 * np.arange(f)  # 0.025 m/s, touching target 1
     targets[:, 1, 0] = 0.0125
     targets[:, 2] = [0.05, -0.03]  # 4.8 cm and more from both: alone
