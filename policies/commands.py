@@ -286,8 +286,11 @@ def _per_method(values: list[str] | None, flag: str) -> int | dict[str, int] | N
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from policies.reproduce import format_reproduce, reproduce
+    from policies.reproduce import format_progress, format_reproduce, progress, reproduce
 
+    if args.status:
+        print(format_progress(progress(Path(args.out))))
+        return 0
     if args.ray is not None and args.workers is not None:
         raise ConfigError("--workers counts processes on this machine; with --ray the "
                           "cluster's CPUs decide")
@@ -538,6 +541,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                     "(repeatable)")
     rp.add_argument("--out", required=True,
                     help="output folder (created if missing; an earlier run there resumes)")
+    rp.add_argument("--status", action="store_true",
+                    help="only say where the protocol in --out stands (each run's steps, CPU "
+                    "seconds and latest held-out success; the CPU-hours left, estimated) and "
+                    "exit; it trains nothing and may run beside the protocol")
     rp.set_defaults(func=_cmd_reproduce)
 
     tu = sub.add_parser(

@@ -45,7 +45,8 @@ if TYPE_CHECKING:  # the command line reads PROTOCOLS without loading the evalua
     from policies.evaluate import PairResult
     from policies.train import Hyperparameters
 
-__all__ = ["PROTOCOLS", "REPRODUCE_SEEDS_START", "Protocol", "format_reproduce", "reproduce"]
+__all__ = ["PROTOCOLS", "REPRODUCE_SEEDS_START", "Protocol", "format_progress",
+           "format_reproduce", "progress", "reproduce"]
 
 REPRODUCE_SEEDS_START = 2000
 """The comparison trials use seeds from here on (never used in training or its evaluations)."""
@@ -388,6 +389,75 @@ def _row(result: PairResult) -> dict[str, Any]:
             "completion_times_s": [None if math.isnan(t) else float(t)
                                    for t in result.completion_time_s],
             "osc_per_trial": [None if math.isnan(v) else float(v) for v in osc]}
+
+
+def progress(out: Path) -> dict[str, Any]:
+    """Where the protocol in ``out`` stands, read from its plan and its runs' cards without
+    training or taking the folder (a running protocol may hold it): per method, each run's
+    state ("done": its final card; "partial": its newest checkpoint; "not started"), steps,
+    CPU seconds and latest held-out success, and the CPU seconds still to spend, estimated
+    from the CPU per step of the method's runs so far (None before any)."""
+    plan_path = out / "plan.json"
+    if not plan_path.exists():
+        raise InputError(f"{out}: no protocol has started there (no plan.json)")
+    plan = json.loads(plan_path.read_text())
+    methods: dict[str, Any] = {}
+    for method, n in plan["runs"].items():
+        steps = int(plan["steps"][method])
+        runs = []
+        for seed in range(n):
+            folder = out / f"{method}_seed{seed}"
+            card = _finished(folder, method, steps)
+            state = "done"
+            if card is None:
+                cards = sorted((folder / "checkpoints").glob(f"{method}_*_steps.card.json"),
+                               key=lambda c: int(c.name.split("_")[-2]))
+                card = json.loads(cards[-1].read_text()) if cards else None
+                state = "partial" if card is not None else "not started"
+            evaluations = (card or {}).get("evaluations") or [{}]
+            runs.append({"seed": seed, "state": state,
+                         "steps": (card or {}).get("steps", 0),
+                         "cpu_s": (card or {}).get("cpu_time_s"),
+                         "success_rate": evaluations[-1].get("success_rate")})
+        known = [r for r in runs if r["cpu_s"] is not None and r["steps"]]
+        per_step = (sum(r["cpu_s"] for r in known) / sum(r["steps"] for r in known)
+                    if known else None)
+        left = sum(max(steps - r["steps"], 0) for r in runs)
+        methods[method] = {
+            "steps": steps, "runs": runs,
+            "done": sum(r["state"] == "done" for r in runs),
+            "cpu_s": round(sum(r["cpu_s"] or 0.0 for r in runs), 1),
+            "cpu_s_left": None if per_step is None else round(per_step * left, 1)}
+    table = out / "table.json"
+    return {"out": str(out), "protocol": plan["protocol"], "recipe": plan["recipe"],
+            "methods": methods, "table": str(table) if table.exists() else None}
+
+
+def format_progress(report: dict[str, Any]) -> str:
+    """``progress`` as text: a line per method and one per run begun."""
+    lines = [f"protocol {report['protocol']} (recipe {report['recipe']}) in {report['out']}"]
+    total, left, unknown = 0.0, 0.0, False
+    for method, m in report["methods"].items():
+        est = m["cpu_s_left"]
+        total += m["cpu_s"]
+        left += est or 0.0
+        unknown = unknown or est is None
+        lines.append(f"{method}: {m['done']} of {len(m['runs'])} runs done ({m['steps']:,} "
+                     f"steps each), {m['cpu_s'] / 3600:.2f} CPU-h so far, "
+                     + ("left: unknown (no run begun)" if est is None
+                        else f"about {est / 3600:.1f} CPU-h left"))
+        for r in m["runs"]:
+            if r["state"] == "not started":
+                continue
+            rate = r["success_rate"]
+            lines.append(f"  seed {r['seed']:>2}: {r['state']:<7} {r['steps']:>11,} steps  "
+                         + ("" if r["cpu_s"] is None else f"{r['cpu_s']:>8,.0f} CPU s  ")
+                         + ("" if rate is None else f"held-out success {100 * rate:.0f} %"))
+    lines.append(f"in all: {total / 3600:.2f} CPU-h so far, "
+                 + ("at least " if unknown else "about ") + f"{left / 3600:.1f} CPU-h left"
+                 + (f"; the table: {report['table']}" if report["table"] else
+                    "; no table yet (it is written once every run is done)"))
+    return "\n".join(lines)
 
 
 def format_reproduce(table: dict[str, Any]) -> str:

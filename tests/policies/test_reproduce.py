@@ -161,3 +161,29 @@ def test_bad_options_are_one_line_errors_before_anything_is_written(
     assert main(["reproduce", "--protocol", "paper", *args, "--out", str(out)]) == 2
     assert said in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_status_says_where_each_run_stands_without_training(paper, tmp_path: Path,
+                                                            capsys) -> None:
+    from policies.reproduce import progress
+
+    out = tmp_path / "copy"
+    shutil.copytree(paper[0], out)
+    report = progress(out)
+    assert {m: r["done"] for m, r in report["methods"].items()} == TINY_PAPER["seeds"]
+    assert report["table"] == str(out / "table.json")
+    # a run stopped after a checkpoint, one never begun
+    (out / "ts_seed1" / "ts.zip").unlink()
+    card_path(out / "ts_seed1" / "ts.zip").unlink()
+    shutil.rmtree(out / "ts_seed2")
+    runs = progress(out)["methods"]["ts"]["runs"]
+    assert [r["state"] for r in runs] == ["done", "partial", "not started"]
+    assert 0 < runs[1]["steps"] <= TINY_PAPER["steps"]["ts"] and runs[1]["cpu_s"] > 0
+    assert progress(out)["methods"]["ts"]["cpu_s_left"] > 0
+    stamp = sorted(p.stat().st_mtime_ns for p in out.rglob("*"))
+    assert main(["reproduce", "--out", str(out), "--status"]) == 0
+    said = capsys.readouterr().out
+    assert "ts: 1 of 3 runs done" in said and "seed  1: partial" in said
+    assert sorted(p.stat().st_mtime_ns for p in out.rglob("*")) == stamp  # nothing written
+    assert main(["reproduce", "--out", str(tmp_path / "none"), "--status"]) == 2
+    assert "no protocol has started there" in capsys.readouterr().err
