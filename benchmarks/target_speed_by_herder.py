@@ -17,6 +17,7 @@ shows whichever herders drive them:
 
     .venv/bin/python benchmarks/target_speed_by_herder.py               # experts, human-fit, ts
     .venv/bin/python benchmarks/target_speed_by_herder.py --agent dpmp-coc --json out.json
+    .venv/bin/python benchmarks/target_speed_by_herder.py --set contact_model=none
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from herding.commands import assignments
 from herding.config import TaskConfig, preset
 from herding.humans import human_group, read_human_dir
 from herding.measures.containment import inside
@@ -111,6 +113,9 @@ def main() -> int:
                     "(repeatable; default human-fit and ts)")
     ap.add_argument("--trials", type=int, default=12, help="trials per agent (default 12)")
     ap.add_argument("--seconds", type=float, default=60.0, help="trial length, s (default 60)")
+    ap.add_argument("--set", action="append", metavar="FIELD=VALUE",
+                    help="change a task field of the agents' trials (repeatable; e.g. "
+                    "contact_model=none, to see what the targets' contacts do)")
     ap.add_argument("--json", help="also write the rows to this JSON file")
     args = ap.parse_args()
     if args.trials < 1 or args.seconds <= 0:
@@ -126,7 +131,8 @@ def main() -> int:
     tables, neighbours = {}, {}
     tables["experts"], neighbours["experts"] = both(
         [(t.herder_pos, t.target_pos, t.time_s, t.config) for t in experts])
-    cfg = preset("lab-2020", trial_length_s=args.seconds, end_on_success=False)
+    cfg = preset("lab-2020", **{"trial_length_s": args.seconds, "end_on_success": False,
+                                **assignments(args.set, "--set")})
     for name in args.agent or ["human-fit", "ts"]:
         roll = run(cfg, np.arange(3000, 3000 + args.trials), [make(name), make(name)])
         t = np.arange(roll.herder_pos.shape[0]) * cfg.dt
@@ -134,7 +140,8 @@ def main() -> int:
             [(roll.herder_pos[:, b], roll.target_pos[:, b], t, cfg)
              for b in range(args.trials)])
     print(f"target speed by the nearest herder's distance: median m/s (target-frames); "
-          f"{len(experts)} expert trials, {args.trials} trials of {args.seconds:g} s per agent")
+          f"{len(experts)} expert trials, {args.trials} trials of {args.seconds:g} s per agent"
+          + (f" with {', '.join(args.set)}" if args.set else ""))
     print("all frames / frames with every target inside")
     head = ["herder within"] + list(tables)
     print(" | ".join(head))
@@ -158,7 +165,7 @@ def main() -> int:
         Path(args.json).write_text(json.dumps({
             "edges_m": EDGES_M, "tables": tables, "neighbour_edges_m": NEIGHBOUR_EDGES_M,
             "held_away_m": HELD_AWAY_M, "by_neighbour": neighbours, "trials": args.trials,
-            "seconds": args.seconds}, indent=1))
+            "seconds": args.seconds, "set": args.set or []}, indent=1))
     return 0
 
 
