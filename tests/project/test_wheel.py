@@ -111,7 +111,9 @@ def test_the_installed_server_answers_its_start_page(installed: Path, tmp_path: 
         cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         lines: list[str] = []
-        deadline = time.monotonic() + 120
+        # a guard against a hang, not a timing: a fresh install compiles its kernels in every
+        # worker, which took over 120 s beside three trainings and another test process
+        deadline = time.monotonic() + 600
         base = None
         while base is None and time.monotonic() < deadline and proc.poll() is None:
             line = proc.stdout.readline()  # type: ignore[union-attr]
