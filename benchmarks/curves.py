@@ -31,12 +31,12 @@ def newest_card(folder: Path) -> dict[str, Any]:
     if finals:
         card: dict[str, Any] = json.loads(finals[0].read_text())
         return card
-    found = sorted(folder.glob("checkpoints/*_steps.card.json"),
-                   key=lambda p: int(p.name.split("_")[-2]))
-    if not found:
+    from policies.train import newest_checkpoint_card
+
+    newest = newest_checkpoint_card(folder / "checkpoints")
+    if newest is None:
         raise SystemExit(f"{folder}: no card (not a training run's folder?)")
-    card = json.loads(found[-1].read_text())
-    return card
+    return newest
 
 
 def run_record(label: str, folder: Path) -> dict[str, Any]:

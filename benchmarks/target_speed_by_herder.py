@@ -42,13 +42,21 @@ EDGES_M = (0.0, 0.03, 0.05, 0.07, 0.09, 0.12, 0.15, 0.30, 2.0)
 """Bin edges of the nearest herder's distance, m (0.12: the repulsion's reach d_c)."""
 
 
+def _frame_terms(herder_pos: np.ndarray, target_pos: np.ndarray, time_s: np.ndarray,
+                 config: TaskConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per target-frame k (all frames but the last): the nearest herder's distance (F − 1, T),
+    m, the speed to frame k + 1 (F − 1, T), m/s, and whether every target is inside in frame
+    k (F − 1, 1)."""
+    d = np.linalg.norm(target_pos[:, :, None] - herder_pos[:, None], axis=-1).min(-1)[:-1]
+    v = np.linalg.norm(np.diff(target_pos, axis=0), axis=-1) / np.diff(time_s)[:, None]
+    return d, v, np.all(inside(target_pos, config), -1)[:-1, None]
+
+
 def speeds_by_distance(herder_pos: np.ndarray, target_pos: np.ndarray, time_s: np.ndarray,
                        config: TaskConfig) -> list[tuple[np.ndarray, np.ndarray]]:
     """Per bin of ``EDGES_M``: (speeds of all target-frames, speeds of those in frames with
     every target inside), m/s. herder_pos (F, 2, 2), target_pos (F, T, 2), m; time_s (F,), s."""
-    d = np.linalg.norm(target_pos[:, :, None] - herder_pos[:, None], axis=-1).min(-1)[:-1]
-    v = np.linalg.norm(np.diff(target_pos, axis=0), axis=-1) / np.diff(time_s)[:, None]
-    all_in = np.all(inside(target_pos, config), -1)[:-1, None]
+    d, v, all_in = _frame_terms(herder_pos, target_pos, time_s, config)
     return [(v[(d >= lo) & (d < hi)], v[(d >= lo) & (d < hi) & all_in])
             for lo, hi in itertools.pairwise(EDGES_M)]
 
@@ -65,14 +73,12 @@ def speeds_by_neighbour(herder_pos: np.ndarray, target_pos: np.ndarray, time_s: 
     """Per bin of ``NEIGHBOUR_EDGES_M``: the speeds, m/s, of targets in frames with every
     target inside and the nearest herder ``HELD_AWAY_M`` away, binned by the distance to the
     nearest other target (centre to centre, m)."""
-    d = np.linalg.norm(target_pos[:, :, None] - herder_pos[:, None], axis=-1).min(-1)[:-1]
+    d, v, all_in = _frame_terms(herder_pos, target_pos, time_s, config)
     gaps = np.linalg.norm(target_pos[:, :, None] - target_pos[:, None], axis=-1)
     n = target_pos.shape[1]
     gaps[:, np.arange(n), np.arange(n)] = np.inf
     near = gaps.min(-1)[:-1]
-    v = np.linalg.norm(np.diff(target_pos, axis=0), axis=-1) / np.diff(time_s)[:, None]
-    held = np.all(inside(target_pos, config), -1)[:-1, None] & (d >= HELD_AWAY_M[0]) \
-        & (d < HELD_AWAY_M[1])
+    held = all_in & (d >= HELD_AWAY_M[0]) & (d < HELD_AWAY_M[1])
     return [v[held & (near >= lo) & (near < hi)]
             for lo, hi in itertools.pairwise(NEIGHBOUR_EDGES_M)]
 

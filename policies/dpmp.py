@@ -115,6 +115,10 @@ class DPMPParams:
     (issue 24): with one α_b, a strong containment cycle (b_θ < 0 near the centre) means heavy
     angular damping (b_θ ≫ 0) while a far target is recovered. Full model only."""
 
+    UNSET_MEANS_SHARED: ClassVar[dict[str, str]] = {"gamma_sr": "gamma",
+                                                     "alpha_b_sr": "alpha_b"}
+    """The parameters that may be None, each with the one whose value None stands for."""
+
     @property
     def gamma_recovering(self) -> float:
         """γ while searching & recovering: ``gamma_sr``, or ``gamma`` when it is None."""
@@ -128,7 +132,7 @@ class DPMPParams:
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
-            if v is None and f.name in ("gamma_sr", "alpha_b_sr"):
+            if v is None and f.name in self.UNSET_MEANS_SHARED:
                 continue
             if not np.isfinite(v):
                 raise InputError(f"DPMP parameter {f.name}={v!r} must be finite")

@@ -313,9 +313,9 @@ def start_params(model: str = "dpmp-coc", space: Sequence[Param] = PARAMETERS,
             raise InputError(f"--start {start}: a {doc['model']} model, not {model}")
         base = replace(base, **doc["params"])
     # a recovering value left unset (None) starts where the model has it: the shared value
-    shared = {"gamma_sr": base.gamma_recovering, "alpha_b_sr": base.alpha_b_recovering}
-    return {p.name: float(shared[p.name] if getattr(base, p.name) is None
-                          else getattr(base, p.name)) for p in space}
+    return {p.name: float(getattr(base, DPMPParams.UNSET_MEANS_SHARED[p.name])
+                          if getattr(base, p.name) is None else getattr(base, p.name))
+            for p in space}
 
 
 # ---------------------------------------------------------------------------- simulation

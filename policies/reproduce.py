@@ -243,7 +243,6 @@ def reproduce(out: Path, protocol: str = "quick", seeds: int | dict[str, int] | 
     with how they were trained. progress(done, total): after each training run (runs)."""
     from policies.registry import make
     from policies.sweep import connect
-    from policies.train import override, recipe_hyperparameters
 
     if protocol not in PROTOCOLS:
         raise InputError(f"unknown protocol {protocol!r}; choose one of {', '.join(PROTOCOLS)}")
@@ -251,7 +250,7 @@ def reproduce(out: Path, protocol: str = "quick", seeds: int | dict[str, int] | 
                              recipe)
     hp_overrides = dict(hp_overrides or {})
     for method in plan.runs:  # a bad --hp or recipe is an error now, not in every worker later
-        override(recipe_hyperparameters(plan.recipe, method), **hp_overrides)
+        _run_hyperparameters(plan.recipe, method, hp_overrides)
     for name in beside:
         make(name)  # a missing or broken agent is an error before hours of training
     if ray_address is not None:
@@ -268,6 +267,7 @@ def _run_protocol(out: Path, plan: Protocol, deviations: list[str], hp_overrides
                   progress: Callable[[int, int], None] | None) -> dict[str, Any]:
     """``reproduce``'s runs and comparison, once it holds ``out``."""
     from policies.sweep import as_finished
+
     _check_plan(out, {"protocol": plan.name, "recipe": plan.recipe, "steps": plan.steps,
                       "runs": plan.runs, "hp_overrides": hp_overrides,
                       "config": cfg.to_dict(),
@@ -397,6 +397,8 @@ def progress(out: Path) -> dict[str, Any]:
     state ("done": its final card; "partial": its newest checkpoint; "not started"), steps,
     CPU seconds and latest held-out success, and the CPU seconds still to spend, estimated
     from the CPU per step of the method's runs so far (None before any)."""
+    from policies.train import newest_checkpoint_card
+
     plan_path = out / "plan.json"
     if not plan_path.exists():
         raise InputError(f"{out}: no protocol has started there (no plan.json)")
@@ -410,9 +412,7 @@ def progress(out: Path) -> dict[str, Any]:
             card = _finished(folder, method, steps)
             state = "done"
             if card is None:
-                cards = sorted((folder / "checkpoints").glob(f"{method}_*_steps.card.json"),
-                               key=lambda c: int(c.name.split("_")[-2]))
-                card = json.loads(cards[-1].read_text()) if cards else None
+                card = newest_checkpoint_card(folder / "checkpoints", method)
                 state = "partial" if card is not None else "not started"
             evaluations = (card or {}).get("evaluations") or [{}]
             runs.append({"seed": seed, "state": state,

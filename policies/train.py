@@ -60,6 +60,7 @@ __all__ = [
     "curricula",
     "curriculum_config",
     "default_hyperparameters",
+    "newest_checkpoint_card",
     "paper_hyperparameters",
     "recipe_hyperparameters",
     "scratch_hyperparameters",
@@ -856,6 +857,17 @@ def merge_resumed_card(before: dict[str, Any], after: dict[str, Any]) -> dict[st
     merged["first_95_percent"] = next(
         (h for h in merged["evaluations"] if h["success_rate"] >= 0.95), None)
     return merged
+
+
+def newest_checkpoint_card(checkpoints: Path, method: str = "*") -> dict[str, Any] | None:
+    """The card of the newest checkpoint in ``checkpoints`` (``METHOD_N_steps.card.json``, the
+    largest N; any method by default), or None if it holds none."""
+    found = sorted(checkpoints.glob(f"{method}_*_steps.card.json"),
+                   key=lambda p: int(p.name.split("_")[-2]))
+    if not found:
+        return None
+    card: dict[str, Any] = json.loads(found[-1].read_text())
+    return card
 
 
 def _latest_checkpoint(folder: Path, method: str,
