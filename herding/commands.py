@@ -90,7 +90,8 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     if not trials:
         raise ConfigError(f"--humans {folder}: no *.json or *.json.gz trials found")
     print(f"replaying {len(trials)} human trials × {args.seeds_per_trial} seeds", file=sys.stderr)
-    result = calibrate(trials, seeds_per_trial=args.seeds_per_trial, base_seed=args.seed)
+    result = calibrate(trials, seeds_per_trial=args.seeds_per_trial, base_seed=args.seed,
+                       changes=assignments(args.set, "--set"))
     print(format_table(result))
     out = Path(args.out)
     atomic_write_json(out / "calibration.json", result)
@@ -123,8 +124,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "calibrate", help="check the target physics against recorded human trials",
         description="For each human trial, replay the recorded herder paths against simulated "
         "targets that start where the recorded ones did, and compare target speed statistics "
-        "(free targets after 4 s: p50, p95; the ramp from rest: median in 0–1 s, 1–2 s). "
-        "Writes OUT/calibration.json.",
+        "(free targets after 4 s: p50, p95; the ramp from rest: median in 0–1 s, 1–2 s; "
+        "contained targets: p50, p95 over 1 s windows simulated from each recorded frame with "
+        "every target inside). Writes OUT/calibration.json.",
     )
     ca.add_argument("--humans", required=True,
                     help="folder of lab-format trials (*.json or *.json.gz)")
@@ -132,4 +134,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     ca.add_argument("--seeds-per-trial", type=int, default=4,
                     help="simulated repeats of each human trial (default 4)")
     ca.add_argument("--seed", type=int, default=0, help="first seed of the repeats (default 0)")
+    ca.add_argument("--set", action="append", metavar="FIELD=VALUE",
+                    help="simulate with this task field changed (repeatable; e.g. "
+                    "contact_friction=0.6); the recording's timing and counts stay its own")
     ca.set_defaults(func=_cmd_calibrate)

@@ -107,6 +107,17 @@ class TaskConfig:
     contact_model: str = "inelastic"
     """'inelastic': targets are hard discs that collide perfectly inelastically (Unity's default
     bounciness 0); 'none': targets pass through each other (for the sensitivity study)."""
+    contact_friction: float = 0.0
+    """μ, Coulomb friction between touching targets, for the 'inelastic' model. The lab's
+    targets were Unity spheres rolling on the floor: where two touch, their surfaces slip
+    past each other sideways (the discs' relative tangential velocity) and, from their spin,
+    vertically (by the sum of their velocities along the line of centres: a pushed pair
+    rolling the same way slips most); the friction impulse, at most μ times the contact's
+    normal impulse, opposes that slip and reaches each sphere's velocity times k_roll (a
+    rolling sphere). It slows or stops the slip, never reverses it, and adds no energy.
+    0: frictionless discs, the world's physics before 2026-12-21 (every recording re-runs).
+    [inferred] 0.6 is Unity's default friction; ``herding calibrate`` (contained targets)
+    measured both, docs/results.md "Contained targets"."""
     contact_iterations: int = 1
     """Passes of the pairwise contact solver per step; overlap left by one pass is resolved
     on the next step. [inferred] a numerical choice."""
@@ -205,6 +216,7 @@ class TaskConfig:
         need(self.n_herders == 2, "n_herders", "the models are written for exactly 2 herders")
         need(2 <= self.n_targets <= 7, "n_targets", "must be between 2 and 7")
         need(self.contact_iterations >= 1, "contact_iterations", "must be >= 1")
+        need(self.contact_friction >= 0, "contact_friction", "must be >= 0")
         need(self.inside_rule in INSIDE_RULES, "inside_rule", f"must be one of {INSIDE_RULES}")
         need(self.contact_model in CONTACT_MODELS, "contact_model",
              f"must be one of {CONTACT_MODELS}")

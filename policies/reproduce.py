@@ -199,11 +199,14 @@ def _check_plan(out: Path, started: dict[str, Any]) -> None:
     whose definition changed between two calls is refused too, for a method with a run
     started in ``out`` (a method none of whose runs has begun takes its recipe as it is now);
     a plan written before they were recorded is checked on the rest, and records them from
-    now on."""
+    now on. The task is compared as a TaskConfig, so a field added to it since the plan was
+    written counts with its default (the value the plan's runs had)."""
     path = out / "plan.json"
     started = json.loads(json.dumps(started))  # as it reads back: lists, not tuples
     if path.exists():
         before = json.loads(path.read_text())
+        if isinstance(before.get("config"), dict):  # a field added since: its default holds
+            before["config"] = TaskConfig.from_dict(before["config"]).to_dict()
         differ = sorted(k for k in started
                         if k not in ("runs", "hyperparameters") and before.get(k) != started[k])
         old, new = before.get("hyperparameters"), started["hyperparameters"]

@@ -9,9 +9,14 @@ import numpy as np
 import pytest
 
 from herding.calibration import (
+    CONTAINED_STATISTICS,
     FREE_DISTANCE,
+    REPLAY_FIELDS,
+    SPEED_STATISTICS,
     STATISTICS,
     calibrate,
+    contained_speeds,
+    contained_windows,
     format_table,
     release_frame,
     replay_config,
@@ -22,6 +27,7 @@ from herding.config import preset
 from herding.drivers import ReplayController
 from herding.record import Trial, trial_from_rollout
 from herding.rollout import run
+from herding.world import reset
 
 DT = 0.02
 
@@ -44,7 +50,7 @@ def test_constant_velocity_speed_is_exact() -> None:
     np.testing.assert_allclose(samples.speed, 0.05, rtol=1e-9)
     assert samples.free.all()
     stats = speed_statistics([samples])
-    for name in STATISTICS:
+    for name in SPEED_STATISTICS:
         assert stats[name] == pytest.approx(0.05, rel=1e-9)
 
 
@@ -100,7 +106,7 @@ def test_replay_config_runs_the_recorded_frames(recordings: list[Trial]) -> None
 def test_same_seeds_reproduce_the_recording(recordings: list[Trial]) -> None:
     result = calibrate(recordings, seeds_per_trial=1, base_seed=100)
     assert result["n_trials"] == 8
-    for name in STATISTICS:  # the replay reproduces the recording exactly
+    for name in SPEED_STATISTICS:  # the replay reproduces the recording exactly
         assert result[name]["simulated"] == result[name]["recorded"]
 
 
@@ -122,9 +128,10 @@ def test_format_table(recordings: list[Trial]) -> None:
     table = format_table(result)
     lines = table.splitlines()
     assert lines[0].split() == ["statistic", "recorded", "simulated", "difference", "unit"]
-    assert [line.split()[0] for line in lines[1:5]] == list(STATISTICS)
-    assert all(line.endswith("m/s") for line in lines[1:5])
-    assert len({len(line) for line in lines[:5]}) == 1  # aligned
+    rows = len(STATISTICS) + 1
+    assert [line.split()[0] for line in lines[1:rows]] == list(STATISTICS)
+    assert all(line.endswith("m/s") for line in lines[1:rows])
+    assert len({len(line) for line in lines[:rows]}) == 1  # aligned
     assert "trials: 1" in lines[-1]
 
 
@@ -136,6 +143,75 @@ def test_calibrate_rejects_bad_input(recordings: list[Trial]) -> None:
     foreign = Trial(**{**recordings[0].__dict__, "config": None})
     with pytest.raises(ValueError, match="no config"):
         calibrate([foreign])
+    for name in REPLAY_FIELDS:
+        with pytest.raises(ValueError, match=name):
+            calibrate(recordings[:1], changes={name: 1})
+    with pytest.raises(ValueError, match="contact_friction"):
+        calibrate(recordings[:1], changes={"contact_friction": -1.0})
+
+
+# ------------------------------------------------------------------ contained targets
+def test_contained_speeds_count_only_frames_with_every_target_inside() -> None:
+    config = preset("lab-2020", n_targets=2)
+    r = config.inside_radius
+    centre = np.array([config.region_x, config.region_y])
+    # frame by frame: both inside; one just outside; both inside (each moving 0.001 m/frame)
+    a = centre + np.array([[0.0, 0.0], [0.001, 0.0], [0.002, 0.0], [0.003, 0.0]])
+    b = centre + np.array([[0.0, 0.01], [0.0, r + 0.001], [0.0, r - 0.001], [0.0, 0.01]])
+    speeds = contained_speeds(np.stack([a, b], 1), config)
+    # frames 1 and 2 have b outside (1) and inside (2); frame 3 both inside
+    assert speeds.size == 4  # frames 2 and 3, two targets each
+    np.testing.assert_allclose(speeds[[0, 2]], 0.001 / config.dt)
+
+
+def held_recordings(seeds: list[int]) -> list[Trial]:
+    """Trials with the targets placed inside the region, 3 cm apart, and the herders 13 cm
+    either side of its centre from the first frame, swinging ±0.5 rad about it every 4 s, so
+    most frames have every target contained, pushed by both herders."""
+    config = preset("lab-2020", trial_length_s=8.0, success_hold_s=8.0)
+    centre = np.array([config.region_x, config.region_y])
+    angle = 0.5 * np.sin(2 * np.pi * np.arange(config.trial_frames + 1) * config.dt / 4.0)
+    swing = 0.13 * np.stack([np.cos(angle), np.sin(angle)], -1)
+    paths = [centre - swing, centre + swing]
+    start = reset(config, np.array(seeds))
+    square = centre + 0.015 * np.array([[-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0], [1.0, 1.0]])
+    start = dataclasses.replace(
+        start, target_pos=np.broadcast_to(square, start.target_pos.shape).copy(),
+        herder_pos=np.broadcast_to(np.stack([p[0] for p in paths]),
+                                   start.herder_pos.shape).copy())
+    roll = run(config, None, [ReplayController(p) for p in paths], start=start)
+    drivers = [{"name": "replay"}, {"name": "replay"}]
+    return [trial_from_rollout(roll, b, drivers) for b in range(len(seeds))]
+
+
+def test_contained_windows_start_contained_and_do_not_overlap() -> None:
+    trial = held_recordings([5])[0]
+    config = replay_config(trial)
+    starts = contained_windows(trial, config, 0, 100)
+    assert starts.size >= 1
+    assert np.all(np.diff(starts) >= 100) and starts[0] >= 1
+    assert np.all(starts + 100 < trial.frames)
+    held = np.all(np.hypot(trial.target_pos[starts, :, 0] - config.region_x,
+                           trial.target_pos[starts, :, 1] - config.region_y)
+                  <= config.inside_radius, axis=1)
+    assert held.all()
+
+
+def test_contained_windows_agree_with_the_recording_and_see_the_contacts() -> None:
+    """Simulated from the recorded state with the recording's own seeds, the windows read
+    what the recording reads (up to the velocity estimated from positions and the unknown
+    random-walk force); turning the contacts off moves them."""
+    trials = held_recordings([5, 6, 7, 8])
+    same = calibrate(trials, seeds_per_trial=1, base_seed=5)
+    assert same["n_contained_windows"] > 0
+    for name in CONTAINED_STATISTICS:
+        sim, rec = same[name]["simulated"], same[name]["recorded"]
+        assert abs(sim - rec) < 0.05 * rec, (name, sim, rec)  # measured: within 1 %
+    # measured: contacts off +23 %, Unity's default friction −27 % on the median
+    for change in ({"contact_model": "none"}, {"contact_friction": 0.6}):
+        moved = calibrate(trials, seeds_per_trial=1, base_seed=5, changes=change)
+        rec = same["contained_p50"]["recorded"]
+        assert abs(moved["contained_p50"]["simulated"] - rec) > 0.1 * rec, change
 
 
 def test_release_frame_skips_a_held_start(recordings: list[Trial]) -> None:

@@ -99,7 +99,8 @@ def test_inelastic_contact_removes_approach_and_adds_no_energy():
     assert np.allclose((v - before) @ tangent, 0.0, atol=1e-15)
 
 
-def test_contact_solver_never_adds_energy_in_crowds():
+@pytest.mark.parametrize("friction", [0.0, 0.6, 50.0])
+def test_contact_solver_never_adds_energy_in_crowds(friction):
     rng = np.random.default_rng(7)
     d = 0.025
     for t in (3, 4, 7):
@@ -109,9 +110,57 @@ def test_contact_solver_never_adds_energy_in_crowds():
         vy = rng.uniform(-0.09, 0.09, (500, t))
         ke0 = (vx**2 + vy**2).sum(1)
         m0 = np.stack([vx.sum(1), vy.sum(1)])
-        _resolve_contacts(px, py, vx, vy, d, passes=3)
+        _resolve_contacts(px, py, vx, vy, d, passes=3, friction=friction, rolling=5 / 7)
         assert np.all((vx**2 + vy**2).sum(1) <= ke0 + 1e-15)
-        assert np.allclose(np.stack([vx.sum(1), vy.sum(1)]), m0)
+        if friction == 0.0:  # friction's vertical part hands momentum to the floor
+            assert np.allclose(np.stack([vx.sum(1), vy.sum(1)]), m0)
+
+
+@pytest.mark.parametrize("friction", [0.3, 0.6, 50.0])
+def test_contact_friction_opposes_the_slip_by_at_most_mu_times_the_normal_impulse(friction):
+    """Two rolling discs meeting at an angle: the normal impulse is as without friction; the
+    friction's velocity change of each is at most k_roll μ times its normal change, and it
+    slows the slip of the spheres' surfaces (sideways and vertical) without reversing it."""
+    d, k_roll = 0.025, 5 / 7
+    start = ([-0.49 * d, 0.49 * d], [0.0, 0.003], [0.06, -0.04], [0.05, -0.02])
+    frictionless = [np.array([v], dtype=float) for v in start]
+    _resolve_contacts(*frictionless, d, passes=1, friction=0.0, rolling=k_roll)
+    arrays = [np.array([v], dtype=float) for v in start]
+    _resolve_contacts(*arrays, d, passes=1, friction=friction, rolling=k_roll)
+    px, py = arrays[0][0], arrays[1][0]
+    n = np.array([px[0] - px[1], py[0] - py[1]])
+    n /= np.linalg.norm(n)  # from disc 1 to disc 0
+    t = np.array([-n[1], n[0]])
+    v0 = np.array(start[2:]).T
+    v_free = np.stack([frictionless[2][0], frictionless[3][0]], 1)
+    v = np.stack([arrays[2][0], arrays[3][0]], 1)
+    normal_change = np.linalg.norm(v_free - v0, axis=1)
+    assert np.all(normal_change > 0)  # they did collide
+    assert np.all(np.linalg.norm(v - v_free, axis=1)
+                  <= k_roll * friction * normal_change + 1e-15)
+
+    def slip(u):
+        return np.array([(u[0] - u[1]) @ t, -(u[0] + u[1]) @ n])
+
+    before, after = slip(v_free), slip(v)
+    assert np.linalg.norm(after) < np.linalg.norm(before)
+    assert np.all(after * np.sign(before) >= -1e-15)  # slowed or stopped, never reversed
+    if friction == 50.0:
+        assert np.allclose(after, 0.0, atol=1e-15)  # enough friction: they roll together
+    assert (v**2).sum() <= (v_free**2).sum() + 1e-15
+
+
+def test_no_contact_friction_is_the_frictionless_world_bit_for_bit():
+    cfg = preset("paper", spawn_half_x=0.05, spawn_half_y=0.05)
+    with_field = dataclasses.replace(cfg, contact_friction=0.0)
+    rubbing = dataclasses.replace(cfg, contact_friction=0.6)
+    a = b = c = reset(cfg, np.arange(16))
+    cmd = np.zeros(a.herder_pos.shape)
+    for _ in range(100):
+        a, b, c = step(a, cmd, cfg), step(b, cmd, with_field), step(c, cmd, rubbing)
+    assert np.array_equal(a.target_pos, b.target_pos)
+    assert np.array_equal(a.target_vel, b.target_vel)
+    assert not np.array_equal(a.target_vel, c.target_vel)  # the crowd touches: friction acts
 
 
 def test_contact_model_none_lets_targets_overlap():

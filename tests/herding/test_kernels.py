@@ -46,7 +46,9 @@ def _same_states(a, b) -> None:
     # crowded (many contacts), several passes, and worlds that end (done) during the run
     preset("paper", spawn_half_x=0.05, spawn_half_y=0.05, contact_iterations=3,
            trial_length_s=1.0, success_hold_s=0.3),
-], ids=["paper", "pnas-exp1", "lab-no-contacts", "crowded-done"])
+    preset("paper", spawn_half_x=0.05, spawn_half_y=0.05, contact_iterations=2,
+           contact_friction=0.6),
+], ids=["paper", "pnas-exp1", "lab-no-contacts", "crowded-done", "crowded-friction"])
 def test_physics_step_is_the_numpy_step_bit_for_bit(cfg):
     rng = np.random.default_rng(7)
     commands = rng.normal(0.0, 0.8, size=(80, 48, 2, 2))

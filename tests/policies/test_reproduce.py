@@ -130,6 +130,7 @@ def test_a_recipe_redefined_between_two_calls_is_refused(paper, monkeypatch,
     plan = json.loads((out / "plan.json").read_text())
     assert plan["hyperparameters"]["ad"]["n_epochs"] == TINY_HP["n_epochs"]
     del plan["hyperparameters"]  # a plan of older code: checked on the rest, then recorded
+    del plan["config"]["contact_friction"]  # a task field added since: its default holds
     (out / "plan.json").write_text(json.dumps(plan))
     reproduce(out, **TINY_PAPER)
     assert "hyperparameters" in json.loads((out / "plan.json").read_text())
