@@ -7,13 +7,17 @@ recorded frame with every target inside, the herders replaying their recorded pa
 p50 / p95 of target speed compared, simulated − recorded. The 95 % intervals resample the
 pairs (the lab's ``pair_num``) with replacement, pooling each drawn pair's windows, so a pair
 with many windows weighs as much as it has, and the trials of one pair never count as
-independent. ``--null AGENT`` makes 12 closed-loop lab-2020 trials of AGENT on both herders
+independent. With 5 pairs (one of them holding half the trials) a percentile bootstrap has
+few distinct resamples and tends to cover less than 95 %: read the intervals as rough.
+``--null AGENT`` makes 12 closed-loop lab-2020 trials of AGENT on both herders
 in this world and calibrates them against the same world: any difference there is the
 method's (resampled by trial).
 
     .venv/bin/python benchmarks/contained_calibration.py --humans ../shared/human
     .venv/bin/python benchmarks/contained_calibration.py --variant rough:contact_friction=1.0
     .venv/bin/python benchmarks/contained_calibration.py --null dpmp-coc --json out.json
+    .venv/bin/python benchmarks/contained_calibration.py --horizon 4 --variant today: \
+        --variant rough:contact_friction=0.45
 """
 
 from __future__ import annotations
@@ -26,7 +30,13 @@ from typing import Any
 
 import numpy as np
 
-from herding.calibration import ContainedSamples, contained_samples, release_frame, replay_config
+from herding.calibration import (
+    CONTAINED_HORIZON_S,
+    ContainedSamples,
+    contained_samples,
+    release_frame,
+    replay_config,
+)
 from herding.commands import assignments
 from herding.config import preset
 from herding.humans import human_group, read_human_dir
@@ -37,8 +47,10 @@ from policies.registry import make
 VARIANTS = {
     "today": {},
     "no contacts": {"contact_model": "none"},
+    "friction 0.3": {"contact_friction": 0.3},
+    "friction 0.45": {"contact_friction": 0.45},
     "friction 0.6 (Unity's default)": {"contact_friction": 0.6},
-    "friction 1.0": {"contact_friction": 1.0},
+    "friction 0.8": {"contact_friction": 0.8},
 }
 """The physics variants compared by default: name → task-field changes."""
 RESAMPLES = 2000
@@ -73,15 +85,17 @@ def differences(samples: list[ContainedSamples], groups: list[Any], rng: np.rand
     return out
 
 
-def trial_samples(trials: list[Trial], changes: dict[str, Any], seeds_per_trial: int
-                  ) -> list[ContainedSamples]:
-    """Each trial's contained windows simulated with ``changes`` (seeds as ``calibrate``)."""
+def trial_samples(trials: list[Trial], changes: dict[str, Any], seeds_per_trial: int,
+                  horizon_s: float = CONTAINED_HORIZON_S) -> list[ContainedSamples]:
+    """Each trial's contained windows of ``horizon_s`` s simulated with ``changes`` (seeds as
+    ``calibrate``)."""
     out = []
     for i, trial in enumerate(trials):
         k = release_frame(trial)
         config = replay_config(trial, k).replace(**changes)
         out.append(contained_samples(trial, config, k,
-                                     i * seeds_per_trial + np.arange(seeds_per_trial)))
+                                     i * seeds_per_trial + np.arange(seeds_per_trial),
+                                     horizon_s))
     return out
 
 
@@ -110,17 +124,22 @@ def main() -> int:
     ap.add_argument("--humans", default="../shared/human", help="folder of human trials")
     ap.add_argument("--variant", action="append", metavar="NAME:FIELD=VALUE[,FIELD=VALUE]",
                     help="a physics variant to compare (repeatable; default: today's world, "
-                    "no contacts, friction 0.6 and 1.0)")
+                    "no contacts, friction 0.3, 0.45, 0.6 and 0.8)")
     ap.add_argument("--seeds-per-trial", type=int, default=4,
                     help="simulated repeats of each window (default 4)")
     ap.add_argument("--null", metavar="AGENT", action="append",
                     help="also calibrate 12 closed-loop trials of AGENT made by this world "
                     "against it (the method's own bias; repeatable)")
+    ap.add_argument("--horizon", type=float, default=CONTAINED_HORIZON_S,
+                    help=f"window length, s (default {CONTAINED_HORIZON_S:g}, herding "
+                    "calibrate's)")
     ap.add_argument("--seed", type=int, default=0, help="the bootstrap's seed (default 0)")
     ap.add_argument("--json", help="also write the rows to this JSON file")
     args = ap.parse_args()
     if args.seeds_per_trial < 1:
         ap.error("--seeds-per-trial must be >= 1")
+    if args.horizon < 0.02:
+        ap.error("--horizon must be at least one frame (0.02 s)")
     variants = dict(VARIANTS)
     if args.variant:
         variants = {}
@@ -133,19 +152,22 @@ def main() -> int:
     if not experts:
         ap.error(f"{args.humans} holds no expert trials")
     pairs = [t.meta.get("pair_num") for t in experts]
+    if any(p is None for p in pairs):
+        ap.error(f"{args.humans}: an expert trial has no pair_num, so its pair is unknown")
     rng = np.random.default_rng(args.seed)
     rows: dict[str, Any] = {}
     for name, changes in variants.items():
         print(f"{name}: {len(experts)} expert trials", file=sys.stderr)
         rows[name] = {"changes": changes, **differences(
-            trial_samples(experts, changes, args.seeds_per_trial), pairs, rng)}
+            trial_samples(experts, changes, args.seeds_per_trial, args.horizon), pairs, rng)}
     nulls: dict[str, Any] = {}
     for agent in args.null or []:
         print(f"null check: {agent}", file=sys.stderr)
         made = world_trials(agent, 12)
-        nulls[agent] = differences(trial_samples(made, {}, args.seeds_per_trial),
+        nulls[agent] = differences(trial_samples(made, {}, args.seeds_per_trial, args.horizon),
                                    list(range(len(made))), rng)
-    print(f"contained targets, simulated − recorded (m/s), 2 s windows from every recorded "
+    print(f"contained targets, simulated − recorded (m/s), {args.horizon:g} s windows from "
+          "every recorded "
           f"frame with every target inside; {len(experts)} expert trials of "
           f"{len(set(pairs))} pairs, 95 % intervals resampled by pair ({RESAMPLES})")
     print("variant | windows | recorded p50 | simulated p50 | difference p50 [95 %] | "
@@ -159,6 +181,7 @@ def main() -> int:
             print(_row(agent, r))
     if args.json:
         Path(args.json).write_text(json.dumps({"variants": rows, "null": nulls,
+                                               "horizon_s": args.horizon,
                                                "resamples": RESAMPLES}, indent=1))
     return 0
 

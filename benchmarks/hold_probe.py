@@ -8,11 +8,12 @@ frames with every target inside:
 
 - hold: the targets' mean distance from the centre, cm;
 - herder radius: the herders' mean distance from the centre, cm;
-- target speed: the median over those frames of the targets' mean speed to the next frame,
-  m/s;
+- target speed: the median, over the steps from one such frame to the next, of the targets'
+  mean speed, m/s;
 - contained: the share of all frames with every target inside.
 
-The first row measures the expert trials of --humans the same way.
+The first row measures the expert trials of --humans the same way (every row pools its
+trials' frames).
 
     .venv/bin/python benchmarks/hold_probe.py
     .venv/bin/python benchmarks/hold_probe.py --param r_min --param r_c --factor 0.5 --factor 1.5
@@ -39,23 +40,28 @@ PARAMS = ("r_c", "r_min", "alpha_c", "beta_c", "kappa_c", "omega_pref", "eps_r",
 """The parameters probed by default: the containment, radial and angular terms."""
 
 
-def hold(target_pos: np.ndarray, herder_pos: np.ndarray, dt: float,
+def hold(trials: list[tuple[np.ndarray, np.ndarray]], dt: float,
          config: Any) -> dict[str, float]:
-    """The hold measures of trials target_pos (F, B, T, 2) and herder_pos (F, B, 2, 2), m, with
-    the region at the origin (lab-2020)."""
-    held = np.all(inside(target_pos, config), -1)  # (F, B)
+    """The hold measures of ``trials``, each (target_pos (F, T, 2), herder_pos (F, 2, 2)), m,
+    their frames pooled: the distances over the frames with every target inside, the speed
+    over the steps between two such frames."""
     centre = np.array([config.region_x, config.region_y])
-    r = np.linalg.norm(target_pos - centre, axis=-1).mean(-1)
-    hr = np.linalg.norm(herder_pos - centre, axis=-1).mean(-1)
-    speed = np.linalg.norm(np.diff(target_pos, axis=0), axis=-1).mean(-1) / dt
-    if not held.any():
-        return {"hold_cm": float("nan"), "herder_radius_cm": float("nan"),
-                "target_speed_m_s": float("nan"), "contained": 0.0}
-    return {"hold_cm": float(100 * r[held].mean()),
-            "herder_radius_cm": float(100 * hr[held].mean()),
-            "target_speed_m_s": float(np.median(speed[held[:-1]])) if held[:-1].any()
-            else float("nan"),
-            "contained": float(held.mean())}
+    r, hr, speed = [], [], []
+    frames = contained = 0
+    for target_pos, herder_pos in trials:
+        held = np.all(inside(target_pos, config), -1)  # (F,)
+        frames += held.size
+        contained += int(held.sum())
+        r.append(np.linalg.norm(target_pos - centre, axis=-1).mean(-1)[held])
+        hr.append(np.linalg.norm(herder_pos - centre, axis=-1).mean(-1)[held])
+        step = np.linalg.norm(np.diff(target_pos, axis=0), axis=-1).mean(-1) / dt
+        speed.append(step[held[:-1] & held[1:]])
+    r_all, hr_all, v_all = (np.concatenate(x) for x in (r, hr, speed))
+    nan = float("nan")
+    return {"hold_cm": float(100 * r_all.mean()) if r_all.size else nan,
+            "herder_radius_cm": float(100 * hr_all.mean()) if hr_all.size else nan,
+            "target_speed_m_s": float(np.median(v_all)) if v_all.size else nan,
+            "contained": contained / frames if frames else 0.0}
 
 
 def main() -> int:
@@ -84,17 +90,17 @@ def main() -> int:
     def row(**change: float) -> dict[str, float]:
         pair = [load_fitted(args.fitted, **change), load_fitted(args.fitted, **change)]
         roll = run(config, seeds, pair)
-        return hold(np.asarray(roll.target_pos), np.asarray(roll.herder_pos), config.dt,
-                    config)
+        tp, hp = np.asarray(roll.target_pos), np.asarray(roll.herder_pos)
+        return hold([(tp[:, b], hp[:, b]) for b in range(seeds.size)], config.dt, config)
 
     experts = [t for t in read_human_dir(args.humans) if human_group(t) == "expert"]
     if not experts:
         ap.error(f"{args.humans} holds no expert trials")
-    measured = [hold(t.target_pos[:, None], t.herder_pos[:, None], t.config.dt, t.config)
-                for t in experts if t.config is not None]
+    if any(t.config is None for t in experts):
+        ap.error(f"{args.humans}: an expert trial's layout makes no task")
+    measured = hold([(t.target_pos, t.herder_pos) for t in experts], config.dt, config)
     rows: list[dict[str, Any]] = [
-        {"param": f"experts ({len(measured)} trials, mean)", "value": None,
-         **{k: float(np.mean([m[k] for m in measured])) for k in measured[0]}},
+        {"param": f"experts ({len(experts)} trials)", "value": None, **measured},
         {"param": "as fitted", "value": None, **row()}]
     for name in names:
         for factor in args.factor or [0.5, 2.0]:

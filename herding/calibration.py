@@ -78,11 +78,12 @@ CRUISE_AFTER_S = 4.0
 RAMP_WINDOWS: dict[str, tuple[float, float]] = {"ramp_0_1": (0.0, 1.0), "ramp_1_2": (1.0, 2.0)}
 """Time windows (lo, hi], s, of the ramp-up medians."""
 CONTAINED_HORIZON_S = 2.0
-"""How long each contained window is simulated from the recorded state, s. Long enough for
-the world to forget the speed a window starts with (velocity persists, no drag: started at
-rest instead of the recorded velocity, the experts' windows read a p50 0.010 m/s over 1 s and
-0.013 over 2 s, against the recorded 0.018), short enough that the replayed herders still
-match the simulated targets (over 4 s the simulated p50 drifts 0.001 m/s further up)."""
+"""How long each contained window is simulated from the recorded state, s: a compromise. The
+speed a window starts with persists (no drag), so short windows lean on the recorded
+velocity (started at rest instead, the experts' windows read a p50 0.010 m/s over 1 s and
+0.013 over 2 s, against the recorded 0.018), and long ones let the replayed herders drift
+from the simulated targets. The result depends on it: today's world reads +0.0024, +0.0033
+and +0.0042 m/s over the experts' recorded p50 at 1, 2 and 4 s (docs/results.md)."""
 SPEED_STATISTICS = ("free_p50", "free_p95", "ramp_0_1", "ramp_1_2")
 """The statistics of whole replayed trials (``speed_statistics``), m/s."""
 CONTAINED_STATISTICS = ("contained_p50", "contained_p95")
@@ -189,18 +190,25 @@ class ContainedSamples(NamedTuple):
     windows: int
 
 
-def contained_samples(trial: Trial, config: TaskConfig, start_frame: int,
-                      seeds: np.ndarray) -> ContainedSamples:
+def contained_samples(trial: Trial, config: TaskConfig, start_frame: int, seeds: np.ndarray,
+                      horizon_s: float = CONTAINED_HORIZON_S) -> ContainedSamples:
     """The contained windows of ``trial`` after ``start_frame``, each simulated once per seed
     with ``config`` (the trial's, ``replay_config``, or a physics change of it), and the
-    recording's own frames of the same windows (module docstring)."""
-    horizon = round(CONTAINED_HORIZON_S / config.dt)
-    starts = contained_windows(trial, config, start_frame, horizon)
+    recording's own frames of the same windows (module docstring), of ``horizon_s`` s each.
+    What counts as contained is the recording's own task's rule on both sides, whatever
+    ``config`` changes."""
+    if trial.config is None:
+        raise InputError(f"trial {trial.meta.get('file', '')!r} has no config to simulate")
+    judge = trial.config
+    horizon = round(horizon_s / config.dt)
+    if horizon < 1:
+        raise InputError(f"a contained window of {horizon_s} s is shorter than a frame")
+    starts = contained_windows(trial, judge, start_frame, horizon)
     if not starts.size:
         return ContainedSamples(np.zeros(0), np.zeros(0), 0)
     windows = _contained_replays(trial, config, starts, horizon, seeds)
-    sim = [contained_speeds(windows[:, w], config) for w in range(windows.shape[1])]
-    rec = [contained_speeds(trial.target_pos[s:s + horizon + 1], config) for s in starts]
+    sim = [contained_speeds(windows[:, w], judge) for w in range(windows.shape[1])]
+    rec = [contained_speeds(trial.target_pos[s:s + horizon + 1], judge) for s in starts]
     return ContainedSamples(np.concatenate(sim), np.concatenate(rec), int(starts.size))
 
 

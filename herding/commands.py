@@ -125,7 +125,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         description="For each human trial, replay the recorded herder paths against simulated "
         "targets that start where the recorded ones did, and compare target speed statistics "
         "(free targets after 4 s: p50, p95; the ramp from rest: median in 0–1 s, 1–2 s; "
-        "contained targets: p50, p95 over 1 s windows simulated from each recorded frame with "
+        "contained targets: p50, p95 over 2 s windows simulated from each recorded frame with "
         "every target inside). Writes OUT/calibration.json.",
     )
     ca.add_argument("--humans", required=True,

@@ -112,12 +112,13 @@ class TaskConfig:
     targets were Unity spheres rolling on the floor: where two touch, their surfaces slip
     past each other sideways (the discs' relative tangential velocity) and, from their spin,
     vertically (by the sum of their velocities along the line of centres: a pushed pair
-    rolling the same way slips most); the friction impulse, at most μ times the contact's
-    normal impulse, opposes that slip and reaches each sphere's velocity times k_roll (a
-    rolling sphere). It slows or stops the slip, never reverses it, and adds no energy.
-    0: frictionless discs, the world's physics before 2026-12-21 (every recording re-runs).
-    [inferred] 0.6 is Unity's default friction; ``herding calibrate`` (contained targets)
-    measured both, docs/results.md "Contained targets"."""
+    rolling the same way slips most); friction opposes that slip, changing each sphere's
+    velocity by at most μ times the contact's normal change (the normal force and friction
+    both reach a rolling sphere's velocity through k_roll, so their ratio is μ). It slows or
+    stops the slip, never reverses it, and adds no energy. 0: frictionless discs, the world's
+    physics before 2026-12-21 (every recording re-runs). [inferred] Unity's default friction
+    is 0.6 (whether the lab's software kept it is not known); ``herding calibrate``'s
+    contained targets measure what matches, docs/results.md "Contained targets"."""
     contact_iterations: int = 1
     """Passes of the pairwise contact solver per step; overlap left by one pass is resolved
     on the next step. [inferred] a numerical choice."""

@@ -12,8 +12,8 @@ Per step, in this order (MODEL.md §2):
 3. Contacts: targets are hard discs; overlapping pairs are separated and their approaching
    normal velocity removed (perfectly inelastic, equal masses); with ``contact_friction``
    μ > 0 the slip of the rolling spheres' surfaces at the contact (sideways and, from their
-   spin, vertical) is opposed by at most μ times that normal impulse, times k_roll (Coulomb
-   friction; it can stop the slip, never reverse it). Pairs are solved one matching
+   spin, vertical) is opposed by at most μ times that normal impulse (Coulomb friction; it
+   can stop the slip, never reverse it). Pairs are solved one matching
    at a time (disjoint pairs together), so every projection is exact and none adds energy.
    The speed cap is applied again after the contacts (a push can speed a disc up).
 4. Walls block targets: a target is kept inside and its velocity into the wall removed.
@@ -76,18 +76,20 @@ def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
 
 def _resolve_contacts(
     px: np.ndarray, py: np.ndarray, vx: np.ndarray, vy: np.ndarray, diameter: float, passes: int,
-    friction: float, rolling: float,
+    friction: float,
 ) -> None:
     """Separate overlapping discs and remove approaching normal velocity, in place. (B, T).
 
     With ``friction`` μ > 0 the contact's slip (the discs' relative tangential velocity, and
-    the vertical slip of rolling spheres, −(v_i + v_k)·n) is opposed by an impulse of at most
-    μ times the normal one, which changes each disc's velocity by ``rolling`` (k_roll) times
-    it (Coulomb; TaskConfig.contact_friction). μ = 0 computes none of it, so the bits are
-    those of frictionless discs.
+    the vertical slip of rolling spheres, −(v_i + v_k)·n) is opposed by a velocity change of
+    each disc of at most μ times its normal one (Coulomb: force and friction both reach a
+    rolling sphere's velocity through k_roll, so their ratio is μ; TaskConfig.contact_friction),
+    applied only to the pairs it acts on (approaching, slipping). μ = 0 computes none of it,
+    so the bits are those of frictionless discs.
 
     Pairs are solved one matching of disjoint pairs at a time (Gauss–Seidel over matchings),
-    so each projection is exact and momentum-conserving and none adds kinetic energy. When few
+    so each projection is exact and none adds kinetic energy; without friction each is also
+    momentum-conserving (friction's vertical part hands momentum to the floor). When few
     worlds have an overlap, only those are solved.
     """
     b, t = px.shape
@@ -129,17 +131,18 @@ def _resolve_contacts(
             by[:, m:] += dv * ny
             if friction > 0.0:
                 # the slip of the spheres' surfaces at the contact: horizontal (tangent
-                # (−ny, nx)) and vertical, from their rolling; impulse ≤ μ × normal impulse
+                # (−ny, nx)) and vertical, from their rolling; change ≤ μ × the normal one
                 st = (by[:, :m] - by[:, m:]) * nx - (bx[:, :m] - bx[:, m:]) * ny
                 sz = -((bx[:, :m] + bx[:, m:]) * nx + (by[:, :m] + by[:, m:]) * ny)
                 slip = np.sqrt(st * st + sz * sz)
-                stop = np.where(slip > 0.0, slip, 1.0)
-                share = np.minimum(-rolling * friction * dv, 0.5 * slip) / stop  # dv <= 0
+                acts = (dv < 0.0) & (slip > 0.0)
+                share = np.minimum(-friction * dv, 0.5 * slip) / np.where(acts, slip, 1.0)
                 jt, jz = share * st, share * sz
-                bx[:, :m] += jt * ny + jz * nx
-                bx[:, m:] += -jt * ny + jz * nx
-                by[:, :m] += -jt * nx + jz * ny
-                by[:, m:] += jt * nx + jz * ny
+                # only where it acts, as the compiled step: no signed zero is touched elsewhere
+                bx[:, :m] = np.where(acts, bx[:, :m] + (jt * ny + jz * nx), bx[:, :m])
+                bx[:, m:] = np.where(acts, bx[:, m:] + (-jt * ny + jz * nx), bx[:, m:])
+                by[:, :m] = np.where(acts, by[:, :m] + (-jt * nx + jz * ny), by[:, :m])
+                by[:, m:] = np.where(acts, by[:, m:] + (jt * nx + jz * ny), by[:, m:])
             qx[:, order], qy[:, order], ux[:, order], uy[:, order] = ax, ay, bx, by
         if subset:
             px[worlds], py[worlds], vx[worlds], vy[worlds] = qx, qy, ux, uy
@@ -261,7 +264,7 @@ def step(state: WorldState, command: np.ndarray, config: TaskConfig) -> WorldSta
     # 3–4. Contacts and walls.
     if config.contact_model == "inelastic":
         _resolve_contacts(px, py, vx, vy, config.target_diameter, config.contact_iterations,
-                          config.contact_friction, config.rolling_factor)
+                          config.contact_friction)
         # The cap is the rolling sphere's maximum angular velocity: it binds after contacts too.
         vx, vy = _clip_norm(vx, vy, config.target_max_speed)
     _walls(px, py, vx, vy, config.half_width - config.target_radius,
@@ -307,9 +310,9 @@ def _physics(tp: np.ndarray, tv: np.ndarray, tf: np.ndarray, hp: np.ndarray, hv:
              p: np.ndarray, flags: np.ndarray) -> tuple[np.ndarray, ...]:
     """One step of every world (``step``); returns the new arrays."""
     (dt, vmax_h, lim_hx, lim_hy, dc, dc_sq, g_rep, f_rep, amp, f_walk, gain, vmax_t,
-     diameter, d_sq, lim_tx, lim_ty, region_x, region_y, inside_sq, friction, rolling) = (
+     diameter, d_sq, lim_tx, lim_ty, region_x, region_y, inside_sq, friction) = (
         p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10], p[11], p[12],
-        p[13], p[14], p[15], p[16], p[17], p[18], p[19], p[20])
+        p[13], p[14], p[15], p[16], p[17], p[18], p[19])
     contacts, passes, success_frames, trial_frames, end_on_success = (
         flags[0], flags[1], flags[2], flags[3], flags[4])
     stream = np.uint64(flags[5])
@@ -421,18 +424,18 @@ def _physics(tp: np.ndarray, tv: np.ndarray, tf: np.ndarray, hp: np.ndarray, hv:
                         vx[k] += dv * nx
                         vy[i] -= dv * ny
                         vy[k] += dv * ny
-                        if friction > 0.0:
+                        if friction > 0.0 and dv < 0.0:
                             st = (vy[i] - vy[k]) * nx - (vx[i] - vx[k]) * ny
                             sz = -((vx[i] + vx[k]) * nx + (vy[i] + vy[k]) * ny)
                             slip = np.sqrt(st * st + sz * sz)
-                            stop = slip if slip > 0.0 else 1.0
-                            share = min(-rolling * friction * dv, 0.5 * slip) / stop
-                            jt = share * st
-                            jz = share * sz
-                            vx[i] += jt * ny + jz * nx
-                            vx[k] += -jt * ny + jz * nx
-                            vy[i] += -jt * nx + jz * ny
-                            vy[k] += jt * nx + jz * ny
+                            if slip > 0.0:
+                                share = min(-friction * dv, 0.5 * slip) / slip
+                                jt = share * st
+                                jz = share * sz
+                                vx[i] = vx[i] + (jt * ny + jz * nx)
+                                vx[k] = vx[k] + (-jt * ny + jz * nx)
+                                vy[i] = vy[i] + (-jt * nx + jz * ny)
+                                vy[k] = vy[k] + (jt * nx + jz * ny)
             for i in range(t):
                 vx[i], vy[i] = _clip(vx[i], vy[i], vmax_t, vmax_t_sq)
         # 4. Walls; 5. containment.
@@ -475,7 +478,7 @@ def _physics_constants(
         c.rolling_factor * c.force_scale * c.dt * c.dt, c.target_max_speed, c.target_diameter,
         c.target_diameter * c.target_diameter, c.half_width - c.target_radius,
         c.half_height - c.target_radius, c.region_x, c.region_y, c.inside_radius**2,
-        c.contact_friction, c.rolling_factor,
+        c.contact_friction,
     ], dtype=np.float64)
     flags = np.array([c.contact_model == "inelastic", c.contact_iterations, c.success_frames,
                       c.trial_frames, c.end_on_success, STREAMS["target_noise"]],

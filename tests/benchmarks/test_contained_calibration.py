@@ -35,3 +35,18 @@ def test_the_interval_resamples_groups_not_samples():
     lo, hi = out["difference_p50_ci95"]
     assert lo == pytest.approx(0.0, abs=1e-9) and hi == pytest.approx(0.02, abs=1e-9)
     assert 0.0 < out["difference_p50"] < 0.02
+
+
+def test_every_trial_of_a_drawn_group_is_pooled():
+    """Group a holds two trials (offsets 0 and 0.02, equal sizes) and group b one (0.02): a
+    resample of only a's reads a's pooled difference, which only pooling both its trials
+    gives (its first trial alone would read 0)."""
+    cc = load_benchmark("contained_calibration")
+    base = np.linspace(0.0, 0.08, 1001)
+    samples = [ContainedSamples(base, base, 1), ContainedSamples(base + 0.02, base, 1),
+               ContainedSamples(base + 0.02, base, 1)]
+    out = cc.differences(samples, ["a", "a", "b"], np.random.default_rng(0), resamples=400)
+    pooled_a = np.percentile(np.concatenate([base, base + 0.02]), 50) - np.percentile(
+        np.concatenate([base, base]), 50)
+    lo, hi = out["difference_p50_ci95"]
+    assert lo == pytest.approx(pooled_a, abs=1e-9) and hi == pytest.approx(0.02, abs=1e-9)

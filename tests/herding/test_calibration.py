@@ -159,9 +159,10 @@ def test_contained_speeds_count_only_frames_with_every_target_inside() -> None:
     a = centre + np.array([[0.0, 0.0], [0.001, 0.0], [0.002, 0.0], [0.003, 0.0]])
     b = centre + np.array([[0.0, 0.01], [0.0, r + 0.001], [0.0, r - 0.001], [0.0, 0.01]])
     speeds = contained_speeds(np.stack([a, b], 1), config)
-    # frames 1 and 2 have b outside (1) and inside (2); frame 3 both inside
-    assert speeds.size == 4  # frames 2 and 3, two targets each
-    np.testing.assert_allclose(speeds[[0, 2]], 0.001 / config.dt)
+    # a frame's speed is the step into it, counted when every target is inside at its end:
+    # frame 1 has b outside; frames 2 and 3 count (a at 0.001 m a frame; b 0.002 m, then r − 0.011)
+    assert speeds.size == 4
+    np.testing.assert_allclose(speeds, np.array([0.001, 0.002, 0.001, r - 0.011]) / config.dt)
 
 
 def held_recordings(seeds: list[int]) -> list[Trial]:
@@ -197,10 +198,25 @@ def test_contained_windows_start_contained_and_do_not_overlap() -> None:
     assert held.all()
 
 
+def test_a_window_starts_from_the_recorded_frame_and_follows_it() -> None:
+    """Frame 0 of a simulated window is the recorded frame it starts at, and, with the
+    recording's own physics and herders, the next frames follow the recording closely (a
+    window shifted by one frame would be off by a frame's motion, ~1e-3 m)."""
+    from herding.calibration import _contained_replays
+
+    trial = held_recordings([5])[0]
+    config = replay_config(trial)
+    starts = contained_windows(trial, config, 0, 100)
+    sim = _contained_replays(trial, config, starts, 100, np.array([5]))
+    for w, k in enumerate(starts):
+        np.testing.assert_array_equal(sim[0, w], trial.target_pos[k])
+        np.testing.assert_allclose(sim[1:6, w], trial.target_pos[k + 1:k + 6], atol=1e-9)
+
+
 def test_contained_windows_agree_with_the_recording_and_see_the_contacts() -> None:
-    """Simulated from the recorded state with the recording's own seeds, the windows read
-    what the recording reads (up to the velocity estimated from positions and the unknown
-    random-walk force); turning the contacts off moves them."""
+    """Simulated from the recorded state, the windows read what the recording reads (up to
+    the velocity estimated from positions and the random-walk force, which a window starts at
+    0 and draws from its own frame counter); turning the contacts off moves them."""
     trials = held_recordings([5, 6, 7, 8])
     same = calibrate(trials, seeds_per_trial=1, base_seed=5)
     assert same["n_contained_windows"] > 0

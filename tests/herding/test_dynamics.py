@@ -110,7 +110,7 @@ def test_contact_solver_never_adds_energy_in_crowds(friction):
         vy = rng.uniform(-0.09, 0.09, (500, t))
         ke0 = (vx**2 + vy**2).sum(1)
         m0 = np.stack([vx.sum(1), vy.sum(1)])
-        _resolve_contacts(px, py, vx, vy, d, passes=3, friction=friction, rolling=5 / 7)
+        _resolve_contacts(px, py, vx, vy, d, passes=3, friction=friction)
         assert np.all((vx**2 + vy**2).sum(1) <= ke0 + 1e-15)
         if friction == 0.0:  # friction's vertical part hands momentum to the floor
             assert np.allclose(np.stack([vx.sum(1), vy.sum(1)]), m0)
@@ -119,14 +119,14 @@ def test_contact_solver_never_adds_energy_in_crowds(friction):
 @pytest.mark.parametrize("friction", [0.3, 0.6, 50.0])
 def test_contact_friction_opposes_the_slip_by_at_most_mu_times_the_normal_impulse(friction):
     """Two rolling discs meeting at an angle: the normal impulse is as without friction; the
-    friction's velocity change of each is at most k_roll μ times its normal change, and it
-    slows the slip of the spheres' surfaces (sideways and vertical) without reversing it."""
-    d, k_roll = 0.025, 5 / 7
+    friction's velocity change of each is at most μ times its normal change, and it slows the
+    slip of the spheres' surfaces (sideways and vertical) without reversing it."""
+    d = 0.025
     start = ([-0.49 * d, 0.49 * d], [0.0, 0.003], [0.06, -0.04], [0.05, -0.02])
     frictionless = [np.array([v], dtype=float) for v in start]
-    _resolve_contacts(*frictionless, d, passes=1, friction=0.0, rolling=k_roll)
+    _resolve_contacts(*frictionless, d, passes=1, friction=0.0)
     arrays = [np.array([v], dtype=float) for v in start]
-    _resolve_contacts(*arrays, d, passes=1, friction=friction, rolling=k_roll)
+    _resolve_contacts(*arrays, d, passes=1, friction=friction)
     px, py = arrays[0][0], arrays[1][0]
     n = np.array([px[0] - px[1], py[0] - py[1]])
     n /= np.linalg.norm(n)  # from disc 1 to disc 0
@@ -136,8 +136,10 @@ def test_contact_friction_opposes_the_slip_by_at_most_mu_times_the_normal_impuls
     v = np.stack([arrays[2][0], arrays[3][0]], 1)
     normal_change = np.linalg.norm(v_free - v0, axis=1)
     assert np.all(normal_change > 0)  # they did collide
-    assert np.all(np.linalg.norm(v - v_free, axis=1)
-                  <= k_roll * friction * normal_change + 1e-15)
+    change = np.linalg.norm(v - v_free, axis=1)
+    assert np.all(change <= friction * normal_change + 1e-15)
+    if friction == 0.3:  # the cap binds: the slip is not stopped
+        assert change == pytest.approx(friction * normal_change, rel=1e-9)
 
     def slip(u):
         return np.array([(u[0] - u[1]) @ t, -(u[0] + u[1]) @ n])
@@ -150,17 +152,31 @@ def test_contact_friction_opposes_the_slip_by_at_most_mu_times_the_normal_impuls
     assert (v**2).sum() <= (v_free**2).sum() + 1e-15
 
 
+FRICTIONLESS_SHA256 = "ef1f8cd48bf777df293983ef992e2875dc88bb9ef577dd82d0aa66d90268672c"
+"""The digest of a crowded trajectory as the world computed it before contact friction
+existed (commit 99bd75a; numpy and the compiled step alike)."""
+
+
 def test_no_contact_friction_is_the_frictionless_world_bit_for_bit():
+    """μ = 0 (the default) gives the bits of the world before the field existed; μ > 0 does
+    not (the crowd touches). Commands from integers, so no transcendental function of the
+    machine's libm enters the digest."""
+    import hashlib
+
+    def digest(config):
+        state = reset(config, np.arange(16))
+        h = hashlib.sha256()
+        for k in range(150):
+            command = ((7 * k + 13 * np.arange(64.0)) % 17 - 8).reshape(state.herder_pos.shape)
+            state = step(state, command / 10, config)
+            for a in (state.target_pos, state.target_vel, state.target_force, state.herder_pos):
+                h.update(np.ascontiguousarray(a).tobytes())
+        return h.hexdigest()
+
     cfg = preset("paper", spawn_half_x=0.05, spawn_half_y=0.05)
-    with_field = dataclasses.replace(cfg, contact_friction=0.0)
-    rubbing = dataclasses.replace(cfg, contact_friction=0.6)
-    a = b = c = reset(cfg, np.arange(16))
-    cmd = np.zeros(a.herder_pos.shape)
-    for _ in range(100):
-        a, b, c = step(a, cmd, cfg), step(b, cmd, with_field), step(c, cmd, rubbing)
-    assert np.array_equal(a.target_pos, b.target_pos)
-    assert np.array_equal(a.target_vel, b.target_vel)
-    assert not np.array_equal(a.target_vel, c.target_vel)  # the crowd touches: friction acts
+    assert cfg.contact_friction == 0.0
+    assert digest(cfg) == FRICTIONLESS_SHA256
+    assert digest(dataclasses.replace(cfg, contact_friction=0.6)) != FRICTIONLESS_SHA256
 
 
 def test_contact_model_none_lets_targets_overlap():

@@ -33,9 +33,11 @@ def _both(fn):
 
 
 def _same_states(a, b) -> None:
+    """The same arrays, byte for byte (so a −0.0 against a 0.0 counts as a difference)."""
     for f in dataclasses.fields(a):
         x, y = getattr(a, f.name), getattr(b, f.name)
-        assert x.dtype == y.dtype and np.array_equal(x, y), f.name
+        assert x.dtype == y.dtype and x.shape == y.shape, f.name
+        assert np.ascontiguousarray(x).tobytes() == np.ascontiguousarray(y).tobytes(), f.name
 
 
 @needs_numba
