@@ -114,10 +114,11 @@ __all__ = [
 DEFAULT_AGENTS = ("dpmp", "dpmp-coc", "ts", "ad")
 """The herder models compared by default."""
 FREE_FIELDS = frozenset({"herder_max_speed", "herder_start_y", "spawn_layout", "spawn_half_x",
-                         "spawn_half_y", "spawn_hexagon_radius"})
+                         "spawn_half_y", "spawn_hexagon_radius", "contact_friction"})
 """Task fields that may differ from the experts' files: the herders' speed limit (the agents
-keep their own; a human file's is ``herding.humans.HUMAN_MAX_SPEED``) and the start, which is
-taken from the experts' trials."""
+keep their own; a human file's is ``herding.humans.HUMAN_MAX_SPEED``), the start, which is
+taken from the experts' trials, and the targets' contact friction, which a lab file cannot
+state (its targets were Unity's spheres; ``herding calibrate`` measures what matches them)."""
 TRIAL_MEASURES = ("completion_time", "osc", "switch_rate")
 """Measures with at most one sample per trial and herder, kept per trial in the report."""
 INTERVAL = (2.5, 97.5)

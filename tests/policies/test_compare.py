@@ -115,7 +115,8 @@ def test_agents_start_where_the_experts_did(humans: Path) -> None:
 def test_layout_must_be_the_experts(humans: Path) -> None:
     experts = read_human_dir(humans)[:2]
     check_layout(CONFIG, experts)
-    check_layout(CONFIG.replace(herder_start_y=0.3, spawn_half_x=0.2), experts)  # free fields
+    check_layout(CONFIG.replace(herder_start_y=0.3, spawn_half_x=0.2, contact_friction=0.45),
+                 experts)  # free fields
     with pytest.raises(ValueError, match=r"e1\.json\.gz: .*field_width 1\.8 \(task\) vs 1\.9"):
         check_layout(preset("paper", trial_length_s=4.0, success_hold_s=1.0), experts)
 
