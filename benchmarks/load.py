@@ -49,6 +49,9 @@ from herding.record import read_trial
 from server.clock import CLOCKS
 
 TOKEN = "load-benchmark"
+STOP_WAIT_S = 30.0
+"""How long a level waits for its server to stop after SIGTERM before killing it, s (an
+overloaded server may still be draining its sessions; the row says so)."""
 
 def _cpu_seconds(pid: int) -> float:
     """User + system CPU time of a process, s."""
@@ -105,6 +108,11 @@ def _family_cpu(pids: list[int]) -> float:
     return total
 
 
+def _stat(f: Any, values: list[float]) -> float:
+    """``f(values)`` as a float, NaN when there are none (no recording could be read)."""
+    return float(f(values)) if values else float("nan")
+
+
 def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int,
         workers: int | None, clock: str = "trial") -> dict[str, Any]:
     """One load level: n sessions for ``seconds`` on a server with ``workers`` worker
@@ -154,13 +162,25 @@ def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int,
             t.join(timeout=5)
     finally:
         proc.terminate()
-        proc.wait(30)
+        try:
+            proc.wait(STOP_WAIT_S)
+            stop_clean = True
+        except subprocess.TimeoutExpired:  # overloaded and still draining: stopped by force
+            print(f"  the server did not stop within {STOP_WAIT_S:.0f} s of SIGTERM; killed",
+                  file=sys.stderr, flush=True)
+            proc.kill()
+            proc.wait(STOP_WAIT_S)
+            stop_clean = False
     expected = round(seconds / 0.02) + 1
     p50s, p99s, maxes, behind, fell, skipped, lost, wall_s = [], [], [], 0, 0, 0, 0.0, []
     ticks = 0
-    paths = sorted(rec.rglob("*.jsonl.gz"))
-    for path in paths:
-        trial = read_trial(path)
+    paths = []
+    for path in sorted(rec.rglob("*.jsonl.gz")):
+        try:
+            trial = read_trial(path)
+        except ValueError:  # cut off by a forced stop: its frames count as skipped
+            continue
+        paths.append(path)
         late = (trial.tick_s[1:, 1] - trial.tick_s[1:, 0]) * 1e3
         p50s.append(np.percentile(late, 50))
         p99s.append(np.percentile(late, 99))
@@ -176,11 +196,11 @@ def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int,
         "sessions": n, "workers": len(family) - 1 or 1, "clock": clock, "seconds": seconds,
         "partner": partner,
         "recordings": len(paths),
-        "lateness_ms": {"median_p50": float(np.median(p50s)),
-                        "median_p99": float(np.median(p99s)),
-                        "worst_p99": float(np.max(p99s)), "worst_max": float(np.max(maxes))},
+        "server_stopped_cleanly": stop_clean,
+        "lateness_ms": {"median_p50": _stat(np.median, p50s), "median_p99": _stat(np.median, p99s),
+                        "worst_p99": _stat(np.max, p99s), "worst_max": _stat(np.max, maxes)},
         "ticks_over_20ms": behind, "sessions_fell_behind": fell, "skipped_frames": skipped,
-        "worst_schedule_lost_s": lost, "longest_trial_wall_s": float(max(wall_s)),
+        "worst_schedule_lost_s": lost, "longest_trial_wall_s": _stat(np.max, wall_s),
         "server_cpu_percent_of_a_core": 100 * cpu / wall,
         "server_cpu_per_session_tick_us": 1e6 * cpu / max(1, ticks),
         "machine_busy_percent": 100 * (busy[0] - busy0[0]) / max(1, busy[1] - busy0[1]),
@@ -246,7 +266,8 @@ def _row(r: dict[str, Any]) -> None:
           f"{r['sessions_fell_behind']:>4} {r['worst_schedule_lost_s']:6.1f} "
           f"{r['skipped_frames']:>7}  "
           f"{r['server_cpu_percent_of_a_core']:9.0f}% "
-          f"{r['server_cpu_per_session_tick_us']:7.0f} {r['machine_busy_percent']:6.0f}%",
+          f"{r['server_cpu_per_session_tick_us']:7.0f} {r['machine_busy_percent']:6.0f}%"
+          + ("" if r["server_stopped_cleanly"] else "  (killed at the end)"),
           flush=True)
 
 
