@@ -155,6 +155,7 @@ def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int,
         deadline = time.monotonic() + rounds * (seconds + 5) + 30
         while len(list(rec.rglob("*.jsonl.gz"))) < n and time.monotonic() < deadline:
             time.sleep(0.25)
+        waited_out = len(list(rec.rglob("*.jsonl.gz"))) < n  # CPU is counted up to here
         wall = time.perf_counter() - wall0
         cpu, busy = _family_cpu(family) - cpu0, _machine_busy()
         stop.set()
@@ -174,13 +175,10 @@ def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int,
     expected = round(seconds / 0.02) + 1
     p50s, p99s, maxes, behind, fell, skipped, lost, wall_s = [], [], [], 0, 0, 0, 0.0, []
     ticks = 0
-    paths = []
-    for path in sorted(rec.rglob("*.jsonl.gz")):
-        try:
-            trial = read_trial(path)
-        except ValueError:  # cut off by a forced stop: its frames count as skipped
-            continue
-        paths.append(path)
+    paths = sorted(rec.rglob("*.jsonl.gz"))  # a recording cut off is still *.jsonl.gz.partial
+    cut_off = len(list(rec.rglob("*.jsonl.gz.partial")))
+    for path in paths:
+        trial = read_trial(path)
         late = (trial.tick_s[1:, 1] - trial.tick_s[1:, 0]) * 1e3
         p50s.append(np.percentile(late, 50))
         p99s.append(np.percentile(late, 99))
@@ -197,6 +195,8 @@ def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int,
         "partner": partner,
         "recordings": len(paths),
         "server_stopped_cleanly": stop_clean,
+        "recordings_cut_off": cut_off,
+        "wait_ran_out": waited_out,
         "lateness_ms": {"median_p50": _stat(np.median, p50s), "median_p99": _stat(np.median, p99s),
                         "worst_p99": _stat(np.max, p99s), "worst_max": _stat(np.max, maxes)},
         "ticks_over_20ms": behind, "sessions_fell_behind": fell, "skipped_frames": skipped,
@@ -267,6 +267,9 @@ def _row(r: dict[str, Any]) -> None:
           f"{r['skipped_frames']:>7}  "
           f"{r['server_cpu_percent_of_a_core']:9.0f}% "
           f"{r['server_cpu_per_session_tick_us']:7.0f} {r['machine_busy_percent']:6.0f}%"
+          + ("" if not r["wait_ran_out"] else
+             f"  (not all ended in the wait: {r['recordings']} of {n} read; CPU and ticks "
+             "cover different spans)")
           + ("" if r["server_stopped_cleanly"] else "  (killed at the end)"),
           flush=True)
 
