@@ -7,7 +7,9 @@ training environment with its training reward, --worlds worlds (seeds from 90000
 policy plays one trial per world to its end; reported per policy: the return per herder
 (undiscounted, the whole trial, the training reward), the success rate, the mean action
 (a_r, a_θ: the radial and angular displacement per decision, in [−1, 1]) and the herders' mean
-distance from the centre over the second half of the decisions.
+distance from the centre over each trial's own second half. Each checkpoint plays with its
+observations scaled as its card says it was trained (``obs_scale``), and its Gaussian before
+the ±1 clip at the first observation of each start is printed too.
 
 - still: both herders keep still (action 0);
 - random: Gaussian actions of std 1/3 (the paper's initial exploration) and 1, clipped;
@@ -21,6 +23,7 @@ distance from the centre over the second half of the decisions.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -31,39 +34,47 @@ import numpy as np
 from herding.config import TaskConfig
 from herding.envs.batched import BatchedHerding
 from herding.world import WorldState
-from policies.hybrid import make_decision_model
+from policies.hybrid import card_path
 from policies.pretrain import seek_goal
-from policies.train import curriculum_config
+from policies.train import Hyperparameters, curriculum_config, training_decision_model
 
 Policy = Callable[[np.ndarray, WorldState, np.random.Generator], np.ndarray]
 """``policy(obs (2B, 12), state, rng)`` → actions (2B, 2), rows herder 0, 1 of world 0, ..."""
 
 
-def play(policy: Policy, config: TaskConfig, worlds: int, seed: int = 900000
-         ) -> dict[str, float]:
-    """One trial per world of ``policy`` on both herders in AD's training environment."""
-    core = BatchedHerding(config, lambda c: make_decision_model("ad", c), worlds)
+def play(policy: Policy, config: TaskConfig, worlds: int, seed: int = 900000,
+         obs_scale: str = "stage") -> dict[str, float]:
+    """One trial per world of ``policy`` on both herders in AD's training environment, its
+    observations scaled as a run with ``obs_scale`` trained (``Hyperparameters.obs_scale``).
+    The mean action is over every live row's decisions; the herders' distance from the
+    centre is each trial's mean over its own second half, averaged over the trials."""
+    hp = Hyperparameters(obs_scale=obs_scale)
+    core = BatchedHerding(config, lambda c: training_decision_model("ad", c, hp), worlds)
     core.seed_sequence(seed)
     obs = core.reset()
     rows = 2 * worlds
     ret, live, won = np.zeros(rows), np.ones(rows, bool), np.zeros(rows, bool)
     rng = np.random.default_rng(0)
-    actions, radii = [], []
+    action_sum, action_n = np.zeros(2), 0
+    radii: list[list[float]] = [[] for _ in range(worlds)]
+    centre = np.array([config.region_x, config.region_y])
     while live.any():
         state: WorldState = core.state  # type: ignore[assignment]
         act = np.clip(policy(obs, state, rng), -1.0, 1.0)
-        actions.append(act[live].mean(0))
-        radii.append(float(np.linalg.norm(state.herder_pos - [config.region_x, config.region_y],
-                                          axis=-1).mean()))
+        action_sum += act[live].sum(0)
+        action_n += int(live.sum())
+        r_now = np.linalg.norm(state.herder_pos - centre, axis=-1).mean(-1)  # (worlds,)
+        for w in np.flatnonzero(live[::2]):
+            radii[w].append(float(r_now[w]))
         r = core.step(act)
         ret += np.where(live, r["reward"], 0.0)
         won |= live & r["terminated"]
         live &= ~(r["terminated"] | r["truncated"])
         obs = r["obs"]
-    mean_action = np.mean(actions, 0)
+    mean_action = action_sum / max(1, action_n)
     return {"return": float(ret.mean()), "success": float(won[::2].mean()),
             "action_r": float(mean_action[0]), "action_theta": float(mean_action[1]),
-            "herder_radius_m": float(np.mean(radii[len(radii) // 2:]))}
+            "herder_radius_m": float(np.mean([np.mean(x[len(x) // 2:]) for x in radii]))}
 
 
 def simple_policies(config: TaskConfig) -> dict[str, Policy]:
@@ -82,16 +93,38 @@ def simple_policies(config: TaskConfig) -> dict[str, Policy]:
             "random, std 1/3": random(1 / 3), "random, std 1": random(1.0), "seek_goal": seek}
 
 
-def checkpoint_policy(path: Path) -> Policy:
-    """A trained AD model zip's deterministic action."""
-    from stable_baselines3 import PPO
+class Checkpoint:
+    """A trained AD model zip: its deterministic action, the observation scale its card
+    records (``stage`` if it has no card), and its Gaussian before the clip."""
 
-    model = PPO.load(str(path), device="cpu")
+    def __init__(self, path: Path) -> None:
+        from stable_baselines3 import PPO
 
-    def act(obs: np.ndarray, state: WorldState, rng: np.random.Generator) -> Any:
-        return model.predict(obs, deterministic=True)[0]
+        self.model = PPO.load(str(path), device="cpu")
+        card = card_path(path)
+        hp = json.loads(card.read_text()).get("hyperparameters", {}) if card.is_file() else {}
+        self.obs_scale = str(hp.get("obs_scale", "stage"))
 
-    return act
+    def act(self, obs: np.ndarray, state: WorldState, rng: np.random.Generator) -> Any:
+        """The mean action (SB3's deterministic prediction, clipped to the action space)."""
+        return self.model.predict(obs, deterministic=True)[0]
+
+    def gaussian(self, config: TaskConfig, worlds: int, seed: int = 900000
+                 ) -> tuple[np.ndarray, np.ndarray, float]:
+        """The median over the first observations of ``worlds`` starts (both herders) of the
+        policy's Gaussian mean and std (a_r, a_θ) before the ±1 clip, and the share of rows
+        whose radial mean lies more than 2 std beyond +1 (nearly every sample clipped)."""
+        import torch
+
+        hp = Hyperparameters(obs_scale=self.obs_scale)
+        core = BatchedHerding(config, lambda c: training_decision_model("ad", c, hp), worlds)
+        core.seed_sequence(seed)
+        obs = core.reset()
+        with torch.no_grad():
+            dist = self.model.policy.get_distribution(torch.as_tensor(obs, dtype=torch.float32))
+            mean, std = dist.distribution.mean.numpy(), dist.distribution.stddev.numpy()
+        clipped = float(np.mean(mean[:, 0] - 2 * std[:, 0] > 1.0))
+        return np.median(mean, 0), np.median(std, 0), clipped
 
 
 def main() -> int:
@@ -106,18 +139,29 @@ def main() -> int:
     if missing:
         ap.error(f"no such file: {', '.join(missing)}")
     config = curriculum_config("ad", 0.0)
-    policies = simple_policies(config)
-    for c in args.checkpoint:
-        policies[c] = checkpoint_policy(Path(c))
+    policies: dict[str, tuple[Policy, str]] = {
+        name: (p, "stage") for name, p in simple_policies(config).items()}
+    checkpoints = {c: Checkpoint(Path(c)) for c in args.checkpoint}
+    for name, c in checkpoints.items():
+        policies[name] = (c.act, c.obs_scale)
     print(f"AD's first stage ({config.n_targets} targets, {config.field_width:g} × "
           f"{config.field_height:g} m, d_c {config.repulsion_distance:g} m, random motion × "
           f"{config.random_scale:g}), {args.worlds} trials per policy")
     print("policy | return per herder | success | mean a_r | mean a_θ | herders from the "
-          "centre, m (2nd half)")
-    for name, policy in policies.items():
-        r = play(policy, config, args.worlds)
+          "centre, m (each trial's 2nd half)")
+    for name, (policy, scale) in policies.items():
+        r = play(policy, config, args.worlds, obs_scale=scale)
         print(f"{name} | {r['return']:.1f} | {100 * r['success']:.0f} % | {r['action_r']:+.2f} "
               f"| {r['action_theta']:+.2f} | {r['herder_radius_m']:.2f}", flush=True)
+    if checkpoints:
+        print(f"\neach checkpoint's Gaussian before the ±1 clip at the first observation of "
+              f"{args.worlds} starts (medians over both herders' rows)")
+        print("checkpoint | observations scaled by | mean a_r, a_θ | std a_r, a_θ | rows with "
+              "the radial mean > 2 std past +1")
+        for name, c in checkpoints.items():
+            mean, std, clipped = c.gaussian(config, args.worlds)
+            print(f"{name} | {c.obs_scale} | {mean[0]:+.2f}, {mean[1]:+.2f} | {std[0]:.3f}, "
+                  f"{std[1]:.3f} | {100 * clipped:.0f} %", flush=True)
     return 0
 
 
