@@ -200,7 +200,8 @@ def _check_plan(out: Path, started: dict[str, Any]) -> None:
     started in ``out`` (a method none of whose runs has begun takes its recipe as it is now);
     a plan written before they were recorded is checked on the rest, and records them from
     now on. The task is compared as a TaskConfig, so a field added to it since the plan was
-    written counts with its default (the value the plan's runs had)."""
+    written counts with its default (the value the plan's runs had), and so does a
+    hyperparameter added since."""
     path = out / "plan.json"
     started = json.loads(json.dumps(started))  # as it reads back: lists, not tuples
     if path.exists():
@@ -212,9 +213,13 @@ def _check_plan(out: Path, started: dict[str, Any]) -> None:
         old, new = before.get("hyperparameters"), started["hyperparameters"]
         if old is not None:
             begun = [m for m in sorted(new) if any(out.glob(f"{m}_seed*"))]
-            differ += [f"{m} {f}: {old.get(m, {}).get(f)!r} then, {new[m].get(f)!r} now"
+            from policies.train import Hyperparameters
+
+            # a hyperparameter added since the plan was written: its default is what ran
+            then = {m: {**asdict(Hyperparameters()), **old[m]} for m in old}
+            differ += [f"{m} {f}: {then.get(m, {}).get(f)!r} then, {new[m].get(f)!r} now"
                        for m in begun for f in sorted(new[m])
-                       if old.get(m, {}).get(f) != new[m][f]]
+                       if then.get(m, {}).get(f) != new[m][f]]
         if differ:
             raise InputError(f"{out} holds runs started with other settings (these differ: "
                              f"{'; '.join(differ)}; see {path}): use a new --out, or the same "

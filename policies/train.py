@@ -150,11 +150,18 @@ class Hyperparameters:
     agent is evaluated and played at 15 whatever the training period. A variant, not the
     paper's: a uniformly random choice every 15 frames scatters the targets, and a choice
     must be kept for seconds to bring one in (``benchmarks/results/scratch_audit.md``)."""
+    train_hold: int = 0
+    """AD and e2e only: in training each action is held for this many of the method's
+    decision periods (re-applied every 5 frames, so a held displacement continues as the same
+    motion), one learner step then spans them and earns their summed reward; 0 or 1: one
+    period (the paper). Evaluation and play decide every period whatever the hold. A
+    variant, not the paper's, AD's counterpart of ``train_period``: from scratch, exploring
+    every 0.1 s jitters the herders and scatters the targets (docs/claims.md)."""
 
     def __post_init__(self) -> None:
         may_be_zero = {"ent_coef", "clone_worlds", "clone_epochs", "max_grad_norm",
                        "normalize_reward", "value_clip", "success_bootstrap", "train_trial_s",
-                       "train_period"}
+                       "train_period", "train_hold"}
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name in CHOICES:
@@ -508,6 +515,42 @@ class EntropySchedule(BaseCallback):
         return True
 
 
+class HeldAction:
+    """A decision model whose every action is held for ``hold`` of ``inner``'s decision
+    periods (``Hyperparameters.train_hold``): ``inner`` decides again with the same action at
+    the start of each of its periods, so one step of the learner spans ``hold`` periods."""
+
+    def __init__(self, inner: DecisionModel, hold: int) -> None:
+        self.inner, self.hold = inner, hold
+        self.frames_per_decision = inner.frames_per_decision * hold
+        self.observation_space, self.action_space = inner.observation_space, inner.action_space
+        self._action: Any = None
+        self._mask: np.ndarray | None = None
+        self._frame = 0
+
+    def reset(self, state: WorldState, config: TaskConfig, herder: int, mask: np.ndarray) -> None:
+        """As ``inner``."""
+        self.inner.reset(state, config, herder, mask)
+
+    def observe(self, state: WorldState, config: TaskConfig, herder: int) -> np.ndarray:
+        """As ``inner``."""
+        return self.inner.observe(state, config, herder)
+
+    def decide(self, state: WorldState, config: TaskConfig, herder: int, action: Any,
+               mask: np.ndarray | None = None) -> None:
+        """As ``inner``; the action and mask are kept for the held periods."""
+        self._action, self._mask, self._frame = action, mask, 0
+        self.inner.decide(state, config, herder, action, mask)
+
+    def command(self, state: WorldState, config: TaskConfig, herder: int) -> np.ndarray:
+        """``inner``'s command (m/s, world frame), its decision renewed with the held action
+        at the start of each of its periods after the first (one call a frame)."""
+        if self._frame and self._frame % self.inner.frames_per_decision == 0:
+            self.inner.decide(state, config, herder, self._action, self._mask)
+        self._frame += 1
+        return self.inner.command(state, config, herder)
+
+
 class TaskScaled:
     """A decision model whose observations are scaled by the field of ``scale`` (the paper's
     task) instead of the field being played, which a curriculum stage may have shrunk
@@ -551,13 +594,20 @@ class TaskScaled:
 def training_decision_model(method: str, config: TaskConfig, hp: Hyperparameters) -> Any:
     """The decision model a training row of ``method`` plays ``config`` with: the method's own
     (``policies.hybrid``), scaled by the paper task's field where ``hp.obs_scale == 'task'``,
-    deciding every ``hp.train_period`` frames where that is set (TS only)."""
-    model = make_decision_model(method, config)
+    deciding every ``hp.train_period`` frames where that is set (TS only), each action held
+    for ``hp.train_hold`` periods where that is set (AD and e2e)."""
+    model: DecisionModel = make_decision_model(method, config)
     if hp.train_period:
         if method != "ts":
             raise InputError(f"train_period={hp.train_period}: only TS's decision period can "
-                             f"change (an action of {method!r} is a motion over its period)")
+                             f"change (an action of {method!r} is a motion over its period; "
+                             f"hold it with train_hold)")
         model.frames_per_decision = hp.train_period
+    if hp.train_hold > 1:
+        if method == "ts":
+            raise InputError(f"train_hold={hp.train_hold}: TS holds its choice by "
+                             f"train_period (frames between decisions)")
+        model = HeldAction(model, hp.train_hold)
     if hp.obs_scale == "task":
         return TaskScaled(model, preset("paper"))
     return model

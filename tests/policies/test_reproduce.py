@@ -133,7 +133,12 @@ def test_a_recipe_redefined_between_two_calls_is_refused(paper, monkeypatch,
     del plan["config"]["contact_friction"]  # a task field added since: its default holds
     (out / "plan.json").write_text(json.dumps(plan))
     reproduce(out, **TINY_PAPER)
-    assert "hyperparameters" in json.loads((out / "plan.json").read_text())
+    plan = json.loads((out / "plan.json").read_text())
+    assert "hyperparameters" in plan
+    for method in plan["hyperparameters"]:  # a hyperparameter added since: its default holds
+        del plan["hyperparameters"][method]["train_hold"]
+    (out / "plan.json").write_text(json.dumps(plan))
+    reproduce(out, **TINY_PAPER)
     old = train.RECIPES["paper"]
     monkeypatch.setitem(train.RECIPES, "paper", lambda m: dataclasses.replace(old(m), gamma=0.5))
     with pytest.raises(InputError, match=r"ad gamma: 0\.99 then, 0\.5 now"):

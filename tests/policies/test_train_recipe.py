@@ -267,3 +267,25 @@ def test_ads_default_decays_its_schedules_and_the_others_keep_a_constant_rate():
     assert default_hyperparameters("ad").schedule == "linear"  # 2 of 2 fresh seeds to 95 %
     assert default_hyperparameters("ts").schedule == "constant"
     assert default_hyperparameters("e2e").schedule == "constant"
+
+
+@pytest.mark.parametrize("method", ["ad", "e2e"])
+def test_a_held_action_is_the_same_action_decided_every_period(method):
+    paper = preset("paper")
+    hp = override(paper_hyperparameters(method), train_hold=3, obs_scale="stage")
+    held = BatchedHerding(paper, lambda c: training_decision_model(method, c, hp), 3, seed=4)
+    plain = BatchedHerding(paper, lambda c: make_decision_model(method, c), 3, seed=4)
+    assert held.frames_per_decision == 15 and plain.frames_per_decision == 5
+    held.reset(), plain.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        action = rng.uniform(-1, 1, (6, 2)).astype(np.float32)
+        one = held.step(action)
+        rewards = [plain.step(action)["reward"] for _ in range(3)]  # decided anew each period
+        assert held.state is not None and plain.state is not None
+        assert np.array_equal(held.state.herder_pos, plain.state.herder_pos)
+        assert np.array_equal(held.state.target_pos, plain.state.target_pos)
+        assert np.allclose(one["reward"], np.sum(rewards, 0), rtol=1e-5)
+    with pytest.raises(ValueError, match="TS holds its choice by train_period"):
+        training_decision_model("ts", paper, override(paper_hyperparameters("ts"), train_hold=2))
+    assert Hyperparameters().train_hold == paper_hyperparameters("ad").train_hold == 0
