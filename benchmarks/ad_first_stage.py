@@ -14,9 +14,15 @@ the ±1 clip at the first observation of each start is printed too.
 - still: both herders keep still (action 0);
 - random: Gaussian actions of std 1/3 (the paper's initial exploration) and 1, clipped;
 - seek_goal: the demonstrator AD's cloning warm start imitates (``policies.pretrain``);
-- each CHECKPOINT: a trained AD model zip, its deterministic action.
+- with --landscape: both herders turning at a constant angular action a_θ (and no radial
+  one), and the demonstrator, each with Gaussian noise of std 0, 0.05, 0.1 and 1/3 added to
+  every decision's action (the exploration of a Gaussian policy): how the return changes with
+  the policy's mean and its noise around the policy PPO starts from;
+- each CHECKPOINT: a trained AD model zip, its deterministic action, deciding every 5 frames
+  as it plays, and also holding each action as it trained if its card has a ``train_hold``.
 
     .venv/bin/python benchmarks/ad_first_stage.py
+    .venv/bin/python benchmarks/ad_first_stage.py --landscape
     .venv/bin/python benchmarks/ad_first_stage.py runs/ad/checkpoints/ad_1499904_steps.zip
 """
 
@@ -43,12 +49,13 @@ Policy = Callable[[np.ndarray, WorldState, np.random.Generator], np.ndarray]
 
 
 def play(policy: Policy, config: TaskConfig, worlds: int, seed: int = 900000,
-         obs_scale: str = "stage") -> dict[str, float]:
+         obs_scale: str = "stage", hold: int = 0) -> dict[str, float]:
     """One trial per world of ``policy`` on both herders in AD's training environment, its
-    observations scaled as a run with ``obs_scale`` trained (``Hyperparameters.obs_scale``).
+    observations scaled as a run with ``obs_scale`` trained (``Hyperparameters.obs_scale``),
+    each action held for ``hold`` decision periods (``Hyperparameters.train_hold``; 0: one).
     The mean action is over every live row's decisions; the herders' distance from the
     centre is each trial's mean over its own second half, averaged over the trials."""
-    hp = Hyperparameters(obs_scale=obs_scale)
+    hp = Hyperparameters(obs_scale=obs_scale, train_hold=hold)
     core = BatchedHerding(config, lambda c: training_decision_model("ad", c, hp), worlds)
     core.seed_sequence(seed)
     obs = core.reset()
@@ -93,9 +100,35 @@ def simple_policies(config: TaskConfig) -> dict[str, Policy]:
             "random, std 1/3": random(1 / 3), "random, std 1": random(1.0), "seek_goal": seek}
 
 
+NOISE_STDS = (0.0, 0.05, 0.1, 1 / 3)
+"""The exploration noises of ``--landscape`` (action units)."""
+TURNS = (0.1, 0.2, 0.5)
+"""Its constant angular actions a_θ (action units; 1 is 0.5 rad a decision)."""
+
+
+def landscape(config: TaskConfig) -> dict[str, Policy]:
+    """The ``--landscape`` policies: constant turns and the demonstrator, with each noise."""
+    seek = simple_policies(config)["seek_goal"]
+
+    def noisy(base: Policy, std: float) -> Policy:
+        return lambda obs, state, rng: base(obs, state, rng) + rng.normal(0.0, std, (
+            obs.shape[0], 2))
+
+    def turn(a: float) -> Policy:
+        return lambda obs, state, rng: np.tile([0.0, a], (obs.shape[0], 1))
+
+    out: dict[str, Policy] = {}
+    for std in NOISE_STDS:
+        for a in TURNS:
+            out[f"turn a_θ {a:g}, noise std {std:.2g}"] = noisy(turn(a), std)
+        out[f"seek_goal, noise std {std:.2g}"] = noisy(seek, std)
+    return out
+
+
 class Checkpoint:
-    """A trained AD model zip: its deterministic action, the observation scale its card
-    records (``stage`` if it has no card), and its Gaussian before the clip."""
+    """A trained AD model zip: its deterministic action, the observation scale and action
+    hold its card records (``stage`` and none if it has no card), and its Gaussian before
+    the clip."""
 
     def __init__(self, path: Path) -> None:
         from stable_baselines3 import PPO
@@ -104,6 +137,7 @@ class Checkpoint:
         card = card_path(path)
         hp = json.loads(card.read_text()).get("hyperparameters", {}) if card.is_file() else {}
         self.obs_scale = str(hp.get("obs_scale", "stage"))
+        self.hold = int(hp.get("train_hold", 0))
 
     def act(self, obs: np.ndarray, state: WorldState, rng: np.random.Generator) -> Any:
         """The mean action (SB3's deterministic prediction, clipped to the action space)."""
@@ -132,6 +166,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("checkpoint", nargs="*", help="trained AD model zips to play too")
     ap.add_argument("--worlds", type=int, default=64, help="trials per policy (default 64)")
+    ap.add_argument("--landscape", action="store_true",
+                    help="also constant turns and the demonstrator under exploration noise")
     args = ap.parse_args()
     if args.worlds < 1:
         ap.error("--worlds must be >= 1")
@@ -139,18 +175,23 @@ def main() -> int:
     if missing:
         ap.error(f"no such file: {', '.join(missing)}")
     config = curriculum_config("ad", 0.0)
-    policies: dict[str, tuple[Policy, str]] = {
-        name: (p, "stage") for name, p in simple_policies(config).items()}
+    policies: dict[str, tuple[Policy, str, int]] = {
+        name: (p, "stage", 0) for name, p in simple_policies(config).items()}
+    if args.landscape:
+        policies.update({name: (p, "stage", 0) for name, p in landscape(config).items()})
     checkpoints = {c: Checkpoint(Path(c)) for c in args.checkpoint}
     for name, c in checkpoints.items():
-        policies[name] = (c.act, c.obs_scale)
+        policies[name] = (c.act, c.obs_scale, 0)
+        if c.hold > 1:  # also as it trained: each action held
+            policies[f"{name}, each action held {c.hold} periods as trained"] = (
+                c.act, c.obs_scale, c.hold)
     print(f"AD's first stage ({config.n_targets} targets, {config.field_width:g} × "
           f"{config.field_height:g} m, d_c {config.repulsion_distance:g} m, random motion × "
           f"{config.random_scale:g}), {args.worlds} trials per policy")
     print("policy | return per herder | success | mean a_r | mean a_θ | herders from the "
           "centre, m (each trial's 2nd half)")
-    for name, (policy, scale) in policies.items():
-        r = play(policy, config, args.worlds, obs_scale=scale)
+    for name, (policy, scale, hold) in policies.items():
+        r = play(policy, config, args.worlds, obs_scale=scale, hold=hold)
         print(f"{name} | {r['return']:.1f} | {100 * r['success']:.0f} % | {r['action_r']:+.2f} "
               f"| {r['action_theta']:+.2f} | {r['herder_radius_m']:.2f}", flush=True)
     if checkpoints:

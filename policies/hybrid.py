@@ -336,6 +336,10 @@ class HybridController:
                              f"got {lo!r}, {hi!r}")
         if isinstance(policy, Actor) and arithmetic != "portable":
             raise InputError("an Actor read without torch decides in portable arithmetic only")
+        if getattr(policy, "use_sde", False) and decision == "sampled" and (
+                arithmetic == "portable"):
+            raise InputError("a model that explored by gSDE (sde_sample_freq) samples in "
+                             "native arithmetic only (its noise depends on the state)")
         self.policy = policy
         self.method = method
         self.name = name

@@ -157,11 +157,18 @@ class Hyperparameters:
     period (the paper). Evaluation and play decide every period whatever the hold. A
     variant, not the paper's, AD's counterpart of ``train_period``: from scratch, exploring
     every 0.1 s jitters the herders and scatters the targets (docs/claims.md)."""
+    sde_sample_freq: int = 0
+    """AD and e2e only: 0: the policy explores by Gaussian noise drawn afresh at every
+    decision (ML-Agents, the paper); k ≥ 1: by SB3's generalised state-dependent exploration
+    (gSDE: the noise a linear function of the policy's last hidden layer, its weights drawn
+    afresh every k decisions and at each rollout's start), so that exploring moves the herder
+    smoothly. ``log_std_init`` is then the log std of those weights. A variant, not the
+    paper's."""
 
     def __post_init__(self) -> None:
         may_be_zero = {"ent_coef", "clone_worlds", "clone_epochs", "max_grad_norm",
                        "normalize_reward", "value_clip", "success_bootstrap", "train_trial_s",
-                       "train_period", "train_hold"}
+                       "train_period", "train_hold", "sde_sample_freq"}
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name in CHOICES:
@@ -613,6 +620,16 @@ def training_decision_model(method: str, config: TaskConfig, hp: Hyperparameters
     return model
 
 
+def _exploration(method: str, hp: Hyperparameters) -> dict[str, Any]:
+    """PPO's exploration keywords: gSDE where ``hp.sde_sample_freq`` is set (AD and e2e)."""
+    if not hp.sde_sample_freq:
+        return {}
+    if method == "ts":
+        raise InputError("sde_sample_freq: TS chooses a target (a discrete action); gSDE "
+                         "explores continuous actions only")
+    return {"use_sde": True, "sde_sample_freq": hp.sde_sample_freq}
+
+
 def _schedules(hp: Hyperparameters) -> dict[str, Any]:
     """PPO's learning rate, clip range and value clip (None: off) as the hyperparameters set
     them: constants, or ML-Agents' linear decays (``hp.schedule == 'linear'``)."""
@@ -793,7 +810,7 @@ def train(
             policy_kwargs={"net_arch": {"pi": [hp.hidden] * hp.layers,
                                         "vf": [hp.hidden] * hp.layers},
                            "log_std_init": hp.log_std_init},
-            tensorboard_log=str(out / "tb"), verbose=0, **schedules,
+            tensorboard_log=str(out / "tb"), verbose=0, **schedules, **_exploration(method, hp),
         )
     history: list[dict[str, Any]] = []
     t0, cpu0 = time.perf_counter(), time.process_time()

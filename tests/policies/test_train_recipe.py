@@ -289,3 +289,24 @@ def test_a_held_action_is_the_same_action_decided_every_period(method):
     with pytest.raises(ValueError, match="TS holds its choice by train_period"):
         training_decision_model("ts", paper, override(paper_hyperparameters("ts"), train_hold=2))
     assert Hyperparameters().train_hold == paper_hyperparameters("ad").train_hold == 0
+
+
+def test_ad_can_explore_by_gsde(tmp_path, monkeypatch):
+    _short_evaluations(monkeypatch)
+    hp = override(paper_hyperparameters("ad"), **TINY, sde_sample_freq=4, log_std_init=-1.5)
+    card = train("ad", 1024, 0, tmp_path, hp, progress_bar=False, log=lambda _msg: None,
+                 recipe="paper")
+    assert card["hyperparameters"]["sde_sample_freq"] == 4
+    model = PPO.load(str(tmp_path / "ad.zip"), device="cpu")
+    assert model.use_sde and model.sde_sample_freq == 4
+    assert "final_evaluation" in card  # it plays as any AD model
+    with pytest.raises(ValueError, match="gSDE explores continuous actions only"):
+        train("ts", 1024, 0, tmp_path / "ts", override(paper_hyperparameters("ts"), **TINY,
+                                                       sde_sample_freq=4),
+              progress_bar=False, log=lambda _msg: None, recipe="paper")
+    assert Hyperparameters().sde_sample_freq == paper_hyperparameters("ad").sde_sample_freq == 0
+    from policies.hybrid import HybridController
+
+    HybridController.load(tmp_path / "ad.zip", decision="sampled", arithmetic="native")
+    with pytest.raises(ValueError, match="samples in native arithmetic only"):
+        HybridController.load(tmp_path / "ad.zip", decision="sampled")
