@@ -786,8 +786,9 @@ def train(
     grad_clip = hp.max_grad_norm or float("inf")  # 0: no clip (a clip at ∞ changes nothing)
     if latest is not None:
         # The optimisation settings may change on resume (e.g. a lower learning rate to fine-tune).
+        # Its TensorBoard log goes to this run's folder (the zip names the folder it came from).
         tuned = {"n_epochs": hp.n_epochs, "batch_size": hp.batch_size, "ent_coef": hp.ent_coef,
-                 "max_grad_norm": grad_clip, **schedules}
+                 "max_grad_norm": grad_clip, "tensorboard_log": str(out / "tb"), **schedules}
         model = PPO.load(latest, env=env, device="cpu", custom_objects=tuned)
         log(f"resuming from {latest} at step {model.num_timesteps:,}")
         stats = latest.with_name(latest.name.replace(f"{method}_", f"{method}_vecnormalize_")

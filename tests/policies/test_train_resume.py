@@ -114,8 +114,12 @@ def test_killed_run_resumes_from_its_newest_checkpoint_in_the_same_stage(killed,
     assert curriculum_config("ad", newest / STEPS).n_targets == 3  # past stage 0's 2 targets
 
     log = tmp_path / "resumed.log"
+    events_there, events_here = (sorted((d / "tb").rglob("events*")) for d in (killed[0], out))
     proc = _herding(*ARGS, "--out", str(out), "--resume", log=log)
     assert proc.wait(timeout=120) == 0, log.read_text()
+    # its TensorBoard log is the copy's, not that of the folder the checkpoint came from
+    assert sorted((killed[0] / "tb").rglob("events*")) == events_there
+    assert len(list((out / "tb").rglob("events*"))) > len(events_here)
     text = log.read_text()
     assert f"resuming from {ckpts / f'ad_{newest}_steps.zip'} at step {newest:,}\n" in text
     assert "skipping" not in text and "afresh" not in text  # complete, with its statistics
