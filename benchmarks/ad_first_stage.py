@@ -17,7 +17,8 @@ the ±1 clip at the first observation of each start is printed too.
 - with --landscape: both herders turning at a constant angular action a_θ (and no radial
   one), and the demonstrator, each with Gaussian noise of std 0, 0.05, 0.1 and 1/3 added to
   every decision's action (the exploration of a Gaussian policy): how the return changes with
-  the policy's mean and its noise around the policy PPO starts from;
+  the policy's mean and its noise around the policy PPO starts from; and the demonstrator
+  with each action held for 3, 5 and 10 decision periods (``train_hold``);
 - each CHECKPOINT: a trained AD model zip, its deterministic action, deciding every 5 frames
   as it plays, and also holding each action as it trained if its card has a ``train_hold``.
 
@@ -106,8 +107,13 @@ TURNS = (0.1, 0.2, 0.5)
 """Its constant angular actions a_θ (action units; 1 is 0.5 rad a decision)."""
 
 
-def landscape(config: TaskConfig) -> dict[str, Policy]:
-    """The ``--landscape`` policies: constant turns and the demonstrator, with each noise."""
+HOLDS = (3, 5, 10)
+"""The action holds (decision periods) of ``--landscape``'s held demonstrator."""
+
+
+def landscape(config: TaskConfig) -> dict[str, tuple[Policy, int]]:
+    """The ``--landscape`` policies, each with its action hold (0: none): constant turns and
+    the demonstrator with each noise, and the demonstrator with each hold."""
     seek = simple_policies(config)["seek_goal"]
 
     def noisy(base: Policy, std: float) -> Policy:
@@ -117,11 +123,13 @@ def landscape(config: TaskConfig) -> dict[str, Policy]:
     def turn(a: float) -> Policy:
         return lambda obs, state, rng: np.tile([0.0, a], (obs.shape[0], 1))
 
-    out: dict[str, Policy] = {}
+    out: dict[str, tuple[Policy, int]] = {}
     for std in NOISE_STDS:
         for a in TURNS:
-            out[f"turn a_θ {a:g}, noise std {std:.2g}"] = noisy(turn(a), std)
-        out[f"seek_goal, noise std {std:.2g}"] = noisy(seek, std)
+            out[f"turn a_θ {a:g}, noise std {std:.2g}"] = noisy(turn(a), std), 0
+        out[f"seek_goal, noise std {std:.2g}"] = noisy(seek, std), 0
+    for hold in HOLDS:
+        out[f"seek_goal, each action held {hold} periods"] = seek, hold
     return out
 
 
@@ -178,7 +186,8 @@ def main() -> int:
     policies: dict[str, tuple[Policy, str, int]] = {
         name: (p, "stage", 0) for name, p in simple_policies(config).items()}
     if args.landscape:
-        policies.update({name: (p, "stage", 0) for name, p in landscape(config).items()})
+        policies.update({name: (p, "stage", hold)
+                         for name, (p, hold) in landscape(config).items()})
     checkpoints = {c: Checkpoint(Path(c)) for c in args.checkpoint}
     for name, c in checkpoints.items():
         policies[name] = (c.act, c.obs_scale, 0)
