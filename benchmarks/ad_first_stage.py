@@ -25,6 +25,13 @@ the ±1 clip at the first observation of each start is printed too.
     .venv/bin/python benchmarks/ad_first_stage.py
     .venv/bin/python benchmarks/ad_first_stage.py --landscape
     .venv/bin/python benchmarks/ad_first_stage.py runs/ad/checkpoints/ad_1499904_steps.zip
+    .venv/bin/python benchmarks/ad_first_stage.py --curve LABEL=RUN_FOLDER ... --out NAME
+
+With --curve, every checkpoint of each training run folder plays the first stage as it plays
+(a decision every 5 frames) instead: ``NAME.json`` holds per run its record
+(``benchmarks/curves.py``: seed, recipe, the hyperparameters that differ from it, CPU seconds,
+the held-out curve) and the first-stage curve as [step, return per herder, success] rows;
+``NAME.png`` draws the returns by step beside keeping still and the demonstrator.
 """
 
 from __future__ import annotations
@@ -37,6 +44,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from curves import run_record
 
 from herding.config import TaskConfig
 from herding.envs.batched import BatchedHerding
@@ -169,6 +180,60 @@ class Checkpoint:
         return np.median(mean, 0), np.median(std, 0), clipped
 
 
+def checkpoint_steps(path: Path) -> int:
+    """The step count in a checkpoint zip's name (``ad_STEPS_steps.zip``)."""
+    return int(path.stem.split("_")[-2])
+
+
+def first_stage_curve(folder: Path, config: TaskConfig, worlds: int) -> list[list[float]]:
+    """[step, return per herder, success] of every checkpoint of the run in ``folder``,
+    each playing the first stage as it plays (no hold), by step."""
+    rows = []
+    for path in sorted((folder / "checkpoints").glob("ad_*_steps.zip"), key=checkpoint_steps):
+        c = Checkpoint(path)
+        r = play(c.act, config, worlds, obs_scale=c.obs_scale)
+        rows.append([checkpoint_steps(path), r["return"], r["success"]])
+        print(f"{folder} {rows[-1][0]:>11,} steps: return {r['return']:.1f}, success "
+              f"{100 * r['success']:.0f} %", flush=True)
+    return rows
+
+
+def write_curves(runs: list[tuple[str, Path]], config: TaskConfig, worlds: int,
+                 out: Path) -> dict[str, Any]:
+    """``--curve``: every run's first-stage curve, in ``out``.json and ``out``.png."""
+    from functools import partial
+
+    from herding.files import atomic_write, atomic_write_json
+
+    refs = {name: play(p, config, worlds)["return"]
+            for name, p in simple_policies(config).items() if name in ("still", "seek_goal")}
+    records = [{**run_record(label, folder), "first_stage": first_stage_curve(
+        folder, config, worlds)} for label, folder in runs]
+    data = {"task": "AD's first curriculum stage", "worlds": worlds, "references": refs,
+            "runs": records}
+    atomic_write_json(out.with_suffix(".json"), data)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(9, 5))
+    for r in records:
+        if r["first_stage"]:
+            x, y, _ = zip(*r["first_stage"], strict=True)
+            ax.plot(np.array(x) / 1e6, y, marker="o", ms=3, lw=1.2, label=r["label"])
+    for name, value in refs.items():
+        ax.axhline(value, color="grey", lw=0.8, ls="--")
+        ax.annotate(name, (0, value), fontsize=7, color="grey", va="bottom")
+    ax.set(xlabel="training steps (M)", ylabel="first-stage return per herder (64 trials)",
+           title="AD from scratch: its first curriculum stage, each checkpoint as it plays")
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    fig.tight_layout()
+    atomic_write(out.with_suffix(".png"), partial(fig.savefig, dpi=110))
+    plt.close(fig)
+    return data
+
+
 def main() -> int:
     """Print the table."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -176,13 +241,27 @@ def main() -> int:
     ap.add_argument("--worlds", type=int, default=64, help="trials per policy (default 64)")
     ap.add_argument("--landscape", action="store_true",
                     help="also constant turns and the demonstrator under exploration noise")
+    ap.add_argument("--curve", nargs="+", metavar="LABEL=RUN_FOLDER", default=[],
+                    help="play every checkpoint of these training runs instead (needs --out)")
+    ap.add_argument("--out", help="with --curve: output path without extension")
     args = ap.parse_args()
     if args.worlds < 1:
         ap.error("--worlds must be >= 1")
+    config = curriculum_config("ad", 0.0)
+    if args.curve:
+        if not args.out or args.checkpoint or args.landscape:
+            ap.error("--curve takes --out, and neither checkpoints nor --landscape")
+        runs = []
+        for item in args.curve:
+            label, sep, folder = item.partition("=")
+            if not sep or not (Path(folder) / "checkpoints").is_dir():
+                ap.error(f"{item!r}: expected LABEL=RUN_FOLDER, a training run's folder")
+            runs.append((label, Path(folder)))
+        write_curves(runs, config, args.worlds, Path(args.out))
+        return 0
     missing = [c for c in args.checkpoint if not Path(c).is_file()]
     if missing:
         ap.error(f"no such file: {', '.join(missing)}")
-    config = curriculum_config("ad", 0.0)
     policies: dict[str, tuple[Policy, str, int]] = {
         name: (p, "stage", 0) for name, p in simple_policies(config).items()}
     if args.landscape:

@@ -53,3 +53,31 @@ def test_the_landscape_turns_at_its_actions_with_its_noise():
     assert noisy.std(0) == pytest.approx([1 / 3, 1 / 3], rel=0.1)
     turning = afs.play(policies["turn a_θ 0.5, noise std 0"][0], config, worlds=2)
     assert turning["action_theta"] == pytest.approx(0.5) and turning["action_r"] == 0.0
+
+
+def test_the_curve_plays_every_checkpoint_of_a_run_in_step_order(tmp_path, monkeypatch):
+    import json
+
+    import policies.train
+    from herding.config import preset
+    from policies.train import curriculum_config, override, paper_hyperparameters, train
+
+    evaluate = policies.train.evaluate_policy_success  # one short held-out trial a time
+    monkeypatch.setattr(policies.train, "evaluate_policy_success",
+                        lambda policy, method, seeds, config=None: evaluate(
+                            policy, method, seeds[:1], preset("paper", trial_length_s=1.0)))
+    hp = override(paper_hyperparameters("ad"), worlds=4, n_steps=16, batch_size=32, hidden=16,
+                  eval_trials=1, eval_every=0.5, checkpoint_every=0.3, torch_threads=1)
+    train("ad", 1280, 0, tmp_path / "run", hp, progress_bar=False, log=lambda _m: None,
+          recipe="paper")
+    afs = load_benchmark("ad_first_stage")
+    config = curriculum_config("ad", 0.0).replace(trial_length_s=2.0)
+    data = afs.write_curves([("tiny", tmp_path / "run")], config, 2, tmp_path / "curve")
+    rows = data["runs"][0]["first_stage"]
+    steps = [int(s) for s, _, _ in rows]
+    assert len(steps) >= 3 and steps == sorted(steps)  # 384 before 1024, not as text
+    assert all(0.0 <= won <= 1.0 and np.isfinite(ret) for _, ret, won in rows)
+    assert data["runs"][0]["recipe"] == "paper" and set(data["references"]) == {
+        "still", "seek_goal"}
+    assert json.loads((tmp_path / "curve.json").read_text()) == data
+    assert (tmp_path / "curve.png").stat().st_size > 0
