@@ -52,6 +52,7 @@ __all__ = [
     "CURRICULA",
     "EVAL_SEEDS_START",
     "FINAL_EVAL_SEEDS",
+    "FIRST_STAGES",
     "PAPER_CURRICULA",
     "RECIPES",
     "SELECTION_WINDOW_STEPS",
@@ -125,8 +126,9 @@ class Hyperparameters:
     ``clip_range_vf``, on the clip range's schedule), as ML-Agents' trust-region value loss
     does; 0: no value clip (SB3's default)."""
     curriculum: str = "default"
-    """Which curricula: 'default' (``CURRICULA``) or 'paper' (``PAPER_CURRICULA``, §4.2 as
-    written)."""
+    """Which curricula: 'default' (``CURRICULA``), 'paper' (``PAPER_CURRICULA``, §4.2 as
+    written) or 'first' (``FIRST_STAGES``: the paper's first stage throughout, which the run's
+    evaluations then play too; for searching at a reduced budget)."""
     success_bootstrap: int = 0
     """0: a success ends the episode as a terminal state (the paper, as far as it says). 1:
     the learner bootstraps the value of the state reached at a success, as at a time-out (the
@@ -189,7 +191,7 @@ class Hyperparameters:
 
 CHOICES: dict[str, tuple[str, ...]] = {
     "schedule": ("constant", "linear"),
-    "curriculum": ("default", "paper"),
+    "curriculum": ("default", "paper", "first"),
     "obs_scale": ("stage", "task"),
 }
 """The allowed values of the hyperparameters that are names."""
@@ -373,11 +375,18 @@ PAPER_CURRICULA: dict[str, list[tuple[float, dict[str, Any]]]] = {
 }
 """The curricula as the paper writes them (``--hp curriculum=paper``, the paper recipe)."""
 
-_CURRICULA_BY_NAME = {"default": CURRICULA, "paper": PAPER_CURRICULA}
+FIRST_STAGES: dict[str, list[tuple[float, dict[str, Any]]]] = {
+    method: stages[:1] for method, stages in PAPER_CURRICULA.items()}
+"""Each method's first paper stage for the whole run (``--hp curriculum=first``): a reduced
+budget that trains, and scores, the first thing a run from scratch must learn (AD: 2 targets
+in a 1.2 × 0.8 m field); the tasks the evaluations play too (``first_stage_task``)."""
+
+_CURRICULA_BY_NAME = {"default": CURRICULA, "paper": PAPER_CURRICULA, "first": FIRST_STAGES}
 
 
 def curricula(name: str = "default") -> dict[str, list[tuple[float, dict[str, Any]]]]:
-    """The curricula named ``name`` ('default': ``CURRICULA``, 'paper': ``PAPER_CURRICULA``)."""
+    """The curricula named ``name`` ('default': ``CURRICULA``, 'paper': ``PAPER_CURRICULA``,
+    'first': ``FIRST_STAGES``)."""
     try:
         return _CURRICULA_BY_NAME[name]
     except KeyError:
@@ -733,7 +742,9 @@ def train(
 ) -> dict[str, Any]:
     """Train ``method`` ('ts', 'ad' or 'e2e') for ``steps`` decisions (summed over rows);
     returns the card. ``resume`` continues from the newest checkpoint in ``out/checkpoints``.
-    ``eval_config``: the task of the evaluations (default the paper's). ``recipe``: the name
+    ``eval_config``: the task of the evaluations (default the paper's; with the 'first'
+    curriculum its first stage), on the card as ``evaluation_task`` where it is not the
+    paper's. ``recipe``: the name
     of the recipe ``hp`` came from (``RECIPES``), for the card; a resume must name the recipe
     the run was started with.
 
@@ -749,6 +760,9 @@ def train(
         raise InputError(f"steps={steps}: must be >= 1")
     hp = hp or default_hyperparameters(method)
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    if eval_config is None and hp.curriculum == "first":
+        eval_config = curriculum_config(method, 0.0, curriculum="first")
+        log("curriculum 'first': the evaluations play the first stage, not the paper's task")
     out = Path(out)
     ckpt_dir = out / "checkpoints"
     latest, done_before = None, 0
@@ -835,6 +849,8 @@ def train(
             card["checkpoint"] = True
         else:
             card["final_evaluation"] = final
+        if eval_config is not None and eval_config != preset("paper"):
+            card["evaluation_task"] = eval_config.to_dict()
         if before is not None:  # one record for the whole run, across resumes
             card = merge_resumed_card(before, card)
         elif resume:  # the earlier part was killed before it wrote a card

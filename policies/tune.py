@@ -6,9 +6,12 @@ A candidate (an Optuna trial) trains ``seeds`` runs one after another (training 
 ``TUNE_SEED_START``, so the seeds a recipe is later checked on are fresh), each for ``steps``
 steps with the curricula as fractions of the run, and scores each run by the held-out success
 of its final model on ``TUNE_EVAL_SEEDS`` (40 trials no training, periodic evaluation, ship
-validation or final test uses). Its value is the mean over its runs. After each run the mean
-so far is reported, and a candidate whose mean is below the median of the earlier candidates'
-at the same run is stopped there (``optuna.pruners.MedianPruner``, after 4 candidates).
+validation or final test uses), on the paper's task, or with ``curriculum=first`` fixed on the
+first curriculum stage, which then trains throughout (a reduced budget for a method that
+learns nothing of the full task in it: AD from scratch). Its value is the mean over its runs.
+After each run the mean so far is reported, and a candidate whose mean is below the median of
+the earlier candidates' at the same run is stopped there (``optuna.pruners.MedianPruner``,
+after 4 candidates).
 
 Everything is on disk in ``out``: the study (``study.journal``, Optuna's journal file), each
 run's folder (``CANDIDATE/seedK``, named by the candidate's parameters, with checkpoints). A
@@ -89,8 +92,12 @@ SPACES: dict[str, tuple[Dimension, ...]] = {
                      reason="frames between two choices in training "
                             "(benchmarks/results/scratch_audit.md)")),
     "ad": (*_OPTIMISER,
-           Dimension("log_std_init", -2.5, 0.0,
-                     reason="the initial action noise; ML-Agents starts at a std of 1/3")),
+           Dimension("log_std_init", -3.0, 0.0,
+                     reason="the initial action noise; ML-Agents starts at a std of 1/3"),
+           Dimension("train_hold", choices=(0, 3, 5),
+                     reason="each action held for periods in training (docs/claims.md)"),
+           Dimension("sde_sample_freq", choices=(0, 4, 16),
+                     reason="state-dependent exploration, re-drawn every k decisions")),
     "e2e": (*_OPTIMISER,
             Dimension("log_std_init", -2.5, 0.0,
                       reason="the initial action noise; ML-Agents starts at a std of 1/3")),
@@ -243,7 +250,9 @@ def format_tune(summary: dict[str, Any]) -> str:
     so far), each run's success, CPU seconds, parameters; then the best's ``--hp`` flags."""
     lines = [f"search of {summary['method']} on recipe {summary['recipe']}: "
              f"{summary['seeds']} runs x {summary['steps']:,} steps per candidate, fixed "
-             f"{summary['fixed'] or 'nothing'}; held-out success on seeds "
+             f"{summary['fixed'] or 'nothing'}; held-out success"
+             f"{' in the first stage' if summary['fixed'].get('curriculum') == 'first' else ''}"
+             f" on seeds "
              f"{summary['eval_seeds'][0]}-{summary['eval_seeds'][1]}; "
              f"CPU {summary['cpu_s'] / 3600:.2f} h in all", ""]
     head = f"{'#':>3} {'state':<8} {'value':>6} {'runs':<16} {'CPU s':>7}  parameters"

@@ -134,3 +134,27 @@ def test_bad_options_are_one_line_errors_before_anything_is_written(
     assert main(["tune", *args, "--out", str(out)]) == 2
     assert said in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_a_search_of_the_first_stage_trains_and_scores_on_it(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from policies.train import curriculum_config
+
+    played: list[Any] = []
+    evaluate = policies.train.evaluate_policy_success
+    monkeypatch.setattr(policies.train, "evaluate_policy_success",
+                        lambda policy, method, seeds, config=None: (
+                            played.append(config), evaluate(policy, method, seeds[:1], (
+                                config or SHORT).replace(trial_length_s=2.0)))[1])
+    first = curriculum_config("ad", 0.0, curriculum="first")
+    assert first == curriculum_config("ad", 0.0, curriculum="paper") and first.n_targets == 2
+    summary = tune("ad", tmp_path, candidates=1, seeds=1, steps=128,
+                   fixed={**TINY, "curriculum": "first"}, log=lambda _msg: None)
+    assert played and all(c == first for c in played)  # every evaluation, the final one too
+    c = summary["candidates"][0]
+    card = json.loads((tmp_path / c["folder"] / f"seed{TUNE_SEED_START}" / "ad.card.json"
+                       ).read_text())
+    assert card["evaluation_task"] == first.to_dict()
+    assert [s["fields"] for s in card["curriculum"]] == [card["curriculum"][0]["fields"]]
+    assert {"train_hold", "sde_sample_freq"} <= set(c["params"])
+    assert "held-out success in the first stage on seeds" in format_tune(summary)
