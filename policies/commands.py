@@ -313,7 +313,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     summary = tune(args.method, Path(args.out), candidates=args.candidates, seeds=args.seeds,
                    steps=args.steps, recipe=args.recipe,
                    fixed=assignments(args.hp, "--hp", parse=False), seed=args.seed,
-                   log=lambda line: print(line, file=sys.stderr, flush=True))
+                   log=lambda line: print(line, file=sys.stderr, flush=True), score=args.score)
     print(format_tune(summary))
     print(f"wrote {Path(args.out) / 'tune.json'}, tune.txt and curves.png", file=sys.stderr)
     return 0
@@ -573,6 +573,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                     help="fix a hyperparameter of every run (taken out of the search; "
                     "repeatable)")
     tu.add_argument("--seed", type=int, default=0, help="the sampler's seed (default 0)")
+    tu.add_argument("--score", choices=["success", "return"], default="success",
+                    help="what scores a run: its held-out success (default) or its mean "
+                    "return per herder (the paper's reward over each trial: graded where no "
+                    "run succeeds)")
     tu.add_argument("--out", required=True,
                     help="output folder (created if missing; a search there resumes)")
     tu.set_defaults(func=_cmd_tune)

@@ -157,15 +157,16 @@ class Hyperparameters:
     decision periods (re-applied every 5 frames, so a held displacement continues as the same
     motion), one learner step then spans them and earns their summed reward; 0 or 1: one
     period (the paper). Evaluation and play decide every period whatever the hold. A
-    variant, not the paper's, AD's counterpart of ``train_period``: from scratch, exploring
-    every 0.1 s jitters the herders and scatters the targets (docs/claims.md)."""
+    variant, not the paper's, AD's counterpart of ``train_period``; measured from scratch: AD
+    learns some of its first stage held, none of it as it plays (docs/claims.md)."""
     sde_sample_freq: int = 0
     """AD and e2e only: 0: the policy explores by Gaussian noise drawn afresh at every
     decision (ML-Agents, the paper); k ≥ 1: by SB3's generalised state-dependent exploration
     (gSDE: the noise a linear function of the policy's last hidden layer, its weights drawn
     afresh every k decisions and at each rollout's start), so that exploring moves the herder
-    smoothly. ``log_std_init`` is then the log std of those weights. A variant, not the
-    paper's."""
+    smoothly. ``log_std_init`` is then the log std of those weights (−1.5: an action std of
+    about 1/3 at the start). A variant, not the paper's; measured from scratch: no better
+    (docs/claims.md)."""
 
     def __post_init__(self) -> None:
         may_be_zero = {"ent_coef", "clone_worlds", "clone_epochs", "max_grad_norm",
@@ -379,7 +380,7 @@ FIRST_STAGES: dict[str, list[tuple[float, dict[str, Any]]]] = {
     method: stages[:1] for method, stages in PAPER_CURRICULA.items()}
 """Each method's first paper stage for the whole run (``--hp curriculum=first``): a reduced
 budget that trains, and scores, the first thing a run from scratch must learn (AD: 2 targets
-in a 1.2 × 0.8 m field); the tasks the evaluations play too (``first_stage_task``)."""
+in a 1.2 × 0.8 m field); ``train`` then evaluates on that stage too."""
 
 _CURRICULA_BY_NAME = {"default": CURRICULA, "paper": PAPER_CURRICULA, "first": FIRST_STAGES}
 
@@ -427,8 +428,10 @@ def _versions() -> dict[str, str]:
 
 def evaluate_policy_success(policy: Any, method: str, seeds: list[int],
                             config: TaskConfig | None = None) -> dict[str, Any]:
-    """Success of a pair of ``method`` herders sharing ``policy`` on ``seeds`` (paper task)."""
-    from herding.measures import osc_fraction
+    """Success of a pair of ``method`` herders sharing ``policy`` on ``seeds`` (paper task),
+    their median completion time (s), %OSC and mean return per herder (the paper's reward
+    summed over each trial, undiscounted: a graded score where none succeeds)."""
+    from herding.measures import osc_fraction, trial_return
     from herding.rollout import run
 
     cfg = config or preset("paper")
@@ -442,6 +445,7 @@ def evaluate_policy_success(policy: Any, method: str, seeds: list[int],
         "trials": len(seeds), "success_rate": float(ok.mean()),
         "median_time_s": float(np.median(times)) if ok.any() else None,
         "osc_fraction": float(np.nanmean(osc)) if np.isfinite(osc).any() else None,
+        "mean_return": float(np.mean(trial_return(ro.target_pos, ro.length, cfg))),
     }
 
 

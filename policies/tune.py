@@ -40,7 +40,8 @@ import numpy as np
 from herding.errors import InputError
 from herding.files import atomic_write, atomic_write_json, held_alone
 
-__all__ = ["SPACES", "TUNE_EVAL_SEEDS", "TUNE_SEED_START", "Dimension", "format_tune", "tune"]
+__all__ = ["SCORES", "SPACES", "TUNE_EVAL_SEEDS", "TUNE_SEED_START", "Dimension", "format_tune",
+           "tune"]
 
 TUNE_SEED_START = 100
 """The candidates' training seeds are 100, 101, ... (the protocols train seeds 0, 1, ...)."""
@@ -48,6 +49,9 @@ TUNE_EVAL_SEEDS = list(range(700_000, 700_040))
 """The held-out trials that score a run (40; no other evaluation uses these seeds)."""
 PRUNE_AFTER = 4
 """Candidates that run in full before the median rule prunes any."""
+SCORES = {"success": "success_rate", "return": "mean_return"}
+"""What scores a run (``--score``): the final evaluation's held-out success (0–1), or its mean
+return per herder (the paper's reward summed over each trial: graded where none succeeds)."""
 
 
 @dataclass(frozen=True)
@@ -130,17 +134,21 @@ def _run(method: str, steps: int, seed: int, folder: Path, recipe: str,
 
 def tune(method: str, out: Path, candidates: int = 20, seeds: int = 3,
          steps: int = 1_000_000, recipe: str = "paper", fixed: dict[str, Any] | None = None,
-         seed: int = 0, log: Callable[[str], None] | None = None) -> dict[str, Any]:
+         seed: int = 0, log: Callable[[str], None] | None = None,
+         score: str = "success") -> dict[str, Any]:
     """Search ``SPACES[method]`` on top of ``recipe`` (with ``fixed`` changes, taken out of
     the space) until the study in ``out`` holds ``candidates`` finished or pruned candidates;
     returns the summary (also ``out/tune.json``, ``tune.txt``, ``curves.png``).
 
     seeds: runs per candidate; steps: each run's steps (decisions summed over rows); seed: the
-    sampler's. log: one line per event (default: stderr)."""
+    sampler's. log: one line per event (default: stderr). score: what a run's value is
+    (``SCORES``)."""
     from policies.train import override, recipe_hyperparameters
 
     if method not in SPACES:
         raise InputError(f"unknown method {method!r}; choose one of {', '.join(SPACES)}")
+    if score not in SCORES:
+        raise InputError(f"unknown score {score!r}; choose one of {', '.join(SCORES)}")
     if min(candidates, seeds, steps) < 1:
         raise InputError("candidates, seeds and steps must all be >= 1")
     fixed = dict(fixed or {})
@@ -148,12 +156,13 @@ def tune(method: str, out: Path, candidates: int = 20, seeds: int = 3,
     space = [d for d in SPACES[method] if d.name not in fixed]
     say: Callable[[str], None] = log or (lambda msg: print(msg, flush=True))
     with held_alone(out, "a search"):  # one process at a time in out
-        return _search(method, out, candidates, seeds, steps, recipe, fixed, seed, space, say)
+        return _search(method, out, candidates, seeds, steps, recipe, fixed, seed, space, say,
+                       score)
 
 
 def _search(method: str, out: Path, candidates: int, seeds: int, steps: int, recipe: str,
             fixed: dict[str, Any], seed: int, space: list[Dimension],
-            say: Callable[[str], None]) -> dict[str, Any]:
+            say: Callable[[str], None], score: str) -> dict[str, Any]:
     """``tune``'s search, once it holds ``out``."""
     import optuna
     from optuna.storages import JournalStorage
@@ -161,10 +170,12 @@ def _search(method: str, out: Path, candidates: int, seeds: int, steps: int, rec
     from optuna.trial import TrialState
 
     setup = {"method": method, "recipe": recipe, "fixed": fixed, "seeds": seeds,
-             "steps": steps, "seed": seed, "space": [d.name for d in space]}
+             "steps": steps, "seed": seed, "space": [d.name for d in space], "score": score}
     setup = json.loads(json.dumps(setup))
     setup_path = out / "setup.json"
-    if setup_path.exists() and json.loads(setup_path.read_text()) != setup:
+    # a search begun before scores could be chosen was scored by success
+    if setup_path.exists() and {"score": "success", **json.loads(setup_path.read_text())
+                                } != setup:
         raise InputError(f"{out} holds a search with other settings (see {setup_path}): use a "
                          "new --out, or the same settings")
     atomic_write_json(setup_path, setup)
@@ -194,10 +205,11 @@ def _search(method: str, out: Path, candidates: int, seeds: int, steps: int, rec
 
             card = _run(method, steps, run_seed, folder / f"seed{run_seed}", recipe,
                         {**fixed, **params}, run_log)
-            scores.append(float(card["final_evaluation"]["success_rate"]))
+            scores.append(float(card["final_evaluation"][SCORES[score]]))
             trial.report(float(np.mean(scores)), k)
-            say(f"candidate {trial.number}: run {k} success {100 * scores[-1]:.0f}% "
-                f"({params})")
+            say(f"candidate {trial.number}: run {k} success "
+                f"{100 * card['final_evaluation']['success_rate']:.0f}%, return "
+                f"{card['final_evaluation'].get('mean_return', float('nan')):.1f} ({params})")
             if k + 1 < seeds and trial.should_prune():
                 raise optuna.TrialPruned()
         return float(np.mean(scores))
@@ -228,6 +240,7 @@ def _summary(study: Any, out: Path, method: str, setup: dict[str, Any],
         for card_file in sorted((out / t.user_attrs["folder"]).glob(f"seed*/{method}.zip")):
             card = json.loads(card_path(card_file).read_text())
             runs.append({"seed": card["seed"], "success": card["final_evaluation"]["success_rate"],
+                         "return": card["final_evaluation"].get("mean_return"),
                          "cpu_s": card.get("cpu_time_s"),
                          "curve": [[h["steps"], h["success_rate"]] for h in card["evaluations"]]})
         rows.append({"number": t.number, "state": t.state.name.lower(), "value":
@@ -246,36 +259,45 @@ def _summary(study: Any, out: Path, method: str, setup: dict[str, Any],
 
 
 def format_tune(summary: dict[str, Any]) -> str:
-    """The candidates best first: value (mean held-out success over the runs; pruned: the mean
-    so far), each run's success, CPU seconds, parameters; then the best's ``--hp`` flags."""
+    """The candidates best first (finished ones, then the pruned): value (the mean score over
+    the runs: held-out success, or return per herder; pruned: the mean so far), each run's
+    score, CPU seconds, parameters; then the best's ``--hp`` flags."""
+    score = summary.get("score", "success")
+    first = " in the first stage" if summary["fixed"].get("curriculum") == "first" else ""
     lines = [f"search of {summary['method']} on recipe {summary['recipe']}: "
              f"{summary['seeds']} runs x {summary['steps']:,} steps per candidate, fixed "
-             f"{summary['fixed'] or 'nothing'}; held-out success"
-             f"{' in the first stage' if summary['fixed'].get('curriculum') == 'first' else ''}"
-             f" on seeds "
+             f"{summary['fixed'] or 'nothing'}; scored by held-out "
+             f"{'success' if score == 'success' else 'return per herder'}{first} on seeds "
              f"{summary['eval_seeds'][0]}-{summary['eval_seeds'][1]}; "
              f"CPU {summary['cpu_s'] / 3600:.2f} h in all", ""]
-    head = f"{'#':>3} {'state':<8} {'value':>6} {'runs':<16} {'CPU s':>7}  parameters"
+    head = f"{'#':>3} {'state':<8} {'value':>6} {'runs':<18} {'CPU s':>7}  parameters"
     lines += [head, "-" * len(head)]
 
-    def key(r: dict[str, Any]) -> tuple[float, int]:
-        v = r["value"] if r["value"] is not None else (r["mean_so_far"] or 0.0) - 1.0
-        return (-v, r["number"])
+    def shown(v: float | None) -> str:
+        if v is None:
+            return "—"
+        return f"{100 * v:.1f}%" if score == "success" else f"{v:+.1f}"
+
+    def key(r: dict[str, Any]) -> tuple[int, float, int]:
+        pruned = r["value"] is None
+        v = r["mean_so_far"] if pruned else r["value"]
+        return (int(pruned), -(v if v is not None else -np.inf), r["number"])
 
     for r in sorted(summary["candidates"], key=key):
         value = r["value"] if r["value"] is not None else r["mean_so_far"]
-        runs = " ".join(f"{100 * x['success']:.0f}" for x in r["runs"])
+        runs = " ".join(f"{100 * x['success']:.0f}" if score == "success" else
+                        ("—" if x.get("return") is None else f"{x['return']:.1f}")
+                        for x in r["runs"])
         cpu = sum(x["cpu_s"] or 0.0 for x in r["runs"])
         params = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
                            for k, v in r["params"].items())
-        lines.append(f"{r['number']:>3} {r['state']:<8} "
-                     f"{'—' if value is None else f'{100 * value:.1f}%':>6} {runs:<16} "
+        lines.append(f"{r['number']:>3} {r['state']:<8} {shown(value):>6} {runs:<18} "
                      f"{cpu:>7.0f}  {params}")
     if summary["best"]:
         flags = " ".join(f"--hp {k}={v}" for k, v in {**summary["fixed"],
                                                       **summary["best"]["params"]}.items())
         lines += ["", f"best: candidate {summary['best']['number']}, "
-                      f"{100 * summary['best']['value']:.1f}%: herding train "
+                      f"{shown(summary['best']['value'])}: herding train "
                       f"{summary['method']} --recipe {summary['recipe']} {flags}"]
     return "\n".join(lines)
 

@@ -24,6 +24,7 @@ from herding.measures.containment import (
     inside,
     osc_fraction,
     oscillating,
+    trial_return,
 )
 from herding.measures.distance import bootstrap_distances, pooled, wasserstein
 
@@ -49,5 +50,6 @@ __all__ = [
     "pursued_targets",
     "switch_rate",
     "trial_measures",
+    "trial_return",
     "wasserstein",
 ]

@@ -27,6 +27,7 @@ __all__ = [
     "inside",
     "osc_fraction",
     "oscillating",
+    "trial_return",
 ]
 
 OSC_WINDOW_S = 4.0
@@ -53,6 +54,16 @@ def frame_reward(target_pos: np.ndarray, config: TaskConfig) -> np.ndarray:
     dist = np.sqrt(dx * dx + dy * dy)
     ins = dist * dist <= config.inside_radius**2
     return cast(np.ndarray, np.sum(np.where(ins, 0.01, -0.01 * dist), -1))
+
+
+def trial_return(target_pos: np.ndarray, length: np.ndarray, config: TaskConfig) -> np.ndarray:
+    """(B,) each trial's return per herder: ``frame_reward`` summed over its frames 1..length
+    (the reward a learner earns for the frames a trial ran), undiscounted.
+
+    target_pos: (F, B, T, 2) frames of a rollout (frame 0 the start); length: (B,) frames run.
+    """
+    valid = _valid(length, target_pos.shape[0])
+    return cast(np.ndarray, np.sum(np.where(valid, frame_reward(target_pos, config), 0.0), 0))
 
 
 def _valid(length: np.ndarray, n_frames: int) -> np.ndarray:

@@ -13,6 +13,7 @@ from herding.measures import (
     inside,
     osc_fraction,
     oscillating,
+    trial_return,
 )
 
 
@@ -73,6 +74,16 @@ def test_osc_fraction_on_hand_made_trials():
     # Never contained → undefined.
     assert np.isnan(osc_fraction(h, np.full_like(tp, 0.3), length, cfg)[0])
     assert containment_fraction(tp, length, cfg)[0] == pytest.approx(400 / 799)
+
+
+def test_a_trial_return_sums_the_reward_of_its_own_frames():
+    cfg = preset("paper")
+    tp = np.zeros((4, 2, 1, 2))  # 3 frames after the start, 2 worlds, one target
+    tp[0] = 5.0  # the start earns nothing
+    tp[1:, 0, 0] = [[0.5, 0.0], [0.0, 0.0], [0.0, 0.3]]  # world 0: out 0.5, in, out 0.3
+    tp[1:, 1, 0] = [[0.0, 0.0], [0.4, 0.0], [0.4, 0.0]]  # world 1 ran 1 frame: its rows repeat
+    got = trial_return(tp, np.array([3, 1]), cfg)
+    assert got == pytest.approx([-0.005 + 0.01 - 0.003, 0.01])
 
 
 def test_herder_angles_in_own_frames():

@@ -149,7 +149,8 @@ def test_a_search_of_the_first_stage_trains_and_scores_on_it(
     first = curriculum_config("ad", 0.0, curriculum="first")
     assert first == curriculum_config("ad", 0.0, curriculum="paper") and first.n_targets == 2
     summary = tune("ad", tmp_path, candidates=1, seeds=1, steps=128,
-                   fixed={**TINY, "curriculum": "first"}, log=lambda _msg: None)
+                   fixed={**TINY, "curriculum": "first"}, log=lambda _msg: None,
+                   score="return")
     assert played and all(c == first for c in played)  # every evaluation, the final one too
     c = summary["candidates"][0]
     card = json.loads((tmp_path / c["folder"] / f"seed{TUNE_SEED_START}" / "ad.card.json"
@@ -157,4 +158,20 @@ def test_a_search_of_the_first_stage_trains_and_scores_on_it(
     assert card["evaluation_task"] == first.to_dict()
     assert [s["fields"] for s in card["curriculum"]] == [card["curriculum"][0]["fields"]]
     assert {"train_hold", "sde_sample_freq"} <= set(c["params"])
-    assert "held-out success in the first stage on seeds" in format_tune(summary)
+    # scored by the return: graded where nothing succeeds
+    assert c["value"] == pytest.approx(card["final_evaluation"]["mean_return"])
+    assert c["runs"][0]["return"] == card["final_evaluation"]["mean_return"] < 0.01 * 2 * 100
+    text = format_tune(summary)
+    assert "scored by held-out return per herder in the first stage on seeds" in text
+    assert f"{c['value']:+.1f}" in text.splitlines()[4]
+    # a search begun before the score was recorded was scored by success, and resumes so
+    setup = json.loads((tmp_path / "setup.json").read_text())
+    with pytest.raises(InputError, match="other settings"):
+        tune("ad", tmp_path, candidates=1, seeds=1, steps=128,
+             fixed={**TINY, "curriculum": "first"}, log=lambda _msg: None)
+    del setup["score"]
+    (tmp_path / "setup.json").write_text(json.dumps({**setup, "score": "success"}))
+    tune("ad", tmp_path, candidates=1, seeds=1, steps=128,
+         fixed={**TINY, "curriculum": "first"}, log=lambda _msg: None)
+    with pytest.raises(InputError, match="unknown score 'loss'"):
+        tune("ad", tmp_path, score="loss")
