@@ -201,9 +201,7 @@ def first_stage_curve(folder: Path, config: TaskConfig, worlds: int) -> list[lis
 def write_curves(runs: list[tuple[str, Path]], config: TaskConfig, worlds: int,
                  out: Path) -> dict[str, Any]:
     """``--curve``: every run's first-stage curve, in ``out``.json and ``out``.png."""
-    from functools import partial
-
-    from herding.files import atomic_write, atomic_write_json
+    from herding.files import atomic_write_json
 
     refs = {name: play(p, config, worlds)["return"]
             for name, p in simple_policies(config).items() if name in ("still", "seek_goal")}
@@ -212,26 +210,38 @@ def write_curves(runs: list[tuple[str, Path]], config: TaskConfig, worlds: int,
     data = {"task": "AD's first curriculum stage", "worlds": worlds, "references": refs,
             "runs": records}
     atomic_write_json(out.with_suffix(".json"), data)
+    draw_curves(data, out.with_suffix(".png"))
+    return data
+
+
+def draw_curves(data: dict[str, Any], path: Path) -> None:
+    """The figure of ``write_curves``' data: each run's first-stage return by step."""
+    from functools import partial
+
     import matplotlib
+
+    from herding.files import atomic_write
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(9, 5))
-    for r in records:
+    colours = plt.get_cmap("tab20")
+    for i, r in enumerate(data["runs"]):
         if r["first_stage"]:
             x, y, _ = zip(*r["first_stage"], strict=True)
-            ax.plot(np.array(x) / 1e6, y, marker="o", ms=3, lw=1.2, label=r["label"])
-    for name, value in refs.items():
+            ax.plot(np.array(x) / 1e6, y, marker="o", ms=3, lw=1.2, color=colours(i % 20),
+                    linestyle=("-", "--", ":")[i // 20 % 3], label=r["label"])
+    for name, value in data["references"].items():
         ax.axhline(value, color="grey", lw=0.8, ls="--")
         ax.annotate(name, (0, value), fontsize=7, color="grey", va="bottom")
-    ax.set(xlabel="training steps (M)", ylabel="first-stage return per herder (64 trials)",
+    ax.set(xlabel="training steps (M)",
+           ylabel=f"first-stage return per herder ({data['worlds']} trials)",
            title="AD from scratch: its first curriculum stage, each checkpoint as it plays")
     ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
     fig.tight_layout()
-    atomic_write(out.with_suffix(".png"), partial(fig.savefig, dpi=110))
+    atomic_write(path, partial(fig.savefig, dpi=110))
     plt.close(fig)
-    return data
 
 
 def main() -> int:
