@@ -547,6 +547,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                     "exit; it trains nothing and may run beside the protocol")
     rp.set_defaults(func=_cmd_reproduce)
 
+    from policies.tune import SCORES
+
     tu = sub.add_parser(
         "tune", help="search a training recipe's hyperparameters (Optuna, pruned, resumable)",
         description="Search what the paper leaves open (policies/tune.py, SPACES: learning rate, "
@@ -573,10 +575,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                     help="fix a hyperparameter of every run (taken out of the search; "
                     "repeatable)")
     tu.add_argument("--seed", type=int, default=0, help="the sampler's seed (default 0)")
-    tu.add_argument("--score", choices=["success", "return"], default="success",
+    tu.add_argument("--score", choices=list(SCORES), default="success",
                     help="what scores a run: its held-out success (default) or its mean "
                     "return per herder (the paper's reward over each trial: graded where no "
-                    "run succeeds)")
+                    "run succeeds, but it can rank a slower success higher)")
     tu.add_argument("--out", required=True,
                     help="output folder (created if missing; a search there resumes)")
     tu.set_defaults(func=_cmd_tune)

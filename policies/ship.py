@@ -198,7 +198,7 @@ def ship(run: Path, name: str, into: Path, keys: Sequence[str] = DEFAULT_RULE,
     test = figures(evaluate_pair((str(chosen.path), str(chosen.path)), _task(chosen.card),
                                  list(test_seeds)))
     record = {k: v for k, v in chosen.card.items()
-              if k not in ("final_evaluation", "checkpoint", "sha256")}
+              if k not in ("final_evaluation", "checkpoint", "sha256", "evaluation_task")}
     n_ckpt = sum(c.path.parent != run for c in found)
     card = {
         **record,

@@ -165,8 +165,8 @@ class Hyperparameters:
     (gSDE: the noise a linear function of the policy's last hidden layer, its weights drawn
     afresh every k decisions and at each rollout's start), so that exploring moves the herder
     smoothly. ``log_std_init`` is then the log std of those weights (−1.5: an action std of
-    about 1/3 at the start). A variant, not the paper's; measured from scratch: no better
-    (docs/claims.md)."""
+    about 0.4 at the start). A resume cannot change it. A variant, not the paper's; two runs
+    from scratch (one seed each, 1–2 M steps) were no better (docs/claims.md)."""
 
     def __post_init__(self) -> None:
         may_be_zero = {"ent_coef", "clone_worlds", "clone_epochs", "max_grad_norm",
@@ -538,7 +538,9 @@ class EntropySchedule(BaseCallback):
 class HeldAction:
     """A decision model whose every action is held for ``hold`` of ``inner``'s decision
     periods (``Hyperparameters.train_hold``): ``inner`` decides again with the same action at
-    the start of each of its periods, so one step of the learner spans ``hold`` periods."""
+    the start of each of its periods, so one step of the learner spans ``hold`` periods. Its
+    frame count is shared by every world: for ``BatchedHerding``, where all worlds decide
+    together (a world that ends mid-hold restarts at the next decision)."""
 
     def __init__(self, inner: DecisionModel, hold: int) -> None:
         self.inner, self.hold = inner, hold
@@ -763,6 +765,12 @@ def train(
     if steps < 1:
         raise InputError(f"steps={steps}: must be >= 1")
     hp = hp or default_hyperparameters(method)
+    if hp.train_hold > 1 and hp.clone_worlds:
+        raise InputError("train_hold with the cloning warm start: the demonstrator's actions "
+                         "are meant for one period each and fail when held "
+                         "(benchmarks/results/ad_first_stage_landscape.txt); set "
+                         "clone_worlds=0")
+    _exploration(method, hp)  # an exploration TS cannot have: refused before anything is written
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     if eval_config is None and hp.curriculum == "first":
         eval_config = curriculum_config(method, 0.0, curriculum="first")
@@ -808,6 +816,11 @@ def train(
         tuned = {"n_epochs": hp.n_epochs, "batch_size": hp.batch_size, "ent_coef": hp.ent_coef,
                  "max_grad_norm": grad_clip, "tensorboard_log": str(out / "tb"), **schedules}
         model = PPO.load(latest, env=env, device="cpu", custom_objects=tuned)
+        if (model.use_sde, model.sde_sample_freq if model.use_sde else 0) != (
+                bool(hp.sde_sample_freq), hp.sde_sample_freq):
+            raise InputError(f"--resume: the run in {out} explores with sde_sample_freq="
+                             f"{model.sde_sample_freq if model.use_sde else 0}; a resume "
+                             "cannot change it")
         log(f"resuming from {latest} at step {model.num_timesteps:,}")
         stats = latest.with_name(latest.name.replace(f"{method}_", f"{method}_vecnormalize_")
                                  ).with_suffix(".pkl")

@@ -51,7 +51,10 @@ PRUNE_AFTER = 4
 """Candidates that run in full before the median rule prunes any."""
 SCORES = {"success": "success_rate", "return": "mean_return"}
 """What scores a run (``--score``): the final evaluation's held-out success (0–1), or its mean
-return per herder (the paper's reward summed over each trial: graded where none succeeds)."""
+return per herder (the paper's reward summed over each trial: graded where none succeeds; but
+a success ends the trial and its reward, so among policies that succeed the return can rank a
+slower one, or one that contains without finishing, higher: the demonstrator with noise scores
+more than without, benchmarks/results/ad_first_stage_landscape.txt)."""
 
 
 @dataclass(frozen=True)
@@ -174,10 +177,12 @@ def _search(method: str, out: Path, candidates: int, seeds: int, steps: int, rec
     setup = json.loads(json.dumps(setup))
     setup_path = out / "setup.json"
     # a search begun before scores could be chosen was scored by success
-    if setup_path.exists() and {"score": "success", **json.loads(setup_path.read_text())
-                                } != setup:
-        raise InputError(f"{out} holds a search with other settings (see {setup_path}): use a "
-                         "new --out, or the same settings")
+    before = {"score": "success", **json.loads(setup_path.read_text())
+              } if setup_path.exists() else setup
+    if before != setup:
+        differ = sorted(k for k in {*before, *setup} if before.get(k) != setup.get(k))
+        raise InputError(f"{out} holds a search with other settings ({', '.join(differ)} "
+                         f"differ; see {setup_path}): use a new --out, or the same settings")
     atomic_write_json(setup_path, setup)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     storage = JournalStorage(JournalFileBackend(str(out / "study.journal")))

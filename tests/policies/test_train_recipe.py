@@ -5,6 +5,7 @@ unchanged default recipe. Tiny runs, seconds each."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -286,6 +287,9 @@ def test_a_held_action_is_the_same_action_decided_every_period(method):
         assert np.array_equal(held.state.herder_pos, plain.state.herder_pos)
         assert np.array_equal(held.state.target_pos, plain.state.target_pos)
         assert np.allclose(one["reward"], np.sum(rewards, 0), rtol=1e-5)
+    with pytest.raises(ValueError, match="train_hold with the cloning warm start"):
+        policies.train.train("ad", 64, 0, Path("/nonexistent/never-written"), override(
+            default_hyperparameters("ad"), train_hold=3, clone_worlds=8), log=print)
     with pytest.raises(ValueError, match="TS holds its choice by train_period"):
         training_decision_model("ts", paper, override(paper_hyperparameters("ts"), train_hold=2))
     assert Hyperparameters().train_hold == paper_hyperparameters("ad").train_hold == 0
@@ -304,6 +308,11 @@ def test_ad_can_explore_by_gsde(tmp_path, monkeypatch):
         train("ts", 1024, 0, tmp_path / "ts", override(paper_hyperparameters("ts"), **TINY,
                                                        sde_sample_freq=4),
               progress_bar=False, log=lambda _msg: None, recipe="paper")
+    assert not (tmp_path / "ts").exists()  # refused before anything was written
+    for changed in (0, 8):  # a resume cannot change the exploration
+        with pytest.raises(ValueError, match="explores with sde_sample_freq=4"):
+            train("ad", 2048, 0, tmp_path, override(hp, sde_sample_freq=changed),
+                  resume=True, progress_bar=False, log=lambda _msg: None, recipe="paper")
     assert Hyperparameters().sde_sample_freq == paper_hyperparameters("ad").sde_sample_freq == 0
     from policies.hybrid import HybridController
 

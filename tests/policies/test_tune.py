@@ -170,7 +170,7 @@ def test_a_search_of_the_first_stage_trains_and_scores_on_it(
         tune("ad", tmp_path, candidates=1, seeds=1, steps=128,
              fixed={**TINY, "curriculum": "first"}, log=lambda _msg: None)
     del setup["score"]
-    (tmp_path / "setup.json").write_text(json.dumps({**setup, "score": "success"}))
+    (tmp_path / "setup.json").write_text(json.dumps(setup))  # as older code wrote it
     tune("ad", tmp_path, candidates=1, seeds=1, steps=128,
          fixed={**TINY, "curriculum": "first"}, log=lambda _msg: None)
     with pytest.raises(InputError, match="unknown score 'loss'"):
