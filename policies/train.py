@@ -159,6 +159,12 @@ class Hyperparameters:
     period (the paper). Evaluation and play decide every period whatever the hold. A
     variant, not the paper's, AD's counterpart of ``train_period``; measured from scratch: AD
     learns some of its first stage held, none of it as it plays (docs/claims.md)."""
+    radial_std_scale: float = 1.0
+    """AD only: the radial action's initial std as a multiple of ``exp(log_std_init)`` (the
+    angular one's); 1: the same for both (ML-Agents, the paper). Both stay learnable. A
+    variant, not the paper's: from scratch, radial noise random-walks the herders through the
+    targets while angular noise costs little
+    (``benchmarks/results/ad_first_stage_landscape.txt``)."""
     sde_sample_freq: int = 0
     """AD and e2e only: 0: the policy explores by Gaussian noise drawn afresh at every
     decision (ML-Agents, the paper); k ≥ 1: by SB3's generalised state-dependent exploration
@@ -771,6 +777,9 @@ def train(
                          "(benchmarks/results/ad_first_stage_landscape.txt); set "
                          "clone_worlds=0")
     _exploration(method, hp)  # an exploration TS cannot have: refused before anything is written
+    if hp.radial_std_scale != 1.0 and (method != "ad" or hp.sde_sample_freq):
+        raise InputError("radial_std_scale: only AD's Gaussian policy has a radial action "
+                         "(not with gSDE)")
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     if eval_config is None and hp.curriculum == "first":
         eval_config = curriculum_config(method, 0.0, curriculum="first")
@@ -844,6 +853,9 @@ def train(
                            "log_std_init": hp.log_std_init},
             tensorboard_log=str(out / "tb"), verbose=0, **schedules, **_exploration(method, hp),
         )
+        if hp.radial_std_scale != 1.0:  # AD's first action is the radial displacement
+            with torch.no_grad():
+                model.policy.log_std[0] += float(np.log(hp.radial_std_scale))
     history: list[dict[str, Any]] = []
     t0, cpu0 = time.perf_counter(), time.process_time()
     if not resume and hp.clone_worlds:

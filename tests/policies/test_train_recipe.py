@@ -319,3 +319,25 @@ def test_ad_can_explore_by_gsde(tmp_path, monkeypatch):
     HybridController.load(tmp_path / "ad.zip", decision="sampled", arithmetic="native")
     with pytest.raises(ValueError, match="samples in native arithmetic only"):
         HybridController.load(tmp_path / "ad.zip", decision="sampled")
+
+
+def test_ad_can_start_with_less_radial_noise(tmp_path, monkeypatch):
+    _short_evaluations(monkeypatch)
+    hp = override(paper_hyperparameters("ad"), **TINY, radial_std_scale=0.15)
+    card = train("ad", 64, 0, tmp_path, hp, progress_bar=False, log=lambda _msg: None,
+                 recipe="paper")
+    assert card["hyperparameters"]["radial_std_scale"] == 0.15
+    fresh = train("ad", 64, 0, tmp_path / "plain", override(hp, radial_std_scale=1.0),
+                  progress_bar=False, log=lambda _msg: None, recipe="paper")
+    assert fresh["hyperparameters"]["radial_std_scale"] == 1.0
+    # 64 steps are less than one rollout of 128: its one update runs at the linear schedule's
+    # floor rate (1e-10), so the std is where it started
+    std = np.exp(PPO.load(str(tmp_path / "ad.zip"), device="cpu").policy.log_std.detach().numpy())
+    assert std == pytest.approx([0.15 / 3, 1 / 3], rel=1e-5)
+    plain = PPO.load(str(tmp_path / "plain" / "ad.zip"), device="cpu").policy.log_std
+    assert np.exp(plain.detach().numpy()) == pytest.approx([1 / 3, 1 / 3], rel=1e-5)
+    for method, extra in (("ts", {}), ("e2e", {}), ("ad", {"sde_sample_freq": 4})):
+        with pytest.raises(ValueError, match="radial_std_scale: only AD's Gaussian policy"):
+            train(method, 64, 0, tmp_path / "no", override(
+                paper_hyperparameters(method), **TINY, radial_std_scale=0.5, **extra),
+                progress_bar=False, log=lambda _msg: None, recipe="paper")
