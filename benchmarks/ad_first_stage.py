@@ -18,7 +18,8 @@ the ±1 clip at the first observation of each start is printed too.
   one), and the demonstrator, each with Gaussian noise of std 0, 0.05, 0.1 and 1/3 added to
   every decision's action (the exploration of a Gaussian policy): how the return changes with
   the policy's mean and its noise around the policy PPO starts from; and the demonstrator
-  with each action held for 3, 5 and 10 decision periods (``train_hold``);
+  with each action held for 3, 5 and 10 decision periods (``train_hold``); and the turns
+  (with a_θ 0 too) with noise of another std on the radial and the angular action;
 - each CHECKPOINT: a trained AD model zip, its deterministic action, deciding every 5 frames
   as it plays, and also holding each action as it trained if its card has a ``train_hold``.
 
@@ -120,6 +121,8 @@ TURNS = (0.1, 0.2, 0.5)
 
 HOLDS = (3, 5, 10)
 """The action holds (decision periods) of ``--landscape``'s held demonstrator."""
+SPLIT_NOISES = ((1 / 3, 0.0), (0.0, 1 / 3), (0.1, 1 / 3), (0.05, 1 / 3))
+"""``--landscape``'s noises of another std on each action (radial, angular), on the turns."""
 
 
 def landscape(config: TaskConfig) -> dict[str, tuple[Policy, int]]:
@@ -127,8 +130,9 @@ def landscape(config: TaskConfig) -> dict[str, tuple[Policy, int]]:
     the demonstrator with each noise, and the demonstrator with each hold."""
     seek = simple_policies(config)["seek_goal"]
 
-    def noisy(base: Policy, std: float) -> Policy:
-        return lambda obs, state, rng: base(obs, state, rng) + rng.normal(0.0, std, (
+    def noisy(base: Policy, std: float | tuple[float, float]) -> Policy:
+        scale = np.broadcast_to(np.asarray(std, dtype=float), (2,))
+        return lambda obs, state, rng: base(obs, state, rng) + scale * rng.normal(0.0, 1.0, (
             obs.shape[0], 2))
 
     def turn(a: float) -> Policy:
@@ -139,6 +143,10 @@ def landscape(config: TaskConfig) -> dict[str, tuple[Policy, int]]:
         for a in TURNS:
             out[f"turn a_θ {a:g}, noise std {std:.2g}"] = noisy(turn(a), std), 0
         out[f"seek_goal, noise std {std:.2g}"] = noisy(seek, std), 0
+    for radial, angular in SPLIT_NOISES:
+        for a in (0.0, *TURNS):
+            out[f"turn a_θ {a:g}, noise std {radial:.2g} radial, {angular:.2g} angular"] = (
+                noisy(turn(a), (radial, angular)), 0)
     for hold in HOLDS:
         out[f"seek_goal, each action held {hold} periods"] = seek, hold
     return out

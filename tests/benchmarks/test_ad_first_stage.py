@@ -42,7 +42,8 @@ def test_the_landscape_turns_at_its_actions_with_its_noise():
 
     config = curriculum_config("ad", 0.0)
     policies = afs.landscape(config)
-    assert len(policies) == len(afs.NOISE_STDS) * (len(afs.TURNS) + 1) + len(afs.HOLDS)
+    assert len(policies) == (len(afs.NOISE_STDS) * (len(afs.TURNS) + 1) + len(afs.HOLDS)
+                             + len(afs.SPLIT_NOISES) * (len(afs.TURNS) + 1))
     assert {hold for _, hold in policies.values()} == {0, *afs.HOLDS}
     obs, rng = np.zeros((4, 12)), np.random.default_rng(0)
     clean = policies["turn a_θ 0.5, noise std 0"][0](obs, None, rng)
@@ -51,6 +52,10 @@ def test_the_landscape_turns_at_its_actions_with_its_noise():
                             for _ in range(500)])
     assert noisy.mean(0) == pytest.approx([0.0, 0.5], abs=0.05)
     assert noisy.std(0) == pytest.approx([1 / 3, 1 / 3], rel=0.1)
+    split = np.concatenate([policies["turn a_θ 0.5, noise std 0 radial, 0.33 angular"][0](
+        obs, None, rng) for _ in range(500)])
+    assert split[:, 0].tolist() == [0.0] * len(split)  # no radial noise at all
+    assert split[:, 1].std() == pytest.approx(1 / 3, rel=0.1)
     turning = afs.play(policies["turn a_θ 0.5, noise std 0"][0], config, worlds=2)
     assert turning["action_theta"] == pytest.approx(0.5) and turning["action_r"] == 0.0
 
