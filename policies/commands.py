@@ -551,16 +551,16 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
     tu = sub.add_parser(
         "tune", help="search a training recipe's hyperparameters (Optuna, pruned, resumable)",
-        description="Search what the paper leaves open (policies/tune.py, SPACES: learning rate, "
-        "gamma, entropy, epochs, lambda, reward scaling, training trial length, and TS's "
-        "training decision period, or AD's initial action noise, action hold and gSDE) on top "
-        "of --recipe with Optuna's TPE sampler. Each candidate trains --seeds runs of --steps "
-        "steps (training seeds from 100) and scores each by its final model's held-out success "
-        "on 40 trials (seeds 700000-700039; with --hp curriculum=first, the first curriculum "
-        "stage trains throughout and is what they play); a candidate below the median of the "
-        "earlier ones after a run is stopped there. Stopped, it resumes: run the same command "
-        "again. Writes OUT/tune.json, OUT/tune.txt (best first, with the best's --hp flags) and "
-        "OUT/curves.png.",
+        description="Search what the paper leaves open (policies/tune.py, SPACES: learning "
+        "rate, gamma, entropy, epochs, lambda, reward scaling, training trial length, and "
+        "TS's training decision period, or AD's initial action noise, radial noise and "
+        "action hold) on top of --recipe with Optuna's TPE sampler. Each candidate trains "
+        "--seeds runs of --steps steps (training seeds from 100) and scores each by its final "
+        "model's held-out success on 40 trials (seeds 700000-700039; with --hp "
+        "curriculum=first, the first curriculum stage trains throughout and is what they "
+        "play); a candidate below the median of the earlier ones after a run is stopped "
+        "there. Stopped, it resumes: run the same command again. Writes OUT/tune.json, "
+        "OUT/tune.txt (best first, with the best's --hp flags) and OUT/curves.png.",
     )
     tu.add_argument("method", choices=["ts", "ad", "e2e"], help="which agent")
     tu.add_argument("--candidates", type=int, default=20,

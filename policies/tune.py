@@ -103,8 +103,9 @@ SPACES: dict[str, tuple[Dimension, ...]] = {
                      reason="the initial action noise; ML-Agents starts at a std of 1/3"),
            Dimension("train_hold", choices=(0, 3, 5),
                      reason="each action held for periods in training (docs/claims.md)"),
-           Dimension("sde_sample_freq", choices=(0, 4, 16),
-                     reason="state-dependent exploration, re-drawn every k decisions")),
+           Dimension("radial_std_scale", 0.05, 1.0, log=True,
+                     reason="radial noise random-walks the herders through the targets "
+                            "(benchmarks/results/ad_first_stage_landscape.txt)")),
     "e2e": (*_OPTIMISER,
             Dimension("log_std_init", -2.5, 0.0,
                       reason="the initial action noise; ML-Agents starts at a std of 1/3")),

@@ -157,7 +157,7 @@ def test_a_search_of_the_first_stage_trains_and_scores_on_it(
                        ).read_text())
     assert card["evaluation_task"] == first.to_dict()
     assert [s["fields"] for s in card["curriculum"]] == [card["curriculum"][0]["fields"]]
-    assert {"train_hold", "sde_sample_freq"} <= set(c["params"])
+    assert {"train_hold", "radial_std_scale"} <= set(c["params"])
     # scored by the return: graded where nothing succeeds
     assert c["value"] == pytest.approx(card["final_evaluation"]["mean_return"])
     assert c["runs"][0]["return"] == card["final_evaluation"]["mean_return"] < 0.01 * 2 * 100
