@@ -55,7 +55,12 @@ from herding.envs.batched import BatchedHerding
 from herding.world import WorldState
 from policies.hybrid import card_path
 from policies.pretrain import seek_goal
-from policies.train import Hyperparameters, curriculum_config, training_decision_model
+from policies.train import (
+    Hyperparameters,
+    checkpoint_step,
+    curriculum_config,
+    training_decision_model,
+)
 
 Policy = Callable[[np.ndarray, WorldState, np.random.Generator], np.ndarray]
 """``policy(obs (2B, 12), state, rng)`` → actions (2B, 2), rows herder 0, 1 of world 0, ..."""
@@ -97,11 +102,21 @@ def play(policy: Policy, config: TaskConfig, worlds: int, seed: int = 900000,
             "herder_radius_m": float(np.mean([np.mean(x[len(x) // 2:]) for x in radii]))}
 
 
+def with_noise(base: Policy, std: float | tuple[float, float]) -> Policy:
+    """``base`` with Gaussian noise of ``std`` (one for both actions, or radial, angular)
+    added to every action, as a Gaussian policy explores."""
+    scale = np.broadcast_to(np.asarray(std, dtype=float), (2,))
+    return lambda obs, state, rng: base(obs, state, rng) + scale * rng.normal(0.0, 1.0, (
+        obs.shape[0], 2))
+
+
+def keep_still(obs: np.ndarray, state: WorldState, rng: np.random.Generator) -> np.ndarray:
+    """Both herders keep still (action 0)."""
+    return np.zeros((obs.shape[0], 2))
+
+
 def simple_policies(config: TaskConfig) -> dict[str, Policy]:
     """The reference policies of the module docstring."""
-
-    def random(std: float) -> Policy:
-        return lambda obs, state, rng: rng.normal(0.0, std, (obs.shape[0], 2))
 
     def seek(obs: np.ndarray, state: WorldState, rng: np.random.Generator) -> np.ndarray:
         act = np.empty((obs.shape[0], 2))
@@ -109,8 +124,8 @@ def simple_policies(config: TaskConfig) -> dict[str, Policy]:
             act[h::2] = seek_goal(state, config, h)
         return act
 
-    return {"still": lambda obs, state, rng: np.zeros((obs.shape[0], 2)),
-            "random, std 1/3": random(1 / 3), "random, std 1": random(1.0), "seek_goal": seek}
+    return {"still": keep_still, "random, std 1/3": with_noise(keep_still, 1 / 3),
+            "random, std 1": with_noise(keep_still, 1.0), "seek_goal": seek}
 
 
 NOISE_STDS = (0.0, 0.05, 0.1, 1 / 3)
@@ -130,23 +145,18 @@ def landscape(config: TaskConfig) -> dict[str, tuple[Policy, int]]:
     the demonstrator with each noise, and the demonstrator with each hold."""
     seek = simple_policies(config)["seek_goal"]
 
-    def noisy(base: Policy, std: float | tuple[float, float]) -> Policy:
-        scale = np.broadcast_to(np.asarray(std, dtype=float), (2,))
-        return lambda obs, state, rng: base(obs, state, rng) + scale * rng.normal(0.0, 1.0, (
-            obs.shape[0], 2))
-
     def turn(a: float) -> Policy:
         return lambda obs, state, rng: np.tile([0.0, a], (obs.shape[0], 1))
 
     out: dict[str, tuple[Policy, int]] = {}
     for std in NOISE_STDS:
         for a in TURNS:
-            out[f"turn a_θ {a:g}, noise std {std:.2g}"] = noisy(turn(a), std), 0
-        out[f"seek_goal, noise std {std:.2g}"] = noisy(seek, std), 0
+            out[f"turn a_θ {a:g}, noise std {std:.2g}"] = with_noise(turn(a), std), 0
+        out[f"seek_goal, noise std {std:.2g}"] = with_noise(seek, std), 0
     for radial, angular in SPLIT_NOISES:
         for a in (0.0, *TURNS):
             out[f"turn a_θ {a:g}, noise std {radial:.2g} radial, {angular:.2g} angular"] = (
-                noisy(turn(a), (radial, angular)), 0)
+                with_noise(turn(a), (radial, angular)), 0)
     for hold in HOLDS:
         out[f"seek_goal, each action held {hold} periods"] = seek, hold
     return out
@@ -188,19 +198,14 @@ class Checkpoint:
         return np.median(mean, 0), np.median(std, 0), clipped
 
 
-def checkpoint_steps(path: Path) -> int:
-    """The step count in a checkpoint zip's name (``ad_STEPS_steps.zip``)."""
-    return int(path.stem.split("_")[-2])
-
-
 def first_stage_curve(folder: Path, config: TaskConfig, worlds: int) -> list[list[float]]:
     """[step, return per herder, success] of every checkpoint of the run in ``folder``,
     each playing the first stage as it plays (no hold), by step."""
     rows = []
-    for path in sorted((folder / "checkpoints").glob("ad_*_steps.zip"), key=checkpoint_steps):
+    for path in sorted((folder / "checkpoints").glob("ad_*_steps.zip"), key=checkpoint_step):
         c = Checkpoint(path)
         r = play(c.act, config, worlds, obs_scale=c.obs_scale)
-        rows.append([checkpoint_steps(path), r["return"], r["success"]])
+        rows.append([checkpoint_step(path), r["return"], r["success"]])
         print(f"{folder} {rows[-1][0]:>11,} steps: return {r['return']:.1f}, success "
               f"{100 * r['success']:.0f} %", flush=True)
     return rows

@@ -53,9 +53,9 @@ def newest_card(folder: Path, method: str) -> dict[str, Any] | None:
     final = folder / f"{method}.card.json"
     if final.exists():
         return json.loads(final.read_text())
-    cards = sorted(folder.glob(f"checkpoints/{method}_*_steps.card.json"),
-                   key=lambda p: int(p.name.split("_")[-2]))
-    return json.loads(cards[-1].read_text()) if cards else None
+    from policies.train import newest_checkpoint_card
+
+    return newest_checkpoint_card(folder / "checkpoints", method)
 
 
 def train_run(out: Path, method: str, start: str, seed: int, budget: int,

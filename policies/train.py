@@ -58,6 +58,7 @@ __all__ = [
     "SELECTION_WINDOW_STEPS",
     "Hyperparameters",
     "LinearDecay",
+    "checkpoint_step",
     "curricula",
     "curriculum_config",
     "default_hyperparameters",
@@ -972,11 +973,15 @@ def merge_resumed_card(before: dict[str, Any], after: dict[str, Any]) -> dict[st
     return merged
 
 
+def checkpoint_step(path: Path) -> int:
+    """The step count N in a checkpoint's file name (``METHOD_N_steps.zip`` or its card)."""
+    return int(path.name.split("_")[-2])
+
+
 def newest_checkpoint_card(checkpoints: Path, method: str = "*") -> dict[str, Any] | None:
     """The card of the newest checkpoint in ``checkpoints`` (``METHOD_N_steps.card.json``, the
     largest N; any method by default), or None if it holds none."""
-    found = sorted(checkpoints.glob(f"{method}_*_steps.card.json"),
-                   key=lambda p: int(p.name.split("_")[-2]))
+    found = sorted(checkpoints.glob(f"{method}_*_steps.card.json"), key=checkpoint_step)
     if not found:
         return None
     card: dict[str, Any] = json.loads(found[-1].read_text())
@@ -988,8 +993,7 @@ def _latest_checkpoint(folder: Path, method: str,
     """The newest checkpoint of ``method`` in ``folder`` that can be read, and its step count.
     Unreadable ones (e.g. half-written by a run killed under an older version that wrote in
     place) are skipped with a note."""
-    found = sorted(folder.glob(f"{method}_*_steps.zip"),
-                   key=lambda p: int(p.stem.split("_")[-2]))
+    found = sorted(folder.glob(f"{method}_*_steps.zip"), key=checkpoint_step)
     for path in reversed(found):
         try:
             data, params, _ = load_from_zip_file(path, device="cpu")
