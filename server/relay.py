@@ -13,6 +13,11 @@ would make viser open a public tunnel to itself) among it, and text frames, mess
 ``MAX_UP_BYTES`` and more than ``server.stage.VISER_RATE`` a second for the seat, are
 dropped, counted and logged (a few lines a tab, ``_LOG_EVERY_S`` apart).
 
+What viser sends a tab is forwarded as it is; a live trial's frames, each one websocket
+message in viser's own form that moves the discs (``server.scene.FieldView.frame``), are sent
+by the relay itself, in one order with viser's (``TabLine``), skipping viser's message
+machinery and the websocket between viser and the relay.
+
 A seat has one viser tab, its newest page's (``server.stage.Stage.take_seat``); the tab it
 replaces is closed (4409), and a replaced page's tab is refused (403).
 
@@ -26,6 +31,7 @@ import asyncio
 import contextlib
 import io
 import logging
+import threading
 from typing import Annotated
 
 import viser
@@ -36,8 +42,10 @@ from fastapi import APIRouter, Depends, WebSocket, WebSocketException
 from server.auth import key_ok, live, token_ok
 from server.ratelimit import TokenBucket
 from server.stage import REPLACED, VISER_RATE, Stage, page_tab
+from server.viser_wire import ADDS, node_changes
 
-__all__ = ["ALLOWED", "MAX_UP_BYTES", "VISER_SUBPROTOCOL", "ViserRelay", "router", "screen"]
+__all__ = ["ALLOWED", "MAX_UP_BYTES", "VISER_SUBPROTOCOL", "TabLine", "ViserRelay", "router",
+           "screen"]
 
 log = logging.getLogger("herding.server")
 
@@ -90,7 +98,7 @@ class ViserRelay:
         self.server.gui.configure_theme(show_logo=False, show_share_button=False)
         self.server.gui.main_panel.float(x=-10, y=-10)  # viser's own panel: a small bar in
         self.server.gui.main_panel.minimize()           # the corner, the field fills the page
-        self._pending: dict[int, tuple[Stage, int | None]] = {}
+        self._pending: dict[int, tuple[Stage, int | None, TabLine]] = {}
         """Relayed connections viser has not reported yet, by their local port."""
         self._client_session: dict[int, Stage] = {}
         self.server.on_client_connect(self._on_connect)
@@ -103,9 +111,9 @@ class ViserRelay:
             log.warning("viser client %d came in by no known relay; it gets no scene",
                         client.client_id)
             return
-        session, seat = entry
+        session, seat, line = entry
         self._client_session[client.client_id] = session
-        session.attach_view(client, seat)
+        session.attach_view(client, seat, line.send)
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         session = self._client_session.pop(client.client_id, None)
@@ -142,18 +150,15 @@ class ViserRelay:
             await ws.close(code=1011, reason="the scene server is not available")
             return
         port = upstream.local_address[1]
-        self._pending[port] = (session, seat)  # before viser can report the tab
+        line = TabLine(ws, session, loop)
+        self._pending[port] = (session, seat, line)  # before viser can report the tab
         allowance = (session.seats[seat].viser_allowance if seat is not None
                      else TokenBucket(VISER_RATE, VISER_RATE))
         tag = f"session {session.id[:6]} viser tab of seat {'view' if seat is None else seat}"
 
         async def down() -> None:
             async for message in upstream:
-                session.bytes_out += len(message)
-                if isinstance(message, bytes):
-                    await ws.send_bytes(message)
-                else:
-                    await ws.send_text(message)
+                await line.forward(message)
 
         async def up() -> None:
             dropped = 0
@@ -176,10 +181,11 @@ class ViserRelay:
                     log.warning("%s: dropped %s (%d dropped so far)", tag, why, dropped)
 
         tasks = [asyncio.create_task(down()), asyncio.create_task(up()),
-                 asyncio.create_task(ended.wait())]
+                 asyncio.create_task(line.send_frames()), asyncio.create_task(ended.wait())]
         try:
             await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
         finally:
+            line.close()
             for t in tasks:
                 t.cancel()
             if seat is not None:
@@ -188,6 +194,81 @@ class ViserRelay:
             await upstream.close()
             with contextlib.suppress(Exception):
                 await ws.close(code=ending[0] if ending else 1000)
+
+
+class TabLine:
+    """A relayed tab's websocket as the relay writes to it: viser's own messages, forwarded,
+    and a live trial's frames, sent straight (``server.scene.FieldView.frame``), in one order.
+
+    A frame goes out only for a node the tab has: one whose adding the line has forwarded and
+    whose removal it has not (``server.viser_wire.node_changes``), so that no frame reaches
+    the tab before its drawing or after a reset. A frame not yet sent when a newer one comes is
+    replaced by it: a slow tab skips frames rather than fall behind. Frames come from the
+    trials' threads; one wake-up of the event loop takes each tab all that came meanwhile."""
+
+    def __init__(self, ws: WebSocket, session: Stage, loop: asyncio.AbstractEventLoop) -> None:
+        self._ws = ws
+        self._session = session
+        self._loop = loop
+        self._nodes: set[str] = set()
+        """The nodes the tab has that frames move (added, not removed since)."""
+        self._newest: tuple[str, bytes] | None = None
+        self._due = threading.Lock()
+        """Guards ``_newest`` and ``_waking`` (a trial's thread and the event loop)."""
+        self._waking = False
+        self._closed = False
+        self._wake = asyncio.Event()
+        self._sending = asyncio.Lock()
+
+    def send(self, node: str, data: bytes) -> None:
+        """A frame for the tab: the node it moves and its websocket message (any thread)."""
+        with self._due:
+            if self._closed:
+                return
+            self._newest = (node, data)
+            if self._waking:
+                return
+            self._waking = True
+        try:
+            self._loop.call_soon_threadsafe(self._wake.set)
+        except RuntimeError:  # the event loop has closed: the tab is gone
+            self.close()
+
+    async def forward(self, message: bytes | str) -> None:
+        """Send the tab a message of viser's, noting the nodes it adds and removes."""
+        async with self._sending:
+            if isinstance(message, bytes):
+                for kind, name in node_changes(message):
+                    if kind == ADDS:
+                        self._nodes.add(name)
+                    else:
+                        self._nodes.discard(name)
+                await self._ws.send_bytes(message)
+            else:
+                await self._ws.send_text(message)
+        self._session.bytes_out += len(message)
+
+    async def send_frames(self) -> None:
+        """Send the tab each newest frame, until the connection ends (then it raises)."""
+        while True:
+            await self._wake.wait()
+            self._wake.clear()
+            with self._due:
+                frame, self._newest, self._waking = self._newest, None, False
+            if frame is None:
+                continue
+            node, data = frame
+            async with self._sending:
+                if node not in self._nodes:
+                    continue
+                await self._ws.send_bytes(data)
+            self._session.bytes_out += len(data)
+
+    def close(self) -> None:
+        """The connection ended: frames from now on are dropped."""
+        with self._due:
+            self._closed = True
+            self._newest = None
 
 
 router = APIRouter()

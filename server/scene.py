@@ -3,10 +3,11 @@
 Each tab (a viser client) gets its own scene: the field, the containment ring, the two herders
 and the targets as flat discs, and a dark ring under each marked herder (the person's own, or,
 for the experimenter, every herder a person drives), all instances of one batched mesh (so that
-one message moves them all), and a fixed camera looking straight down. ``FieldView.update``
-moves the discs to a world state's positions; the caller wraps the updates of one tick in
-``client.atomic()`` and then ``client.flush()`` so the tick goes out at once, as one message
-batch.
+one message moves them all), and a fixed camera looking straight down. viser draws the scene;
+a live trial's frames do not go through viser's own message machinery (its per-message
+bookkeeping, its event loop and its websocket to the relay cost a worker a third of its time,
+issue 25): ``FieldView.frame`` writes each frame's update of the discs as viser would send it
+(``server.viser_wire``), and the relay sends it straight to the tab (``server.relay``).
 
 The camera shows the whole field between a band at the top of the view (``TOP_BAND``, for the
 heads-up display) and a band at the bottom (``BOTTOM_BAND``, for the page's messages), so that
@@ -32,6 +33,7 @@ World axes are viser's x and y (z is up, towards the camera); positions in m.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -39,6 +41,9 @@ import numpy as np
 import viser
 
 from herding.config import TaskConfig
+from herding.measures import inside as targets_inside
+from herding.world import WorldState
+from server.viser_wire import NodeUpdates
 
 __all__ = ["BOTTOM_BAND", "CAMERA_FOV", "COLOURS", "PORTRAIT_BANDS", "RING_SCALE", "TOP_BAND",
            "Colour", "FieldView", "View", "camera_centre_y", "camera_height", "colour_words", "fit"]
@@ -91,6 +96,8 @@ RING_SCALE = 1.7
 """A marked herder's ring: a dark disc this many times its radius, under it."""
 _DISC_Z = 0.004
 """Height of the discs above the field, m (the field's surface is at 0)."""
+_DRAWS = itertools.count()
+"""Numbers the drawings (``FieldView.name``)."""
 
 
 @dataclass(frozen=True)
@@ -206,13 +213,15 @@ def _ring(radius: float, cx: float, cy: float, n: int = 96) -> np.ndarray:
 
 
 class FieldView:
-    """One tab's drawing of a world: built on creation, moved by ``update``."""
+    """One tab's drawing of a world: built on creation, moved by the frames of ``frame``."""
 
     def __init__(self, client: viser.ClientHandle, config: TaskConfig,
-                 marked: tuple[int, ...], aspect: float = 16 / 9, hidden: bool = False) -> None:
+                 marked: tuple[int, ...], aspect: float = 16 / 9, hidden: bool = False,
+                 world: WorldState | None = None) -> None:
         """marked: the herders drawn blue with a ring (the person's own; for a viewer, those
         people drive); the others are orange. hidden: leave the marked herders and their rings
-        out (drawn at scale 0): the page draws its own herder itself (a block's ``predict``)."""
+        out (drawn at scale 0): the page draws its own herder itself (a block's ``predict``).
+        world: where the discs start (None: at the field's centre)."""
         self.client = client
         self.config = config
         scene = client.scene
@@ -244,15 +253,25 @@ class FieldView:
             [_instance("ring")] * len(marked)
             + [_instance("you" if i in marked else "partner") for i in range(2)]
             + [_instance("target")] * config.n_targets, dtype=np.uint8)
-        self._inside = np.zeros(config.n_targets, dtype=bool)
+        self._target_colours = np.stack([_instance("target"), _instance("target_inside")])
+        """A target's colour outside the region (row 0) and inside it (row 1)."""
+        start: dict[str, np.ndarray] = (self._discs(world.herder_pos[0], world.target_pos[0],
+                             targets_inside(world.target_pos[0], config))
+                 if world is not None else
+                 {"batched_positions": np.zeros((n, 3), np.float32),
+                  "batched_colors": self._colours.copy()})
+        self.name = f"/discs-{next(_DRAWS)}"
+        """The discs' node: a name of its own for each drawing, so that a frame for an
+        earlier drawing's discs is never taken for this one's (``server.relay``)."""
         vertices, faces = _disc(48)
-        self.discs = scene.add_batched_meshes_simple(
-            "/discs", vertices, faces,
+        scene.add_batched_meshes_simple(
+            self.name, vertices, faces,
             batched_wxyzs=np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)),
-            batched_positions=np.zeros((n, 3)),
+            batched_positions=start["batched_positions"],
             batched_scales=np.stack([radii, radii, np.ones(n)], -1),
-            batched_colors=self._colours, lod="off", material="standard", cast_shadow=False,
-            receive_shadow=False)
+            batched_colors=start["batched_colors"], lod="off", material="standard",
+            cast_shadow=False, receive_shadow=False)
+        self._updates = NodeUpdates(self.name, str(client.client_id), start)
         self.aim_camera(aspect)
 
     def aim_camera(self, aspect: float) -> View:
@@ -267,17 +286,21 @@ class FieldView:
         cam.look_at = (x, y, 0.0)
         return view
 
-    def update(self, herder_pos: np.ndarray, target_pos: np.ndarray,
-               inside: np.ndarray) -> None:
-        """Move the discs to herder_pos (2, 2) and target_pos (T, 2), m; colour by ``inside``
-        (T,) bool. Call inside ``client.atomic()``."""
+    def _discs(self, herder_pos: np.ndarray, target_pos: np.ndarray,
+               inside: np.ndarray) -> dict[str, np.ndarray]:
+        """The discs' positions (float32, m) and colours (uint8) for herder_pos (2, 2) and
+        target_pos (T, 2), m, with the targets ``inside`` (T,) bool coloured as inside."""
         xy = np.concatenate([herder_pos[self.marked], herder_pos, target_pos], 0)
         z = np.full((xy.shape[0], 1), _DISC_Z)
         z[:len(self.marked)] = _DISC_Z / 2  # the rings lie under their herders
-        self.discs.batched_positions = np.concatenate([xy, z], -1).astype(np.float32)
-        if not np.array_equal(inside, self._inside):
-            self._inside = np.array(inside, dtype=bool)
-            self._colours[len(self.marked) + 2:] = np.where(self._inside[:, None],
-                                                            _instance("target_inside"),
-                                                            _instance("target"))
-            self.discs.batched_colors = self._colours
+        colours = self._colours.copy()
+        colours[len(self.marked) + 2:] = self._target_colours[np.asarray(inside, np.intp)]
+        return {"batched_positions": np.concatenate([xy, z], -1).astype(np.float32),
+                "batched_colors": colours}
+
+    def frame(self, herder_pos: np.ndarray, target_pos: np.ndarray,
+              inside: np.ndarray) -> bytes:
+        """The websocket message, in viser's own form (``server.viser_wire``), that moves the
+        discs to herder_pos (2, 2) and target_pos (T, 2), m, coloured by ``inside`` (T,)
+        bool: a live trial's frame, sent to the tab by the relay."""
+        return self._updates.encode(self._discs(herder_pos, target_pos, inside))

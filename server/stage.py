@@ -41,7 +41,7 @@ from server.scene import CAMERA_FOV, COLOURS, RING_SCALE, FieldView, View, colou
 from server.states import SessionState
 
 __all__ = ["EXPIRED", "REPLACED", "REPLACED_TEXT", "RETIRED_TABS", "VISER_RATE", "WATCH_ENDED",
-           "Seat", "Stage", "page_tab"]
+           "Seat", "SendFrame", "Stage", "page_tab"]
 
 log = logging.getLogger("herding.server")
 
@@ -64,6 +64,9 @@ WATCH_ENDED = ("This session has ended: its part of the run was played, or nobod
 
 End = Callable[[int, str], None]
 """Closes one connection, with a close code and a sentence for its page (thread-safe)."""
+SendFrame = Callable[[str, bytes], None]
+"""Sends a viser tab a frame: the name of the node it moves, and the websocket message
+(``server.scene.FieldView.frame``; thread-safe)."""
 
 
 _TAB = re.compile(r"[A-Za-z0-9_-]{8,64}")
@@ -109,6 +112,17 @@ class Seat:
     """The seat's connections, by kind ("play", "viser"): how to close each."""
 
 
+@dataclass
+class _Tab:
+    """A viser tab showing a stage: its client, the seat it draws for (None: a viewer), how
+    its frames reach it, and its drawing (None until drawn)."""
+
+    client: Any
+    seat: int | None
+    send_frame: SendFrame
+    view: FieldView | None = None
+
+
 class Stage(ABC):
     """What every live thing the pages show has: an id, seats, tabs drawn by viser, and tick
     statistics. ``Session`` (co-play) and ``server.replay.ReplaySession`` build on it."""
@@ -135,7 +149,8 @@ class Stage(ABC):
         self.watch_ends: set[End] = set()
         """Closers of the watch pages' sockets (``end_links`` tells them the session ended)."""
         self._world: WorldState | None = None
-        self._views: dict[int, tuple[Any, int | None, FieldView | None]] = {}
+        self._views: dict[int, _Tab] = {}
+        """The viser tabs showing it, by viser client id."""
         self._lock = threading.RLock()
         self.viewer_aspect = 16 / 9
         """The experimenter's watch page's width/height (its tabs' cameras fit it)."""
@@ -211,9 +226,9 @@ class Stage(ABC):
         else:
             self.seats[seat].aspect = aspect
         with self._lock:
-            for _, view_seat, view in self._views.values():
-                if view is not None and view_seat == seat:
-                    aimed = view.aim_camera(aspect)
+            for tab in self._views.values():
+                if tab.view is not None and tab.seat == seat:
+                    aimed = tab.view.aim_camera(aspect)
                     if seat is not None:
                         self._send_view(seat, aimed)
 
@@ -238,10 +253,11 @@ class Stage(ABC):
                 "pointer_lag_s": POINTER_LAG_S, "dead_zone": GAMEPAD_DEAD_ZONE,
                 "rgb": {role: list(COLOURS[role].rgb) for role in ("you", "ring")}}
 
-    def attach_view(self, client: Any, seat: int | None) -> None:
-        """A viser tab (client) shows this session, drawn for ``seat`` (None: a viewer)."""
+    def attach_view(self, client: Any, seat: int | None, send_frame: SendFrame) -> None:
+        """A viser tab (client) shows this session, drawn for ``seat`` (None: a viewer);
+        ``send_frame`` takes its frames to it (``server.relay``)."""
         with self._lock:
-            self._views[client.client_id] = (client, seat, None)
+            self._views[client.client_id] = _Tab(client, seat, send_frame)
             self._draw_scene(client.client_id)
 
     def detach_view(self, client_id: int) -> None:
@@ -256,33 +272,30 @@ class Stage(ABC):
                 self._draw_scene(cid)
 
     def _draw_scene(self, client_id: int) -> None:
-        client, seat, _ = self._views[client_id]
+        tab = self._views[client_id]
+        seat = tab.seat
         aspect = self.seats[seat].aspect if seat is not None else self.viewer_aspect
         try:
-            view = FieldView(client, self.config, self.marked_herders(seat), aspect,
-                             hidden=self.predicted(seat))
+            tab.view = FieldView(tab.client, self.config, self.marked_herders(seat), aspect,
+                                 hidden=self.predicted(seat), world=self._world)
         except Exception:  # the tab closed while its scene was being built
             log.exception("session %s: drawing a tab's scene failed", self.id[:6])
             return
-        self._views[client_id] = (client, seat, view)
         if seat is not None:
             self._send_view(seat, fit(self.config, aspect))
         self._show(self._world)
 
     def _show(self, world: WorldState | None) -> None:
-        """Move every tab's discs to ``world`` (one atomic, flushed batch per tab)."""
+        """Move every tab's discs to ``world``: one frame to each tab (``FieldView.frame``),
+        and a predicting page its own herder's position (``send_frames``)."""
         if world is None:
             return
         ins = inside(world.target_pos[0], self.config)
-        for client, _, view in list(self._views.values()):
-            if view is None:
-                continue
-            try:
-                with client.atomic():
-                    view.update(world.herder_pos[0], world.target_pos[0], ins)
-                client.flush()
-            except Exception:  # a tab that closed mid-update; its detach follows
-                log.debug("session %s: a tab update failed", self.id[:6], exc_info=True)
+        for tab in list(self._views.values()):
+            view = tab.view
+            if view is not None:
+                tab.send_frame(view.name,
+                               view.frame(world.herder_pos[0], world.target_pos[0], ins))
         self.send_frames(world, [i for i in range(len(self.seats)) if self.predicted(i)])
 
     def send_frames(self, world: WorldState, seats: list[int]) -> None:

@@ -177,21 +177,27 @@ def project(view: dict, canvas: dict, xy) -> tuple[float, float]:
     return canvas["width"] / 2 + d @ right * px, canvas["height"] / 2 - d @ up * px
 
 
-def test_a_phone_plays_on_a_layout_that_fits_in_the_declared_colours(phone, live):
+def open_play(page: Page, live, participant: str) -> tuple:
+    """Start a session of the play protocol, open its page at one pixel per CSS pixel, and
+    wait for its scene: (the server's session, the page's view, the canvas's box)."""
     base, _, app = live
-    session = start_session(base, participant="PH3", protocol="short")
-    phone.goto(base + session["play_url"] + "&fixedDpr=1")
-    phone.wait_for_function("window.herding && window.herding.status && window.herding.status"
-                            ".state === 'ready' && window.herding.view && window.herding.view"
-                            ".height > 0 && document.querySelector('canvas')", timeout=60e3)
-    live_session = app.state.coplay.sessions[session["id"]]
-    view = phone.evaluate("window.herding.view")
+    session = start_session(base, participant=participant, protocol="short")
+    page.goto(base + session["play_url"] + "&fixedDpr=1")
+    page.wait_for_function("window.herding && window.herding.status && window.herding.status"
+                           ".state === 'ready' && window.herding.view && window.herding.view"
+                           ".height > 0 && document.querySelector('canvas')", timeout=60e3)
+    canvas = page.evaluate("(() => { const r = document.querySelector('canvas')"
+                           ".getBoundingClientRect(); return {left: r.left, top: r.top, "
+                           "width: r.width, height: r.height}; })()")
+    return (app.state.coplay.sessions[session["id"]], page.evaluate("window.herding.view"),
+            canvas)
+
+
+def test_a_phone_plays_on_a_layout_that_fits_in_the_declared_colours(phone, live):
+    live_session, view, canvas = open_play(phone, live, "PH3")
     assert view["turned"] and phone.evaluate("window.herding.touch")
     panel = phone.inner_text("#herding-panel")
     assert "touching the field" in panel and "W A S D" not in panel and "Space" not in panel
-    canvas = phone.evaluate("(() => { const r = document.querySelector('canvas')"
-                            ".getBoundingClientRect(); return {left: r.left, top: r.top, "
-                            "width: r.width, height: r.height}; })()")
     config = live_session.config
     corners = [project(view, canvas, (sx * config.field_width / 2, sy * config.field_height / 2))
                for sx in (-1, 1) for sy in (-1, 1)]
@@ -246,6 +252,31 @@ def test_a_phone_plays_on_a_layout_that_fits_in_the_declared_colours(phone, live
     wait_until(pressed, "the pointer at the pressed point")
     phone.mouse.up()
     live_session.close()
+
+
+def test_a_running_trials_frames_move_the_discs_where_the_server_has_them(browser, live):
+    """A trial's frames reach the tab straight from the relay, not through viser's own
+    messages (``server.viser_wire``): the person's herder, held against the right wall by the
+    D key, is drawn there, and no longer where it started."""
+    page = browser.new_page(viewport={"width": 900, "height": 520})
+    live_session, view, canvas = open_play(page, live, "FR1")
+    start = live_session._world.herder_pos[0][0].copy()
+    _drawn(page, view, canvas, start)  # drawn where it starts (the drawing's own positions)
+    page.keyboard.press("Space")
+    wait_until(lambda: live_session.state == "running", "the trial running")
+    page.keyboard.down("KeyD")
+    wall = live_session.config.field_width / 2 - live_session.config.herder_radius
+    wait_until(lambda: live_session._world.herder_pos[0][0][0] >= wall - 1e-9,
+               "the herder at the right wall")
+    at_wall = live_session._world.herder_pos[0][0].copy()
+    image = _drawn(page, view, canvas, at_wall)
+    drawn = _at(image, view, canvas, at_wall)
+    assert np.abs(np.array(drawn, int) - COLOURS["you"].rgb).max() <= TOLERANCE, drawn
+    left = _at(image, view, canvas, start)
+    assert np.abs(np.array(left, int) - COLOURS["you"].rgb).max() > TOLERANCE, left
+    page.keyboard.up("KeyD")
+    live_session.close()
+    page.close()
 
 
 def test_a_phone_held_sideways_shows_every_status_field_whole(browser, live):

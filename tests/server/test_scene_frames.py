@@ -1,0 +1,159 @@
+"""A live trial's frames, written as viser writes them and sent straight to the tab (issue 25):
+the bytes are viser's own for the same update; the relay's line sends a frame only for a node
+the tab has, in one order with viser's messages, and a newer frame replaces one not yet sent.
+That the frames move what the browser draws is tested in tests/web/test_devices.py."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+
+import msgspec
+import numpy as np
+import pytest
+import viser
+import zstandard
+from websockets.sync.client import connect
+
+from server.relay import VISER_SUBPROTOCOL, TabLine
+from server.viser_wire import ADDS, REMOVES, NodeUpdates, node_changes, read_window
+from tests.serverkit import wait_until
+
+CAMERA = msgspec.msgpack.encode({
+    "type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [0.0, 0.0, 7.7],
+    "fov": 0.14, "near": 0.01, "far": 100.0, "image_height": 520, "image_width": 900,
+    "look_at": [0.0, 0.0, 0.0], "up_direction": [0.0, 1.0, 0.0]})
+"""A tab's first camera state, by which viser learns of it."""
+
+
+def _window(*messages: dict) -> bytes:
+    """A window of messages in viser's form, with no arrays."""
+    inner = msgspec.msgpack.encode({"messages": messages, "timestampSec": 0.0,
+                                    "binaryBufferLengths": ()})
+    packed = zstandard.ZstdCompressor(level=1).compress(inner)
+    return len(inner).to_bytes(8, "little") + len(packed).to_bytes(8, "little") + packed
+
+
+def test_a_frame_is_the_window_viser_itself_sends_for_the_same_update():
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    received: list[bytes] = []
+    stop = threading.Event()
+
+    def tab() -> None:
+        with connect(f"ws://127.0.0.1:{server.get_port()}", subprotocols=[VISER_SUBPROTOCOL],
+                     max_size=None) as ws:
+            ws.send(CAMERA)
+            while not stop.is_set():
+                try:
+                    received.append(ws.recv(timeout=0.1))
+                except TimeoutError:
+                    pass
+
+    thread = threading.Thread(target=tab, daemon=True)
+    thread.start()
+    try:
+        wait_until(lambda: len(server.get_clients()) == 1, "viser reports the tab")
+        (client,) = server.get_clients().values()
+        rng = np.random.default_rng(3)
+        start = rng.normal(size=(9, 3)).astype(np.float32)
+        node = client.scene.add_batched_meshes_simple(
+            "/discs-test", np.zeros((3, 3), np.float32), np.array([[0, 1, 2]], np.uint32),
+            batched_wxyzs=np.tile([1.0, 0.0, 0.0, 0.0], (9, 1)), batched_positions=start)
+        client.flush()
+        wait_until(lambda: (ADDS, "/discs-test") in [c for raw in list(received)
+                                                     for c in node_changes(raw)],
+                   "the tab has the node")
+        moved = rng.normal(size=(9, 3)).astype(np.float32)
+        with client.atomic():
+            node.batched_positions = moved
+        client.flush()
+
+        def update() -> bytes | None:
+            for raw in list(received):
+                for m in read_window(raw)[0]["messages"]:
+                    if m["type"] == "SceneNodeUpdateMessage" and m["name"] == "/discs-test":
+                        return raw
+            return None
+
+        wait_until(lambda: update() is not None, "viser sends the update")
+        theirs = update()
+        assert theirs is not None
+        ours = NodeUpdates("/discs-test", str(client.client_id),
+                           {"batched_positions": start}).encode({"batched_positions": moved})
+        (their_doc, their_arrays), (our_doc, our_arrays) = read_window(theirs), read_window(ours)
+        their_doc.pop("timestampSec"), our_doc.pop("timestampSec")
+        assert our_doc == their_doc
+        assert our_arrays == their_arrays and moved.tobytes() in ours
+    finally:
+        stop.set()
+        thread.join(5)
+        server.stop()
+
+
+def test_updates_of_other_properties_are_refused():
+    updates = NodeUpdates("/n", "1", {"batched_positions": np.zeros((2, 3), np.float32)})
+    with pytest.raises(ValueError, match="batched_colors"):
+        updates.encode({"batched_colors": np.zeros((2, 3), np.uint8)})
+
+
+class FakeSocket:
+    """What a line writes to, kept."""
+
+    def __init__(self) -> None:
+        self.sent: list[bytes | str] = []
+
+    async def send_bytes(self, data: bytes) -> None:
+        self.sent.append(data)
+
+    async def send_text(self, data: str) -> None:
+        self.sent.append(data)
+
+
+class FakeStage:
+    bytes_out = 0
+
+
+def test_a_line_sends_frames_only_for_a_node_the_tab_has_and_the_newest_only():
+    async def scenario() -> list[bytes | str]:
+        ws, stage = FakeSocket(), FakeStage()
+        line = TabLine(ws, stage, asyncio.get_running_loop())  # type: ignore[arg-type]
+        sender = asyncio.create_task(line.send_frames())
+
+        async def settle() -> None:
+            for _ in range(5):
+                await asyncio.sleep(0)
+
+        line.send("/discs-1", b"early")  # before the tab has the node: dropped
+        await settle()
+        await line.forward(_window({"type": ADDS, "name": "/discs-1"}))
+        line.send("/discs-1", b"one")
+        await settle()
+        line.send("/discs-1", b"two")  # replaced, from another thread, before it went out
+        sent_from_thread = threading.Thread(target=line.send, args=("/discs-1", b"three"))
+        sent_from_thread.start()
+        sent_from_thread.join()
+        await settle()
+        line.send("/discs-0", b"old drawing")  # another drawing's node: dropped
+        await settle()
+        await line.forward(_window({"type": REMOVES, "name": "/discs-1"}))
+        line.send("/discs-1", b"after the reset")
+        await settle()
+        await line.forward("text")
+        line.close()
+        line.send("/discs-1", b"closed")
+        await settle()
+        sender.cancel()
+        assert stage.bytes_out == sum(len(m) for m in ws.sent)
+        return ws.sent
+
+    sent = asyncio.run(scenario())
+    frames = [m for m in sent if isinstance(m, bytes) and len(m) < 16]
+    assert frames == [b"one", b"three"]
+    assert len(sent) == 5 and sent[-1] == "text"  # the add, two frames, the remove, the text
+
+
+def test_the_nodes_a_window_adds_and_removes_are_read_in_order():
+    raw = _window({"type": ADDS, "name": "/a"}, {"type": "SceneNodeUpdateMessage", "name": "/a"},
+                  {"type": REMOVES, "name": "/a"}, {"type": ADDS, "name": "/b"})
+    assert list(node_changes(raw)) == [(ADDS, "/a"), (REMOVES, "/a"), (ADDS, "/b")]
+    assert list(node_changes(b"short")) == []
