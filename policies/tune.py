@@ -18,7 +18,9 @@ run's folder (``CANDIDATE/seedK``, named by the candidate's parameters, with che
 stopped search resumes where it stopped: a candidate that was running is tried again with
 the same parameters, its finished runs kept and its stopped run resumed from its checkpoint.
 An uninterrupted search with the same seed, space and budget gives the same candidates in the
-same order.
+same order; a resumed one seeds its sampler past the candidates the study holds (the seed
+plus their number), since a sampler seeded afresh would draw the first candidates again, so
+it goes on with other candidates than an uninterrupted search would.
 
 Outputs: ``tune.json`` (every candidate: its parameters, state, each run's success, curve and
 CPU seconds), ``tune.txt`` (``format_tune``: best first, with the ``--hp`` flags of the best)
@@ -189,8 +191,10 @@ def _search(method: str, out: Path, candidates: int, seeds: int, steps: int, rec
     storage = JournalStorage(JournalFileBackend(str(out / "study.journal")))
     study = optuna.create_study(
         study_name="tune", direction="maximize", load_if_exists=True, storage=storage,
-        sampler=optuna.samplers.TPESampler(seed=seed),
         pruner=optuna.pruners.MedianPruner(n_startup_trials=PRUNE_AFTER, n_warmup_steps=0))
+    # A sampler seeded afresh draws what it drew before: a resumed search's sampler is seeded
+    # past the candidates the study holds, so that it never repeats the first ones.
+    study.sampler = optuna.samplers.TPESampler(seed=seed + len(study.get_trials(deepcopy=False)))
     for stale in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
         # stopped while it ran: fail it, and try the same parameters again (its runs resume)
         storage.set_trial_state_values(storage.get_trial_id_from_study_id_trial_number(

@@ -116,6 +116,14 @@ def test_a_stopped_search_tries_the_running_candidate_again_and_keeps_its_runs(
     assert len(summary["candidates"]) == 2
 
 
+def test_a_resumed_search_draws_new_candidates_not_the_first_ones_again(
+        tmp_path: Path, scripted_runs: list[tuple[str, int]]) -> None:
+    tune("ts", tmp_path, candidates=2, seeds=1, steps=10, log=lambda _msg: None)
+    summary = tune("ts", tmp_path, candidates=4, seeds=1, steps=10, log=lambda _msg: None)
+    drawn = [json.dumps(c["params"], sort_keys=True) for c in summary["candidates"]]
+    assert len(drawn) == 4 and len(set(drawn)) == 4, drawn
+
+
 def test_other_settings_in_the_same_folder_are_refused(
         tmp_path: Path, scripted_runs: list[tuple[str, int]]) -> None:
     tune("ts", tmp_path, candidates=1, seeds=1, steps=10, log=lambda _msg: None)
