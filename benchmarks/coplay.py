@@ -2,8 +2,10 @@
 
 Starts the server in this process (127.0.0.1, a free port), creates a session whose one trial
 lasts --seconds (the trial does not end on success, so it runs the whole time), and drives
-seat 0 from a scripted websocket client that sends a message at --rate Hz (a quarter-second
-of held keys, diagonals included, then a quarter-second of pointer steering, and so on). A
+seat 0 from a scripted websocket client that sends what the play page sends
+(``scripted.participant``: a quarter-second of held keys, diagonals included, a message at
+each change, then a quarter-second of pointer steering at --rate messages/s, and so on; a
+ping a second). A
 scripted tab receives the viser scene through the proxy as a browser would (or, with
 --browser, a real headless Chromium tab does, rendering in software on the same two cores).
 Then it reads the trial's recording and prints:
@@ -66,7 +68,8 @@ def _percentiles(x: np.ndarray) -> dict[str, float]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="trial length, s (default 60)")
-    ap.add_argument("--rate", type=float, default=60.0, help="input messages per second (60)")
+    ap.add_argument("--rate", type=float, default=60.0,
+                    help="pointer messages per second while steering (60)")
     ap.add_argument("--partner", default="ts", help="the agent partner (default ts)")
     ap.add_argument("--browser", action="store_true",
                     help="watch with a real headless Chromium tab (software WebGL on the same "

@@ -4,9 +4,10 @@ For each N in --sessions (default 1 4 8 16), and for each worker count in --work
 ``herding serve``'s own default, one worker per core), starts a fresh ``herding serve``
 (127.0.0.1, a free port), creates N sessions whose one trial lasts --seconds with the --partner
 agent (the trial does not end on success), and connects, per session, a scripted participant
-that sends 60 messages/s over the play websocket (held keys and pointer steering, as
-``benchmarks/coplay.py``) and a scripted tab that receives the viser scene. All trials start
-together. Then it reads every trial's recording and prints one row per N:
+that sends what the play page sends over the play websocket (held keys, changes only, and
+pointer steering at 60 messages/s, in turns; a ping a second; ``scripted.participant``) and
+a scripted tab that receives the viser scene. All trials start together. Then it reads every
+trial's recording and prints one row per N:
 
 - tick lateness (actual − scheduled start of a tick), ms: the median over sessions of each
   session's p50 and p99, and the worst session's p99 and max;

@@ -23,10 +23,12 @@ KEY_PATTERN = [("right",), ("right", "up"), ("up",), ("left", "up"), ("left",),
 def participant(base: str, sid: str, key: str, stop: threading.Event, rate: float = 60.0,
                 go: threading.Event | None = None,
                 received: Callable[[int], None] = lambda n: None) -> int:
-    """Seat 0 of a session: hello; start (once ``go`` is set, if given); then ``rate``
-    messages/s until ``stop``: a quarter-second of held keys (changes only), a quarter-second
-    of pointer steering on an ellipse, and so on, pings filling the gaps. ``received(n)`` is
-    told the size of every message that comes back. Returns the messages sent."""
+    """Seat 0 of a session, sending what the play page sends (``web/play.js``): hello; start
+    (once ``go`` is set, if given); then until ``stop``, a quarter-second of held keys (a
+    message at each change only, as a page sends no key repeats), a quarter-second of pointer
+    steering on an ellipse at ``rate`` messages/s (a page sends a pressed pointer's moves at
+    most every 8 ms), and so on; and a ping once a second, as the page pings. ``received(n)``
+    is told the size of every message that comes back. Returns the messages sent."""
     url = base.replace("http://", "ws://") + f"/ws/play/{sid}?seat=0&key={key}"
     with connect(url, max_size=None, max_queue=None) as ws:
         ws.send(json.dumps({"type": "hello", "aspect": 16 / 9}))
@@ -44,26 +46,31 @@ def participant(base: str, sid: str, key: str, stop: threading.Event, rate: floa
         ws.send(json.dumps({"type": "start"}))
         held: set[str] = set()
         t0 = time.perf_counter()
-        n = 0
+        sent = pinged = slot = 0
         while not stop.is_set():
             t = time.perf_counter() - t0
             phase = int(t / 0.25)
             stamp = time.time() * 1e3
             want = set(KEY_PATTERN[(phase // 2) % len(KEY_PATTERN)]) if phase % 2 == 0 else set()
+            messages: list[dict[str, object]] = []
             if want != held:
-                for k in sorted(held - want):
-                    ws.send(json.dumps({"type": "key", "key": k, "down": False, "t": stamp}))
-                for k in sorted(want - held):
-                    ws.send(json.dumps({"type": "key", "key": k, "down": True, "t": stamp}))
+                messages += [{"type": "key", "key": k, "down": False, "t": stamp}
+                             for k in sorted(held - want)]
+                messages += [{"type": "key", "key": k, "down": True, "t": stamp}
+                             for k in sorted(want - held)]
                 held = want
             elif phase % 2:
-                ws.send(json.dumps({"type": "pointer", "x": 0.3 * math.cos(t),
-                                    "y": 0.2 * math.sin(t), "t": stamp}))
-            else:
-                ws.send(json.dumps({"type": "ping", "t": stamp}))
-            n += 1
-            time.sleep(max(0.0, t0 + n / rate - time.perf_counter()))
-        return n
+                messages.append({"type": "pointer", "x": 0.3 * math.cos(t),
+                                 "y": 0.2 * math.sin(t), "t": stamp})
+            if t >= pinged:
+                messages.append({"type": "ping", "t": stamp})
+                pinged += 1
+            for m in messages:
+                ws.send(json.dumps(m))
+            sent += len(messages)
+            slot += 1
+            time.sleep(max(0.0, t0 + slot / rate - time.perf_counter()))
+        return sent
 
 
 def tab(base: str, sid: str, token: str, stop: threading.Event,
