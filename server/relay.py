@@ -202,8 +202,9 @@ class TabLine:
 
     A frame goes out only for a node the tab has: one whose adding the line has forwarded and
     whose removal it has not (``server.viser_wire.node_changes``), so that no frame reaches
-    the tab before its drawing or after a reset. A frame not yet sent when a newer one comes is
-    replaced by it: a slow tab skips frames rather than fall behind. Frames come from the
+    the tab before its drawing or after a reset; a frame that comes first waits for its node.
+    A frame not yet sent when a newer one comes is replaced by it: a slow tab skips frames
+    rather than fall behind. Frames come from the
     trials' threads; one wake-up of the event loop takes each tab all that came meanwhile."""
 
     def __init__(self, ws: WebSocket, session: Stage, loop: asyncio.AbstractEventLoop) -> None:
@@ -217,6 +218,8 @@ class TabLine:
         """Guards ``_newest`` and ``_waking`` (a trial's thread and the event loop)."""
         self._waking = False
         self._closed = False
+        self._unreadable = False
+        """Whether a message of viser's could not be read (logged once)."""
         self._wake = asyncio.Event()
         self._sending = asyncio.Lock()
 
@@ -238,7 +241,7 @@ class TabLine:
         """Send the tab a message of viser's, noting the nodes it adds and removes."""
         async with self._sending:
             if isinstance(message, bytes):
-                for kind, name in node_changes(message):
+                for kind, name in self._changes(message):
                     if kind == ADDS:
                         self._nodes.add(name)
                     else:
@@ -247,22 +250,39 @@ class TabLine:
             else:
                 await self._ws.send_text(message)
         self._session.bytes_out += len(message)
+        with self._due:
+            waiting = self._newest is not None and self._newest[0] in self._nodes
+        if waiting:  # a frame that came before its node did
+            self._wake.set()
+
+    def _changes(self, message: bytes) -> list[tuple[str, str]]:
+        """The nodes a message of viser's adds and removes; none, logged once, if it cannot be
+        read (it is forwarded all the same; frames then wait for a drawing the line can
+        read)."""
+        try:
+            return list(node_changes(message))
+        except Exception:  # a viser whose format this module does not know
+            if not self._unreadable:
+                self._unreadable = True
+                log.exception("session %s: a message of viser's could not be read",
+                              self._session.id[:6])
+            return []
 
     async def send_frames(self) -> None:
-        """Send the tab each newest frame, until the connection ends (then it raises)."""
+        """Send the tab each newest frame, until the connection ends (then it raises). A frame
+        for a node the tab does not have yet waits for it (``forward`` wakes it), unless a
+        newer frame comes first."""
         while True:
             await self._wake.wait()
             self._wake.clear()
-            with self._due:
-                frame, self._newest, self._waking = self._newest, None, False
-            if frame is None:
-                continue
-            node, data = frame
-            async with self._sending:
-                if node not in self._nodes:
-                    continue
-                await self._ws.send_bytes(data)
-            self._session.bytes_out += len(data)
+            async with self._sending:  # the newest as of now, not as of before a long send
+                with self._due:
+                    frame, self._waking = self._newest, False
+                    if frame is None or frame[0] not in self._nodes:
+                        continue
+                    self._newest = None
+                await self._ws.send_bytes(frame[1])
+            self._session.bytes_out += len(frame[1])
 
     def close(self) -> None:
         """The connection ended: frames from now on are dropped."""

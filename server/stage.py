@@ -293,9 +293,13 @@ class Stage(ABC):
         ins = inside(world.target_pos[0], self.config)
         for tab in list(self._views.values()):
             view = tab.view
-            if view is not None:
+            if view is None:
+                continue
+            try:
                 tab.send_frame(view.name,
                                view.frame(world.herder_pos[0], world.target_pos[0], ins))
+            except Exception:  # a drawing of another task, not yet redrawn: its redraw follows
+                log.debug("session %s: a tab's frame failed", self.id[:6], exc_info=True)
         self.send_frames(world, [i for i in range(len(self.seats)) if self.predicted(i)])
 
     def send_frames(self, world: WorldState, seats: list[int]) -> None:

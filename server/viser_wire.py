@@ -49,16 +49,20 @@ class NodeUpdates:
         message = viser_messages.SceneNodeUpdateMessage(name, dict(example), owner)
         self._document = message.as_serializable_dict(buffers)
         self._dtypes = {key: value.dtype for key, value in example.items()}
+        self._shapes = {key: value.shape for key, value in example.items()}
         self._zstd = zstandard.ZstdCompressor(level=1)  # viser's level
         self._lock = threading.Lock()  # a compressor is not to be shared between threads
 
     def encode(self, updates: dict[str, np.ndarray]) -> bytes:
-        """One websocket message that sets ``updates`` (the example's properties, in its
-        order), as viser itself would send it in a window of its own."""
-        if updates.keys() != self._dtypes.keys():
-            raise ValueError(f"updates of {sorted(updates)}, not {sorted(self._dtypes)}")
-        buffers = [np.ascontiguousarray(updates[key], dtype).data
-                   for key, dtype in self._dtypes.items()]
+        """One websocket message that sets ``updates`` (the example's properties, with its
+        dtypes and shapes), as viser itself would send it in a window of its own."""
+        if updates.keys() != self._shapes.keys():
+            raise ValueError(f"updates of {sorted(updates)}, not {sorted(self._shapes)}")
+        arrays = [np.ascontiguousarray(updates[key], self._dtypes[key]) for key in self._shapes]
+        for key, array in zip(self._shapes, arrays, strict=True):
+            if array.shape != self._shapes[key]:
+                raise ValueError(f"{key} of shape {array.shape}, not {self._shapes[key]}")
+        buffers = [a.data for a in arrays]
         inner = msgspec.msgpack.encode({
             "messages": (self._document,),
             "timestampSec": time.perf_counter(),
@@ -72,14 +76,20 @@ class NodeUpdates:
         return b"".join(parts)
 
 
+def _document(raw: bytes) -> tuple[dict[str, Any], int]:
+    """A window's document, and where it ends in ``raw`` (bytes)."""
+    size = int.from_bytes(raw[:8], "little")
+    end = _HEAD + int.from_bytes(raw[8:_HEAD], "little")
+    inner = zstandard.ZstdDecompressor().decompress(raw[_HEAD:end], max_output_size=size)
+    return msgspec.msgpack.decode(inner), end
+
+
 def read_window(raw: bytes) -> tuple[dict[str, Any], bytes]:
     """A window viser sent, read: its document (the messages, with their arrays as
     placeholders) and its arrays' bytes (from the first 8-byte boundary after the
     document, each array 8-byte aligned)."""
-    size = int.from_bytes(raw[:8], "little")
-    end = _HEAD + int.from_bytes(raw[8:_HEAD], "little")
-    inner = zstandard.ZstdDecompressor().decompress(raw[_HEAD:end], max_output_size=size)
-    return msgspec.msgpack.decode(inner), raw[-(-end // 8) * 8:]
+    document, end = _document(raw)
+    return document, raw[-(-end // 8) * 8:]
 
 
 def node_changes(raw: bytes) -> Iterator[tuple[str, str]]:
@@ -87,7 +97,7 @@ def node_changes(raw: bytes) -> Iterator[tuple[str, str]]:
     order. A message that is not a window of viser's (a text frame, too short) has none."""
     if not isinstance(raw, bytes) or len(raw) < _HEAD:
         return
-    for message in read_window(raw)[0].get("messages", ()):
+    for message in _document(raw)[0].get("messages", ()):
         kind = message.get("type")
         if kind in (ADDS, REMOVES) and isinstance(message.get("name"), str):
             yield kind, message["name"]

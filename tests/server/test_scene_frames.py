@@ -1,12 +1,14 @@
 """A live trial's frames, written as viser writes them and sent straight to the tab (issue 25):
-the bytes are viser's own for the same update; the relay's line sends a frame only for a node
-the tab has, in one order with viser's messages, and a newer frame replaces one not yet sent.
+the document and arrays are viser's own for the same update; the relay's line sends a frame
+only for a node the tab has (one that comes first waits for it), in one order with viser's
+messages, and a newer frame replaces one not yet sent.
 That the frames move what the browser draws is tested in tests/web/test_devices.py."""
 
 from __future__ import annotations
 
 import asyncio
 import threading
+from unittest.mock import MagicMock
 
 import msgspec
 import numpy as np
@@ -15,7 +17,10 @@ import viser
 import zstandard
 from websockets.sync.client import connect
 
+from herding.config import preset
+from herding.world import reset
 from server.relay import VISER_SUBPROTOCOL, TabLine
+from server.scene import FieldView
 from server.viser_wire import ADDS, REMOVES, NodeUpdates, node_changes, read_window
 from tests.serverkit import wait_until
 
@@ -64,36 +69,53 @@ def test_a_frame_is_the_window_viser_itself_sends_for_the_same_update():
                                                      for c in node_changes(raw)],
                    "the tab has the node")
         moved = rng.normal(size=(9, 3)).astype(np.float32)
-        with client.atomic():
+        colours = rng.integers(0, 256, size=(9, 3)).astype(np.uint8)
+        with client.atomic():  # the two properties a frame sets, in one window
             node.batched_positions = moved
+            node.batched_colors = colours
         client.flush()
 
         def update() -> bytes | None:
             for raw in list(received):
-                for m in read_window(raw)[0]["messages"]:
-                    if m["type"] == "SceneNodeUpdateMessage" and m["name"] == "/discs-test":
-                        return raw
+                names = [m["name"] for m in read_window(raw)[0]["messages"]
+                         if m["type"] == "SceneNodeUpdateMessage"]
+                if names.count("/discs-test") == 2:
+                    return raw
             return None
 
         wait_until(lambda: update() is not None, "viser sends the update")
         theirs = update()
         assert theirs is not None
-        ours = NodeUpdates("/discs-test", str(client.client_id),
-                           {"batched_positions": start}).encode({"batched_positions": moved})
-        (their_doc, their_arrays), (our_doc, our_arrays) = read_window(theirs), read_window(ours)
-        their_doc.pop("timestampSec"), our_doc.pop("timestampSec")
-        assert our_doc == their_doc
-        assert our_arrays == their_arrays and moved.tobytes() in ours
+        owner = str(client.client_id)
+        one = {"batched_positions": moved, "batched_colors": colours}
+        ours = [NodeUpdates("/discs-test", owner, {key: value}).encode({key: value})
+                for key, value in one.items()]
+        their_doc, their_arrays = read_window(theirs)
+        # viser sends each property in a message of its own; ours, one window each, the same
+        for message, (our_doc, our_arrays), value in zip(
+                their_doc["messages"], map(read_window, ours), one.values(), strict=True):
+            (mine,) = our_doc["messages"]
+            index = next(iter(message["updates"].values()))["__binary_index"]
+            assert {**mine, "updates": {k: {**v, "__binary_index": index}
+                                        for k, v in mine["updates"].items()}} == message
+            assert our_arrays == value.tobytes()
+        assert their_arrays.startswith(moved.tobytes()) and colours.tobytes() in their_arrays
+        both = NodeUpdates("/discs-test", owner, one).encode(one)
+        (frame,) = read_window(both)[0]["messages"]
+        assert frame["updates"].keys() == one.keys() and frame["owner"] == owner
+        assert read_window(both)[1].startswith(moved.tobytes())
     finally:
         stop.set()
         thread.join(5)
         server.stop()
 
 
-def test_updates_of_other_properties_are_refused():
+def test_updates_of_other_properties_or_shapes_are_refused():
     updates = NodeUpdates("/n", "1", {"batched_positions": np.zeros((2, 3), np.float32)})
     with pytest.raises(ValueError, match="batched_colors"):
         updates.encode({"batched_colors": np.zeros((2, 3), np.uint8)})
+    with pytest.raises(ValueError, match=r"shape \(3, 3\)"):
+        updates.encode({"batched_positions": np.zeros((3, 3), np.float32)})
 
 
 class FakeSocket:
@@ -123,17 +145,21 @@ def test_a_line_sends_frames_only_for_a_node_the_tab_has_and_the_newest_only():
             for _ in range(5):
                 await asyncio.sleep(0)
 
-        line.send("/discs-1", b"early")  # before the tab has the node: dropped
+        line.send("/discs-1", b"early")  # before the tab has the node: it waits for it
         await settle()
+        assert ws.sent == []
         await line.forward(_window({"type": ADDS, "name": "/discs-1"}))
-        line.send("/discs-1", b"one")
         await settle()
         line.send("/discs-1", b"two")  # replaced, from another thread, before it went out
-        sent_from_thread = threading.Thread(target=line.send, args=("/discs-1", b"three"))
-        sent_from_thread.start()
-        sent_from_thread.join()
+        thread = threading.Thread(target=line.send, args=("/discs-1", b"three"))
+        thread.start()
+        thread.join()
         await settle()
-        line.send("/discs-0", b"old drawing")  # another drawing's node: dropped
+        woken = threading.Thread(target=line.send, args=("/discs-1", b"four"))
+        woken.start()  # a wake-up from another thread alone
+        woken.join()
+        await settle()
+        line.send("/discs-0", b"old drawing")  # another drawing's node: never sent
         await settle()
         await line.forward(_window({"type": REMOVES, "name": "/discs-1"}))
         line.send("/discs-1", b"after the reset")
@@ -148,8 +174,8 @@ def test_a_line_sends_frames_only_for_a_node_the_tab_has_and_the_newest_only():
 
     sent = asyncio.run(scenario())
     frames = [m for m in sent if isinstance(m, bytes) and len(m) < 16]
-    assert frames == [b"one", b"three"]
-    assert len(sent) == 5 and sent[-1] == "text"  # the add, two frames, the remove, the text
+    assert frames == [b"early", b"three", b"four"]
+    assert len(sent) == 6 and sent[-1] == "text"  # the add, 3 frames, the remove, the text
 
 
 def test_the_nodes_a_window_adds_and_removes_are_read_in_order():
@@ -157,3 +183,27 @@ def test_the_nodes_a_window_adds_and_removes_are_read_in_order():
                   {"type": REMOVES, "name": "/a"}, {"type": ADDS, "name": "/b"})
     assert list(node_changes(raw)) == [(ADDS, "/a"), (REMOVES, "/a"), (ADDS, "/b")]
     assert list(node_changes(b"short")) == []
+
+
+def test_a_frame_moves_every_disc_and_colours_the_targets_inside_the_region():
+    config = preset("paper")
+    client = MagicMock()
+    client.client_id = 7
+    view = FieldView(client, config, (0,))
+    world = reset(config, 3)
+    inside = np.arange(config.n_targets) % 2 == 0
+    document, arrays = read_window(view.frame(world.herder_pos[0], world.target_pos[0], inside))
+    (message,) = document["messages"]
+    assert message["name"] == view.name and message["owner"] == "7"
+    sizes = document["binaryBufferLengths"]
+    positions = np.frombuffer(arrays[:sizes[0]], np.float32).reshape(-1, 3)
+    start = -(-sizes[0] // 8) * 8
+    colours = np.frombuffer(arrays[start:start + sizes[1]], np.uint8).reshape(-1, 3)
+    herders = world.herder_pos[0]
+    np.testing.assert_array_equal(positions[:, :2], np.concatenate(
+        [herders[[0]], herders, world.target_pos[0]]).astype(np.float32))  # ring, herders, targets
+    targets = colours[3:]
+    assert (targets[inside] == targets[inside][0]).all()
+    assert (targets[~inside] == targets[~inside][0]).all()
+    assert not (targets[inside][0] == targets[~inside][0]).all()
+    assert (positions[0, 2] < positions[1:, 2]).all()  # the ring under the discs

@@ -260,23 +260,24 @@ def test_a_running_trials_frames_move_the_discs_where_the_server_has_them(browse
     D key, is drawn there, and no longer where it started."""
     page = browser.new_page(viewport={"width": 900, "height": 520})
     live_session, view, canvas = open_play(page, live, "FR1")
-    start = live_session._world.herder_pos[0][0].copy()
-    _drawn(page, view, canvas, start)  # drawn where it starts (the drawing's own positions)
-    page.keyboard.press("Space")
-    wait_until(lambda: live_session.state == "running", "the trial running")
-    page.keyboard.down("KeyD")
-    wall = live_session.config.field_width / 2 - live_session.config.herder_radius
-    wait_until(lambda: live_session._world.herder_pos[0][0][0] >= wall - 1e-9,
-               "the herder at the right wall")
-    at_wall = live_session._world.herder_pos[0][0].copy()
-    image = _drawn(page, view, canvas, at_wall)
-    drawn = _at(image, view, canvas, at_wall)
-    assert np.abs(np.array(drawn, int) - COLOURS["you"].rgb).max() <= TOLERANCE, drawn
-    left = _at(image, view, canvas, start)
-    assert np.abs(np.array(left, int) - COLOURS["you"].rgb).max() > TOLERANCE, left
-    page.keyboard.up("KeyD")
-    live_session.close()
-    page.close()
+    try:
+        start = live_session._world.herder_pos[0][0].copy()
+        _drawn(page, view, canvas, start)  # drawn where it starts (the drawing's own positions)
+        page.keyboard.press("Space")
+        wait_until(lambda: live_session.state == "running", "the trial running")
+        page.keyboard.down("KeyD")
+        wall = live_session.config.field_width / 2 - live_session.config.herder_radius
+        wait_until(lambda: live_session._world.herder_pos[0][0][0] >= wall - 1e-9,
+                   "the herder at the right wall")
+        at_wall = live_session._world.herder_pos[0][0].copy()
+        image = _drawn(page, view, canvas, at_wall)
+        drawn = _at(image, view, canvas, at_wall)
+        assert np.abs(np.array(drawn, int) - COLOURS["you"].rgb).max() <= TOLERANCE, drawn
+        left = _at(image, view, canvas, start)
+        assert np.abs(np.array(left, int) - COLOURS["you"].rgb).max() > TOLERANCE, left
+    finally:  # the module's server goes on to the next test: end this 3600-s trial
+        live_session.close()
+        page.close()
 
 
 def test_a_phone_held_sideways_shows_every_status_field_whole(browser, live):
