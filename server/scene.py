@@ -255,11 +255,9 @@ class FieldView:
             + [_instance("target")] * config.n_targets, dtype=np.uint8)
         self._target_colours = np.stack([_instance("target"), _instance("target_inside")])
         """A target's colour outside the region (row 0) and inside it (row 1)."""
-        start: dict[str, np.ndarray] = (self._discs(world.herder_pos[0], world.target_pos[0],
-                             targets_inside(world.target_pos[0], config))
-                 if world is not None else
-                 {"batched_positions": np.zeros((n, 3), np.float32),
-                  "batched_colors": self._colours.copy()})
+        herders, targets = ((world.herder_pos[0], world.target_pos[0]) if world is not None
+                            else (np.zeros((2, 2)), np.zeros((config.n_targets, 2))))
+        start = self._discs(herders, targets, targets_inside(targets, config))
         self.name = f"/discs-{next(_DRAWS)}"
         """The discs' node: a name of its own for each drawing, so that a frame for an
         earlier drawing's discs is never taken for this one's (``server.relay``)."""
