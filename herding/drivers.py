@@ -6,10 +6,16 @@ whole world state (its observation) and returns the commanded velocity of its he
 world, in m/s, world frame. The world clips the command to the speed limit and the walls.
 Controllers may keep per-world memory (an oscillator's state, a start delay); ``reset`` starts
 it afresh for the worlds in ``mask``.
+
+A controller whose memory is all per-world arrays may also be ``Batchable``: controllers of
+one kind (equal ``batch_key``), each driving its own trials, can then act as one batch
+(``herding.rollout.tick_together``, how a server's worker clock steps its live trials), with
+each world's command the same, bit for bit, as its own controller's alone.
 """
 
 from __future__ import annotations
 
+from collections.abc import Hashable
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -18,7 +24,7 @@ from herding.config import TaskConfig
 from herding.errors import InputError
 from herding.world import WorldState
 
-__all__ = ["Controller", "ReplayController", "StillController"]
+__all__ = ["Batchable", "Controller", "ReplayController", "StillController"]
 
 
 @runtime_checkable
@@ -34,6 +40,24 @@ class Controller(Protocol):
 
     def act(self, state: WorldState, config: TaskConfig, herder: int) -> np.ndarray:
         """Commanded velocity (B, 2) of ``herder`` in every world, m/s, world frame."""
+
+
+@runtime_checkable
+class Batchable(Protocol):
+    """A controller whose per-world memory can be stacked with that of others of its kind."""
+
+    def batch_key(self) -> Hashable | None:
+        """Controllers with equal keys compute every world alike (the same model, parameters
+        and arithmetic; one world's command depends on its own row of the state and memory
+        only): they may act as one batch. None: this one may not (e.g. an arithmetic whose
+        sums depend on the batch size)."""
+
+    def memory(self) -> tuple[np.ndarray, ...]:
+        """Every per-world array the controller keeps, in a fixed order, each with the batch
+        as its first axis."""
+
+    def set_memory(self, memory: tuple[np.ndarray, ...]) -> None:
+        """Take ``memory`` (as ``memory`` returns it, for another batch size) as its own."""
 
 
 class StillController:

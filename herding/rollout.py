@@ -4,7 +4,9 @@
 then each ``tick`` reads both controllers (herder 0's first) and steps the world; ``outcome``
 classifies how it ended (``herding.outcome``). ``run`` drives it as fast as the machine allows
 until every world is done (evaluation, calibration, benchmarks, the headless re-run); the
-co-play server drives it on its real-time clock, one tick every 0.02 s.
+co-play server drives it on its real-time clock, one tick every 0.02 s, and
+``tick_together`` ticks many runners at once (a server's worker clock: every live trial of
+the process), each exactly as its own ``tick`` would.
 """
 
 from __future__ import annotations
@@ -16,13 +18,13 @@ from typing import cast
 import numpy as np
 
 from herding.config import TaskConfig
-from herding.drivers import Controller
+from herding.drivers import Batchable, Controller
 from herding.dynamics import step
 from herding.errors import InputError
 from herding.outcome import Outcome, classify_outcome
-from herding.world import WorldState, reset
+from herding.world import WorldState, reset, split, stack
 
-__all__ = ["Rollout", "TrialRunner", "command", "run"]
+__all__ = ["Rollout", "TrialRunner", "command", "run", "tick_together"]
 
 
 @dataclass(frozen=True)
@@ -114,6 +116,109 @@ class TrialRunner:
         """How trial ``world`` ended (``herding.outcome.classify_outcome``); ``abort_reason``:
         why it was stopped before its end, if it was."""
         return classify_outcome(self.state, self.config, abort_reason, world)
+
+
+def tick_together(runners: Sequence[TrialRunner]) -> list[tuple[WorldState, np.ndarray]]:
+    """One frame of every runner, as each one's ``tick``: returns each one's new state and
+    commands, the same bits as its own tick would give.
+
+    The runners of one task (equal configs) are stepped as one batch, and among their
+    controllers of one herder slot, those of one kind (``herding.drivers.Batchable``, equal
+    ``batch_key``) act as one batch: one controller takes the others' memory, acts for every
+    world, and each gets its rows back once every runner has stepped. Every other controller
+    acts on its own runner's worlds, herder 0's before herder 1's, as ``tick`` has them. If
+    anything raises, no runner's state has changed and every batched controller holds its own
+    memory again (a controller that acted alone has acted).
+    """
+    for r in runners:
+        if r.done:
+            raise RuntimeError("every trial of a runner has ended; reset() to run it again")
+    groups: list[list[int]] = []
+    for i, r in enumerate(runners):
+        for g in groups:
+            first = runners[g[0]].config
+            if r.config is first or r.config == first:
+                g.append(i)
+                break
+        else:
+            groups.append([i])
+    out: list[tuple[WorldState, np.ndarray]] = [(r.state, np.empty(0)) for r in runners]
+    batched: list[_Batched] = []
+    try:
+        for g in groups:
+            config = runners[g[0]].config
+            states = [runners[i].state for i in g]
+            sizes = [s.batch for s in states]
+            batch = states[0] if len(states) == 1 else stack(states)
+            cmd = np.empty((batch.batch, 2, 2))
+            for h in range(2):
+                _act_together([runners[i].controllers[h] for i in g], states, batch, config,
+                              h, cmd[:, h], batched)
+            new = step(batch, cmd, config)
+            for i, state, c in zip(g, split(new, sizes), np.split(cmd, np.cumsum(sizes)[:-1]),
+                                   strict=True):
+                out[i] = (state, c)
+    except BaseException:
+        for b in batched:
+            b.kind[0].set_memory(b.own)
+        raise
+    for b in batched:
+        b.give_back()
+    for r, (state, _) in zip(runners, out, strict=True):
+        r.state = state
+    return out
+
+
+@dataclass
+class _Batched:
+    """Controllers of one kind that acted as one: ``kind[0]`` holds every world's memory
+    (``merged``, its own was ``own``) until ``give_back`` hands each its ``sizes`` rows."""
+
+    kind: list[Batchable]
+    sizes: list[int]
+    own: tuple[np.ndarray, ...]
+
+    def give_back(self) -> None:
+        """Each controller takes its rows of the memory the first one holds."""
+        merged = self.kind[0].memory()
+        at = 0
+        for k, n in zip(self.kind, self.sizes, strict=True):
+            k.set_memory(tuple(v[at:at + n] for v in merged))
+            at += n
+
+
+def _act_together(controllers: list[Controller], states: list[WorldState], batch: WorldState,
+                  config: TaskConfig, herder: int, out: np.ndarray,
+                  batched: list[_Batched]) -> None:
+    """Commands (B, 2) of ``herder`` in ``out``: ``controllers[i]`` drives ``states[i]``,
+    the consecutive worlds of ``batch``; controllers of one kind act as one, each kind added
+    to ``batched`` (before it acts) to be given its memory back."""
+    starts = np.concatenate([[0], np.cumsum([s.batch for s in states])])
+    kinds: dict[object, list[int]] = {}
+    for i, c in enumerate(controllers):
+        batch_key = getattr(c, "batch_key", None)  # a Batchable (isinstance is slow)
+        key = batch_key() if batch_key is not None else None
+        if key is None:
+            out[starts[i]:starts[i + 1]] = c.act(states[i], config, herder)
+        else:
+            kinds.setdefault(key, []).append(i)
+    for members in kinds.values():
+        if len(members) == 1:
+            i = members[0]
+            out[starts[i]:starts[i + 1]] = controllers[i].act(states[i], config, herder)
+            continue
+        kind = [cast(Batchable, controllers[i]) for i in members]
+        worlds = batch if len(members) == len(controllers) else stack(
+            [states[i] for i in members])
+        own = [k.memory() for k in kind]
+        kind[0].set_memory(tuple(np.concatenate(arrays) for arrays in zip(*own, strict=True)))
+        batched.append(_Batched(kind, [states[i].batch for i in members], own[0]))
+        cmd = cast(Controller, kind[0]).act(worlds, config, herder)
+        at = 0
+        for i in members:
+            n = states[i].batch
+            out[starts[i]:starts[i + 1]] = cmd[at:at + n]
+            at += n
 
 
 def run(

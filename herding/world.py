@@ -16,7 +16,7 @@ from herding.config import TaskConfig
 from herding.jit import warm_up
 from herding.rng import as_seeds, uniform
 
-__all__ = ["WorldState", "blank", "reset", "where"]
+__all__ = ["WorldState", "blank", "reset", "split", "stack", "take", "where"]
 
 _SPAWN_ROUNDS = 16  # candidate spawns drawn per world; the first without overlaps is used
 
@@ -133,3 +133,27 @@ def where(mask: np.ndarray, a: WorldState, b: WorldState) -> WorldState:
         m = mask.reshape(mask.shape + (1,) * (x.ndim - 1))
         out[f.name] = np.where(m, x, y)
     return WorldState(**out)
+
+
+def stack(states: Sequence[WorldState]) -> WorldState:
+    """The worlds of ``states`` as one batch, in order (each field concatenated)."""
+    return WorldState(**{f.name: np.concatenate([getattr(s, f.name) for s in states])
+                         for f in fields(WorldState)})
+
+
+def split(state: WorldState, sizes: Sequence[int]) -> list[WorldState]:
+    """``stack``'s inverse: the batch cut into consecutive states of ``sizes`` worlds (views
+    of its arrays, not copies)."""
+    if sum(sizes) != state.batch:
+        raise ValueError(f"sizes {list(sizes)} do not add up to the batch of {state.batch}")
+    out, start = [], 0
+    for n in sizes:
+        out.append(WorldState(**{f.name: getattr(state, f.name)[start:start + n]
+                                 for f in fields(WorldState)}))
+        start += n
+    return out
+
+
+def take(state: WorldState, worlds: np.ndarray) -> WorldState:
+    """The worlds of ``state`` at the indices ``worlds`` (K,), as a batch of K (copies)."""
+    return WorldState(**{f.name: getattr(state, f.name)[worlds] for f in fields(WorldState)})

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, astuple, dataclass, fields, replace
 from typing import Any, ClassVar
 
 import numpy as np
@@ -187,6 +187,7 @@ class DPMP:
         """Each herder's parameters: ``params`` with its share of the role split (with none,
         both are ``params``, bit for bit: r_min ± 0.0 is r_min)."""
         self._kernel_params: dict[int, np.ndarray] = {}
+        self._batch_key: tuple[object, ...] | None = None
 
     def describe(self) -> dict[str, Any]:
         """Name, parameters and arithmetic, for recordings and summaries."""
@@ -215,6 +216,24 @@ class DPMP:
         }
         for k, v in fresh.items():
             self._s[k] = np.where(mask, v, self._s[k])
+
+    def batch_key(self) -> tuple[object, ...] | None:
+        """DPMPs of one class, parameters and arithmetic with the S&R selection compute every
+        world alike (``herding.drivers.Batchable``); one with another selector, None (its
+        selector's memory is not this one's: ``TargetSelection`` batches its own)."""
+        if self.select is not select_target:
+            return None
+        if self._batch_key is None:  # astuple copies deeply: once
+            self._batch_key = (type(self), astuple(self.params), self.arithmetic, self.cube)
+        return self._batch_key
+
+    def memory(self) -> tuple[np.ndarray, ...]:
+        """The oscillator's per-world state, (B,) each, in ``_KEYS``' order."""
+        return tuple(self._s[k] for k in self._KEYS)
+
+    def set_memory(self, memory: tuple[np.ndarray, ...]) -> None:
+        """Take another batch's oscillator state as this one's."""
+        self._s = dict(zip(self._KEYS, memory, strict=True))
 
     @staticmethod
     def _relative(pos: np.ndarray, config: TaskConfig, herder: int) -> tuple[np.ndarray, ...]:

@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Hashable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -58,7 +59,7 @@ from herding.errors import InputError
 from herding.frames import SIGN, cartesian, polar
 from herding.portable import NATIVE, PORTABLE, Math
 from herding.rng import uniform
-from herding.world import WorldState
+from herding.world import WorldState, take
 from policies.dpmp import DPMP
 from policies.netmath import ARITHMETICS, PortableMLP, softmax
 from policies.sb3zip import Actor, Unsupported, read_actor
@@ -145,6 +146,15 @@ class TargetSelection:
         """The DPMP's velocity towards the chosen target."""
         return self.mover.act(state, config, herder)
 
+    def memory(self) -> tuple[np.ndarray, ...]:
+        """The chosen targets (B,), then the mover's oscillators."""
+        return (self.choice, *self.mover.memory())
+
+    def set_memory(self, memory: tuple[np.ndarray, ...]) -> None:
+        """Take another batch's choices and oscillators as these."""
+        self.choice = memory[0]
+        self.mover.set_memory(memory[1:])
+
 
 @dataclass(frozen=True)
 class _ADLimits:
@@ -204,6 +214,14 @@ class ActionDynamics:
         """The velocity set at the last decision."""
         return self.velocity
 
+    def memory(self) -> tuple[np.ndarray, ...]:
+        """The velocity (B, 2) set at each world's last decision."""
+        return (self.velocity,)
+
+    def set_memory(self, memory: tuple[np.ndarray, ...]) -> None:
+        """Take another batch's velocities as these."""
+        (self.velocity,) = memory
+
 
 class EndToEnd:
     """E2E: the network sets the herder's velocity every 5 frames from the full observation."""
@@ -242,6 +260,14 @@ class EndToEnd:
     def command(self, state: WorldState, config: TaskConfig, herder: int) -> np.ndarray:
         """The velocity set at the last decision."""
         return self.velocity
+
+    def memory(self) -> tuple[np.ndarray, ...]:
+        """The velocity (B, 2) set at each world's last decision."""
+        return (self.velocity,)
+
+    def set_memory(self, memory: tuple[np.ndarray, ...]) -> None:
+        """Take another batch's velocities as these."""
+        (self.velocity,) = memory
 
 
 METHODS: dict[str, type[TargetSelection | ActionDynamics | EndToEnd]] = {
@@ -431,12 +457,42 @@ class HybridController:
         if self.model is None:
             raise RuntimeError("reset() the controller before act()")
         due = state.frame >= self._next
-        if due.any():
+        if due.all() or (due.any() and self.arithmetic != "portable"):
             obs = self.model.observe(state, config, herder)
             action = self._actions(obs, state, herder)
             self.model.decide(state, config, herder, action, mask=None if due.all() else due)
+        elif due.any():  # only the worlds due: portable sums do not depend on the batch size
+            worlds = np.flatnonzero(due)
+            some = take(state, worlds)
+            part = self._actions(self.model.observe(some, config, herder), some, herder)
+            action = np.zeros((state.batch, *part.shape[1:]), part.dtype)
+            action[worlds] = part
+            self.model.decide(state, config, herder, action, mask=due)
+        if due.any():
             self._next = np.where(due, state.frame + self.model.frames_per_decision, self._next)
         return self.model.command(state, config, herder)
+
+    def batch_key(self) -> Hashable | None:
+        """Controllers of one network (its file's sha256), method, decision rule, delay and
+        portable arithmetic compute every world alike (``herding.drivers.Batchable``);
+        native arithmetic, None (torch's sums depend on the batch size)."""
+        if self.arithmetic != "portable" or self.model is None:
+            return None
+        weights = self.card.get("sha256") or id(self.policy)
+        return (HybridController, self.method, weights, self.decision, self.delay_s)
+
+    def memory(self) -> tuple[np.ndarray, ...]:
+        """Each world's next decision frame, then its decision model's memory."""
+        if self.model is None:
+            raise RuntimeError("reset() the controller before memory()")
+        return (self._next, *self.model.memory())
+
+    def set_memory(self, memory: tuple[np.ndarray, ...]) -> None:
+        """Take another batch's schedule and decision memory as this one's."""
+        if self.model is None:
+            raise RuntimeError("reset() the controller before set_memory()")
+        self._next = memory[0]
+        self.model.set_memory(memory[1:])
 
     def _actions(self, obs: np.ndarray, state: WorldState, herder: int) -> np.ndarray:
         """(B, ...) actions by the decision rule: the most likely action, or one drawn by

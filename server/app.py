@@ -26,6 +26,7 @@ from fastapi.staticfiles import StaticFiles
 
 from herding import jit
 from policies import dpmp  # noqa: F401 (registers the DPMP's kernels, warmed at startup)
+from policies.netmath import describe_platform
 from server import api, pages, relay, sockets, study
 from server.auth import experimenter
 from server.coplay import SWEEP_S, CoPlay, ServerOptions
@@ -51,6 +52,10 @@ def create_app(options: ServerOptions) -> FastAPI:
         # before the server answers: a first trial that compiled them (seconds on a fresh
         # install) would hold up its request and fall behind its first ticks.
         await asyncio.to_thread(jit.warm_up)
+        # Every recording names the platform, torch's version and CPU dispatch included;
+        # described on a first trial, torch's import (seconds) held the interpreter lock
+        # while every other trial of the worker waited (measured: 16 sessions gave up 24 s).
+        await asyncio.to_thread(describe_platform)
         sweeper = asyncio.create_task(sweep())
         yield
         sweeper.cancel()

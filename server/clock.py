@@ -27,8 +27,11 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["CLOCKS", "MAX_BEHIND_S", "SPIN_S", "Tick", "TickStats", "TrialClock", "WorkerClock",
-           "sleep_until"]
+from herding.rollout import TrialRunner, tick_together
+from herding.world import WorldState
+
+__all__ = ["CLOCKS", "MAX_BEHIND_S", "SPIN_S", "Steps", "Tick", "TickStats", "TrialClock",
+           "WorkerClock", "sleep_until"]
 
 log = logging.getLogger("herding.server")
 
@@ -104,6 +107,25 @@ trial and returns its work that can wait for the other trials' ticks of the same
 frame's recording, the scene update, the status), or None."""
 
 
+@dataclass(frozen=True)
+class Steps:
+    """A tick in three parts, so that a ``WorkerClock`` steps many trials' runners as one
+    batch (``herding.rollout.tick_together``): ``before(k)`` (what comes before the step:
+    the inputs that arrived), the runner's tick, then ``after(k, scheduled_s, actual_s,
+    world, commands)``, which returns the tick's later work. Called, it is an ordinary
+    ``Tick`` (the three parts in turn)."""
+
+    runner: TrialRunner
+    before: Callable[[int], None]
+    after: Callable[[int, float, float, WorldState, np.ndarray], Callable[[], None] | None]
+
+    def __call__(self, k: int, scheduled_s: float, actual_s: float) -> Callable[[], None] | None:
+        """The whole tick, alone."""
+        self.before(k)
+        world, cmd = self.runner.tick()
+        return self.after(k, scheduled_s, actual_s, world, cmd)
+
+
 class TrialClock:
     """One trial's schedule: tick k is due at t0 + k·dt, with the lateness of every tick run
     so far (also when a tick raises), for ``summary``.
@@ -143,6 +165,12 @@ class TrialClock:
         A tick more than ``MAX_BEHIND_S`` late moves the schedule on by whole periods
         (``lost_s``) rather than start a catch-up. Returns what ``tick`` returns; its
         exceptions propagate (the tick counts as run)."""
+        return tick(*self.begin())
+
+    def begin(self) -> tuple[int, float, float]:
+        """Count the next tick as starting now: its lateness, and the schedule moved on if
+        it is more than ``MAX_BEHIND_S`` late. Returns (k, scheduled_s, actual_s), the times
+        on the trial's clock, s."""
         scheduled = self.due()
         actual = time.perf_counter()
         late = actual - scheduled
@@ -155,7 +183,7 @@ class TrialClock:
         k = self.ticks
         self.lateness.append(late)
         self.stats.add(late, self.dt)
-        return tick(k, scheduled - self.origin, actual - self.origin)
+        return k, scheduled - self.origin, actual - self.origin
 
     def run(self, tick: Tick, go_on: Callable[[], bool]) -> None:
         """Tick k = 0, 1, ... at its scheduled time while ``go_on()`` holds, on the calling
@@ -221,6 +249,8 @@ class WorkerClock:
         self._thread: threading.Thread | None = None
         self.ticked = 0
         """Ticks run so far, every trial's together."""
+        self.batched = 0
+        """Passes that stepped more than one trial as one batch (``tick_together``)."""
 
     @property
     def trials(self) -> int:
@@ -257,6 +287,26 @@ class WorkerClock:
         for playing in list(self._playing):
             self._end(playing)
 
+    @staticmethod
+    def _step(steps: list[tuple[_Playing, Steps, tuple[int, float, float]]],
+              ) -> list[tuple[WorldState, np.ndarray] | Exception]:
+        """Every runner's step, as one batch; if the batch raises, each runner alone, so
+        that only the trial that fails ends (its exception in its place)."""
+        if not steps:
+            return []
+        try:
+            return list(tick_together([tick.runner for _, tick, _ in steps]))
+        except Exception:
+            log.exception("the batched tick of %d trials failed; each is ticked alone",
+                          len(steps))
+        out: list[tuple[WorldState, np.ndarray] | Exception] = []
+        for _, tick, _ in steps:
+            try:
+                out.append(tick.runner.tick())
+            except Exception as err:
+                out.append(err)
+        return out
+
     def _end(self, playing: _Playing, error: BaseException | None = None) -> None:
         playing.error = playing.error or error
         with self._lock:
@@ -285,20 +335,34 @@ class WorkerClock:
             self._pass(playing)
 
     def _pass(self, playing: list[_Playing]) -> None:
-        """Tick every trial that is due, earliest first, then run their later work."""
+        """Tick every trial that is due, earliest first (those whose tick is ``Steps``
+        stepped as one batch, ``tick_together``), then run their later work."""
         now = time.perf_counter()
         ticked: list[tuple[_Playing, Callable[[], None] | None]] = []
+        steps: list[tuple[_Playing, Steps, tuple[int, float, float]]] = []
         for p in sorted((p for p in playing if p.clock.due() <= now),
                         key=lambda p: p.clock.due()):
             try:
-                if p.go_on():
-                    self.ticked += 1
-                    ticked.append((p, p.clock.tick_now(p.tick)))
+                if not p.go_on():
+                    self._end(p)
                     continue
+                self.ticked += 1
+                if isinstance(p.tick, Steps):
+                    times = p.clock.begin()
+                    p.tick.before(times[0])
+                    steps.append((p, p.tick, times))
+                else:
+                    ticked.append((p, p.clock.tick_now(p.tick)))
             except Exception as err:  # the trial ends here; its session says why
                 self._end(p, err)
-                continue
-            self._end(p)
+        self.batched += len(steps) > 1
+        for (p, tick, times), result in zip(steps, self._step(steps), strict=True):
+            try:
+                if isinstance(result, BaseException):
+                    raise result
+                ticked.append((p, tick.after(*times, *result)))
+            except Exception as err:
+                self._end(p, err)
         for p, later in ticked:
             try:
                 if later is not None:

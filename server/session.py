@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 from typing import Protocol as Interface
 
+import numpy as np
 from pydantic import BaseModel, Field
 
 from herding.config import TaskConfig
@@ -47,9 +48,9 @@ from herding.files import atomic_write
 from herding.inputs import ReleaseEvent
 from herding.measures import inside
 from herding.rollout import TrialRunner
-from herding.world import reset
+from herding.world import WorldState, reset
 from policies.netmath import describe_platform
-from server.clock import TrialClock, WorkerClock
+from server.clock import Steps, TrialClock, WorkerClock
 from server.joining import new_code
 from server.protocol import Protocol, TrialPlan
 from server.serve_config import DEFAULTS
@@ -483,8 +484,9 @@ class Session(Stage):
         tag = f"session {self.id[:6]} trial {plan.index + 1}"
         clock = TrialClock(plan.block.config.dt, self.stats, tag)
 
-        def tick(k: int, scheduled_s: float, actual_s: float) -> Callable[[], None]:
-            world = trial.tick(k)
+        def after(k: int, scheduled_s: float, actual_s: float, world: WorldState,
+                  cmd: np.ndarray) -> Callable[[], None]:
+            trial.stepped(k, world, cmd)
 
             def later() -> None:  # after the other trials' ticks of this moment
                 trial.write_frame(scheduled_s, actual_s, clock.origin)
@@ -498,6 +500,8 @@ class Session(Stage):
         def go_on() -> bool:
             return (not trial.runner.done and self._abort is None and not self._stop.is_set()
                     and not self._gone())
+
+        tick = Steps(trial.runner, trial.take_inputs, after)
 
         failed = False
         try:

@@ -114,6 +114,8 @@ class LiveTrial:
         self._rtts: list[tuple[int, float]] = []
         """Round trips (person, ms) measured since the last tick, to record with its frame."""
         self._rtt_lock = threading.Lock()
+        self._events: list[tuple[int, Any]] = []
+        """The inputs (herder, event) the coming step applies (``take_inputs``)."""
         self._unwritten: tuple[int, list[tuple[int, Any]], WorldState, np.ndarray] | None = None
         """The last tick (k, the inputs it applied by herder, the world, the commands), until
         ``write_frame`` records it."""
@@ -152,10 +154,21 @@ class LiveTrial:
 
     def tick(self, k: int) -> WorldState:
         """Tick k: apply the inputs that arrived, step the world (to frame k + 1). Its
-        recording is ``write_frame``'s, next."""
-        events = [(h, e) for h, human in self.humans for e in human.drain()]
-        world, cmd = self.runner.tick()
-        self._unwritten = (k, events, world, cmd)
+        recording is ``write_frame``'s, next. The same as ``take_inputs(k)``, the runner's
+        tick and ``stepped(k, ...)``, which a worker clock calls with many trials' runners
+        stepped between (``server.clock.Steps``)."""
+        self.take_inputs(k)
+        return self.stepped(k, *self.runner.tick())
+
+    def take_inputs(self, k: int) -> None:
+        """Before tick k's step: apply the inputs that arrived since the last tick."""
+        self._events = [(h, e) for h, human in self.humans for e in human.drain()]
+
+    def stepped(self, k: int, world: WorldState, cmd: np.ndarray) -> WorldState:
+        """After tick k's step: the world it reached (frame k + 1) and the commands, kept
+        for ``write_frame``. Returns the world."""
+        self._unwritten = (k, self._events, world, cmd)
+        self._events = []
         return world
 
     def write_frame(self, scheduled_s: float, actual_s: float, origin: float) -> None:

@@ -86,13 +86,69 @@ def test_a_failing_tick_ends_only_its_own_trial_and_is_raised_in_its_session():
         clock.play(TrialClock(DT, TickStats(), "late"), lambda k, s, a: None, lambda: True)
 
 
-def _sessions(folder, seeds: list[int], clock: WorkerClock | None) -> list[Session]:
-    """One started session per seed (a still person beside the DPMP, one 1 s trial), all
+class _FailsAt:
+    """A partner that stands still, and raises from its ``at``-th command on."""
+
+    name = "fails"
+
+    def __init__(self, at: int) -> None:
+        self.at, self.calls = at, 0
+
+    def reset(self, state, config, herder, mask=None) -> None:
+        pass
+
+    def act(self, state, config, herder):
+        self.calls += 1
+        if self.calls >= self.at:
+            raise ValueError("the partner failed")
+        return np.zeros((state.batch, 2))
+
+
+def test_a_batch_with_a_failing_partner_ends_only_that_trial_and_the_others_keep_their_frames():
+    from herding.config import preset
+    from herding.rollout import TrialRunner
+    from server.clock import Steps
+
+    config = preset("paper")
+    clock = WorkerClock()
+    runners = [TrialRunner(config, [registry.make("ts"), partner], seeds=[s]) for s, partner
+               in ((1, registry.make("dpmp")), (2, _FailsAt(6)), (3, registry.make("dpmp")))]
+    twins = [TrialRunner(config, [registry.make("ts"), registry.make("dpmp")], seeds=[s])
+             for s in (1, 3)]
+    errors: dict[int, BaseException] = {}
+
+    def play(i: int) -> None:
+        runner = runners[i]
+        tick = Steps(runner, lambda k: None, lambda k, s, a, world, cmd: None)
+        try:
+            clock.play(TrialClock(DT, TickStats(), f"t{i}"), tick,
+                       lambda: int(runner.state.frame[0]) < 20)
+        except ValueError as err:
+            errors[i] = err
+
+    threads = [threading.Thread(target=play, args=(i,)) for i in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=60)
+    clock.close()
+    assert list(errors) == [1] and int(runners[1].state.frame[0]) == 5
+    for runner, twin in zip((runners[0], runners[2]), twins, strict=True):
+        assert int(runner.state.frame[0]) == 20
+        for _ in range(20):
+            twin.tick()
+        assert np.array_equal(runner.state.herder_pos, twin.state.herder_pos)
+        assert np.array_equal(runner.state.target_pos, twin.state.target_pos)
+
+
+def _sessions(folder, seeds: list[int], clock: WorkerClock | None,
+              partner: str = "dpmp") -> list[Session]:
+    """One started session per seed (a still person beside ``partner``, one 1 s trial), all
     ticked by ``clock`` (None: each on its own thread); returns once every trial is done."""
     settings = SessionSettings(folder, registry.make, countdown_s=0.0, clock=clock)
     sessions, pages = [], []
     for seed in seeds:
-        protocol = quick_protocol("dpmp", 1, "paper", seed, registry.make,
+        protocol = quick_protocol(partner, 1, "paper", seed, registry.make,
                                   changes={"trial_length_s": 1.0})
         s = Session(protocol, f"P{seed}", 0, settings)
         page = Page()
@@ -106,14 +162,19 @@ def _sessions(folder, seeds: list[int], clock: WorkerClock | None) -> list[Sessi
     return sessions
 
 
-def test_a_trial_ticked_with_31_others_has_the_frames_it_has_alone(tmp_path):
+@pytest.mark.parametrize("partner", ["dpmp", "ts"])
+def test_a_trial_ticked_with_31_others_has_the_frames_it_has_alone(tmp_path, partner):
+    """The worker clock steps its trials as one batch (``herding.rollout.tick_together``):
+    the DPMP's oscillators, and the ``ts`` agent's network and mover, for 32 worlds at once."""
     clock = WorkerClock()
     seeds = list(range(40, 72))
-    together = _sessions(tmp_path / "together", seeds, clock)
-    alone = [_sessions(tmp_path / f"alone{seed}", [seed], None)[0] for seed in (40, 55, 71)]
+    together = _sessions(tmp_path / "together", seeds, clock, partner)
+    alone = [_sessions(tmp_path / f"alone{seed}", [seed], None, partner)[0]
+             for seed in (40, 55, 71)]
     try:
         trials = {int(s.seats[0].participant[1:]): read_trial(s.recordings[0]) for s in together}
         assert len(trials) == 32 and clock.ticked == 32 * 50  # all on the worker's clock
+        assert clock.batched > 0  # some of its passes stepped several trials as one
         for t in trials.values():
             assert t.frames == 51 and np.array_equal(t.time_s, np.arange(51) * DT)
         for s in alone:
