@@ -18,10 +18,17 @@ calls one matrix product).
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import importlib.util
+import json
 import os
+import platform
+import subprocess
+import sys
 from collections.abc import Sequence
 from functools import lru_cache
+from pathlib import Path
 from typing import Any, cast
 
 import numpy as np
@@ -133,11 +140,67 @@ def describe_platform() -> dict[str, Any]:
     return machine.describe(**_torch_platform())
 
 
+TORCH_PLATFORM_CACHE_ENV = "HERDING_CACHE"
+"""Where torch's platform description is kept between processes: this folder, else
+``$XDG_CACHE_HOME/herding``, else ``~/.cache/herding``."""
+_TORCH_PLATFORM_CODE = (
+    "import json, os, torch; print(json.dumps({'torch': torch.__version__, "
+    "'torch_cpu': torch.backends.cpu.get_cpu_capability(), "
+    "'aten_cpu_capability': os.environ.get('ATEN_CPU_CAPABILITY', '')}))")
+"""What a fresh interpreter runs to describe torch (the same as with torch imported)."""
+
+
 @lru_cache(maxsize=1)
 def _torch_platform() -> dict[str, str]:
+    """torch's version, the CPU capability its kernels dispatch to and ``ATEN_CPU_CAPABILITY``.
+
+    Importing torch takes seconds and holds the interpreter lock all the while; a server
+    worker that did it for its first recording held up every trial it ran. So unless torch
+    is imported already, the answer is read from a file kept for this torch, this setting of
+    ``ATEN_CPU_CAPABILITY`` and this processor (``TORCH_PLATFORM_CACHE_ENV``), or else asked
+    of a fresh interpreter (which waits without the lock) and kept there."""
     if importlib.util.find_spec("torch") is None:
         return {}
+    if "torch" in sys.modules:
+        return _torch_platform_here()
+    from importlib.metadata import version
+
+    key = hashlib.sha256(json.dumps([
+        version("torch"), os.environ.get("ATEN_CPU_CAPABILITY", ""), sys.executable,
+        _cpu_flags()]).encode()).hexdigest()[:16]
+    folder = Path(os.environ.get(TORCH_PLATFORM_CACHE_ENV)
+                  or Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "herding")
+    kept = folder / f"torch-platform-{key}.json"
+    with contextlib.suppress(OSError, ValueError):
+        found = json.loads(kept.read_text())
+        if isinstance(found, dict) and set(found) == {"torch", "torch_cpu",
+                                                      "aten_cpu_capability"}:
+            return {k: str(v) for k, v in found.items()}
+    try:
+        done = subprocess.run([sys.executable, "-c", _TORCH_PLATFORM_CODE], capture_output=True,
+                              text=True, timeout=300, check=True)
+        out = {k: str(v) for k, v in json.loads(done.stdout.strip().splitlines()[-1]).items()}
+    except (OSError, ValueError, IndexError, subprocess.SubprocessError):
+        return _torch_platform_here()
+    with contextlib.suppress(OSError):
+        folder.mkdir(parents=True, exist_ok=True)
+        partial = kept.with_name(f"{kept.name}.{os.getpid()}.partial")
+        partial.write_text(json.dumps(out))
+        partial.replace(kept)
+    return out
+
+
+def _torch_platform_here() -> dict[str, str]:
     import torch
 
     return {"torch": torch.__version__, "torch_cpu": torch.backends.cpu.get_cpu_capability(),
             "aten_cpu_capability": os.environ.get("ATEN_CPU_CAPABILITY", "")}
+
+
+def _cpu_flags() -> str:
+    """The processor's model and feature flags (Linux), else what ``platform`` says of it."""
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith(("flags", "Features")):
+                return line
+    return platform.processor() or platform.machine()

@@ -52,9 +52,10 @@ def create_app(options: ServerOptions) -> FastAPI:
         # before the server answers: a first trial that compiled them (seconds on a fresh
         # install) would hold up its request and fall behind its first ticks.
         await asyncio.to_thread(jit.warm_up)
-        # Every recording names the platform, torch's version and CPU dispatch included;
-        # described on a first trial, torch's import (seconds) held the interpreter lock
-        # while every other trial of the worker waited (measured: 16 sessions gave up 24 s).
+        # Every recording names the platform, torch's version and CPU dispatch included:
+        # described once here (without importing torch, policies.netmath), not on a first
+        # trial, where torch's import (seconds, holding the interpreter lock) held up every
+        # other trial of the worker (measured: 16 sessions gave up 24 s).
         await asyncio.to_thread(describe_platform)
         sweeper = asyncio.create_task(sweep())
         yield

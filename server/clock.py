@@ -6,12 +6,14 @@ dropped and the clock never drifts; a tick more than ``MAX_BEHIND_S`` late moves
 on (by whole periods) instead of catching up. The last ``SPIN_S`` before a deadline are waited
 out by polling the clock.
 
-What ticks the trials (``CLOCKS``): by default each trial's own loop on its session's thread,
-``TrialClock.run``; or (``herding serve --clock worker``) one ``WorkerClock`` per server
-process, a thread that waits once per period and then ticks every live trial that is due, all
-of them on one grid. Measured side by side (``benchmarks/load.py --clock trial worker``,
-docs/operations.md) the worker clock is no better: the same CPU per session-tick, and its
-trials later, since each waits for the ticks before it in the pass.
+What ticks the trials (``CLOCKS``): by default (``herding serve --clock worker``) one
+``WorkerClock`` per server process, a thread that waits once per period and then steps every
+live trial that is due as one batch (``herding.rollout.tick_together``), all of them on one
+grid; or (``--clock trial``) each trial's own loop on its session's thread,
+``TrialClock.run``. Measured side by side (``benchmarks/load.py --clock trial worker``,
+docs/operations.md): with 8 sessions on 2 workers the worker clock's p99 lateness is 5.2 ms
+against 20 ms, at 14 % less CPU per session-tick; from 16 sessions on, this 2-core machine
+falls behind with either.
 """
 
 from __future__ import annotations
@@ -36,8 +38,9 @@ __all__ = ["CLOCKS", "MAX_BEHIND_S", "SPIN_S", "Steps", "Tick", "TickStats", "Tr
 log = logging.getLogger("herding.server")
 
 CLOCKS = ("worker", "trial")
-"""What may tick a server's live trials: one ``WorkerClock`` for every trial of the process, or
-a ``TrialClock.run`` loop per trial on its session's thread (``herding serve --clock``)."""
+"""What may tick a server's live trials: one ``WorkerClock`` for every trial of the process (the
+default), or a ``TrialClock.run`` loop per trial on its session's thread (``herding serve
+--clock``)."""
 SPIN_S = 0.002
 """The last stretch before a tick's deadline is waited out by polling the clock, s. On these
 virtual machines ``time.sleep`` alone wakes up to 3 ms late (p99 3.2 ms for 20 ms sleeps, a
@@ -231,9 +234,12 @@ class WorkerClock:
 
     Each trial keeps its own schedule, lateness and ``fell_behind`` (its ``TrialClock``), but
     starts on one grid (epoch + j·dt), so every period the thread waits once, polls the clock
-    for at most ``spin_s`` once, and then ticks every trial that is due: first each one's
-    tick (inputs, decisions, the world's step), then each one's later work (recording, scene,
-    status), so no trial's tick waits for another's later work. A trial that is behind is
+    for at most ``spin_s`` once, and then ticks every trial that is due: first their ticks
+    (inputs, decisions, the world's step; the trials whose tick is ``Steps`` stepped as one
+    batch by ``herding.rollout.tick_together``, each the same bits as alone), then each one's
+    later work (recording, scene, status), so no trial's tick waits for another's later
+    work. If the batch raises, its trials are stepped one by one, so only the trial that
+    fails ends. A trial that is behind is
     caught up a tick per pass, in turn with the others. The sessions stay the owners of their
     trials: ``play`` blocks the session's thread until its trial ends.
     """

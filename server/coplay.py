@@ -118,9 +118,9 @@ class ServerOptions:
     """The pid of the front that started this worker, if one did: the server a second one on
     the folder is told of."""
     clock: str = DEFAULTS.clock
-    """What ticks the live trials (``CLOCKS``): "trial", a clock per trial on its session's
-    thread, or "worker", one clock for every trial of the process
-    (``server.clock.WorkerClock``; measured no better: docs/operations.md)."""
+    """What ticks the live trials (``CLOCKS``): "worker", one clock for every trial of the
+    process, which steps them as one batch (``server.clock.WorkerClock``), or "trial", a
+    clock per trial on its session's thread (measured side by side: docs/operations.md)."""
 
     def __post_init__(self) -> None:  # checked as the command line checks them (ConfigError)
         ServeConfig(partner=self.partner, trials=self.trials, preset=self.preset,

@@ -79,9 +79,10 @@ class ServeConfig:
         10.0, "seconds a page that went away mid-trial (a reload, a network blip) has to come "
         "back before the trial is stopped", flag="--grace", metavar="SECONDS")
     clock: str = _option(
-        "trial", "what ticks the live trials: trial, a clock per trial on its own thread; "
-        "worker, one clock for every trial of a worker, which waits once a tick and ticks "
-        "them all (measured no better so far: docs/operations.md, Load)", choices=CLOCKS)
+        "worker", "what ticks the live trials: worker, one clock for every trial of a "
+        "worker, which waits once a tick and steps them all as one batch; trial, a clock per "
+        "trial on its own thread (the default until 2026-12-21; measured side by side: "
+        "docs/operations.md, Load)", choices=CLOCKS)
     unstarted_per_client: int = _option(
         4, "sessions not yet started that one client address may hold; raise it for a lab "
         "whose machines reach the server through one address", metavar="N")

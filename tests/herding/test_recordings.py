@@ -121,3 +121,39 @@ def test_every_kept_recording_verifies_under_other_dispatch(variant):
         if name.startswith("v19-"):  # portable agents and people: the very same commands
             for driver, diff in zip(r["drivers"], r["diff"], strict=True):
                 assert driver not in EXACT or diff == 0.0, (name, r)
+
+
+_DESCRIBE = """
+import json, sys
+from policies.netmath import describe_platform
+out = describe_platform()
+print(json.dumps({"torch_loaded": "torch" in sys.modules, "platform": out}))
+"""
+
+
+def test_the_platform_is_described_without_importing_torch_and_kept_for_the_next_process(
+        tmp_path):
+    """A server worker describes the platform for its recordings at start: torch's import
+    (seconds, holding the interpreter lock) is left to a fresh interpreter once, then read
+    from a kept file; the description is the one torch gives in-process."""
+    env = {**os.environ, "HERDING_CACHE": str(tmp_path)}
+
+    def child() -> dict:
+        done = subprocess.run([sys.executable, "-c", _DESCRIBE], capture_output=True, text=True,
+                              env=env, timeout=300)
+        assert done.returncode == 0, done.stderr[-2000:]
+        return json.loads(done.stdout.splitlines()[-1])
+
+    first = child()
+    assert not first["torch_loaded"]
+    from policies.netmath import _torch_platform_here
+
+    here = _torch_platform_here()
+    assert {k: first["platform"][k] for k in here} == here
+    kept = list(tmp_path.glob("torch-platform-*.json"))
+    assert len(kept) == 1 and json.loads(kept[0].read_text()) == here
+    kept[0].write_text(json.dumps({**here, "torch_cpu": "KEPT"}))  # the next one reads it
+    assert child()["platform"]["torch_cpu"] == "KEPT"
+    env["ATEN_CPU_CAPABILITY"] = "default"  # another dispatch: another file
+    assert child()["platform"]["aten_cpu_capability"] == "default"
+    assert len(list(tmp_path.glob("torch-platform-*.json"))) == 2

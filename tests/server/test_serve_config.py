@@ -23,7 +23,7 @@ from server.serve_config import CONFIG_ENV, DEFAULTS, TOKEN_ENV, ServeConfig
 
 OTHER = ServeConfig(host="0.0.0.0", port=9001, partner="dpmp", trials=5, preset="lab-2020",
                     protocols=(Path("a.toml"), Path("b.toml")), recordings=Path("rec"),
-                    countdown_s=1.5, max_trials=2, grace_s=4.0, clock="worker",
+                    countdown_s=1.5, max_trials=2, grace_s=4.0, clock="trial",
                     unstarted_per_client=9, token="tok", workers=3,
                     remote=("h1=http://10.0.0.2:8000",), trusted_proxies=("10.0.0.9",))
 """A config with every field away from its default."""
@@ -57,7 +57,7 @@ def test_the_options_parse_into_the_config_they_name():
         ["--host", "0.0.0.0", "--port", "9001", "--partner", "dpmp", "--trials", "5",
          "--preset", "lab-2020", "--protocol", "a.toml", "--protocol", "b.toml",
          "--recordings", "rec", "--countdown", "1.5", "--max-trials", "2", "--grace", "4",
-         "--clock", "worker", "--unstarted-per-client", "9", "--token", "tok", "--workers", "3",
+         "--clock", "trial", "--unstarted-per-client", "9", "--token", "tok", "--workers", "3",
          "--remote", "h1=http://10.0.0.2:8000", "--trusted-proxy", "10.0.0.9"])
     assert ServeConfig.from_args(args) == OTHER
     assert ServeConfig.from_args(_serve_parser().parse_args([])) == DEFAULTS
@@ -106,7 +106,7 @@ def test_server_options_take_every_value_of_the_config():
             options.countdown_s, options.max_trials, options.grace_s, options.token,
             options.unstarted_per_client, options.worker, options.front_pid,
             options.clock) == (Path("rec"), "dpmp", 5, "lab-2020", 1.5, 2, 4.0, "tok", 9, "w1",
-                               7, "worker")
+                               7, "trial")
     alone = ServerOptions(recordings=Path("rec"), check_partner=print, make_partner=print)
     assert (alone.partner, alone.trials, alone.countdown_s, alone.max_trials, alone.grace_s,
             alone.unstarted_per_client, alone.clock) == (
