@@ -118,17 +118,21 @@ class TrialRunner:
         return classify_outcome(self.state, self.config, abort_reason, world)
 
 
-def tick_together(runners: Sequence[TrialRunner]) -> list[tuple[WorldState, np.ndarray]]:
+def tick_together(
+    runners: Sequence[TrialRunner],
+) -> list[tuple[WorldState, np.ndarray] | Exception]:
     """One frame of every runner, as each one's ``tick``: returns each one's new state and
-    commands, the same bits as its own tick would give.
+    commands, the same bits as its own tick would give, or the exception its controllers or
+    its step raised (that runner's state unchanged; the others go on as if it were not
+    there).
 
     The runners of one task (equal configs) are stepped as one batch, and among their
     controllers of one herder slot, those of one kind (``herding.drivers.Batchable``, equal
     ``batch_key``) act as one batch: one controller takes the others' memory, acts for every
     world, and each gets its rows back once every runner has stepped. Every other controller
-    acts on its own runner's worlds, herder 0's before herder 1's, as ``tick`` has them. If
-    anything raises, no runner's state has changed and every batched controller holds its own
-    memory again (a controller that acted alone has acted).
+    acts on its own runner's worlds, herder 0's before herder 1's, as ``tick`` has them. A
+    kind whose batch raises gets its memory back and its controllers act one by one, so that
+    only the runner whose controller fails fails.
     """
     for r in runners:
         if r.done:
@@ -142,7 +146,8 @@ def tick_together(runners: Sequence[TrialRunner]) -> list[tuple[WorldState, np.n
                 break
         else:
             groups.append([i])
-    out: list[tuple[WorldState, np.ndarray]] = [(r.state, np.empty(0)) for r in runners]
+    out: list[tuple[WorldState, np.ndarray] | Exception] = [
+        RuntimeError("not stepped") for _ in runners]
     batched: list[_Batched] = []
     try:
         for g in groups:
@@ -150,29 +155,41 @@ def tick_together(runners: Sequence[TrialRunner]) -> list[tuple[WorldState, np.n
             states = [runners[i].state for i in g]
             sizes = [s.batch for s in states]
             batch = states[0] if len(states) == 1 else stack(states)
-            cmd = np.empty((batch.batch, 2, 2))
+            cmd = np.zeros((batch.batch, 2, 2))
+            failed: list[Exception | None] = [None] * len(g)
             for h in range(2):
                 _act_together([runners[i].controllers[h] for i in g], states, batch, config,
-                              h, cmd[:, h], batched)
-            new = step(batch, cmd, config)
-            for i, state, c in zip(g, split(new, sizes), np.split(cmd, np.cumsum(sizes)[:-1]),
-                                   strict=True):
-                out[i] = (state, c)
+                              h, cmd[:, h], batched, failed)
+            try:
+                new = step(batch, cmd, config)
+            except Exception:  # a row the world cannot step: each on its own
+                new = None
+            cuts = np.cumsum(sizes)[:-1]
+            parts = split(new, sizes) if new is not None else [None] * len(g)
+            for j, (i, state, c) in enumerate(zip(g, parts, np.split(cmd, cuts), strict=True)):
+                error = failed[j]
+                if error is None and state is None:
+                    try:
+                        state = step(states[j], c, config)
+                    except Exception as err:
+                        error = err
+                out[i] = error if error is not None else (cast(WorldState, state), c)
     except BaseException:
-        for b in batched:
+        for b in reversed(batched):
             b.kind[0].set_memory(b.own)
         raise
     for b in batched:
         b.give_back()
-    for r, (state, _) in zip(runners, out, strict=True):
-        r.state = state
+    for r, result in zip(runners, out, strict=True):
+        if not isinstance(result, Exception):
+            r.state = result[0]
     return out
 
 
-@dataclass
+@dataclass(eq=False)
 class _Batched:
     """Controllers of one kind that acted as one: ``kind[0]`` holds every world's memory
-    (``merged``, its own was ``own``) until ``give_back`` hands each its ``sizes`` rows."""
+    (its own was ``own``) until ``give_back`` hands each its ``sizes`` rows."""
 
     kind: list[Batchable]
     sizes: list[int]
@@ -188,32 +205,49 @@ class _Batched:
 
 
 def _act_together(controllers: list[Controller], states: list[WorldState], batch: WorldState,
-                  config: TaskConfig, herder: int, out: np.ndarray,
-                  batched: list[_Batched]) -> None:
+                  config: TaskConfig, herder: int, out: np.ndarray, batched: list[_Batched],
+                  failed: list[Exception | None]) -> None:
     """Commands (B, 2) of ``herder`` in ``out``: ``controllers[i]`` drives ``states[i]``,
-    the consecutive worlds of ``batch``; controllers of one kind act as one, each kind added
-    to ``batched`` (before it acts) to be given its memory back."""
+    the consecutive worlds of ``batch``. Controllers of one kind act as one, each kind added
+    to ``batched`` (before it acts) to be given its memory back; a runner whose controller
+    raises has its exception in ``failed[i]`` (and its controllers act no more)."""
     starts = np.concatenate([[0], np.cumsum([s.batch for s in states])])
+
+    def alone(i: int) -> None:
+        try:
+            out[starts[i]:starts[i + 1]] = controllers[i].act(states[i], config, herder)
+        except Exception as err:
+            failed[i] = err
+
     kinds: dict[object, list[int]] = {}
     for i, c in enumerate(controllers):
+        if failed[i] is not None:
+            continue
         batch_key = getattr(c, "batch_key", None)  # a Batchable (isinstance is slow)
         key = batch_key() if batch_key is not None else None
         if key is None:
-            out[starts[i]:starts[i + 1]] = c.act(states[i], config, herder)
+            alone(i)
         else:
             kinds.setdefault(key, []).append(i)
     for members in kinds.values():
         if len(members) == 1:
-            i = members[0]
-            out[starts[i]:starts[i + 1]] = controllers[i].act(states[i], config, herder)
+            alone(members[0])
             continue
         kind = [cast(Batchable, controllers[i]) for i in members]
         worlds = batch if len(members) == len(controllers) else stack(
             [states[i] for i in members])
         own = [k.memory() for k in kind]
         kind[0].set_memory(tuple(np.concatenate(arrays) for arrays in zip(*own, strict=True)))
-        batched.append(_Batched(kind, [states[i].batch for i in members], own[0]))
-        cmd = cast(Controller, kind[0]).act(worlds, config, herder)
+        taken = _Batched(kind, [states[i].batch for i in members], own[0])
+        batched.append(taken)
+        try:
+            cmd = cast(Controller, kind[0]).act(worlds, config, herder)
+        except Exception:  # which one failed is not known: each on its own memory, alone
+            batched.remove(taken)
+            kind[0].set_memory(own[0])
+            for i in members:
+                alone(i)
+            continue
         at = 0
         for i in members:
             n = states[i].batch

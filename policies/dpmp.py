@@ -221,8 +221,11 @@ class DPMP:
         """DPMPs of one class, parameters and arithmetic with the S&R selection compute every
         world alike (``herding.drivers.Batchable``); one with another selector, None (its
         selector's memory is not this one's: ``TargetSelection`` batches its own)."""
-        if self.select is not select_target:
-            return None
+        return self.dynamics_key() if self.select is select_target else None
+
+    def dynamics_key(self) -> tuple[object, ...]:
+        """What its dynamics depend on besides the per-world memory: the class, parameters,
+        arithmetic and cube."""
         if self._batch_key is None:  # astuple copies deeply: once
             self._batch_key = (type(self), astuple(self.params), self.arithmetic, self.cube)
         return self._batch_key

@@ -44,7 +44,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Hashable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -472,14 +471,18 @@ class HybridController:
             self._next = np.where(due, state.frame + self.model.frames_per_decision, self._next)
         return self.model.command(state, config, herder)
 
-    def batch_key(self) -> Hashable | None:
-        """Controllers of one network (its file's sha256), method, decision rule, delay and
-        portable arithmetic compute every world alike (``herding.drivers.Batchable``);
-        native arithmetic, None (torch's sums depend on the batch size)."""
+    def batch_key(self) -> tuple[object, ...] | None:
+        """Controllers of one network (its file's sha256), method, decision rule, delay,
+        mover (TS's DPMP) and portable arithmetic compute every world alike
+        (``herding.drivers.Batchable``); native arithmetic, None (torch's sums depend on the
+        batch size)."""
         if self.arithmetic != "portable" or self.model is None:
             return None
         weights = self.card.get("sha256") or id(self.policy)
-        return (HybridController, self.method, weights, self.decision, self.delay_s)
+        mover = self.model.mover.dynamics_key() if isinstance(self.model, TargetSelection) \
+            else None  # TS's DPMP may be another (``ts-fit``'s fitted one)
+        return (type(self), type(self.model), self.method, weights, self.decision, self.delay_s,
+                mover)
 
     def memory(self) -> tuple[np.ndarray, ...]:
         """Each world's next decision frame, then its decision model's memory."""

@@ -238,8 +238,8 @@ class WorkerClock:
     (inputs, decisions, the world's step; the trials whose tick is ``Steps`` stepped as one
     batch by ``herding.rollout.tick_together``, each the same bits as alone), then each one's
     later work (recording, scene, status), so no trial's tick waits for another's later
-    work. If the batch raises, its trials are stepped one by one, so only the trial that
-    fails ends. A trial that is behind is
+    work. A trial whose partner raises ends alone; the others go on with the bits they would
+    have had without it. A trial that is behind is
     caught up a tick per pass, in turn with the others. The sessions stay the owners of their
     trials: ``play`` blocks the session's thread until its trial ends.
     """
@@ -296,22 +296,9 @@ class WorkerClock:
     @staticmethod
     def _step(steps: list[tuple[_Playing, Steps, tuple[int, float, float]]],
               ) -> list[tuple[WorldState, np.ndarray] | Exception]:
-        """Every runner's step, as one batch; if the batch raises, each runner alone, so
-        that only the trial that fails ends (its exception in its place)."""
-        if not steps:
-            return []
-        try:
-            return list(tick_together([tick.runner for _, tick, _ in steps]))
-        except Exception:
-            log.exception("the batched tick of %d trials failed; each is ticked alone",
-                          len(steps))
-        out: list[tuple[WorldState, np.ndarray] | Exception] = []
-        for _, tick, _ in steps:
-            try:
-                out.append(tick.runner.tick())
-            except Exception as err:
-                out.append(err)
-        return out
+        """Every runner's step, as one batch: each one's new state and commands, or the
+        exception that ends its trial alone (``tick_together``)."""
+        return tick_together([tick.runner for _, tick, _ in steps]) if steps else []
 
     def _end(self, playing: _Playing, error: BaseException | None = None) -> None:
         playing.error = playing.error or error
@@ -321,6 +308,18 @@ class WorkerClock:
         playing.ended.set()
 
     def _loop(self) -> None:
+        try:
+            self._run()
+        except BaseException as err:  # every trial ends, rather than wait for a dead thread
+            log.exception("the worker clock stopped")
+            with self._lock:
+                self._thread = None
+                playing = list(self._playing)
+            for p in playing:
+                self._end(p, RuntimeError(f"the worker clock stopped: {err!r}"))
+            raise
+
+    def _run(self) -> None:
         while True:
             self._changed.clear()
             with self._lock:

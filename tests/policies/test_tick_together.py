@@ -3,6 +3,8 @@ every trial the same, bit for bit, as its own runner ticked alone."""
 
 from __future__ import annotations
 
+from dataclasses import fields
+
 import numpy as np
 import pytest
 
@@ -10,7 +12,9 @@ from herding.config import preset
 from herding.drivers import StillController
 from herding.inputs import KeyEvent, PointerEvent
 from herding.rollout import TrialRunner, tick_together
+from herding.world import WorldState
 from policies import registry
+from policies.dpmp import DPMP
 from policies.human import HumanController
 from policies.hybrid import HybridController
 
@@ -29,6 +33,7 @@ def _play(runners: list[TrialRunner], starts: list[int], frames: int, together: 
             continue
         if together:
             results = tick_together([runners[i] for i in live])
+            assert not any(isinstance(r, Exception) for r in results)
         else:
             results = [runners[i].tick() for i in live]
         for i, (_, cmd) in zip(live, results, strict=True):
@@ -37,8 +42,8 @@ def _play(runners: list[TrialRunner], starts: list[int], frames: int, together: 
 
 
 def _same(a: TrialRunner, b: TrialRunner) -> bool:
-    return all(np.array_equal(getattr(a.state, f), getattr(b.state, f))
-               for f in ("herder_pos", "herder_vel", "target_pos", "target_vel", "frame"))
+    return all(np.array_equal(getattr(a.state, f.name), getattr(b.state, f.name))
+               for f in fields(WorldState))
 
 
 @pytest.mark.parametrize("agent", ["ts", "ad", "e2e", "dpmp", "ts-sampled", "ad-sampled"])
@@ -91,38 +96,78 @@ def test_people_other_agents_and_other_tasks_in_one_batch_are_their_trials_alone
 
 
 class _Fails(StillController):
+    """Stands still; raises from its ``at``-th command on."""
+
     name = "fails"
 
-    def __init__(self) -> None:
-        self.calls = 0
+    def __init__(self, at: int = 5) -> None:
+        self.at, self.calls = at, 0
 
     def act(self, state, config, herder):
         self.calls += 1
-        if self.calls == 5:
+        if self.calls >= self.at:
             raise ValueError("a partner failed")
         return super().act(state, config, herder)
 
 
-def test_a_batch_that_raises_changes_no_trial_and_gives_every_memory_back():
+class _FailsOnSeed(DPMP):
+    """A DPMP of its own kind that raises whenever it drives the world of seed 13: its batch
+    raises, and only alone can it be told which trial it is."""
+
+    def act(self, state, config, herder):
+        if 13 in state.seed[state.frame >= 5]:
+            raise ValueError("the oscillator failed")
+        return super().act(state, config, herder)
+
+
+@pytest.mark.parametrize("case", ["alone", "singleton", "batched kind"])
+def test_a_failing_partner_fails_its_own_trial_and_the_others_keep_their_bits(case):
+    """A controller that raises fails its runner only, wherever it acts: alone, after a
+    singleton DPMP of another trial has acted, or inside a batch of its own kind (which then
+    acts one by one)."""
     def trials() -> list[TrialRunner]:
-        return [TrialRunner(CONFIG, [registry.make("ts"), partner], seeds=[s])
-                for s, partner in ((7, registry.make("dpmp")), (8, registry.make("dpmp")),
-                                   (9, _Fails()))]
+        if case == "batched kind":
+            return [TrialRunner(CONFIG, [registry.make("ts"), _FailsOnSeed()], seeds=[s])
+                    for s in (11, 12, 13, 14)]
+        partner = _Fails(at=6)
+        first = registry.make("dpmp") if case == "singleton" else registry.make("ts")
+        return [TrialRunner(CONFIG, [first, StillController()], seeds=[11]),
+                TrialRunner(CONFIG, [registry.make("ts"), registry.make("dpmp")], seeds=[12]),
+                TrialRunner(CONFIG, [StillController(), partner], seeds=[13]),
+                TrialRunner(CONFIG, [registry.make("ts"), registry.make("dpmp")], seeds=[14])]
 
     alone, together = trials(), trials()
-    for _ in range(4):
-        for r in alone:
-            r.tick()
-        tick_together(together)
-    before = [r.state for r in together]
-    with pytest.raises(ValueError, match="a partner failed"):
-        tick_together(together)
-    assert all(r.state is s for r, s in zip(together, before, strict=True))
-    for _ in range(30):  # each alone from here: the same as if the batch had never been
-        for a, b in zip(alone[:2], together[:2], strict=True):
-            a.tick()
-            b.tick()
-    for a, b in zip(alone[:2], together[:2], strict=True):
+    failed_at = None
+    for f in range(40):
+        for i, r in enumerate(alone):
+            if i != 2 or f < 5:
+                r.tick()
+        live = [r for i, r in enumerate(together) if i != 2 or failed_at is None]
+        results = tick_together(live)
+        for r, result in zip(live, results, strict=True):
+            if isinstance(result, Exception):
+                assert r is together[2] and "failed" in str(result)
+                failed_at = f
+    assert failed_at == 5 and int(together[2].state.frame[0]) == 5  # its state unchanged
+    for i in (0, 1, 3):
+        assert _same(alone[i], together[i]), i
+
+
+def test_one_network_with_other_movers_is_not_one_kind_and_each_keeps_its_own():
+    """``ts-fit`` is the shipped TS network with the fitted DPMP as its mover: not batched with
+    ``ts``; a batch of ts, ts-fit, human-fit, dpmp and dpmp-coc is each trial alone."""
+    names = ["ts", "ts-fit", "human-fit", "dpmp", "dpmp-coc", "ts", "ts-fit", "dpmp"]
+
+    def trials() -> list[TrialRunner]:
+        return [TrialRunner(CONFIG, [registry.make("dpmp"), registry.make(n)], seeds=[50 + i])
+                for i, n in enumerate(names)]
+
+    alone, together = trials(), trials()
+    keys = {n: r.controllers[1].batch_key() for n, r in zip(names, together, strict=True)}
+    assert keys["ts"] != keys["ts-fit"] and None not in (keys["ts"], keys["ts-fit"])
+    _play(alone, [0, 2, 2, 5, 0, 9, 1, 3], 200, together=False)
+    _play(together, [0, 2, 2, 5, 0, 9, 1, 3], 200, together=True)
+    for a, b in zip(alone, together, strict=True):
         assert _same(a, b)
 
 
