@@ -6,9 +6,10 @@ the part of it that a resume needs into a folder that can be committed, and back
 
 - every file outside ``checkpoints/`` and ``tb/`` folders (final models and their cards,
   ``plan.json``, ``setup.json``, Optuna's ``study.journal``, tables);
-- in each ``checkpoints/`` folder, only the newest checkpoint (its zip, card and statistics:
-  every file whose name starts with ``METHOD_N_steps`` for the largest N), which is what a
-  resume starts from;
+- in each ``checkpoints/`` folder of a run that has not finished (no final ``METHOD.zip``
+  with its card beside the folder), only the newest checkpoint (its zip, card and
+  statistics: every file whose name starts with ``METHOD_N_steps`` for the largest N), which
+  is what a resume starts from; a finished run's checkpoints are left behind;
 - no TensorBoard logs (``tb/``) and no lock files (``.lock``).
 
 A run that had finished keeps its final model and card, so it is not trained again; a run
@@ -58,9 +59,11 @@ def kept_files(src: Path) -> list[Path]:
         if d.name == "checkpoints":
             out.extend(f.relative_to(src) for f in newest_checkpoint_files(d))
             return
+        finished = any(f.suffix == ".zip" and f.with_name(f.stem + ".card.json").is_file()
+                       for f in d.iterdir())
         for f in sorted(d.iterdir()):
             if f.is_dir():
-                if f.name not in _SKIP_DIRS:
+                if f.name not in _SKIP_DIRS and not (finished and f.name == "checkpoints"):
                     walk(f)
             elif f.name not in _SKIP_FILES:
                 out.append(f.relative_to(src))

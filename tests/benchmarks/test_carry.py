@@ -20,6 +20,7 @@ def test_a_carry_keeps_finals_and_the_newest_checkpoint_of_each_run_only(tmp_pat
     _touch(src / "ts_seed0" / "ts.zip", "final")  # a finished run
     _touch(src / "ts_seed0" / "ts.card.json")
     _touch(src / "ts_seed0" / "tb" / "ts_1" / "events.out")
+    _touch(src / "ts_seed0" / "checkpoints" / "ts_100_steps.zip")  # finished: left behind
     ck = src / "e2e_seed1" / "checkpoints"  # an unfinished run: three checkpoints
     for n in (1000, 20000, 3000):
         for name in (f"e2e_{n}_steps.zip", f"e2e_{n}_steps.card.json",
