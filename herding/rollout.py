@@ -157,16 +157,17 @@ def tick_together(
             batch = states[0] if len(states) == 1 else stack(states)
             cmd = np.zeros((batch.batch, 2, 2))
             failed: list[Exception | None] = [None] * len(g)
+            starts = np.concatenate([[0], np.cumsum(sizes)])
             for h in range(2):
-                _act_together([runners[i].controllers[h] for i in g], states, batch, config,
-                              h, cmd[:, h], batched, failed)
+                _act_together([runners[i].controllers[h] for i in g], states, starts, batch,
+                              config, h, cmd[:, h], batched, failed)
             try:
                 new = step(batch, cmd, config)
             except Exception:  # a row the world cannot step: each on its own
                 new = None
-            cuts = np.cumsum(sizes)[:-1]
             parts = split(new, sizes) if new is not None else [None] * len(g)
-            for j, (i, state, c) in enumerate(zip(g, parts, np.split(cmd, cuts), strict=True)):
+            for j, (i, state, c) in enumerate(zip(g, parts, np.split(cmd, starts[1:-1]),
+                                                  strict=True)):
                 error = failed[j]
                 if error is None and state is None:
                     try:
@@ -204,14 +205,13 @@ class _Batched:
             at += n
 
 
-def _act_together(controllers: list[Controller], states: list[WorldState], batch: WorldState,
-                  config: TaskConfig, herder: int, out: np.ndarray, batched: list[_Batched],
-                  failed: list[Exception | None]) -> None:
+def _act_together(controllers: list[Controller], states: list[WorldState], starts: np.ndarray,
+                  batch: WorldState, config: TaskConfig, herder: int, out: np.ndarray,
+                  batched: list[_Batched], failed: list[Exception | None]) -> None:
     """Commands (B, 2) of ``herder`` in ``out``: ``controllers[i]`` drives ``states[i]``,
-    the consecutive worlds of ``batch``. Controllers of one kind act as one, each kind added
-    to ``batched`` (before it acts) to be given its memory back; a runner whose controller
-    raises has its exception in ``failed[i]`` (and its controllers act no more)."""
-    starts = np.concatenate([[0], np.cumsum([s.batch for s in states])])
+    worlds ``starts[i]`` to ``starts[i + 1]`` of ``batch``. Controllers of one kind act as
+    one, each kind added to ``batched`` (before it acts) to be given its memory back; a runner
+    whose controller raises has its exception in ``failed[i]`` (and its controllers act no more)."""
 
     def alone(i: int) -> None:
         try:
