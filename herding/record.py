@@ -430,6 +430,8 @@ class RecordingWriter:
         self._rtts: list[dict[str, Any]] = []
         self._last_t = -math.inf
         self._open = True
+        self._pending: list[bytes] = []
+        """Lines written since the last flush, not yet handed to the stream."""
         self._raw = open(self.partial_path, "xb")  # closed by close() or __exit__
         self._stream: Any = self._raw
         if self.path.name.endswith(".gz"):
@@ -441,8 +443,14 @@ class RecordingWriter:
         self._write_raw(line.encode("utf-8"), flush)
 
     def _write_raw(self, line: bytes, flush: bool = True) -> None:
-        self._stream.write(line + b"\n")
+        """Queue ``line``; at a flush, write every queued line to the stream in one call
+        and flush it (one compression call per flush, not per line: the lines between two
+        flushes were never on disk before it either)."""
+        self._pending.append(line)
         if flush:
+            self._pending.append(b"")
+            self._stream.write(b"\n".join(self._pending))
+            self._pending.clear()
             self._stream.flush()
 
     def append(
@@ -530,6 +538,10 @@ class RecordingWriter:
     def _release(self) -> None:
         """Finish the stream, flush and fsync it and close the partial file."""
         self._open = False
+        if self._pending:
+            self._pending.append(b"")
+            lines, self._pending = b"\n".join(self._pending), []
+            self._stream.write(lines)
         if self._stream is not self._raw:
             self._stream.close()
         self._raw.flush()

@@ -31,6 +31,7 @@ import numpy as np
 
 from herding.rollout import TrialRunner, tick_together
 from herding.world import WorldState
+from server.loopcalls import held
 
 __all__ = ["CLOCKS", "MAX_BEHIND_S", "SPIN_S", "Steps", "Tick", "TickStats", "TrialClock",
            "WorkerClock", "sleep_until"]
@@ -361,6 +362,12 @@ class WorkerClock:
             except Exception as err:  # the trial ends here; its session says why
                 self._end(p, err)
         self.batched += len(steps) > 1
+        with held():  # what the pass sends the pages goes out with one wake-up of the loop
+            self._finish(ticked, steps)
+
+    def _finish(self, ticked: list[tuple[_Playing, Callable[[], None] | None]],
+                steps: list[tuple[_Playing, Steps, tuple[int, float, float]]]) -> None:
+        """A pass after its ticks began: the batch's step, then every trial's later work."""
         for (p, tick, times), result in zip(steps, self._step(steps), strict=True):
             try:
                 if isinstance(result, BaseException):

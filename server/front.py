@@ -525,21 +525,21 @@ class Front:
                       writer: asyncio.StreamWriter) -> None:
         """Send the request to ``worker``, then copy its answer back until it closes; with
         ``reader`` (a websocket), the client's bytes to the worker meanwhile."""
+        loop = asyncio.get_running_loop()
         try:
-            up_r, up_w = await asyncio.wait_for(
-                asyncio.open_connection(worker.host, worker.port), WORKER_TIMEOUT_S)
+            _, upstream = await asyncio.wait_for(loop.create_connection(
+                lambda: _WorkerSide(writer), worker.host, worker.port), WORKER_TIMEOUT_S)
         except (OSError, TimeoutError):
             log.warning("worker %s cannot be reached", worker.name)
             raise BadRequest(503, f"worker {worker.name} cannot be reached") from None
-        up_w.write(head + body)
-        to_worker = None if reader is None else asyncio.ensure_future(
-            _copy(reader, up_w, half_close=True))
+        upstream.write(head + body)
+        to_worker = None if reader is None else asyncio.ensure_future(_feed(reader, upstream))
         try:
-            await _copy(up_r, writer, half_close=False)
+            await upstream.done
         finally:
             if to_worker is not None:
                 to_worker.cancel()
-            up_w.close()
+            upstream.close()
 
     async def _reply(self, writer: asyncio.StreamWriter, status: int, text: str) -> None:
         """Answer with a plain page (and close): the front's own refusals."""
@@ -553,14 +553,89 @@ class Front:
             await writer.drain()
 
 
-async def _copy(src: asyncio.StreamReader, dst: asyncio.StreamWriter, half_close: bool) -> None:
-    """Copy ``src`` to ``dst`` until ``src`` ends; then half-close ``dst`` if asked."""
+class _WorkerSide(asyncio.Protocol):
+    """The front's connection to a worker for one request: what the worker sends is written
+    straight to the client's transport as it comes (no stream between them: a live trial's
+    hundred or so messages a second each cost the front one write), its reading paused
+    while the client's write buffer is over its high-water mark; ``write`` sends the worker
+    the client's bytes. ``done`` is set once the worker's side has closed."""
+
+    def __init__(self, client: asyncio.StreamWriter) -> None:
+        self._client = client
+        self._transport: asyncio.Transport | None = None
+        self._writable = asyncio.Event()
+        self._writable.set()
+        self._resuming: asyncio.Future[None] | None = None
+        self.done: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        assert isinstance(transport, asyncio.Transport)
+        self._transport = transport
+
+    def data_received(self, data: bytes) -> None:
+        assert self._transport is not None
+        client = self._client.transport
+        if client.is_closing():  # the client has gone: nothing more to copy
+            self._transport.close()
+            return
+        client.write(data)
+        if (self._resuming is None
+                and client.get_write_buffer_size() > client.get_write_buffer_limits()[1]):
+            self._transport.pause_reading()  # a slow client: wait for it
+            self._resuming = asyncio.ensure_future(self._resume())
+
+    async def _resume(self) -> None:
+        assert self._transport is not None
+        try:
+            await self._client.drain()
+        except (ConnectionError, OSError, RuntimeError):  # the client has gone
+            self._transport.close()
+            return
+        finally:
+            self._resuming = None
+        self._transport.resume_reading()
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self._writable.set()
+        if self._resuming is not None:
+            self._resuming.cancel()
+        if not self.done.done():
+            self.done.set_result(None)
+
+    def pause_writing(self) -> None:
+        self._writable.clear()
+
+    def resume_writing(self) -> None:
+        self._writable.set()
+
+    def write(self, data: bytes) -> None:
+        """Send the worker ``data`` (``writable`` says when it has room for more)."""
+        assert self._transport is not None
+        if not self._transport.is_closing():
+            self._transport.write(data)
+
+    async def writable(self) -> None:
+        """Wait until the worker's write buffer is under its high-water mark (or closed)."""
+        await self._writable.wait()
+
+    def write_eof(self) -> None:
+        """Half-close: the client sends nothing more."""
+        assert self._transport is not None
+        if not self._transport.is_closing() and self._transport.can_write_eof():
+            self._transport.write_eof()
+
+    def close(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+
+
+async def _feed(src: asyncio.StreamReader, worker: _WorkerSide) -> None:
+    """Send the worker what ``src`` (the client) sends, until it ends; then half-close."""
     with contextlib.suppress(ConnectionError, OSError):
         while data := await src.read(1 << 16):
-            dst.write(data)
-            await dst.drain()
-        if half_close and dst.can_write_eof():
-            dst.write_eof()
+            worker.write(data)
+            await worker.writable()
+        worker.write_eof()
 
 
 async def _read_all(src: asyncio.StreamReader) -> bytes:

@@ -40,6 +40,7 @@ import websockets
 from fastapi import APIRouter, Depends, WebSocket, WebSocketException
 
 from server.auth import key_ok, live, token_ok
+from server.loopcalls import loop_calls
 from server.ratelimit import TokenBucket
 from server.stage import REPLACED, VISER_RATE, Stage, page_tab
 from server.viser_wire import ADDS, node_changes
@@ -205,12 +206,12 @@ class TabLine:
     the tab before its drawing or after a reset; a frame that comes first waits for its node.
     A frame not yet sent when a newer one comes is replaced by it: a slow tab skips frames
     rather than fall behind. Frames come from the
-    trials' threads; one wake-up of the event loop takes each tab all that came meanwhile."""
+    trials' threads; one wake-up of the event loop takes each tab all that came meanwhile
+    (``server.loopcalls``: one wake-up for every tab of a worker clock's pass)."""
 
     def __init__(self, ws: WebSocket, session: Stage, loop: asyncio.AbstractEventLoop) -> None:
         self._ws = ws
         self._session = session
-        self._loop = loop
         self._nodes: set[str] = set()
         """The nodes the tab has that frames move (added, not removed since)."""
         self._newest: tuple[str, bytes] | None = None
@@ -222,6 +223,7 @@ class TabLine:
         """Whether a message of viser's could not be read (logged once)."""
         self._wake = asyncio.Event()
         self._sending = asyncio.Lock()
+        self._calls = loop_calls(loop)
 
     def send(self, node: str, data: bytes) -> None:
         """A frame for the tab: the node it moves and its websocket message (any thread)."""
@@ -233,7 +235,7 @@ class TabLine:
                 return
             self._waking = True
         try:
-            self._loop.call_soon_threadsafe(self._wake.set)
+            self._calls.post(self._wake.set)
         except RuntimeError:  # the event loop has closed: the tab is gone
             self.close()
 

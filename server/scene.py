@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -249,15 +250,23 @@ class FieldView:
         if hidden:
             radii[:len(marked)] = 0.0
             radii[[len(marked) + i for i in marked]] = 0.0
-        self._colours = np.array(
+        colours = np.array(
             [_instance("ring")] * len(marked)
             + [_instance("you" if i in marked else "partner") for i in range(2)]
             + [_instance("target")] * config.n_targets, dtype=np.uint8)
-        self._target_colours = np.stack([_instance("target"), _instance("target_inside")])
-        """A target's colour outside the region (row 0) and inside it (row 1)."""
+        self._fixed_colours = colours[:len(marked) + 2].tobytes()
+        """The colours of the rings and herders (uint8 RGB each), the start of every frame's."""
+        self._target_colours = (_instance("target").tobytes(),
+                                _instance("target_inside").tobytes())
+        """A target's colour outside the region and inside it (uint8 RGB)."""
+        self._heights = [_DISC_Z / 2] * len(marked) + [_DISC_Z] * (2 + config.n_targets)
+        """Each disc's height, m: the rings lie under their herders."""
+        self._pack_positions = struct.Struct(f"<{3 * n}f").pack
         herders, targets = ((world.herder_pos[0], world.target_pos[0]) if world is not None
                             else (np.zeros((2, 2)), np.zeros((config.n_targets, 2))))
-        start = self._discs(herders, targets, targets_inside(targets, config))
+        positions, shown = self._discs(herders, targets, targets_inside(targets, config))
+        start = {"batched_positions": np.frombuffer(positions, np.float32).reshape(n, 3).copy(),
+                 "batched_colors": np.frombuffer(shown, np.uint8).reshape(n, 3).copy()}
         self.name = f"/discs-{next(_DRAWS)}"
         """The discs' node: a name of its own for each drawing, so that a frame for an
         earlier drawing's discs is never taken for this one's (``server.relay``)."""
@@ -285,20 +294,23 @@ class FieldView:
         return view
 
     def _discs(self, herder_pos: np.ndarray, target_pos: np.ndarray,
-               inside: np.ndarray) -> dict[str, np.ndarray]:
-        """The discs' positions (float32, m) and colours (uint8) for herder_pos (2, 2) and
-        target_pos (T, 2), m, with the targets ``inside`` (T,) bool coloured as inside."""
-        xy = np.concatenate([herder_pos[self.marked], herder_pos, target_pos], 0)
-        z = np.full((xy.shape[0], 1), _DISC_Z)
-        z[:len(self.marked)] = _DISC_Z / 2  # the rings lie under their herders
-        colours = self._colours.copy()
-        colours[len(self.marked) + 2:] = self._target_colours[np.asarray(inside, np.intp)]
-        return {"batched_positions": np.concatenate([xy, z], -1).astype(np.float32),
-                "batched_colors": colours}
+               inside: np.ndarray) -> tuple[bytes, bytes]:
+        """The discs' positions (x, y, z of each, float32, m) and colours (RGB of each, uint8)
+        for herder_pos (2, 2) and target_pos (T, 2), m, with the targets ``inside`` (T,) bool
+        coloured as inside: the two arrays' bytes, in the order of the node's instances
+        (rings, herders, targets). Python floats and ``struct``, not numpy: on arrays of a few
+        values each numpy call costs more than the work."""
+        herders = herder_pos.tolist()
+        xy = [herders[i] for i in self.marked] + herders + target_pos.tolist()
+        positions = self._pack_positions(
+            *[v for (x, y), z in zip(xy, self._heights, strict=True) for v in (x, y, z)])
+        colours = self._fixed_colours + b"".join(
+            [self._target_colours[i] for i in np.asarray(inside, bool).tolist()])
+        return positions, colours
 
     def frame(self, herder_pos: np.ndarray, target_pos: np.ndarray,
               inside: np.ndarray) -> bytes:
         """The websocket message, in viser's own form (``server.viser_wire``), that moves the
         discs to herder_pos (2, 2) and target_pos (T, 2), m, coloured by ``inside`` (T,)
         bool: a live trial's frame, sent to the tab by the relay."""
-        return self._updates.encode(self._discs(herder_pos, target_pos, inside))
+        return self._updates.encode_buffers(self._discs(herder_pos, target_pos, inside))

@@ -38,6 +38,7 @@ from pydantic import ValidationError
 from herding.inputs import page_schema
 from server.auth import experimenter, seated
 from server.coplay import CoPlay, coplay
+from server.loopcalls import loop_calls
 from server.messages import INPUT_MESSAGES, parse_client_message
 from server.ratelimit import RATE_LIMIT
 from server.scene import colour_words
@@ -95,7 +96,7 @@ class _Outbox:
 
     def __init__(self, ws: WebSocket) -> None:
         self.ws = ws
-        self.loop = asyncio.get_running_loop()
+        self.calls = loop_calls(asyncio.get_running_loop())
         self.queue: asyncio.Queue[dict[str, Any]] = asyncio.Queue(maxsize=256)
         self.closing: int | None = None
         """The close code once ``end`` was called."""
@@ -110,12 +111,13 @@ class _Outbox:
         self.queue.put_nowait(msg)
 
     def send(self, msg: dict[str, Any]) -> None:
-        """Queue a message from any thread."""
-        self.loop.call_soon_threadsafe(self.put, msg)
+        """Queue a message from any thread (``server.loopcalls``: a worker clock's pass wakes
+        the event loop once for all its pages)."""
+        self.calls.post(self.put, msg)
 
     def end(self, code: int, message: str) -> None:
         """Tell the page why, then close its socket with ``code`` (from any thread)."""
-        self.loop.call_soon_threadsafe(self._end, code, message)
+        self.calls.post(self._end, code, message)
 
     def _end(self, code: int, message: str) -> None:
         if self.closing is None:

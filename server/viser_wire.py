@@ -11,22 +11,24 @@ without viser's per-message bookkeeping, its event loop and a second websocket h
 that path was a third of a worker's time); ``node_changes`` reads, from a window viser sent,
 which nodes it adds and removes, so that the relay never sends a tab an update for a node the
 tab does not have (``server.relay``). ``pyproject.toml`` pins viser to 1.1.x for this format.
+A frame's document goes as a stored zstd frame (``stored_zstd``: a raw block, which every zstd
+decoder reads, viser's wasm one in the tab included), written in advance but for its
+timestamp: a frame costs about 4 µs to write instead of 22 µs with zstd and numpy.
 """
 
 from __future__ import annotations
 
-import threading
+import struct
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import msgspec.msgpack
 import numpy as np
 import zstandard
 from viser import _messages as viser_messages
-from viser.infra._infra import _append_aligned_buffers
 
-__all__ = ["ADDS", "REMOVES", "NodeUpdates", "node_changes", "read_window"]
+__all__ = ["ADDS", "REMOVES", "NodeUpdates", "node_changes", "read_window", "stored_zstd"]
 
 ADDS = viser_messages.BatchedMeshesMessage.__name__
 """The message that adds the node a frame moves (``server.scene.FieldView``'s discs)."""
@@ -36,10 +38,32 @@ _HEAD = 16
 """Bytes before the compressed document: its size and its compressed size."""
 
 
+def stored_zstd(data: bytes) -> bytes:
+    """A zstd frame (RFC 8878) that holds ``data`` uncompressed, in one raw block: what any
+    zstd decoder reads as ``data``, written in no time. A frame's document is a few hundred
+    bytes that zstd shrinks by a third while it costs more than the rest of the frame."""
+    if len(data) > _RAW_BLOCK_MAX:
+        raise ValueError(f"{len(data)} bytes: a raw block holds at most {_RAW_BLOCK_MAX}")
+    # magic; descriptor: a 4-byte content size, single segment (the window is the content);
+    # the content size; the block header: last block, raw, its size
+    return (_ZSTD_MAGIC + b"\xa0" + len(data).to_bytes(4, "little")
+            + ((len(data) << 3) | 1).to_bytes(3, "little") + data)
+
+
+_ZSTD_MAGIC = (0xFD2FB528).to_bytes(4, "little")
+_RAW_BLOCK_MAX = 128 << 10
+"""The largest block of a zstd frame, bytes."""
+_STAMP = 1.2345678901234567e300
+"""A timestamp no clock gives: where the time goes in a document written in advance."""
+_PACK_TIME = struct.Struct(">d").pack
+"""A timestamp as msgpack writes a float64 after its 0xcb tag."""
+
+
 class NodeUpdates:
     """Writes the updates of one scene node's properties, the same properties (names, dtypes
-    and shapes) each time, as websocket messages of viser's: built once with viser's own
-    message class and serialiser, then only the arrays and the time change."""
+    and shapes) each time, as websocket messages of viser's: the document built once with
+    viser's own message class and serialiser, then only the arrays and the time change (the
+    document is sent as a stored zstd frame, ``stored_zstd``)."""
 
     def __init__(self, name: str, owner: str, example: dict[str, np.ndarray]) -> None:
         """name: the node; owner: the scope it belongs to (a tab's own scene's is its viser
@@ -47,11 +71,25 @@ class NodeUpdates:
         properties, with arrays of the dtypes and shapes every update will have."""
         buffers: list[memoryview] = []
         message = viser_messages.SceneNodeUpdateMessage(name, dict(example), owner)
-        self._document = message.as_serializable_dict(buffers)
+        document = message.as_serializable_dict(buffers)
         self._dtypes = {key: value.dtype for key, value in example.items()}
         self._shapes = {key: value.shape for key, value in example.items()}
-        self._zstd = zstandard.ZstdCompressor(level=1)  # viser's level
-        self._lock = threading.Lock()  # a compressor is not to be shared between threads
+        self._sizes = tuple(value.nbytes for value in example.values())
+        inner = msgspec.msgpack.encode({"messages": (document,), "timestampSec": _STAMP,
+                                        "binaryBufferLengths": self._sizes})
+        at = inner.index(b"\xcb" + _PACK_TIME(_STAMP)) + 1
+        stored = stored_zstd(inner)
+        self._before = (len(inner).to_bytes(8, "little") + len(stored).to_bytes(8, "little")
+                        + stored[:len(stored) - len(inner) + at])
+        """Everything up to the document's timestamp."""
+        self._after = inner[at + 8:]
+        """The document after its timestamp."""
+        self._pads: list[bytes] = []
+        """The padding before each array (each starts on an 8-byte boundary)."""
+        offset = _HEAD + len(stored)
+        for size in self._sizes:
+            self._pads.append(bytes(-offset % 8))
+            offset += -offset % 8 + size
 
     def encode(self, updates: dict[str, np.ndarray]) -> bytes:
         """One websocket message that sets ``updates`` (the example's properties, with its
@@ -62,17 +100,17 @@ class NodeUpdates:
         for key, array in zip(self._shapes, arrays, strict=True):
             if array.shape != self._shapes[key]:
                 raise ValueError(f"{key} of shape {array.shape}, not {self._shapes[key]}")
-        buffers = [a.data for a in arrays]
-        inner = msgspec.msgpack.encode({
-            "messages": (self._document,),
-            "timestampSec": time.perf_counter(),
-            "binaryBufferLengths": tuple(b.nbytes for b in buffers),
-        })
-        with self._lock:
-            compressed = self._zstd.compress(inner)
-        parts: list[bytes | memoryview] = [len(inner).to_bytes(8, "little"),
-                                           len(compressed).to_bytes(8, "little"), compressed]
-        _append_aligned_buffers(parts, buffers, _HEAD + len(compressed))
+        return self.encode_buffers([a.tobytes() for a in arrays])
+
+    def encode_buffers(self, buffers: Sequence[bytes]) -> bytes:
+        """``encode`` of the properties given as their arrays' bytes (C order, the example's
+        dtypes), in the example's order; ValueError for a size that is not the example's."""
+        if tuple(len(b) for b in buffers) != self._sizes:
+            raise ValueError(f"buffers of {[len(b) for b in buffers]} bytes, not "
+                             f"{list(self._sizes)}")
+        parts = [self._before, _PACK_TIME(time.perf_counter()), self._after]
+        for pad, buffer in zip(self._pads, buffers, strict=True):
+            parts += (pad, buffer)
         return b"".join(parts)
 
 

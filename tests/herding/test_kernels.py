@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import os
 import subprocess
@@ -11,12 +12,13 @@ import sys
 import numpy as np
 import pytest
 
-from herding import jit
+from herding import jit, portable
 from herding.config import preset
 from herding.dynamics import step
 from herding.rollout import run
 from herding.world import reset
 from policies.dpmp import DPMP
+from policies.netmath import PortableMLP
 from policies.registry import make
 from tests.helpers import ROOT
 
@@ -144,7 +146,7 @@ import json, sys
 import numpy as np
 import herding, herding.dynamics, policies.dpmp
 imported_early = "numba" in sys.modules
-from herding import jit
+from herding import jit, portable
 from herding.config import preset
 from herding.rollout import run
 from policies.registry import make
@@ -182,7 +184,7 @@ _WARM = """
 import json, sys
 import numpy as np
 import policies.dpmp
-from herding import jit
+from herding import jit, portable
 from herding.config import preset
 from herding.rollout import run
 from policies.registry import make
@@ -201,6 +203,38 @@ after = compiled()
 print(json.dumps({"warm": sorted(k for k, n in warm.items() if n),
                   "compiled_in_a_trial": sorted(k for k in after if after[k] != warm[k])}))
 """
+
+
+@needs_numba
+def test_portable_tanh_is_the_numpy_reference_bit_for_bit():
+    """The compiled loop of ``tanh_scalar`` against ``tanh_array``, edge values included
+    (signed zeros, the ±20 cut, subnormals, infinities, nan)."""
+    rng = np.random.default_rng(7)
+    x = np.concatenate([rng.normal(0, 3, 20_000), rng.normal(0, 40, 2_000 - 13),
+                        [0.0, -0.0, 20.0, -20.0, np.nextafter(20.0, 0.0), 1e-300, -5e-324,
+                         np.inf, -np.inf, np.nan, 40.0, 1e-9, 709.5]]).reshape(-1, 8)
+    numpy_out, numba_out = _both(lambda: portable.tanh(x))
+    assert numpy_out.shape == numba_out.shape == x.shape
+    assert numpy_out.tobytes() == numba_out.tobytes()
+
+
+@needs_numba
+@pytest.mark.parametrize("sizes", [(24, 128, 128, 4), (13, 7, 3), (1, 1), (5, 9, 2, 6)])
+@pytest.mark.parametrize("rows", [1, 3, 17])
+def test_the_portable_network_is_the_numpy_reference_bit_for_bit(sizes, rows):
+    """``PortableMLP`` compiled, layer by layer, against its numpy reference: odd and even
+    widths (the pairwise tree's carries), batches, and inputs with nan, ±inf and −0.0."""
+    rng = np.random.default_rng(sum(sizes) + rows)
+    layers = [(rng.normal(0, 1, (j, k)).astype(np.float32), rng.normal(0, 1, j),
+               "tanh" if n + 2 < len(sizes) else "identity")
+              for n, (k, j) in enumerate(itertools.pairwise(sizes))]
+    net = PortableMLP(layers)
+    x = rng.normal(0, 5, (rows, sizes[0]))
+    x.flat[::7] = -0.0
+    if x.size > 3:
+        x.flat[1], x.flat[2], x.flat[3] = np.nan, np.inf, -np.inf
+    numpy_out, numba_out = _both(lambda: net(x))
+    assert numpy_out.tobytes() == numba_out.tobytes()
 
 
 @needs_numba

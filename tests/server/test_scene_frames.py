@@ -21,7 +21,14 @@ from herding.config import preset
 from herding.world import reset
 from server.relay import VISER_SUBPROTOCOL, TabLine
 from server.scene import FieldView
-from server.viser_wire import ADDS, REMOVES, NodeUpdates, node_changes, read_window
+from server.viser_wire import (
+    ADDS,
+    REMOVES,
+    NodeUpdates,
+    node_changes,
+    read_window,
+    stored_zstd,
+)
 from tests.serverkit import wait_until
 
 CAMERA = msgspec.msgpack.encode({
@@ -207,3 +214,31 @@ def test_a_frame_moves_every_disc_and_colours_the_targets_inside_the_region():
     assert (targets[~inside] == targets[~inside][0]).all()
     assert not (targets[inside][0] == targets[~inside][0]).all()
     assert (positions[0, 2] < positions[1:, 2]).all()  # the ring under the discs
+
+
+@pytest.mark.parametrize("size", [1, 255, 256, 70_000, 128 << 10])
+def test_a_stored_zstd_frame_is_read_back_by_zstd_as_its_bytes(size):
+    data = np.random.default_rng(size).bytes(size)
+    frame = stored_zstd(data)
+    assert zstandard.ZstdDecompressor().decompress(frame) == data
+    assert zstandard.ZstdDecompressor().decompress(frame, max_output_size=size) == data
+    params = zstandard.get_frame_parameters(frame)
+    assert params.content_size == size and not params.has_checksum
+
+
+def test_a_document_too_large_for_one_raw_block_is_refused():
+    with pytest.raises(ValueError, match="raw block"):
+        stored_zstd(bytes((128 << 10) + 1))
+
+
+def test_updates_given_as_bytes_are_the_updates_given_as_arrays():
+    rng = np.random.default_rng(5)
+    one = {"batched_positions": rng.normal(size=(7, 3)).astype(np.float32),
+           "batched_colors": rng.integers(0, 256, (7, 3)).astype(np.uint8)}
+    updates = NodeUpdates("/n", "1", one)
+    doc, arrays = read_window(updates.encode(one))
+    doc2, arrays2 = read_window(updates.encode_buffers([v.tobytes() for v in one.values()]))
+    assert {**doc, "timestampSec": 0} == {**doc2, "timestampSec": 0}
+    assert arrays == arrays2 and arrays.startswith(one["batched_positions"].tobytes())
+    with pytest.raises(ValueError, match="bytes"):
+        updates.encode_buffers([b"", b""])

@@ -211,3 +211,38 @@ def test_two_people_play_together_in_two_pages(browser, tmp_path):
     moved = trial.herder_pos[-1] - trial.herder_pos[0]
     assert moved[0, 1] < -0.2 and moved[1, 1] > 0.2  # (each to its wall: 0.235 m)
     assert moved[0, 0] == 0.0 and moved[1, 0] == 0.0
+
+
+def test_the_tab_draws_the_trial_as_it_goes(browser, tmp_path):
+    """The frames the server writes straight into the tab's websocket (``server.viser_wire``:
+    a stored zstd document and the discs' arrays) are read by viser's own client in the
+    browser: the field's picture changes while the trial runs (with every page element over
+    the canvas hidden, only the discs can change it)."""
+    from io import BytesIO
+
+    from PIL import Image
+
+    opts = options(tmp_path, [protocol("dpmp", 1, 8.0)], countdown_s=0.5)
+    app = create_app(opts)
+    with serving(app) as base:
+        page = browser.new_page(viewport=VIEWPORT)
+        start(page, base, "P01", "short")
+        wait_state(page, "ready")
+        page.wait_for_function("document.querySelector('canvas') !== null", timeout=30e3)
+        page.add_style_tag(content="body * { visibility: hidden !important; } "
+                           "canvas { visibility: visible !important; }")
+        canvas = page.locator("canvas").first
+
+        def picture() -> np.ndarray:
+            shot = Image.open(BytesIO(canvas.screenshot(animations="disabled")))
+            return np.asarray(shot.convert("RGB"), dtype=np.int16)
+
+        still = [picture(), picture()]
+        assert np.array_equal(*still), "the picture changed with nothing moving"
+        page.keyboard.press("Space")
+        wait_running(app)
+        hold(page, app, "KeyD", "right", 25)
+        moved = picture()
+        page.close()
+    changed = np.abs(moved - still[0]).max(-1) > 40
+    assert changed.sum() > 20, "the discs did not move on the page"
