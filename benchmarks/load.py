@@ -24,6 +24,9 @@ Everything listens on 127.0.0.1 and every run is bounded by --seconds plus a tim
 
     # the README's table:
     .venv/bin/python benchmarks/load.py --sessions 1 4 8 16 32 --workers 1 2 --seconds 20
+    # side by side with an older commit, in turn, level by level:
+    git worktree add /tmp/base COMMIT
+    .venv/bin/python benchmarks/load.py --sessions 8 16 32 --workers 2 --against /tmp/base
     .venv/bin/python benchmarks/load.py --sessions 8 --seconds 60 --json out.json
 """
 
@@ -48,6 +51,7 @@ import scripted
 
 from herding.record import read_trial
 from server.clock import CLOCKS
+from server.serve_config import ServeConfig
 
 TOKEN = "load-benchmark"
 STOP_WAIT_S = 30.0
@@ -115,21 +119,25 @@ def _stat(f: Any, values: list[float]) -> float:
 
 
 def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int,
-        workers: int | None, clock: str = "trial") -> dict[str, Any]:
+        workers: int | None, clock: str | None = "worker",
+        tree: Path | None = None) -> dict[str, Any]:
     """One load level: n sessions for ``seconds`` on a server with ``workers`` worker
     processes (None: ``herding serve``'s default, one per core) whose trials ``clock`` ticks
-    (``herding serve --clock``); returns its figures."""
+    (``herding serve --clock``; None: the server's default, for a checkout older than the
+    flag), the server of this checkout or of the checkout ``tree``; returns its figures."""
     proto = tmp / f"load{n}.toml"
     proto.write_text(f'name = "load"\n[[block]]\nname = "load"\npartner = "{partner}"\n'
                      f"trials = 1\nseed = 7000\n"
                      f"set = {{ trial_length_s = {seconds}, end_on_success = false }}\n")
-    rec = tmp / f"rec{n}-{workers}-{clock}"
+    rec = Path(tempfile.mkdtemp(prefix=f"rec{n}-", dir=tmp))  # its own, for repeated levels
     proc = subprocess.Popen(
         [sys.executable, "-m", "server.cli", "serve", "--port", "0", "--partner", partner,
          "--protocol", str(proto), "--recordings", str(rec), "--countdown", "1",
-         "--token", TOKEN, "--max-trials", str(max_trials), "--clock", clock,
+         "--token", TOKEN, "--max-trials", str(max_trials),
+         *([] if clock is None else ["--clock", clock]),
          *([] if workers is None else ["--workers", str(workers)])],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        cwd=tree, env=None if tree is None else {**os.environ, "PYTHONPATH": str(tree)})
     try:
         base = None
         while base is None:
@@ -192,7 +200,9 @@ def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int,
         ticks += trial.frames - 1
     skipped += (n - len(paths)) * expected
     return {
-        "sessions": n, "workers": len(family) - 1 or 1, "clock": clock, "seconds": seconds,
+        "code": "this" if tree is None else str(tree),
+        "sessions": n, "workers": len(family) - 1 or 1, "clock": clock or "default",
+        "seconds": seconds,
         "partner": partner,
         "recordings": len(paths),
         "server_stopped_cleanly": stop_clean,
@@ -221,34 +231,45 @@ def main() -> int:
     ap.add_argument("--workers", type=int, nargs="+", metavar="W",
                     help="run every load level on a server with each of these worker counts "
                     "(herding serve --workers; default: its default, one per core)")
-    ap.add_argument("--clock", nargs="+", choices=CLOCKS, default=["trial"],
+    ap.add_argument("--clock", nargs="+", choices=CLOCKS, default=[ServeConfig().clock],
                     help="run every level with each of these clocks (herding serve --clock: "
-                    "trial, one per trial, the default; worker, one per worker process), side "
+                    "worker, one per worker process, the default; trial, one per trial), side "
                     "by side")
+    ap.add_argument("--against", type=Path, metavar="DIR",
+                    help="before each level on this checkout, run it on the server of the "
+                    "checkout DIR (e.g. `git worktree add /tmp/base COMMIT`), with that "
+                    "server's default clock: the two side by side, in turn")
     ap.add_argument("--json", help="also write the rows to this JSON file")
     args = ap.parse_args()
+    if args.against is not None and not (args.against / "server" / "cli.py").is_file():
+        ap.error(f"--against {args.against}: not a checkout of this project (no server/cli.py)")
     if any(not 1 <= n <= 64 for n in args.sessions) or not 1 <= args.seconds <= 300:
         ap.error("sessions must be 1..64 and seconds 1..300")
     if args.workers and any(not 1 <= w <= 16 for w in args.workers):
         ap.error("workers must be 1..16")
     rows = []
-    print(f"{'clock':>6} {'W':>2} {'N':>3}  {'p50':>6} {'p99':>6} {'worst p99':>9} {'max':>7}  "
+    print(f"{'code':>5} {'clock':>7} {'W':>2} {'N':>3}  {'p50':>6} {'p99':>6} "
+          f"{'worst p99':>9} {'max':>7}  "
           f"{'>20ms':>6} "
           f"{'fell':>4} {'lost s':>6} {'skipped':>7}  {'server CPU':>10} {'µs/tick':>7} "
           f"{'machine':>7}")
     with tempfile.TemporaryDirectory() as tmp:
         for workers in args.workers or [None]:
             for n in args.sessions:
-                for clock in args.clock:
+                against = [] if args.against is None else [(args.against.resolve(), None)]
+                for tree, clock in [*against, *((None, c) for c in args.clock)]:
                     print(f"  running {n} session(s) for {args.seconds:.0f} s on "
                           f"{'the default' if workers is None else workers} worker(s), "
-                          f"{clock} clock ...", file=sys.stderr, flush=True)
+                          f"{clock or 'its default'} clock, "
+                          f"{'this checkout' if tree is None else tree} ...",
+                          file=sys.stderr, flush=True)
                     r = run(n, args.seconds, args.partner, Path(tmp), args.max_trials,
-                            workers, clock)
+                            workers, clock, tree)
                     rows.append(r)
                     _row(r)
-    print("W: worker processes. lateness in ms: medians over sessions of each session's p50 "
-          "and p99; the worst session's p99 and max. >20ms: ticks a period late (caught up); "
+    print("code: this checkout, or --against's (other). W: worker processes. lateness in ms: "
+          "medians over sessions of each session's p50 and p99; the worst session's p99 and "
+          "max. >20ms: ticks a period late (caught up); "
           "fell: sessions flagged fell_behind; lost s: the most real time a session's schedule "
           "gave up (it ran that much longer); skipped: frames missing. server CPU: the server's "
           "processes (front and workers) together, 100 % = one core; µs/tick: that CPU time "
@@ -261,7 +282,8 @@ def main() -> int:
 def _row(r: dict[str, Any]) -> None:
     """Print one row of the table."""
     lat, n = r["lateness_ms"], r["sessions"]
-    print(f"{r['clock']:>6} {r['workers']:>2} {n:>3}  {lat['median_p50']:6.3f} "
+    code = "this" if r["code"] == "this" else "other"
+    print(f"{code:>5} {r['clock']:>7} {r['workers']:>2} {n:>3}  {lat['median_p50']:6.3f} "
           f"{lat['median_p99']:6.2f} "
           f"{lat['worst_p99']:9.2f} {lat['worst_max']:7.1f}  {r['ticks_over_20ms']:>6} "
           f"{r['sessions_fell_behind']:>4} {r['worst_schedule_lost_s']:6.1f} "

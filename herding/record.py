@@ -372,12 +372,21 @@ _ENCODER = json.JSONEncoder(allow_nan=False, separators=(",", ":"))
 """One encoder for every line (``json.dumps`` with options builds a new one per call)."""
 
 
-_FRAME_ENCODER = msgspec.json.Encoder()
-"""A frame's line: the same JSON (compact, keys in order) that ``_dumps`` writes, its numbers
-the same floats in the shortest form that reads back as them, which for some is spelled
-otherwise (``1e-05`` is ``0.00001``): 20× faster than ``json`` on these machines (a live
-frame 100 → 5 µs), where every live trial writes 50 lines a second. It writes NaN and
-infinity as null, which ``append`` refuses."""
+def _numpy_scalar(obj: Any) -> Any:
+    """A numpy scalar as the Python number it holds (``json`` writes a ``np.float64``, a
+    subclass of float, as a float; msgspec asks); TypeError for anything else."""
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"Encoding objects of type {type(obj).__name__} is unsupported")
+
+
+_LIVE_ENCODER = msgspec.json.Encoder(enc_hook=_numpy_scalar)
+"""A live trial's frame and input lines: the same JSON (compact, keys in order) that
+``_dumps`` writes, its numbers the same floats in the shortest form that reads back as them,
+which for some is spelled otherwise (``1e-05`` is ``0.00001``): 20× faster than ``json`` on
+these machines (a live frame 100 → 5 µs), where every live trial writes 50 lines a second.
+It writes NaN and infinity as null, which ``append`` refuses; an input line's numbers are
+checked finite first (``herding.inputs.check_record``)."""
 
 
 def _dumps(obj: Any) -> str:
@@ -497,7 +506,7 @@ class RecordingWriter:
             parts += [("c", command, "command", (2, 2)), ("ts", tick, "tick", (2,))]
         for key, value, name, shape in parts[2:]:
             line[key] = _listed(value, name, shape)
-        raw = _FRAME_ENCODER.encode(line)
+        raw = _LIVE_ENCODER.encode(line)
         if b"null" in raw:  # a NaN or an infinity (the encoder writes null): say where
             for _, value, name, shape in parts:
                 _array(value, name, shape)
@@ -519,7 +528,8 @@ class RecordingWriter:
             raise InputError(f"input event {event!r}: 'k' must be the last frame written "
                              f"({self.frames - 1})")
         _check_inputs([event], self.frames)
-        self._write(_dumps({"in": event}), flush=False)  # goes out with its frame
+        # every number of a checked event is finite: msgspec's JSON, as a frame's line
+        self._write_raw(_LIVE_ENCODER.encode({"in": event}), flush=False)  # with its frame
         self._last_k = k
 
     def add_rtt(self, k: int, person: int, ms: float) -> None:

@@ -265,8 +265,9 @@ class FieldView:
         herders, targets = ((world.herder_pos[0], world.target_pos[0]) if world is not None
                             else (np.zeros((2, 2)), np.zeros((config.n_targets, 2))))
         positions, shown = self._discs(herders, targets, targets_inside(targets, config))
-        start = {"batched_positions": np.frombuffer(positions, np.float32).reshape(n, 3).copy(),
-                 "batched_colors": np.frombuffer(shown, np.uint8).reshape(n, 3).copy()}
+        start: dict[str, np.ndarray] = {
+            "batched_positions": np.frombuffer(positions, np.float32).reshape(n, 3).copy(),
+            "batched_colors": np.frombuffer(shown, np.uint8).reshape(n, 3).copy()}
         self.name = f"/discs-{next(_DRAWS)}"
         """The discs' node: a name of its own for each drawing, so that a frame for an
         earlier drawing's discs is never taken for this one's (``server.relay``)."""
