@@ -32,7 +32,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from herding.jit import active, ensure, jit
+from herding.jit import active, ensure, jit, on_warm_up
 
 __all__ = [
     "NATIVE",
@@ -42,12 +42,14 @@ __all__ = [
     "atan2_array",
     "atan2_scalar",
     "cos",
+    "cos_array",
     "cos_scalar",
     "exp",
     "expm1",
     "log",
     "log1p",
     "sin",
+    "sin_array",
     "sin_scalar",
     "tanh",
     "tanh_array",
@@ -188,12 +190,19 @@ def tanh(x: np.ndarray | float) -> np.ndarray:
     (``herding.jit``) a loop of ``tanh_scalar`` (the same bits; 64 values in about 1 µs
     instead of 200 µs), else ``tanh_array``."""
     if active() == "numba":
-        ensure()
-        x = np.ascontiguousarray(_as_float(x))
-        out = np.empty(x.shape)
-        _tanh_loop(x.reshape(-1), out.reshape(-1))
-        return out
+        ensure()  # before the loop's name is read: ensure() puts the compiled one there
+        return _compiled_loop(_tanh_loop, x)
     return tanh_array(x)
+
+
+def _compiled_loop(loop: Callable[[np.ndarray, np.ndarray], None],
+                   x: np.ndarray | float) -> np.ndarray:
+    """``loop`` (a compiled kernel applying a scalar function element by element) on x, in
+    x's shape (a float gives a 0-d array, as the numpy functions do)."""
+    x = _as_float(x)
+    out = np.empty(x.shape)
+    loop(np.ascontiguousarray(x.reshape(-1)), out.reshape(-1))
+    return out
 
 
 def tanh_array(x: np.ndarray | float) -> np.ndarray:
@@ -216,7 +225,16 @@ def _sin_cos_reduced(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 def sin(x: np.ndarray | float) -> np.ndarray:
-    """Sine of x (rad)."""
+    """Sine of x (rad). On the compiled kernels (``herding.jit``) a loop of ``sin_scalar``
+    (the same bits), else ``sin_array``."""
+    if active() == "numba":
+        ensure()  # before the loop's name is read: ensure() puts the compiled one there
+        return _compiled_loop(_sin_loop, x)
+    return sin_array(x)
+
+
+def sin_array(x: np.ndarray | float) -> np.ndarray:
+    """``sin`` as numpy ufuncs, one per operation: the reference of ``sin_scalar``."""
     x = _as_float(x)
     finite = np.isfinite(x)
     s, c, q = _sin_cos_reduced(np.where(finite, x, 0.0))
@@ -225,7 +243,16 @@ def sin(x: np.ndarray | float) -> np.ndarray:
 
 
 def cos(x: np.ndarray | float) -> np.ndarray:
-    """Cosine of x (rad)."""
+    """Cosine of x (rad). On the compiled kernels (``herding.jit``) a loop of ``cos_scalar``
+    (the same bits), else ``cos_array``."""
+    if active() == "numba":
+        ensure()  # before the loop's name is read: ensure() puts the compiled one there
+        return _compiled_loop(_cos_loop, x)
+    return cos_array(x)
+
+
+def cos_array(x: np.ndarray | float) -> np.ndarray:
+    """``cos`` as numpy ufuncs, one per operation: the reference of ``cos_scalar``."""
     x = _as_float(x)
     finite = np.isfinite(x)
     s, c, q = _sin_cos_reduced(np.where(finite, x, 0.0))
@@ -378,6 +405,27 @@ def _tanh_loop(x: np.ndarray, out: np.ndarray) -> None:
 
 
 @jit
+def _sin_loop(x: np.ndarray, out: np.ndarray) -> None:
+    for i in range(x.shape[0]):
+        out[i] = sin_scalar(x[i])
+
+
+@jit
+def _cos_loop(x: np.ndarray, out: np.ndarray) -> None:
+    for i in range(x.shape[0]):
+        out[i] = cos_scalar(x[i])
+
+
+@jit
 def _atan2_loop(y: np.ndarray, x: np.ndarray, out: np.ndarray) -> None:
     for i in range(y.shape[0]):
         out[i] = atan2_scalar(y[i], x[i])
+
+
+@on_warm_up
+def _warm_loops() -> None:
+    """Each compiled loop once, so that no live trial compiles one at its first use."""
+    one = np.zeros(1)
+    for fn in (sin, cos, tanh):
+        fn(one)
+    atan2(one, one)

@@ -458,8 +458,8 @@ class RecordingWriter:
         self._pending.append(line)
         if flush:
             self._pending.append(b"")
-            self._stream.write(b"\n".join(self._pending))
-            self._pending.clear()
+            lines, self._pending = b"\n".join(self._pending), []  # lost if the write fails
+            self._stream.write(lines)
             self._stream.flush()
 
     def append(

@@ -114,16 +114,14 @@ class PortableMLP:
                 raise InputError(f"unsupported activation {activation!r}")
             w = np.array(weight, dtype=np.float64)
             b = np.array(bias, dtype=np.float64)
-            if w.ndim != 2 or b.shape != (w.shape[0],):
-                raise InputError(f"a layer needs weight (J, K) and bias (J,), got {w.shape}, "
-                                 f"{b.shape}")
+            if w.ndim != 2 or b.shape != (w.shape[0],) or 0 in w.shape:
+                raise InputError(f"a layer needs weight (J, K) and bias (J,), J, K >= 1, got "
+                                 f"{w.shape}, {b.shape}")
             if self.layers and self.layers[-1][0].shape[0] != w.shape[1]:
                 raise InputError("consecutive layers do not fit together")
             self.layers.append((w, b, activation))
         self._transposed = [np.ascontiguousarray(w.T) for w, _, _ in self.layers]
         """Each layer's weight, (K, J) contiguous: what the compiled layer reads."""
-        self._scratch = [np.empty(w.shape[::-1]) for w, _, _ in self.layers]
-        """Each layer's workspace for the compiled layer (one call at a time)."""
 
     @property
     def inputs(self) -> int:
@@ -133,17 +131,18 @@ class PortableMLP:
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """(B, inputs) → (B, outputs), float64. On the compiled kernels (``herding.jit``)
         each layer is one loop (``_dense_layer``, the same bits: a decision of the shipped
-        agents in about 40 µs instead of 600 µs), else numpy's ``dense`` and ``tanh``."""
+        agents in about 40 µs instead of 600 µs), else numpy's ``dense`` and ``tanh``. A nan
+        may come out with the other sign bit (numpy's own sign of a nan depends on the batch
+        size); every other value is the same bits."""
         h = np.asarray(x, dtype=np.float64)
         if h.ndim != 2 or h.shape[1] != self.inputs:
             raise InputError(f"expected inputs of shape (B, {self.inputs}), got {h.shape}")
         if active() == "numba":
             ensure()
             h = np.ascontiguousarray(h)
-            for (_, b, activation), w_t, scratch in zip(self.layers, self._transposed,
-                                                        self._scratch, strict=True):
+            for (_, b, activation), w_t in zip(self.layers, self._transposed, strict=True):
                 out = np.empty((h.shape[0], w_t.shape[1]))
-                _dense_layer(h, w_t, b, activation == "tanh", out, scratch)
+                _dense_layer(h, w_t, b, activation == "tanh", out, np.empty(w_t.shape))
                 h = out
             return h
         for w, b, activation in self.layers:

@@ -39,7 +39,8 @@ class LoopCalls:
     """The calls posted to one event loop from other threads, run by one wake-up of it."""
 
     def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
-        self._loop = loop
+        self._loop = weakref.ref(loop)
+        """The loop (weakly: ``loop_calls`` keeps one per loop for as long as the loop lives)."""
         self._calls: list[tuple[Callable[..., Any], tuple[Any, ...]]] = []
         self._lock = threading.Lock()
         self._scheduled = False
@@ -48,7 +49,8 @@ class LoopCalls:
     def post(self, fn: Callable[..., Any], *args: Any) -> None:
         """Run ``fn(*args)`` in the loop's thread, after every call posted before it (from
         any thread); RuntimeError if the loop has closed."""
-        if self._loop.is_closed():
+        loop = self._loop()
+        if loop is None or loop.is_closed():
             raise RuntimeError("the event loop is closed")
         with self._lock:
             self._calls.append((fn, args))
@@ -62,8 +64,11 @@ class LoopCalls:
         self._wake()
 
     def _wake(self) -> None:
+        loop = self._loop()
         try:
-            self._loop.call_soon_threadsafe(self._run)
+            if loop is None:
+                raise RuntimeError("the event loop is gone")
+            loop.call_soon_threadsafe(self._run)
         except RuntimeError:  # the loop closed meanwhile: nothing will run these
             with self._lock:
                 self._calls.clear()

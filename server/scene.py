@@ -303,8 +303,12 @@ class FieldView:
         values each numpy call costs more than the work."""
         herders = herder_pos.tolist()
         xy = [herders[i] for i in self.marked] + herders + target_pos.tolist()
-        positions = self._pack_positions(
-            *[v for (x, y), z in zip(xy, self._heights, strict=True) for v in (x, y, z)])
+        values = [v for (x, y), z in zip(xy, self._heights, strict=True) for v in (x, y, z)]
+        try:
+            positions = self._pack_positions(*values)
+        except OverflowError:  # beyond float32 (a world gone wrong): inf, as numpy writes it
+            with np.errstate(over="ignore"):
+                positions = np.array(values, np.float32).tobytes()
         colours = self._fixed_colours + b"".join(
             [self._target_colours[i] for i in np.asarray(inside, bool).tolist()])
         return positions, colours

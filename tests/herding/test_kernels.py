@@ -184,6 +184,7 @@ _WARM = """
 import json, sys
 import numpy as np
 import policies.dpmp
+import policies.hybrid  # as the server has it when it warms up: its partners are made first
 from herding import jit, portable
 from herding.config import preset
 from herding.rollout import run
@@ -197,7 +198,8 @@ def compiled():
 jit.warm_up()
 warm = compiled()
 for pair in ([make("dpmp"), make("dpmp-coc")],
-             [make("dpmp-coc", cube="power"), make("dpmp-coc", arithmetic="portable")]):
+             [make("dpmp-coc", cube="power"), make("dpmp-coc", arithmetic="portable")],
+             [make("ts", arithmetic="portable"), make("ad", arithmetic="portable")]):
     run(preset("paper", trial_length_s=1.0), np.arange(3), pair)
 after = compiled()
 print(json.dumps({"warm": sorted(k for k, n in warm.items() if n),
@@ -206,16 +208,22 @@ print(json.dumps({"warm": sorted(k for k, n in warm.items() if n),
 
 
 @needs_numba
-def test_portable_tanh_is_the_numpy_reference_bit_for_bit():
-    """The compiled loop of ``tanh_scalar`` against ``tanh_array``, edge values included
-    (signed zeros, the ±20 cut, subnormals, infinities, nan)."""
+@pytest.mark.parametrize("name", ["tanh", "sin", "cos"])
+def test_portable_functions_are_the_numpy_reference_bit_for_bit(name):
+    """The compiled loop of each scalar function against its numpy reference, edge values
+    included (signed zeros, tanh's ±20 cut, subnormals, large arguments, infinities, nan)."""
     rng = np.random.default_rng(7)
-    x = np.concatenate([rng.normal(0, 3, 20_000), rng.normal(0, 40, 2_000 - 13),
+    x = np.concatenate([rng.normal(0, 3, 20_000), rng.normal(0, 40, 2_000 - 16),
                         [0.0, -0.0, 20.0, -20.0, np.nextafter(20.0, 0.0), 1e-300, -5e-324,
-                         np.inf, -np.inf, np.nan, 40.0, 1e-9, 709.5]]).reshape(-1, 8)
-    numpy_out, numba_out = _both(lambda: portable.tanh(x))
+                         np.inf, -np.inf, np.nan, 40.0, 1e-9, 709.5, 1e6, -3e8,
+                         np.pi / 4]]).reshape(-1, 8)
+    fn = getattr(portable, name)
+    numpy_out, numba_out = _both(lambda: fn(x))
     assert numpy_out.shape == numba_out.shape == x.shape
     assert numpy_out.tobytes() == numba_out.tobytes()
+    with jit.use("numpy"):
+        reference = getattr(portable, f"{name}_array")(x)
+    assert reference.tobytes() == numpy_out.tobytes()
 
 
 @needs_numba
@@ -234,20 +242,32 @@ def test_the_portable_network_is_the_numpy_reference_bit_for_bit(sizes, rows):
     if x.size > 3:
         x.flat[1], x.flat[2], x.flat[3] = np.nan, np.inf, -np.inf
     numpy_out, numba_out = _both(lambda: net(x))
+    # the same bits, but for a nan's sign (numpy's own depends on the batch size)
+    same = np.where(np.isnan(numpy_out), np.nan, numpy_out)
+    assert same.tobytes() == np.where(np.isnan(numba_out), np.nan, numba_out).tobytes()
+
+
+@needs_numba
+@pytest.mark.parametrize("name", ["tanh", "sin", "cos"])
+def test_a_portable_function_of_a_float_is_a_0d_array_under_either_kernel(name):
+    numpy_out, numba_out = _both(lambda: getattr(portable, name)(0.5))
+    assert numpy_out.shape == numba_out.shape == ()
     assert numpy_out.tobytes() == numba_out.tobytes()
 
 
 @needs_numba
 def test_the_warm_ups_compile_every_kernel_a_trial_runs():
-    """The world and ``policies.dpmp`` each register their own warm-up (the server runs them
-    before it answers): after ``warm_up`` no trial of either DPMP compiles a kernel."""
+    """The world, ``policies.dpmp``, ``herding.portable`` and ``policies.netmath`` each
+    register their own warm-up (the server runs them before it answers): after ``warm_up`` no
+    trial of either DPMP or of a portable trained agent compiles a kernel."""
     env = {**os.environ, "PYTHONPATH": str(ROOT), "HERDING_KERNEL": "numba"}
     out = subprocess.run([sys.executable, "-c", _WARM], env=env, cwd=ROOT, capture_output=True,
                          text=True, timeout=300, check=True)
     result = json.loads(out.stdout.strip().splitlines()[-1])
     assert result["compiled_in_a_trial"] == []
     assert {"herding.dynamics._physics", "policies.selection._select",
-            "policies.dpmp._coc_substeps", "policies.dpmp._finish"} <= set(result["warm"])
+            "policies.dpmp._coc_substeps", "policies.dpmp._finish",
+            "policies.netmath._dense_layer", "herding.portable._tanh_loop"} <= set(result["warm"])
 
 
 @pytest.mark.parametrize("name", ["dpmp", "dpmp-coc", "human-fit", "ts", "ts-fit", "ad"])

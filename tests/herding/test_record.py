@@ -448,3 +448,26 @@ def test_input_events_of_every_kind_are_checked(tmp_path: Path, trial: Trial) ->
         ({k: v for k, v in GOOD_EVENTS[1].items() if k != "herder"}, ["lacks herder"]),
     ):
         assert_fails(with_inputs(tmp_path, trial, [bad]), "line 5", *words)
+
+
+def test_lines_a_failed_flush_lost_are_not_written_again(tmp_path):
+    """A flush that fails (a full disk) loses its lines; abandoning the writer afterwards
+    keeps every line flushed before, once, and none of the lost ones."""
+    config = preset("paper")
+    path = tmp_path / "t.jsonl"
+    writer = RecordingWriter(path, config, 1, DRIVERS, {}, flush_every=1)
+    zeros = (np.zeros((2, 2)), np.zeros((config.n_targets, 2)))
+    writer.append(0.0, *zeros)
+    write = writer._stream.write
+
+    def full(data: bytes) -> int:
+        raise OSError(28, "No space left on device")
+
+    writer._stream.write = full
+    with pytest.raises(OSError):
+        writer.append(0.02, *zeros)
+    writer._stream.write = write
+    writer.abandon()
+    lines = writer.partial_path.read_text().splitlines()
+    assert len(lines) == 2 and all(lines)  # the header and frame 0, each once
+    assert json.loads(lines[1])["k"] == 0

@@ -88,3 +88,16 @@ def test_a_closed_loop_takes_no_calls():
     loop.close()
     with pytest.raises(RuntimeError, match="closed"):
         calls.post(print)
+
+
+def test_a_loop_that_is_gone_is_not_kept_alive_by_its_calls():
+    import gc
+    import weakref
+
+    loop = asyncio.new_event_loop()
+    loop_calls(loop).post(print)
+    gone = weakref.ref(loop)
+    loop.close()
+    del loop
+    gc.collect()
+    assert gone() is None
