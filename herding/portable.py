@@ -189,16 +189,14 @@ def tanh(x: np.ndarray | float) -> np.ndarray:
     """Hyperbolic tangent: ±1 beyond |x| = 20, odd, tanh(±0) = ±0. On the compiled kernels
     (``herding.jit``) a loop of ``tanh_scalar`` (the same bits; 64 values in about 1 µs
     instead of 200 µs), else ``tanh_array``."""
-    if active() == "numba":
-        ensure()  # before the loop's name is read: ensure() puts the compiled one there
-        return _compiled_loop(_tanh_loop, x)
-    return tanh_array(x)
+    return _compiled_loop("_tanh_loop", x) if active() == "numba" else tanh_array(x)
 
 
-def _compiled_loop(loop: Callable[[np.ndarray, np.ndarray], None],
-                   x: np.ndarray | float) -> np.ndarray:
-    """``loop`` (a compiled kernel applying a scalar function element by element) on x, in
-    x's shape (a float gives a 0-d array, as the numpy functions do)."""
+def _compiled_loop(name: str, x: np.ndarray | float) -> np.ndarray:
+    """This module's kernel ``name`` (a loop applying a scalar function element by element),
+    compiled, on x, in x's shape (a float gives a 0-d array, as the numpy functions do)."""
+    ensure()  # before the name is looked up: ensure() puts the compiled kernel there
+    loop = globals()[name]
     x = _as_float(x)
     out = np.empty(x.shape)
     loop(np.ascontiguousarray(x.reshape(-1)), out.reshape(-1))
@@ -227,10 +225,7 @@ def _sin_cos_reduced(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
 def sin(x: np.ndarray | float) -> np.ndarray:
     """Sine of x (rad). On the compiled kernels (``herding.jit``) a loop of ``sin_scalar``
     (the same bits), else ``sin_array``."""
-    if active() == "numba":
-        ensure()  # before the loop's name is read: ensure() puts the compiled one there
-        return _compiled_loop(_sin_loop, x)
-    return sin_array(x)
+    return _compiled_loop("_sin_loop", x) if active() == "numba" else sin_array(x)
 
 
 def sin_array(x: np.ndarray | float) -> np.ndarray:
@@ -245,10 +240,7 @@ def sin_array(x: np.ndarray | float) -> np.ndarray:
 def cos(x: np.ndarray | float) -> np.ndarray:
     """Cosine of x (rad). On the compiled kernels (``herding.jit``) a loop of ``cos_scalar``
     (the same bits), else ``cos_array``."""
-    if active() == "numba":
-        ensure()  # before the loop's name is read: ensure() puts the compiled one there
-        return _compiled_loop(_cos_loop, x)
-    return cos_array(x)
+    return _compiled_loop("_cos_loop", x) if active() == "numba" else cos_array(x)
 
 
 def cos_array(x: np.ndarray | float) -> np.ndarray:
