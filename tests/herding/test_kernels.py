@@ -241,7 +241,8 @@ def test_the_portable_network_is_the_numpy_reference_bit_for_bit(sizes, rows):
     x.flat[::7] = -0.0
     if x.size > 3:
         x.flat[1], x.flat[2], x.flat[3] = np.nan, np.inf, -np.inf
-    numpy_out, numba_out = _both(lambda: net(x))
+    with np.errstate(invalid="ignore"):  # inf − inf in a sum: nan, as meant
+        numpy_out, numba_out = _both(lambda: net(x))
     # the same bits, but for a nan's sign (numpy's own depends on the batch size)
     same = np.where(np.isnan(numpy_out), np.nan, numpy_out)
     assert same.tobytes() == np.where(np.isnan(numba_out), np.nan, numba_out).tobytes()
