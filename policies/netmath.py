@@ -10,13 +10,12 @@ an agent's decision is the same, bit for bit, on any x86-64 or arm64 machine; it
 torch's float32 result by about 1e-7 (float32's rounding), which changes decisions only where
 torch's would have been a near tie.
 
-Cost (``benchmarks/decision_cost.py``, CPU time, side by side in one run, load 0.45 at the
+Cost (``benchmarks/decision_cost.py``, CPU time, side by side in one run, load 0.43 at the
 start; ``benchmarks/results/decision_cost.txt``): on the compiled kernels (``herding.jit``,
 each layer one loop, the same bits) a whole decision for one world (a co-play session) costs
-about a fifth of SB3's ``predict`` path for TS and E2E (0.22–0.24 ×; AD 0.62 ×, its portable
-``sin``, ``cos``, ``exp`` and ``log1p`` still numpy calls), and for 64 worlds at once about
-3 × more, where torch calls one matrix product. On the numpy path a decision for one world
-costs about what ``predict`` costs.
+about a fifth of SB3's ``predict`` path (0.18–0.28 × for TS, AD and E2E), and for 64 worlds at
+once 2–3 × more, where torch calls one matrix product. On the numpy path a decision for one
+world costs about what ``predict`` costs.
 """
 
 from __future__ import annotations
