@@ -182,9 +182,9 @@ print(jit.active(), hashlib.sha256(out.herder_pos.tobytes() + out.target_pos.tob
 """
 
 
-def test_a_portable_trial_is_the_same_under_every_dispatch_and_kernel():
+def test_a_portable_trial_is_the_same_under_every_dispatch_and_kernel(tmp_path):
     """A portable DPMP beside a portable TS: the same frames whatever numpy, torch and the
-    kernel path dispatch to."""
+    kernel path dispatch to, the compiled kernels built for this CPU or a generic one."""
     try:
         from numpy._core._multiarray_umath import __cpu_dispatch__
     except ImportError:
@@ -197,6 +197,9 @@ def test_a_portable_trial_is_the_same_under_every_dispatch_and_kernel():
 
         variants.append({"HERDING_KERNEL": "numba",
                          "NPY_DISABLE_CPU_FEATURES": " ".join(__cpu_dispatch__[1:])})
+        # the kernels compiled for a generic x86-64 or arm64 CPU (no AVX), not this one's
+        variants.append({"HERDING_KERNEL": "numba", "NUMBA_CPU_NAME": "generic",
+                         "NUMBA_CACHE_DIR": str(tmp_path / "numba-generic")})
     except ImportError:
         pass
     env = {k: x for k, x in os.environ.items()
