@@ -18,7 +18,10 @@ trial's recording and prints one row per N:
 - skipped frames: frames missing from the recordings (expected − recorded), summed;
 - CPU: the server's processes' CPU time (the front and its workers) over the trials' wall time
   (100 % = one core), and the whole machine's busy share of its cores (the scripted clients
-  run on the same machine).
+  run on the same machine), with the share its host stole (``steal`` in /proc/stat: a
+  virtual machine's cores waiting while the host runs something else), and a yardstick: the
+  CPU time of a fixed piece of Python and numpy work just before the level, the machine's
+  speed at the moment (rows are comparable where their yardsticks are alike).
 
 Everything listens on 127.0.0.1 and every run is bounded by --seconds plus a timeout.
 
@@ -64,11 +67,29 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _machine_busy() -> tuple[int, int]:
-    """(busy, total) jiffies of all CPUs."""
-    v = [int(x) for x in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
+def _machine_busy() -> tuple[int, int, int]:
+    """(busy, stolen, total) jiffies of all CPUs: stolen, the time a virtual machine's CPUs
+    were ready to run but its host ran something else (``steal`` in /proc/stat)."""
+    v = [int(x) for x in Path("/proc/stat").read_text().splitlines()[0].split()[1:9]]
     idle = v[3] + v[4]
-    return sum(v) - idle, sum(v)
+    return sum(v) - idle, v[7] if len(v) > 7 else 0, sum(v)
+
+
+def _yardstick_ms() -> float:
+    """The CPU time of a fixed piece of Python and numpy work, ms, the best of 3: this
+    machine's speed at the moment, measured the same way before every level (a host that
+    runs other machines' work beside it can make the same code run slower by half without
+    stealing any time from it)."""
+    best = math.inf
+    rng = np.random.default_rng(0)
+    x = rng.random((4, 2))
+    for _ in range(3):
+        t0 = time.process_time()
+        acc = 0.0
+        for i in range(20_000):
+            acc += float(np.hypot(*(x[i % 4] - x[(i + 1) % 4]))) + i % 7
+        best = min(best, time.process_time() - t0)
+    return 1e3 * best
 
 
 def _post(base: str, path: str, body: dict[str, Any], source: str) -> dict[str, Any]:
@@ -125,6 +146,7 @@ def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int,
     processes (None: ``herding serve``'s default, one per core) whose trials ``clock`` ticks
     (``herding serve --clock``; None: the server's default, for a checkout older than the
     flag), the server of this checkout or of the checkout ``tree``; returns its figures."""
+    yardstick = _yardstick_ms()
     proto = tmp / f"load{n}.toml"
     proto.write_text(f'name = "load"\n[[block]]\nname = "load"\npartner = "{partner}"\n'
                      f"trials = 1\nseed = 7000\n"
@@ -214,7 +236,9 @@ def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int,
         "worst_schedule_lost_s": lost, "longest_trial_wall_s": _stat(np.max, wall_s),
         "server_cpu_percent_of_a_core": 100 * cpu / wall,
         "server_cpu_per_session_tick_us": 1e6 * cpu / max(1, ticks),
-        "machine_busy_percent": 100 * (busy[0] - busy0[0]) / max(1, busy[1] - busy0[1]),
+        "machine_busy_percent": 100 * (busy[0] - busy0[0]) / max(1, busy[2] - busy0[2]),
+        "machine_steal_percent": 100 * (busy[1] - busy0[1]) / max(1, busy[2] - busy0[2]),
+        "yardstick_ms": yardstick,
     }
 
 
@@ -252,7 +276,7 @@ def main() -> int:
           f"{'worst p99':>9} {'max':>7}  "
           f"{'>20ms':>6} "
           f"{'fell':>4} {'lost s':>6} {'skipped':>7}  {'server CPU':>10} {'µs/tick':>7} "
-          f"{'machine':>7}")
+          f"{'machine':>7} {'stolen':>6} {'yardstick':>9}")
     with tempfile.TemporaryDirectory() as tmp:
         for workers in args.workers or [None]:
             for n in args.sessions:
@@ -273,7 +297,10 @@ def main() -> int:
           "fell: sessions flagged fell_behind; lost s: the most real time a session's schedule "
           "gave up (it ran that much longer); skipped: frames missing. server CPU: the server's "
           "processes (front and workers) together, 100 % = one core; µs/tick: that CPU time "
-          "per session-tick (a trial's tick, with its recording, scene and input).")
+          "per session-tick (a trial's tick, with its recording, scene and input); machine: "
+          "the share of all cores busy; stolen: the share the host took from this virtual "
+          "machine's cores; yardstick: the CPU time of a fixed piece of work just before "
+          "the level (the machine's speed then: compare rows of like yardsticks).")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")
     return 0
@@ -289,7 +316,8 @@ def _row(r: dict[str, Any]) -> None:
           f"{r['sessions_fell_behind']:>4} {r['worst_schedule_lost_s']:6.1f} "
           f"{r['skipped_frames']:>7}  "
           f"{r['server_cpu_percent_of_a_core']:9.0f}% "
-          f"{r['server_cpu_per_session_tick_us']:7.0f} {r['machine_busy_percent']:6.0f}%"
+          f"{r['server_cpu_per_session_tick_us']:7.0f} {r['machine_busy_percent']:6.0f}% "
+          f"{r['machine_steal_percent']:5.1f}% {r['yardstick_ms']:7.0f}ms"
           + ("" if not r["wait_ran_out"] else
              f"  (not all ended in the wait: {r['recordings']} of {n} read; CPU and ticks "
              "cover different spans)")
