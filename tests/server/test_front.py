@@ -515,3 +515,75 @@ def test_under_a_low_descriptor_limit_the_front_refuses_beyond_its_cap_and_answe
     text = "".join(lines[since:])
     assert "Too many open files" not in text and "out of system resource" not in text, text
     assert len(_front_lines(lines, since)) <= 2 * LOG_REPEATS
+
+
+class _EchoWorker:
+    """A worker that answers a websocket upgrade with 101 and then echoes every byte back
+    (any other request: 200 "ok"), one thread per connection."""
+
+    def __init__(self) -> None:
+        self.sock = socket.create_server(("127.0.0.1", 0))
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    def _accept(self) -> None:
+        while True:
+            try:
+                conn, _ = self.sock.accept()
+            except OSError:
+                return
+            threading.Thread(target=self._serve, args=(conn,), daemon=True).start()
+
+    def _serve(self, conn: socket.socket) -> None:
+        with conn:
+            head = b""
+            while b"\r\n\r\n" not in head:
+                chunk = conn.recv(65536)
+                if not chunk:
+                    return
+                head += chunk
+            head, _, rest = head.partition(b"\r\n\r\n")
+            if b"upgrade: websocket" not in head.lower():
+                conn.sendall(b"HTTP/1.1 200 OK\r\nContent-Length: 2\r\nConnection: close"
+                             b"\r\n\r\nok")
+                return
+            conn.sendall(b"HTTP/1.1 101 Switching Protocols\r\nUpgrade: websocket\r\n"
+                         b"Connection: Upgrade\r\n\r\n" + rest)
+            while chunk := conn.recv(65536):
+                conn.sendall(chunk)
+
+
+def test_a_spliced_websocket_carries_every_byte_in_order_through_back_pressure():
+    """8 MiB each way through the front, the client reading slowly at first: the front
+    pauses the side that sends faster than the other reads (never buffering it all), and
+    every byte comes back once, in order."""
+    echo = _EchoWorker()
+    w = Worker("w1", "127.0.0.1", echo.sock.getsockname()[1])
+    data = bytes(range(256)) * (8 << 12)  # 8 MiB
+    try:
+        with running_front([w]) as (base, _):
+            w.up = True
+            host, port = base.removeprefix("http://").rsplit(":", 1)
+            with socket.create_connection((host, int(port)), timeout=WAIT_S) as s:
+                s.sendall(_head("GET /ws/play/w1.abcdef HTTP/1.1", "Host: x",
+                                "Upgrade: websocket", "Connection: Upgrade",
+                                "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==",
+                                "Sec-WebSocket-Version: 13"))
+                got = b""
+                while b"\r\n\r\n" not in got:
+                    got += s.recv(65536)
+                head, _, got = got.partition(b"\r\n\r\n")
+                assert head.startswith(b"HTTP/1.1 101"), head
+                sender = threading.Thread(target=s.sendall, args=(data,), daemon=True)
+                sender.start()
+                out = bytearray(got)
+                while len(out) < len(data):
+                    if len(out) < len(data) // 8:
+                        time.sleep(0.001)  # a slow reader at first: the front must pause
+                    chunk = s.recv(4096 if len(out) < len(data) // 8 else 1 << 16)
+                    assert chunk, f"the connection closed after {len(out)} bytes"
+                    out += chunk
+                sender.join(WAIT_S)
+                assert not sender.is_alive()
+                assert bytes(out) == data
+    finally:
+        echo.sock.close()
