@@ -129,10 +129,10 @@ class PortableMLP:
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """(B, inputs) → (B, outputs), float64. On the compiled kernels (``herding.jit``)
-        each layer is one loop (``_dense_layer``, the same bits: a decision of the shipped
-        agents in about 40 µs instead of 600 µs), else numpy's ``dense`` and ``tanh``. A nan
-        may come out with the other sign bit (numpy's own sign of a nan depends on the batch
-        size); every other value is the same bits."""
+        each layer is one loop (``_dense_layer``, the same bits: a shipped agent's network
+        for one world in about 60 µs instead of 600 µs), else numpy's ``dense`` and
+        ``tanh``. A nan may come out with the other sign bit (numpy's own sign of a nan
+        depends on the batch size); every other value is the same bits."""
         h = np.asarray(x, dtype=np.float64)
         if h.ndim != 2 or h.shape[1] != self.inputs:
             raise InputError(f"expected inputs of shape (B, {self.inputs}), got {h.shape}")
