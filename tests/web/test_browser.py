@@ -237,8 +237,14 @@ def test_the_tab_draws_the_trial_as_it_goes(browser, tmp_path):
             shot = Image.open(BytesIO(canvas.screenshot(animations="disabled")))
             return np.asarray(shot.convert("RGB"), dtype=np.int16)
 
+        # until the drawing has settled (the scene arrives in several messages): two pictures
+        # in a row alike, with nothing moving before the trial starts
         still = [picture(), picture()]
-        assert np.array_equal(*still), "the picture changed with nothing moving"
+        for _ in range(60):
+            if np.array_equal(*still):
+                break
+            still = [still[1], picture()]
+        assert np.array_equal(*still), "the picture never settled with nothing moving"
         page.keyboard.press("Space")
         wait_running(app)
         hold(page, app, "KeyD", "right", 25)
