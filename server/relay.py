@@ -135,7 +135,7 @@ class ViserRelay:
         ended = asyncio.Event()
 
         def end(code: int, message: str) -> None:  # a newer page took the seat over
-            loop.call_soon_threadsafe(lambda: (ending.append(code), ended.set()))
+            loop_calls(loop).post(lambda: (ending.append(code), ended.set()))
 
         if seat is not None and not session.take_seat(seat, "viser", tab, end):
             raise WebSocketException(REPLACED, "a newer page has this seat")

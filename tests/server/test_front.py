@@ -517,6 +517,19 @@ def test_under_a_low_descriptor_limit_the_front_refuses_beyond_its_cap_and_answe
     assert len(_front_lines(lines, since)) <= 2 * LOG_REPEATS
 
 
+def _head_and_rest(conn: socket.socket) -> tuple[bytes, bytes]:
+    """Read ``conn`` up to the end of a head: (the head, the bytes that came after it); an
+    empty head if the connection closed first."""
+    data = b""
+    while b"\r\n\r\n" not in data:
+        chunk = conn.recv(65536)
+        if not chunk:
+            return b"", data
+        data += chunk
+    head, _, rest = data.partition(b"\r\n\r\n")
+    return head, rest
+
+
 class _EchoWorker:
     """A worker that answers a websocket upgrade with 101 and then echoes every byte back
     (any other request: 200 "ok"), one thread per connection."""
@@ -535,13 +548,9 @@ class _EchoWorker:
 
     def _serve(self, conn: socket.socket) -> None:
         with conn:
-            head = b""
-            while b"\r\n\r\n" not in head:
-                chunk = conn.recv(65536)
-                if not chunk:
-                    return
-                head += chunk
-            head, _, rest = head.partition(b"\r\n\r\n")
+            head, rest = _head_and_rest(conn)
+            if not head:
+                return
             if b"upgrade: websocket" not in head.lower():
                 conn.sendall(b"HTTP/1.1 200 OK\r\nContent-Length: 2\r\nConnection: close"
                              b"\r\n\r\nok")
@@ -568,10 +577,7 @@ def test_a_spliced_websocket_carries_every_byte_in_order_through_back_pressure()
                                 "Upgrade: websocket", "Connection: Upgrade",
                                 "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==",
                                 "Sec-WebSocket-Version: 13"))
-                got = b""
-                while b"\r\n\r\n" not in got:
-                    got += s.recv(65536)
-                head, _, got = got.partition(b"\r\n\r\n")
+                head, got = _head_and_rest(s)
                 assert head.startswith(b"HTTP/1.1 101"), head
                 sender = threading.Thread(target=s.sendall, args=(data,), daemon=True)
                 sender.start()
