@@ -75,7 +75,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     config = serve_config(args)
     if config.worker_name is None and (config.local_workers() > 1 or config.remote):
         return _serve_front(config)
-    return _serve_one(config, args.listen_fd, args.parent_pid)
+    return _serve_one(config, args.listen_fd, args.parent_pid, args.handoff_fd)
 
 
 def _load_protocols(config: ServeConfig, check: Callable[[str], None]) -> list[Protocol]:
@@ -117,9 +117,11 @@ def _serve_front(config: ServeConfig) -> int:
         experimenter=f"experimenter?token={config.token}", open_path=f"?token={config.token}")
 
 
-def _serve_one(config: ServeConfig, listen_fd: int | None, parent_pid: int | None) -> int:
+def _serve_one(config: ServeConfig, listen_fd: int | None, parent_pid: int | None,
+               handoff_fd: int | None = None) -> int:
     """``herding serve`` in one process: a server alone, or one worker of several (on the
-    socket ``listen_fd`` its front ``parent_pid`` made, for a local one)."""
+    socket ``listen_fd`` its front ``parent_pid`` made, taking the websockets it hands over
+    on ``handoff_fd``, for a local one)."""
     from server.app import ServerOptions, create_app
     from server.protocol import check_pairings, quick_protocol
     from server.run import serve
@@ -135,11 +137,13 @@ def _serve_one(config: ServeConfig, listen_fd: int | None, parent_pid: int | Non
     _serve_logging(config.worker_name or "")
     options = ServerOptions.serving(config, check, make, offered, protocols, parent_pid)
     app = create_app(options)
-    sock = None
-    if listen_fd is not None:  # a local worker: the front's socket, and its lifetime
+    sock = handoff = None
+    if listen_fd is not None:  # a local worker: the front's sockets, and its lifetime
         import socket
 
         sock = socket.socket(fileno=listen_fd)
+        if handoff_fd is not None:
+            handoff = socket.socket(fileno=handoff_fd)
         _exit_with(parent_pid)
     banner = "herding co-play: " + _banner(config, len(protocols))
     if config.worker_name:
@@ -147,7 +151,7 @@ def _serve_one(config: ServeConfig, listen_fd: int | None, parent_pid: int | Non
     serve(app, config.host, config.port, banner=None if sock else banner,
           experimenter=f"experimenter?token={options.token}",
           open_path=f"?token={options.token}", sock=sock,
-          trusted_proxies=config.trusted_proxies)
+          trusted_proxies=config.trusted_proxies, handoff=handoff)
     return 0
 
 
@@ -302,6 +306,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     add_arguments(se, names())  # every option and default: server.serve_config.ServeConfig
     se.add_argument("--config-env", action="store_true", help=argparse.SUPPRESS)
     se.add_argument("--listen-fd", type=int, help=argparse.SUPPRESS)
+    se.add_argument("--handoff-fd", type=int, help=argparse.SUPPRESS)
     se.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
     se.set_defaults(func=_cmd_serve)
 

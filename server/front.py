@@ -36,13 +36,16 @@ as uvicorn does). The worker gets a head written anew from what the front parsed
 client's bytes, with the request's body (read whole by the front) and ``Connection: close``;
 then only the worker's answer is copied back. Bytes a client sends after its request (a
 pipelined second request) never reach a worker: the connection closes after the first answer,
-which says so. A websocket upgrade is spliced both ways once routed. The front bounds what a
+which says so. A websocket upgrade bound for a local worker is handed over to it, the client's
+connection itself with the head written anew (``server.handoff``), so its messages never pass
+through the front; one for a remote worker is spliced both ways once routed. The front bounds what a
 client can hold, as a worker does (``server.limits``): a request head within
 ``HEAD_TIMEOUT_S`` and ``MAX_HEADER_BYTES``, a body within ``MAX_BODY_BYTES``, at most
 ``max_connections`` connections (below the file-descriptor limit), of which one client address
-holds at most ``address_cap`` (a trusted proxy's are not counted). It tells the workers the
-client's address in ``X-Forwarded-For`` (replacing any the client sent, unless the connection
-comes from a trusted proxy).
+holds at most ``address_cap`` (a trusted proxy's are not counted); a websocket handed over is
+counted from then on by its worker, against the same address (``server.limits``). It tells
+the workers the client's address in ``X-Forwarded-For`` (replacing any the client sent, unless
+the connection comes from a trusted proxy).
 """
 
 from __future__ import annotations
@@ -61,6 +64,7 @@ from http import HTTPStatus
 import h11
 
 from herding.errors import InputError
+from server.handoff import hand_over
 from server.ids import WORKER_NAME
 from server.limits import ACCEPT_BURST, MAX_BODY_BYTES, MAX_HEADER_BYTES, address_cap
 from server.owners import (
@@ -111,6 +115,9 @@ class Worker:
     port: int
     up: bool = False
     """Whether it is answering: started and ready (a local one), or last reached (remote)."""
+    handoff: socket.socket | None = None
+    """A local worker's channel for websockets (the front's end, ``server.handoff``): a
+    websocket bound for it is handed over, not spliced."""
 
 
 @dataclass
@@ -367,7 +374,29 @@ class Front:
             worker = await self._least_loaded()
         else:
             worker = self._any()
+        if request.upgrade and worker.handoff is not None:
+            self._hand_over(worker, worker.handoff, head, reader, writer)
+            return
         await self._splice(worker, head, body, reader if request.upgrade else None, writer)
+
+    @staticmethod
+    def _hand_over(worker: Worker, channel: socket.socket, head: bytes,
+                   reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        """Give the client's connection to ``worker`` with ``head`` (``server.handoff``); the
+        front's own copy is closed after (``_connection``). BadRequest 400 if the client sent
+        more than its request before the answer (a websocket client waits for it), 503 if
+        the worker cannot take it now."""
+        transport = writer.transport
+        assert isinstance(transport, asyncio.ReadTransport)
+        transport.pause_reading()  # what the client sends next is the worker's
+        if reader._buffer:  # type: ignore[attr-defined]  # (what asyncio read past the head)
+            raise BadRequest(400, "data sent before the websocket was accepted")
+        try:
+            hand_over(channel, transport.get_extra_info("socket").fileno(), head)
+        except (OSError, ValueError) as err:
+            log.warning("worker %s cannot take a websocket: %s", worker.name, err)
+            raise BadRequest(503, f"worker {worker.name} cannot take the connection now"
+                             ) from None
 
     def _head_for_worker(self, request: Request, peer: str) -> bytes:
         """The request head as the worker gets it, written anew from what was parsed:

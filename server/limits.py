@@ -214,11 +214,28 @@ def guarded_protocol(max_connections: int,
                      request_timeout_s: float = REQUEST_TIMEOUT_S,
                      exempt: frozenset[str] = frozenset()) -> type[H11Protocol]:
     """uvicorn's h11 protocol with a connection cap, a cap per client address
-    (``address_cap``; the addresses in ``exempt``, which forward for others, are not counted)
+    (``address_cap``; a websocket counts until it closes; the addresses in ``exempt``, which
+    forward for others, are not counted)
     and a deadline for a connection with no request in progress (see the module docstring);
     pass it as ``uvicorn.Config(http=...)``."""
     per_address = address_cap(max_connections)
     by_address: collections.Counter[str] = collections.Counter()
+
+    def release(address: str) -> None:
+        by_address[address] -= 1
+        if not by_address[address]:
+            del by_address[address]
+
+    def count_until_lost(protocol: asyncio.BaseProtocol, address: str) -> None:
+        """Keep ``address``'s count until ``protocol`` (a websocket's, which took the
+        connection over) loses its connection."""
+        lost = protocol.connection_lost
+
+        def connection_lost(exc: Exception | None) -> None:
+            release(address)
+            lost(exc)
+
+        protocol.connection_lost = connection_lost  # type: ignore[method-assign]
 
     class GuardedH11Protocol(H11Protocol):
         _timer: asyncio.TimerHandle | None = None
@@ -264,9 +281,7 @@ def guarded_protocol(max_connections: int,
 
         def _uncount(self) -> None:
             if self._address is not None:
-                by_address[self._address] -= 1
-                if not by_address[self._address]:
-                    del by_address[self._address]
+                release(self._address)
                 self._address = None
 
         def connection_lost(self, exc: Exception | None) -> None:
@@ -275,9 +290,11 @@ def guarded_protocol(max_connections: int,
             super().connection_lost(exc)
 
         def handle_websocket_upgrade(self, event: h11.Request) -> None:
-            self._disarm()  # the websocket protocol takes the connection over (pings)
-            self._uncount()  # ... and this protocol never hears of its end
+            self._disarm()  # the websocket protocol takes the connection over (pings) ...
+            address, self._address = self._address, None
             super().handle_websocket_upgrade(event)
+            if address is not None:  # ... and its client's count, until it closes
+                count_until_lost(self.transport.get_protocol(), address)
 
         def on_response_complete(self) -> None:
             super().on_response_complete()

@@ -21,6 +21,7 @@ from collections.abc import Iterator
 import uvicorn
 from fastapi import FastAPI
 
+from server.handoff import Adopter
 from server.limits import (
     ACCEPT_BURST,
     MAX_CONNECTIONS,
@@ -74,12 +75,35 @@ KEEP_ALIVE_S = 5
 timeout)."""
 
 
+class _Server(uvicorn.Server):
+    """uvicorn's server, which also takes up the connections its front hands over on
+    ``handoff`` (``server.handoff``), if given."""
+
+    def __init__(self, config: uvicorn.Config, handoff: socket.socket | None = None) -> None:
+        super().__init__(config)
+        self._handoff = handoff
+        self._adopter: Adopter | None = None
+
+    async def startup(self, sockets: list[socket.socket] | None = None) -> None:
+        await super().startup(sockets)
+        if self._handoff is not None and not self.should_exit:
+            config = self.config
+            self._adopter = Adopter(self._handoff, lambda: config.http_protocol_class(  # type: ignore[call-arg]
+                config=config, server_state=self.server_state, app_state=self.lifespan.state))
+
+    async def shutdown(self, sockets: list[socket.socket] | None = None) -> None:
+        if self._adopter is not None:
+            self._adopter.close()
+        await super().shutdown(sockets)
+
+
 def _server(app: FastAPI, max_connections: int, request_timeout_s: float,
-            trusted_proxies: tuple[str, ...] = ()) -> uvicorn.Server:
+            trusted_proxies: tuple[str, ...] = (),
+            handoff: socket.socket | None = None) -> uvicorn.Server:
     """The uvicorn server of ``app`` behind ``server.limits`` (its log lines rate-limited).
     The client address and scheme come from ``X-Forwarded-For`` and ``-Proto`` only when the
     connection is from this machine or from one of ``trusted_proxies`` (a front or reverse
-    proxy in front of it)."""
+    proxy in front of it). handoff: the worker's end of its front's handoff channel."""
     config = uvicorn.Config(
         BodyLimit(app), log_level="warning", ws_max_size=1 << 20, lifespan="on",
         ws_per_message_deflate=WS_DEFLATE,
@@ -90,7 +114,7 @@ def _server(app: FastAPI, max_connections: int, request_timeout_s: float,
                               frozenset({"127.0.0.1", *trusted_proxies})),
         h11_max_incomplete_event_size=MAX_HEADER_BYTES, timeout_keep_alive=KEEP_ALIVE_S)
     limit_log_repeats()  # after uvicorn.Config, which sets up uvicorn's log handlers
-    return uvicorn.Server(config)
+    return _Server(config, handoff)
 
 
 def _url(sock: socket.socket) -> str:
@@ -102,13 +126,15 @@ def _url(sock: socket.socket) -> str:
 def serve(app: FastAPI, host: str, port: int, banner: str | None = "",
           experimenter: str | None = None, max_connections: int = MAX_CONNECTIONS,
           open_path: str = "", sock: socket.socket | None = None,
-          trusted_proxies: tuple[str, ...] = ()) -> None:
+          trusted_proxies: tuple[str, ...] = (), handoff: socket.socket | None = None) -> None:
     """Serve ``app`` on host:port (or on the listening socket ``sock``, e.g. one a front
     handed over) in this thread until Ctrl-C or SIGTERM; prints the URL first (with
     ``open_path`` after it: the page to open) and the experimenter's page (``experimenter``
-    relative to it, if given), nothing if ``banner`` is None. OSError if the port is taken or
-    the file-descriptor limit is too low for a useful number of connections."""
-    server = _server(app, max_connections, REQUEST_TIMEOUT_S, trusted_proxies)
+    relative to it, if given), nothing if ``banner`` is None. handoff: a local worker's end
+    of the channel its front hands websockets over on (``server.handoff``). OSError if the
+    port is taken or the file-descriptor limit is too low for a useful number of
+    connections."""
+    server = _server(app, max_connections, REQUEST_TIMEOUT_S, trusted_proxies, handoff)
     sock = sock or bind(host, port)
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     if banner is not None:

@@ -5,7 +5,8 @@ the remote ones it checks.
 Each local worker is ``herding serve`` given the front's config as data
 (``ServeConfig.for_worker``: JSON in its environment, ``server.serve_config.CONFIG_ENV``),
 named ``wK``, on a listening socket the front made (127.0.0.1, a free port) and handed over,
-so that a worker started again takes up the same port. A worker that dies loses only its own
+so that a worker started again takes up the same port, with its end of the channel the front
+hands websockets over on (``server.handoff``). A worker that dies loses only its own
 sessions: the front marks it down, starts it again, and the new process recovers its cut-off
 recordings (only its own: their names hold its session ids) before it answers; the other
 workers go on. A worker dies with the front (it watches the front's pid). Before it starts its
@@ -28,6 +29,7 @@ import time
 from dataclasses import dataclass
 
 from herding.config import ConfigError
+from server import handoff
 from server.front import Front, Worker
 from server.limits import MAX_CONNECTIONS, connection_cap, limit_log_repeats
 from server.proxyconf import parse_upstream
@@ -56,6 +58,8 @@ class LocalWorker:
 
     worker: Worker
     sock: socket.socket
+    channel: socket.socket
+    """Its end of the channel the front hands websockets over on (``server.handoff``)."""
     config: ServeConfig
     """Its config (``ServeConfig.for_worker``), handed to it in its environment."""
     proc: subprocess.Popen[bytes] | None = None
@@ -64,11 +68,11 @@ class LocalWorker:
     given_up: bool = False
 
     def start(self) -> None:
-        fd = self.sock.fileno()
+        fd, channel = self.sock.fileno(), self.channel.fileno()
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "server.cli", "serve", "--config-env", "--listen-fd",
-             str(fd), "--parent-pid", str(os.getpid())], pass_fds=[fd],
-            env={**os.environ, CONFIG_ENV: self.config.to_json()})
+             str(fd), "--handoff-fd", str(channel), "--parent-pid", str(os.getpid())],
+            pass_fds=[fd, channel], env={**os.environ, CONFIG_ENV: self.config.to_json()})
         self.started = time.monotonic()
 
 
@@ -151,7 +155,9 @@ def run_front(config: ServeConfig, remote: list[Worker], banner: str, experiment
         sock = bind("127.0.0.1", 0)
         os.set_inheritable(sock.fileno(), True)
         name = f"w{k}"
-        local.append(LocalWorker(Worker(name, "127.0.0.1", sock.getsockname()[1]), sock,
+        front_end, worker_end = handoff.pair()
+        local.append(LocalWorker(Worker(name, "127.0.0.1", sock.getsockname()[1],
+                                        handoff=front_end), sock, worker_end,
                                  config.for_worker(name)))
     names = [lw.worker.name for lw in local] + [w.name for w in remote]
     if len(set(names)) != len(names):

@@ -23,6 +23,7 @@ from fastapi import FastAPI
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from server import handoff
 from server.app import create_app
 from server.front import BadRequest, Front, Worker, frame, parse_head, route
 from server.limits import LOG_REPEATS, MAX_HEADER_BYTES, Receive, Scope, Send
@@ -30,7 +31,7 @@ from server.owners import owner, participant_of_query
 from server.run import serving
 from tests.server.test_study import _study
 from tests.server.test_workers import _protocols
-from tests.serverkit import TOKEN, WAIT_S, options, request, serve_in_subprocess
+from tests.serverkit import TOKEN, WAIT_S, options, request, serve_in_subprocess, wait_until
 
 
 def _head(line: str, *headers: str) -> bytes:
@@ -593,3 +594,111 @@ def test_a_spliced_websocket_carries_every_byte_in_order_through_back_pressure()
                 assert bytes(out) == data
     finally:
         echo.sock.close()
+
+
+class _AdoptingWorker:
+    """A local worker's side of a handoff channel (``server.handoff.Adopter``) in a loop of
+    its own: each connection handed over is answered 101 and then echoed; what it saw is
+    kept (``heads``: the first data of each; ``peers``: each socket's peer)."""
+
+    def __init__(self) -> None:
+        self.front_end, self.worker_end = handoff.pair()
+        self.heads: queue.Queue[bytes] = queue.Queue()
+        self.peers: queue.Queue[tuple[str, int]] = queue.Queue()
+        ready = threading.Event()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        worker = self
+
+        class Echo(asyncio.Protocol):
+            transport: asyncio.Transport
+            answered = False
+
+            def connection_made(self, transport: asyncio.BaseTransport) -> None:
+                assert isinstance(transport, asyncio.Transport)
+                self.transport = transport
+                worker.peers.put(transport.get_extra_info("peername"))
+
+            def data_received(self, data: bytes) -> None:
+                if not self.answered:
+                    self.answered = True
+                    worker.heads.put(data)
+                    self.transport.write(b"HTTP/1.1 101 Switching Protocols\r\n\r\n")
+                    return
+                self.transport.write(data)
+
+        async def main() -> None:
+            self._loop = asyncio.get_running_loop()
+            self._stop = asyncio.Event()
+            adopter = handoff.Adopter(self.worker_end, Echo)
+            ready.set()
+            await self._stop.wait()
+            adopter.close()
+
+        self._thread = threading.Thread(target=asyncio.run, args=(main(),), daemon=True)
+        self._thread.start()
+        assert ready.wait(WAIT_S)
+
+    def close(self) -> None:
+        assert self._loop is not None
+        self._loop.call_soon_threadsafe(self._stop.set)
+        self._thread.join(WAIT_S)
+        self.front_end.close()
+        self.worker_end.close()
+
+
+_UPGRADE = ("Upgrade: websocket", "Connection: Upgrade",
+            "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==", "Sec-WebSocket-Version: 13")
+
+
+def test_a_websocket_for_a_local_worker_is_handed_over_not_spliced():
+    """The client's connection itself goes to the worker, with the head the front wrote
+    (the client's X-Forwarded-For replaced by its address): the worker sees the client as
+    its peer, the front holds nothing once it has handed it over, and the bytes go both ways
+    without it."""
+    worker = _AdoptingWorker()
+    w = Worker("w1", "127.0.0.1", 9, handoff=worker.front_end)  # no port: never connected to
+    try:
+        with running_front([w]) as (base, front):
+            w.up = True
+            host, port = base.removeprefix("http://").rsplit(":", 1)
+            with socket.create_connection((host, int(port)), timeout=WAIT_S,
+                                          source_address=("127.0.0.2", 0)) as s:
+                s.sendall(_head("GET /ws/play/w1.abcdef HTTP/1.1", "Host: x",
+                                "X-Forwarded-For: 10.9.9.9", *_UPGRADE))
+                head, rest = _head_and_rest(s)
+                assert head.startswith(b"HTTP/1.1 101") and not rest
+                seen = worker.heads.get(timeout=WAIT_S)
+                assert seen.startswith(b"GET /ws/play/w1.abcdef HTTP/1.1\r\n")
+                assert b"X-Forwarded-For: 127.0.0.2\r\n" in seen and b"10.9.9.9" not in seen
+                assert seen.endswith(b"\r\n\r\n")
+                assert worker.peers.get(timeout=WAIT_S) == s.getsockname()
+                wait_until(lambda: front.open == 0, "the front let the connection go")
+                for n in (1, 1000, 100_000):
+                    data = bytes(range(256)) * (n // 256 + 1)
+                    s.sendall(data[:n])
+                    got = b""
+                    while len(got) < n:
+                        chunk = s.recv(65536)
+                        assert chunk, "the connection closed"
+                        got += chunk
+                    assert got == data[:n]
+    finally:
+        worker.close()
+
+
+def test_a_handed_over_websocket_refuses_data_before_its_answer_and_a_full_channel():
+    """A websocket client waits for the 101 before it sends: bytes after the head in the
+    front's hands are refused (400), never passed on. A worker that cannot take the
+    connection (its channel closed here) is a 503; the front goes on."""
+    worker = _AdoptingWorker()
+    w = Worker("w1", "127.0.0.1", 9, handoff=worker.front_end)
+    request = _head("GET /ws/play/w1.abcdef HTTP/1.1", "Host: x", *_UPGRADE)
+    try:
+        with running_front([w]) as (base, _):
+            w.up = True
+            assert _exchange(base, request + b"\x81\x05hello").startswith(b"HTTP/1.1 400")
+            assert worker.heads.empty()
+            worker.worker_end.close()
+            assert _exchange(base, request).startswith(b"HTTP/1.1 503")
+    finally:
+        worker.close()

@@ -18,13 +18,14 @@ address holds at most ``server.limits.address_cap`` of them, at the front and at
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import http.client
 import socket
 import threading
 import urllib.error
 import urllib.request
 
-from fastapi import FastAPI
+from fastapi import FastAPI, WebSocket, WebSocketDisconnect
 from fastapi.responses import PlainTextResponse
 
 from server.app import create_app
@@ -140,4 +141,57 @@ def test_one_address_cannot_hold_every_connection_of_a_lone_server():
             assert _get_from(port, "127.0.0.1") == 200  # the front's own address is not counted
         finally:
             for s in idle:
+                s.close()
+
+
+def _websocket_from(port: int, source: str) -> socket.socket:
+    """A websocket to ``/ws`` from the address ``source``, its 101 read (AssertionError if
+    another answer comes)."""
+    conn = socket.create_connection(("127.0.0.1", port), timeout=10, source_address=(source, 0))
+    conn.sendall(b"GET /ws HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                 b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
+                 b"Sec-WebSocket-Version: 13\r\n\r\n")
+    head = b""
+    while b"\r\n\r\n" not in head:
+        chunk = conn.recv(4096)
+        assert chunk, head
+        head += chunk
+    assert head.startswith(b"HTTP/1.1 101"), head
+    return conn
+
+
+def test_an_open_websocket_counts_against_its_address_until_it_closes():
+    """A websocket holds its connection for a whole trial; a front now hands its worker the
+    client's own connection (``server.handoff``), so the worker is the one that counts it:
+    an address holding its share in websockets is refused another connection until one
+    closes."""
+    app = FastAPI()
+    app.add_api_route("/", lambda: PlainTextResponse("ok"))
+
+    @app.websocket("/ws")
+    async def held(websocket: WebSocket) -> None:
+        await websocket.accept()
+        with contextlib.suppress(WebSocketDisconnect):
+            while True:
+                await websocket.receive_bytes()
+
+    with serving(app, max_connections=32) as base:
+        port = int(base.rsplit(":", 1)[1])
+        held_open = [_websocket_from(port, "127.0.0.3") for _ in range(address_cap(32))]
+        try:
+            extra = socket.create_connection(("127.0.0.1", port), timeout=10,
+                                             source_address=("127.0.0.3", 0))
+            assert _first_status(extra) == 429
+            assert _get_from(port, "127.0.0.2") == 200
+            held_open.pop().close()
+
+            def answered() -> bool:
+                try:
+                    return _get_from(port, "127.0.0.3") == 200
+                except ConnectionError:
+                    return False
+
+            wait_until(answered, "the closed websocket's share given back")
+        finally:
+            for s in held_open:
                 s.close()
