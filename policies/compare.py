@@ -64,7 +64,7 @@ from herding.measures import (
     wasserstein,
 )
 from herding.measures.features import FEATURES, STEP_S, trial_features
-from herding.measures.twosample import classifier_two_sample_test, held_out_test
+from herding.measures.twosample import classifier_two_sample_test, held_out_test, univariate_auc
 from herding.record import Trial, trial_from_rollout
 from herding.rollout import run
 from herding.world import WorldState, reset
@@ -130,6 +130,9 @@ C2ST_PERMUTATIONS = 100
 """Label permutations of the two-sample test (each runs the whole cross-validation again)."""
 C2ST_TOP = 8
 """Features listed per comparison, by univariate AUC's distance from 0.5."""
+PAIR_TOP = 4
+"""How many of each left-out pair's most separating features the report shows (its JSON has
+``C2ST_TOP``)."""
 PAIR_MARKERS = ("v", "^", "s", "D", "P", "X", "<", ">")
 """Markers of the left-out expert pairs in ``plot_c2st``, in pair order."""
 
@@ -484,29 +487,32 @@ def _pair_key(label: str) -> tuple[int, int, str]:
 
 
 def _standardised_difference(a: np.ndarray, b: np.ndarray) -> float:
-    """(mean of a − mean of b) / their pooled sd over the finite values; NaN if undefined."""
+    """(mean of a − mean of b) / their pooled sd over the finite values (a side with one
+    value adds nothing to the pooled variance: one expert trial of a pair against the
+    agent's trials from its start is measured in the agent's sds); NaN if undefined."""
     a, b = a[np.isfinite(a)], b[np.isfinite(b)]
-    if a.size < 2 or b.size < 2:
+    if a.size < 1 or b.size < 1 or a.size + b.size < 3:
         return float("nan")
-    pooled_var = ((a.size - 1) * a.var(ddof=1) + (b.size - 1) * b.var(ddof=1)) / (
+    pooled_var = sum((x.size - 1) * x.var(ddof=1) for x in (a, b) if x.size > 1) / (
         a.size + b.size - 2)
     return float((a.mean() - b.mean()) / math.sqrt(pooled_var)) if pooled_var > 0 else float("nan")
 
 
-def _top_features(auc: Sequence[float], experts: Group, g: Group) -> list[dict[str, Any]]:
+def _top_features(auc: Sequence[float] | np.ndarray, experts: np.ndarray, group: np.ndarray
+                  ) -> list[dict[str, Any]]:
     """The ``C2ST_TOP`` features whose univariate AUC is farthest from 0.5 (ties, e.g. many
     features separating perfectly, by the standardised difference of means), with both
-    groups' medians and that difference (Cohen's d: group − experts, in pooled sds)."""
-    d = [_standardised_difference(g.features[:, j], experts.features[:, j])
-         for j in range(len(FEATURES))]
+    groups' medians and that difference (Cohen's d: group − experts, in pooled sds).
+    experts, group: (trials, features) arrays."""
+    d = [_standardised_difference(group[:, j], experts[:, j]) for j in range(len(FEATURES))]
     order = sorted((j for j in range(len(FEATURES)) if math.isfinite(auc[j])),
                    key=lambda j: (-abs(auc[j] - 0.5), -abs(d[j]) if math.isfinite(d[j]) else 0.0,
                                   j))
     rows = []
     for j in order[:C2ST_TOP]:
         medians = []
-        for group in (experts, g):
-            col = group.features[:, j]
+        for side in (experts, group):
+            col = side[:, j]
             medians.append(_finite(float(np.median(col[np.isfinite(col)])))
                            if np.isfinite(col).any() else None)
         rows.append({"name": FEATURES[j].name, "label": FEATURES[j].label,
@@ -571,8 +577,11 @@ def _leave_one_pair_out(groups: Sequence[Group], seed: int, replicates: int,
                            np.ones(np.count_nonzero(a_in), int)]
             units = [f"expert trial {i}" for i in np.flatnonzero(e_in)] + [
                 f"{g.name}: {u}" for u, keep in zip(g.units, a_in, strict=True) if keep]
-            row["c2st"][g.name] = held_out_test(x_train, y_train, x_test, y_test, units, seed,
-                                                permutations).to_dict()
+            row["c2st"][g.name] = {
+                **held_out_test(x_train, y_train, x_test, y_test, units, seed,
+                                permutations).to_dict(),
+                "top_features": _top_features(univariate_auc(x_test, y_test),
+                                              experts.features[e_in], g.features[a_in])}
         row["distances"] = _pair_distances(ref, others, replicates, rng)
         out[pair] = row
     return out
@@ -601,8 +610,8 @@ def two_sample_tests(
         except ValueError as exc:
             against[g.name] = {"skipped": str(exc)}
             continue
-        against[g.name] = {**result.to_dict(), "top_features": _top_features(result.auc,
-                                                                             experts, g)}
+        against[g.name] = {**result.to_dict(), "top_features": _top_features(
+            result.auc, experts.features, g.features)}
     return {
         "features": [dataclasses.asdict(f) for f in FEATURES],
         "settings": {"repeats": repeats, "permutations": permutations, "seed": seed,
@@ -881,12 +890,8 @@ def format_c2st(c2st: dict[str, Any]) -> list[str]:
         if "skipped" in d:
             continue
         lines += ["", f"{name}: the most separating features (univariate AUC = P({name} > "
-                  "experts), 0.5 = none; d: difference of means in pooled sds)", *_table(
-                      ["feature", "unit", "AUC", "d", "experts (median)", f"{name} (median)"],
-                      [[f["label"], f["unit"], f"{f['auc']:.3f}",
-                        "—" if f["cohens_d"] is None else f"{f['cohens_d']:+.1f}",
-                        _num(f["median_experts"]), _num(f["median_group"])]
-                       for f in d["top_features"]])]
+                  "experts), 0.5 = none; d: difference of means in pooled sds)",
+                  *_features_table(name, "experts", d["top_features"])]
     pairs = c2st["per_pair"]
     agents = list(dict.fromkeys(a for row in pairs.values() for a in row["c2st"]))
     if not pairs or not agents:
@@ -906,6 +911,12 @@ def format_c2st(c2st: dict[str, Any]) -> list[str]:
               "interval] permutation p (held-out labels permuted over the fixed predictions); "
               "hit rates on the experts and on the agent", *_table(["pair", "experts",
                                                                        *agents], rows)]
+    for pair, row in pairs.items():
+        for a, d in row["c2st"].items():
+            if "top_features" in d:
+                lines += ["", f"{pair} left out: what tells {a} from this pair (its trials from "
+                          "the pair's starts against the pair's trials; AUC and d as above)",
+                          *_features_table(a, pair, d["top_features"][:PAIR_TOP])]
     names = list(next(iter(pairs.values()))["distances"][MEASURES[0].name])
     for pair, row in pairs.items():
         head = ["measure", *[f"{n} (yardstick)" if n == "novices" else
@@ -927,6 +938,15 @@ def format_c2st(c2st: dict[str, Any]) -> list[str]:
                                   *[_cell(row["distances"][m.name][n]) for n in names]]
                                  for m in MEASURES])]
     return lines
+
+
+def _features_table(name: str, experts: str, features: Sequence[dict[str, Any]]) -> list[str]:
+    """The rows of ``_top_features`` as a text table (``name``: the group's column,
+    ``experts``: the experts' one)."""
+    return _table(["feature", "unit", "AUC", "d", f"{experts} (median)", f"{name} (median)"],
+                  [[f["label"], f["unit"], f"{f['auc']:.3f}",
+                    "—" if f["cohens_d"] is None else f"{f['cohens_d']:+.1f}",
+                    _num(f["median_experts"]), _num(f["median_group"])] for f in features])
 
 
 def plot_c2st(c2st: dict[str, Any], path: str, title: str = "") -> None:

@@ -73,7 +73,8 @@ from policies.fitted import model_document, read_model, write_model
 from policies.sweep import add_ray_option, connect, map_jobs
 
 __all__ = ["LOSSES", "PARAMETERS", "PHASES", "ROLES", "SPACES", "WIDE", "FitSettings", "Param",
-           "add_arguments", "fit", "leave_pair_out", "loss_terms", "run", "score"]
+           "add_arguments", "card_leave_pair_out", "fit", "leave_pair_out", "loss_terms", "run",
+           "score"]
 
 
 @dataclass(frozen=True)
@@ -857,6 +858,26 @@ def leave_pair_out(
     return result
 
 
+def card_leave_pair_out(lopo: dict[str, Any]) -> dict[str, Any]:
+    """What a model's card says of its recipe's leave-one-pair-out cross-validation (from
+    what ``leave_pair_out`` returns): per pair held out, the held-out loss, the measures
+    closer than the novices, the two-sample accuracy with its interval, hit rates and p,
+    success, and the features that gave that fit away most."""
+    pairs = {}
+    for pair, row in lopo["pairs"].items():
+        h = row["held_out"]
+        c = h["c2st"]
+        pairs[pair] = {
+            "experts_held_out": row["experts_held_out"], "loss": h["loss"],
+            "closer_than_novices": h["closer_than_novices"], "success_rate": h["success_rate"],
+            "c2st": {k: c.get(k) for k in ("accuracy", "ci95", "hit_rates", "p_permutation",
+                                           "n", "skipped")},
+            "gives_it_away": c.get("top_features", [])[:3], "sha256": row["sha256"]}
+    return {"what": "the same recipe fitted once per expert pair with that pair held out, "
+                    "scored on the pair left out (herding fit --leave-pair-out)",
+            "pairs": pairs, "at_range_edge": lopo["at_range_edge"], "wall_s": lopo["wall_s"]}
+
+
 EDGE = 0.02
 """A fitted value within this fraction of its range from a bound is at the range's edge."""
 
@@ -976,9 +997,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     held.add_argument("--holdout-pair", type=int, metavar="N",
                       help="hold out the trials of expert pair N (instead of --holdout trials)")
     held.add_argument("--leave-pair-out", action="store_true",
-                      help="one fit per expert pair, each holding that pair out, in "
-                      "OUT/pair-N/; the held-out scores per pair in OUT/lopo.json and "
-                      "OUT/lopo.txt")
+                      help="first one fit per expert pair, each holding that pair out, in "
+                      "OUT/pair-N/ (the held-out scores per pair in OUT/lopo.json and "
+                      "OUT/lopo.txt), then the fit itself in OUT/, its card with those "
+                      "scores (leave_pair_out)")
     parser.add_argument("--resume", action="store_true",
                         help="carry on from OUT/fit-state.pkl")
     add_ray_option(parser, "each generation's candidates")
@@ -1013,15 +1035,23 @@ def run(args: argparse.Namespace) -> int:
     def say(line: str) -> None:
         print(line, file=sys.stderr, flush=True)
 
+    lopo = None
     if args.leave_pair_out:
+        split_experts(_split_humans(humans)[0], settings.holdout, settings.seed)  # the
+        # fit on every pair, after the per-pair ones, must be possible before they begin
         lopo = leave_pair_out(humans, preset(args.preset, **changes), settings, out,
                               resume=args.resume, log=say, ray_address=args.ray)
         print(format_lopo(lopo))
         print(f"wrote {out / 'lopo.json'}, {out / 'lopo.txt'} and a fit per pair in "
-              f"{out}/pair-N/ ({lopo['wall_s']:.0f} s)", file=sys.stderr)
-        return 0
+              f"{out}/pair-N/ ({lopo['wall_s']:.0f} s); now the fit on every pair",
+              file=sys.stderr)
     summary = fit(humans, preset(args.preset, **changes), settings, out, resume=args.resume,
                   log=say, ray_address=args.ray)
+    if lopo is not None:
+        card_path = out / "human-fit.card.json"
+        card = json.loads(card_path.read_text())
+        card["leave_pair_out"] = card_leave_pair_out(lopo)
+        card_path.write_text(json.dumps(card, indent=2) + "\n")
     labels = {m.name: m.label for m in MEASURES}
     print(f"{'measure':<34} {'fit trials':>10} {'held out':>10}   (W1 / novice yardstick)")
     for m in labels:

@@ -126,7 +126,8 @@ def main() -> int:
                                                          "n", "n_groups")},
             "top_features": against["top_features"],
             "per_pair": {pair: {k: d.get(k) for k in ("accuracy", "hit_rates", "ci95",
-                                                      "p_permutation", "n", "skipped")}
+                                                      "p_permutation", "n", "skipped",
+                                                      "top_features")}
                          for pair, d in per_pair.items()},
             "measures_vs_novices_by_pair": measures,
             "paper_success": float(np.mean(paper.success)),
@@ -195,6 +196,9 @@ def format_text(result: dict[str, Any]) -> str:
                          f"{100 * d['hit_rates'][0]:.0f}%, model {100 * d['hit_rates'][1]:.0f}%"
                          f"; {d['n'][0]} expert + {d['n'][1]} model trials) "
                          f"p={d['p_permutation']:.3f}")
+            for f in (d.get("top_features") or [])[:3]:  # older runs did not measure them
+                lines.append(f"      {f['label']}: AUC {f['auc']:.2f}, the pair's "
+                             f"{_g(f['median_experts'])} vs {_g(f['median_group'])} {f['unit']}")
         lines.append("  gives it away (AUC = P(model > experts); experts' median vs model's):")
         for f in row["top_features"][:6]:
             lines.append(f"    {f['label']}: AUC {f['auc']:.2f}, {f['median_experts']:.3g} vs "
@@ -208,6 +212,10 @@ def format_text(result: dict[str, Any]) -> str:
         lines.append(f"  acceptance: {row['acceptance']}")
         lines.append("")
     return "\n".join(lines)
+
+
+def _g(value: float | None) -> str:
+    return "—" if value is None else f"{value:.3g}"
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@ with known values, the grouped folds, the test's null and power, and the report.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +20,7 @@ from herding.measures.twosample import (
     held_out_test,
     univariate_auc,
 )
-from policies.compare import compare, format_report, plot_c2st
+from policies.compare import _standardised_difference, compare, format_report, plot_c2st
 from server.cli import main
 from tests.herding.test_humans import write_lab
 from tests.policies.test_compare import CONFIG, TASK, human_trial
@@ -201,8 +202,13 @@ def test_compare_reports_the_tests_per_pair(tmp_path: Path) -> None:
         assert row["experts"] == 1 and row["agent_trials"] == {"still": 2}
         assert row["c2st"]["still"]["n"] == [1, 2]
         assert set(row["distances"]["speed"]) == {"novices", "still"}
+        # what tells the agent from this one pair: still herders against one swinging trial
+        top = row["c2st"]["still"]["top_features"]
+        assert top and top[0]["auc"] in (0.0, 1.0)
+        assert top[0]["median_experts"] != top[0]["median_group"]
     text = format_report(result.report)
     assert "classifier two-sample test" in text and "pair 10 left out" in text
+    assert "pair 10 left out: what tells still from this pair" in text
     plot_c2st(c2st, str(tmp_path / "c2st.png"))
     assert (tmp_path / "c2st.png").stat().st_size > 10_000
     off = compare(read_human_dir(folder), ["still"], CONFIG, trials=2, seed=3, replicates=5,
@@ -226,3 +232,11 @@ def test_cli_c2st_options(tmp_path: Path, capsys) -> None:
     data = json.loads((tmp_path / "on" / "compare.json").read_text())
     assert "skipped" in data["c2st"]["against_experts"]["still"]  # one pair of experts
     assert (tmp_path / "on" / "c2st.png").exists()
+
+
+def test_a_standardised_difference_against_one_trial_uses_the_other_sides_spread() -> None:
+    agent = np.array([1.0, 2.0, 3.0])  # sd 1
+    assert _standardised_difference(agent, np.array([5.0])) == pytest.approx(-3.0)
+    assert _standardised_difference(np.array([5.0]), agent) == pytest.approx(3.0)
+    assert math.isnan(_standardised_difference(np.array([1.0]), np.array([2.0])))
+    assert math.isnan(_standardised_difference(np.array([]), agent))

@@ -197,7 +197,14 @@ def test_a_wide_c2st_fit_is_reproducible_and_scores_the_held_out_pair(humans: Pa
 
 def test_cli_leave_pair_out_reports_every_pair(humans: Path, tmp_path: Path, capsys):
     out = tmp_path / "lopo"
+    # the fit on every pair comes last: with 4 experts, --holdout 4 would leave none to fit
+    # on, which is said before any fit runs
+    assert main(["fit", "--humans", str(humans), "--out", str(tmp_path / "y"), *TASK,
+                 "--leave-pair-out"]) == 2
+    assert "at least one must remain" in capsys.readouterr().err
+    assert not (tmp_path / "y").exists()
     code = main(["fit", "--humans", str(humans), "--out", str(out), *TASK, "--leave-pair-out",
+                 "--holdout", "1",
                  "--space", "wide", "--loss", "measures+features", "--generations", "1",
                  "--popsize", "2", "--trials", "3", "--score-trials", "3", "--seed", "2"])
     assert code == 0
@@ -211,6 +218,17 @@ def test_cli_leave_pair_out_reports_every_pair(humans: Path, tmp_path: Path, cap
         assert pair in printed
     assert [len(r["experts_held_out"]) for r in lopo["pairs"].values()] == [1, 2, 1]
     assert (out / "lopo.txt").read_text().strip() in printed
+    # then the fit itself, on every pair, its card carrying the cross-validation
+    card = json.loads((out / "human-fit.card.json").read_text())
+    assert card["sha256"] == json.loads((out / "fit.json").read_text())["sha256"]
+    assert card["experts_held_out"] != lopo["pairs"]["pair 7"]["experts_held_out"]
+    cv = card["leave_pair_out"]
+    assert list(cv["pairs"]) == list(lopo["pairs"])
+    for pair, row in cv["pairs"].items():
+        held = lopo["pairs"][pair]["held_out"]
+        assert row["loss"] == held["loss"] and row["c2st"]["accuracy"] == held["c2st"]["accuracy"]
+        assert row["gives_it_away"] == held["c2st"]["top_features"][:3]
+        assert row["sha256"] == lopo["pairs"][pair]["sha256"]
     # a pair that is not there, and both ways of holding out at once, are errors
     assert main(["fit", "--humans", str(humans), "--out", str(tmp_path / "x"), *TASK,
                  "--holdout-pair", "5"]) == 2
