@@ -102,18 +102,34 @@ class InputState:
 
     def command(self, herder_pos: np.ndarray, config: TaskConfig) -> np.ndarray:
         """Commanded velocity (2,), m/s, world frame, for a herder at ``herder_pos`` (2,), m."""
-        v = config.herder_max_speed
-        cmd = np.zeros(2)
+        x, y = np.asarray(herder_pos, np.float64).tolist()
+        return np.array(self.velocity(x, y, config.herder_max_speed))
+
+    def velocity(self, x: float, y: float, v: float) -> tuple[float, float]:
+        """``command`` in Python floats for a herder at (x, y), m, with the speed cap ``v``,
+        m/s per axis (a tick acts for one world at a time, where a numpy call on two values
+        costs more than the sum): the same IEEE operations, so the same bits."""
+        cx = cy = 0.0
         if self.device == "keyboard":
             for key in self.keys:
                 axis, sign = _KEY_AXES[key]
-                cmd[axis] += sign * v
+                if axis:
+                    cy += sign * v
+                else:
+                    cx += sign * v
         elif self.device == "pointer" and self.pointer is not None:
-            cmd = (np.asarray(self.pointer) - herder_pos) / POINTER_LAG_S
+            cx = (self.pointer[0] - x) / POINTER_LAG_S
+            cy = (self.pointer[1] - y) / POINTER_LAG_S
         elif self.device == "gamepad":
-            stick = np.asarray(self.stick)
-            cmd = np.where(np.abs(stick) < GAMEPAD_DEAD_ZONE, 0.0, stick) * v
-        return np.clip(cmd, -v, v)
+            sx, sy = self.stick
+            cx = 0.0 if abs(sx) < GAMEPAD_DEAD_ZONE else sx * v
+            cy = 0.0 if abs(sy) < GAMEPAD_DEAD_ZONE else sy * v
+        return _clip(cx, v), _clip(cy, v)
+
+
+def _clip(c: float, v: float) -> float:
+    """``c`` within [−v, v], as ``np.clip`` does it (nan stays nan, −0.0 stays −0.0)."""
+    return -v if c < -v else v if c > v else c
 
 
 class HumanController:
@@ -156,7 +172,9 @@ class HumanController:
 
     def act(self, state: WorldState, config: TaskConfig, herder: int) -> np.ndarray:
         """The held input's command, (B, 2) m/s, the same for every world of the batch."""
-        return np.stack([self.input.command(p, config) for p in state.herder_pos[:, herder]])
+        v = config.herder_max_speed
+        return np.array([self.input.velocity(x, y, v)
+                         for x, y in state.herder_pos[:, herder].tolist()], np.float64)
 
 
 class InputReplayController(HumanController):

@@ -153,3 +153,43 @@ def test_replaying_recorded_events_gives_the_live_paths(paper):
 def test_input_replay_drives_one_world_only(paper):
     with pytest.raises(ValueError, match="one world"):
         InputReplayController([]).reset(reset(paper, [0, 1]), paper, 0)
+
+
+def _numpy_command(s: InputState, herder_pos: np.ndarray, v: float) -> np.ndarray:
+    """The command as numpy computed it before it was written in Python floats."""
+    cmd = np.zeros(2)
+    if s.device == "keyboard":
+        for key in s.keys:
+            axis, sign = {"up": (1, 1.0), "down": (1, -1.0), "left": (0, -1.0),
+                          "right": (0, 1.0)}[key]
+            cmd[axis] += sign * v
+    elif s.device == "pointer" and s.pointer is not None:
+        cmd = (np.asarray(s.pointer) - herder_pos) / POINTER_LAG_S
+    elif s.device == "gamepad":
+        stick = np.asarray(s.stick)
+        cmd = np.where(np.abs(stick) < GAMEPAD_DEAD_ZONE, 0.0, stick) * v
+    return np.clip(cmd, -v, v)
+
+
+def test_the_command_in_python_floats_has_numpys_bits(paper):
+    rng = np.random.default_rng(5)
+    odd = [0.0, -0.0, 1e-300, -1e300, float("nan"), float("inf"), 0.05, -0.15, 0.15]
+    for k in range(3000):
+        s = InputState()
+        pick = k % 4
+        values = [odd[i] if i < len(odd) else float(rng.normal(0, 0.5))
+                  for i in rng.integers(0, len(odd) + 3, 4)]
+        if pick == 0:
+            s.device = "keyboard"
+            s.keys = set(rng.choice(["up", "down", "left", "right"], int(rng.integers(0, 5))))
+        elif pick == 1:
+            s.device, s.pointer = "pointer", (values[0], values[1])
+        elif pick == 2:
+            s.device, s.stick = "gamepad", (values[0], values[1])
+        else:
+            s.device, s.pointer = "pointer", None
+        here = np.array(values[2:4])
+        with np.errstate(all="ignore"):
+            want = _numpy_command(s, here, paper.herder_max_speed)
+        got = s.command(here, paper)
+        assert got.dtype == np.float64 and got.tobytes() == want.tobytes(), (s, here, got, want)
