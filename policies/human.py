@@ -109,6 +109,7 @@ class InputState:
         """``command`` in Python floats for a herder at (x, y), m, with the speed cap ``v``,
         m/s per axis (a tick acts for one world at a time, where a numpy call on two values
         costs more than the sum): the same IEEE operations, so the same bits."""
+        v = float(v)  # a task may give the cap as an int: the command is float64 all the same
         cx = cy = 0.0
         if self.device == "keyboard":
             for key in self.keys:

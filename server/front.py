@@ -64,7 +64,7 @@ from http import HTTPStatus
 import h11
 
 from herding.errors import InputError
-from server.handoff import hand_over
+from server.handoff import Channel
 from server.ids import WORKER_NAME
 from server.limits import ACCEPT_BURST, MAX_BODY_BYTES, MAX_HEADER_BYTES, address_cap
 from server.owners import (
@@ -115,7 +115,7 @@ class Worker:
     port: int
     up: bool = False
     """Whether it is answering: started and ready (a local one), or last reached (remote)."""
-    handoff: socket.socket | None = None
+    handoff: Channel | None = None
     """A local worker's channel for websockets (the front's end, ``server.handoff``): a
     websocket bound for it is handed over, not spliced."""
 
@@ -375,24 +375,26 @@ class Front:
         else:
             worker = self._any()
         if request.upgrade and worker.handoff is not None:
-            self._hand_over(worker, worker.handoff, head, reader, writer)
+            await self._hand_over(worker, worker.handoff, head, reader, writer)
             return
         await self._splice(worker, head, body, reader if request.upgrade else None, writer)
 
     @staticmethod
-    def _hand_over(worker: Worker, channel: socket.socket, head: bytes,
-                   reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+    async def _hand_over(worker: Worker, channel: Channel, head: bytes,
+                         reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         """Give the client's connection to ``worker`` with ``head`` (``server.handoff``); the
         front's own copy is closed after (``_connection``). BadRequest 400 if the client sent
         more than its request before the answer (a websocket client waits for it), 503 if
-        the worker cannot take it now."""
+        the worker is down or cannot take it in time."""
+        if not worker.up:
+            raise BadRequest(503, f"worker {worker.name} is starting again")
         transport = writer.transport
         assert isinstance(transport, asyncio.ReadTransport)
         transport.pause_reading()  # what the client sends next is the worker's
         if reader._buffer:  # type: ignore[attr-defined]  # (what asyncio read past the head)
             raise BadRequest(400, "data sent before the websocket was accepted")
         try:
-            hand_over(channel, transport.get_extra_info("socket").fileno(), head)
+            await channel.send(transport.get_extra_info("socket").fileno(), head)
         except (OSError, ValueError) as err:
             log.warning("worker %s cannot take a websocket: %s", worker.name, err)
             raise BadRequest(503, f"worker {worker.name} cannot take the connection now"

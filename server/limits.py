@@ -292,7 +292,11 @@ def guarded_protocol(max_connections: int,
         def handle_websocket_upgrade(self, event: h11.Request) -> None:
             self._disarm()  # the websocket protocol takes the connection over (pings) ...
             address, self._address = self._address, None
-            super().handle_websocket_upgrade(event)
+            try:
+                super().handle_websocket_upgrade(event)
+            except BaseException:
+                self._address = address  # still this protocol's, released as it closes
+                raise
             if address is not None:  # ... and its client's count, until it closes
                 count_until_lost(self.transport.get_protocol(), address)
 

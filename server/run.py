@@ -93,7 +93,7 @@ class _Server(uvicorn.Server):
 
     async def shutdown(self, sockets: list[socket.socket] | None = None) -> None:
         if self._adopter is not None:
-            self._adopter.close()
+            await self._adopter.closed()
         await super().shutdown(sockets)
 
 

@@ -5,8 +5,8 @@ the remote ones it checks.
 Each local worker is ``herding serve`` given the front's config as data
 (``ServeConfig.for_worker``: JSON in its environment, ``server.serve_config.CONFIG_ENV``),
 named ``wK``, on a listening socket the front made (127.0.0.1, a free port) and handed over,
-so that a worker started again takes up the same port, with its end of the channel the front
-hands websockets over on (``server.handoff``). A worker that dies loses only its own
+so that a worker started again takes up the same port, and each start a channel of its own
+for the websockets the front hands over (``server.handoff``). A worker that dies loses only its own
 sessions: the front marks it down, starts it again, and the new process recovers its cut-off
 recordings (only its own: their names hold its session ids) before it answers; the other
 workers go on. A worker dies with the front (it watches the front's pid). Before it starts its
@@ -58,8 +58,6 @@ class LocalWorker:
 
     worker: Worker
     sock: socket.socket
-    channel: socket.socket
-    """Its end of the channel the front hands websockets over on (``server.handoff``)."""
     config: ServeConfig
     """Its config (``ServeConfig.for_worker``), handed to it in its environment."""
     proc: subprocess.Popen[bytes] | None = None
@@ -68,11 +66,21 @@ class LocalWorker:
     given_up: bool = False
 
     def start(self) -> None:
-        fd, channel = self.sock.fileno(), self.channel.fileno()
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "server.cli", "serve", "--config-env", "--listen-fd",
-             str(fd), "--handoff-fd", str(channel), "--parent-pid", str(os.getpid())],
-            pass_fds=[fd, channel], env={**os.environ, CONFIG_ENV: self.config.to_json()})
+        """Start its process, with a new channel for handing it websockets over
+        (``server.handoff``): the front keeps its own end only, so once the process has gone
+        nothing more can be handed to it."""
+        if self.worker.handoff is not None:
+            self.worker.handoff.close()
+        front_end, worker_end = handoff.pair()
+        self.worker.handoff = handoff.Channel(front_end)
+        fd, channel = self.sock.fileno(), worker_end.fileno()
+        try:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "server.cli", "serve", "--config-env", "--listen-fd",
+                 str(fd), "--handoff-fd", str(channel), "--parent-pid", str(os.getpid())],
+                pass_fds=[fd, channel], env={**os.environ, CONFIG_ENV: self.config.to_json()})
+        finally:
+            worker_end.close()
         self.started = time.monotonic()
 
 
@@ -155,9 +163,7 @@ def run_front(config: ServeConfig, remote: list[Worker], banner: str, experiment
         sock = bind("127.0.0.1", 0)
         os.set_inheritable(sock.fileno(), True)
         name = f"w{k}"
-        front_end, worker_end = handoff.pair()
-        local.append(LocalWorker(Worker(name, "127.0.0.1", sock.getsockname()[1],
-                                        handoff=front_end), sock, worker_end,
+        local.append(LocalWorker(Worker(name, "127.0.0.1", sock.getsockname()[1]), sock,
                                  config.for_worker(name)))
     names = [lw.worker.name for lw in local] + [w.name for w in remote]
     if len(set(names)) != len(names):

@@ -598,15 +598,22 @@ def test_a_spliced_websocket_carries_every_byte_in_order_through_back_pressure()
 
 class _AdoptingWorker:
     """A local worker's side of a handoff channel (``server.handoff.Adopter``) in a loop of
-    its own: each connection handed over is answered 101 and then echoed; what it saw is
-    kept (``heads``: the first data of each; ``peers``: each socket's peer)."""
+    its own (from ``start``: a channel can be filled before anyone reads it): each
+    connection handed over is answered 101 and then echoed, and closed on ``bye``; what it
+    saw is kept (``heads``: the first data of each; ``peers``: each socket's peer)."""
 
-    def __init__(self) -> None:
-        self.front_end, self.worker_end = handoff.pair()
+    def __init__(self, start: bool = True) -> None:
+        front_end, self.worker_end = handoff.pair()
+        self.channel = handoff.Channel(front_end)
         self.heads: queue.Queue[bytes] = queue.Queue()
         self.peers: queue.Queue[tuple[str, int]] = queue.Queue()
-        ready = threading.Event()
         self._loop: asyncio.AbstractEventLoop | None = None
+        self._thread: threading.Thread | None = None
+        if start:
+            self.start()
+
+    def start(self) -> None:
+        ready = threading.Event()
         worker = self
 
         class Echo(asyncio.Protocol):
@@ -623,8 +630,10 @@ class _AdoptingWorker:
                     self.answered = True
                     worker.heads.put(data)
                     self.transport.write(b"HTTP/1.1 101 Switching Protocols\r\n\r\n")
-                    return
-                self.transport.write(data)
+                elif data == b"bye":
+                    self.transport.close()
+                else:
+                    self.transport.write(data)
 
         async def main() -> None:
             self._loop = asyncio.get_running_loop()
@@ -632,31 +641,42 @@ class _AdoptingWorker:
             adopter = handoff.Adopter(self.worker_end, Echo)
             ready.set()
             await self._stop.wait()
-            adopter.close()
+            await adopter.closed()
 
         self._thread = threading.Thread(target=asyncio.run, args=(main(),), daemon=True)
         self._thread.start()
         assert ready.wait(WAIT_S)
 
     def close(self) -> None:
-        assert self._loop is not None
-        self._loop.call_soon_threadsafe(self._stop.set)
-        self._thread.join(WAIT_S)
-        self.front_end.close()
+        if self._thread is not None:
+            assert self._loop is not None
+            self._loop.call_soon_threadsafe(self._stop.set)
+            self._thread.join(WAIT_S)
+        self.channel.sock.close()
         self.worker_end.close()
 
 
 _UPGRADE = ("Upgrade: websocket", "Connection: Upgrade",
             "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==", "Sec-WebSocket-Version: 13")
+_WS_REQUEST = _head("GET /ws/play/w1.abcdef HTTP/1.1", "Host: x", *_UPGRADE)
+
+
+def _recv_exactly(s: socket.socket, n: int) -> bytes:
+    got = b""
+    while len(got) < n:
+        chunk = s.recv(65536)
+        assert chunk, "the connection closed"
+        got += chunk
+    return got
 
 
 def test_a_websocket_for_a_local_worker_is_handed_over_not_spliced():
     """The client's connection itself goes to the worker, with the head the front wrote
     (the client's X-Forwarded-For replaced by its address): the worker sees the client as
-    its peer, the front holds nothing once it has handed it over, and the bytes go both ways
-    without it."""
+    its peer, the bytes go both ways without the front, and when the worker closes, the
+    client sees the end (the front kept no copy of the connection)."""
     worker = _AdoptingWorker()
-    w = Worker("w1", "127.0.0.1", 9, handoff=worker.front_end)  # no port: never connected to
+    w = Worker("w1", "127.0.0.1", 9, handoff=worker.channel)  # no port: never connected to
     try:
         with running_front([w]) as (base, front):
             w.up = True
@@ -674,31 +694,60 @@ def test_a_websocket_for_a_local_worker_is_handed_over_not_spliced():
                 assert worker.peers.get(timeout=WAIT_S) == s.getsockname()
                 wait_until(lambda: front.open == 0, "the front let the connection go")
                 for n in (1, 1000, 100_000):
-                    data = bytes(range(256)) * (n // 256 + 1)
-                    s.sendall(data[:n])
-                    got = b""
-                    while len(got) < n:
-                        chunk = s.recv(65536)
-                        assert chunk, "the connection closed"
-                        got += chunk
-                    assert got == data[:n]
+                    data = (bytes(range(256)) * (n // 256 + 1))[:n]
+                    s.sendall(data)
+                    assert _recv_exactly(s, n) == data
+                s.sendall(b"bye")
+                assert s.recv(1) == b""  # the worker's close ends it: no other copy held
     finally:
         worker.close()
 
 
-def test_a_handed_over_websocket_refuses_data_before_its_answer_and_a_full_channel():
+def test_a_handed_over_websocket_refuses_data_before_its_answer_and_a_gone_worker():
     """A websocket client waits for the 101 before it sends: bytes after the head in the
-    front's hands are refused (400), never passed on. A worker that cannot take the
-    connection (its channel closed here) is a 503; the front goes on."""
+    front's hands are refused (400), never passed on. A worker marked down, or one whose
+    process has gone (its end of the channel closed), is a 503; the front goes on."""
     worker = _AdoptingWorker()
-    w = Worker("w1", "127.0.0.1", 9, handoff=worker.front_end)
-    request = _head("GET /ws/play/w1.abcdef HTTP/1.1", "Host: x", *_UPGRADE)
+    w = Worker("w1", "127.0.0.1", 9, handoff=worker.channel)
     try:
         with running_front([w]) as (base, _):
             w.up = True
-            assert _exchange(base, request + b"\x81\x05hello").startswith(b"HTTP/1.1 400")
+            assert _exchange(base, _WS_REQUEST + b"\x81\x05hello").startswith(b"HTTP/1.1 400")
             assert worker.heads.empty()
+            w.up = False
+            assert _exchange(base, _WS_REQUEST).startswith(b"HTTP/1.1 503")
+            assert worker.heads.empty()
+            w.up = True
             worker.worker_end.close()
-            assert _exchange(base, request).startswith(b"HTTP/1.1 503")
+            assert _exchange(base, _WS_REQUEST).startswith(b"HTTP/1.1 503")
+    finally:
+        worker.close()
+
+
+def test_a_full_channel_is_waited_on_then_a_503(monkeypatch):
+    """A worker slow to read its channel: the front waits for room (``HANDOFF_WAIT_S``),
+    and hands the connection over once the worker reads; a channel still full after the
+    wait is a 503."""
+    monkeypatch.setattr(handoff, "HANDOFF_WAIT_S", 0.3)
+    worker = _AdoptingWorker(start=False)
+    w = Worker("w1", "127.0.0.1", 9, handoff=worker.channel)
+    filler = b"x" * 16_000
+    try:
+        while True:  # fill the channel while no one reads it
+            try:
+                worker.channel.sock.send(filler)
+            except BlockingIOError:
+                break
+        with running_front([w]) as (base, _):
+            w.up = True
+            assert _exchange(base, _WS_REQUEST).startswith(b"HTTP/1.1 503")
+            monkeypatch.setattr(handoff, "HANDOFF_WAIT_S", WAIT_S)
+            host, port = base.removeprefix("http://").rsplit(":", 1)
+            with socket.create_connection((host, int(port)), timeout=WAIT_S) as s:
+                s.sendall(_WS_REQUEST)
+                worker.start()  # the worker reads: the fillers refused, then the connection
+                head, _ = _head_and_rest(s)
+                assert head.startswith(b"HTTP/1.1 101"), head
+                assert worker.heads.get(timeout=WAIT_S).startswith(b"GET /ws/play/w1.")
     finally:
         worker.close()

@@ -204,6 +204,11 @@ def test_a_worker_that_dies_is_started_again_and_only_its_trial_is_cut_off(tmp_p
         again = _workers_of(proc.pid)
         name = victim["id"].split(".")[0]
         assert set(again) == {"w1", "w2"} and again[name] != pids[name]
+        # a websocket for the worker started again goes over its new handoff channel
+        fresh = start_session(base, protocol="long", participant="P9")
+        assert fresh["id"].split(".")[0] == name  # the least loaded: the one started again
+        players.append(Player(base, fresh))
+        players[-1].state("ready")
     finally:
         for p in players:
             p.close()
