@@ -375,13 +375,13 @@ class Front:
         else:
             worker = self._any()
         if request.upgrade and worker.handoff is not None:
-            await self._hand_over(worker, worker.handoff, head, reader, writer)
+            await self._hand_over(worker, head, reader, writer)
             return
         await self._splice(worker, head, body, reader if request.upgrade else None, writer)
 
     @staticmethod
-    async def _hand_over(worker: Worker, channel: Channel, head: bytes,
-                         reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+    async def _hand_over(worker: Worker, head: bytes, reader: asyncio.StreamReader,
+                         writer: asyncio.StreamWriter) -> None:
         """Give the client's connection to ``worker`` with ``head`` (``server.handoff``); the
         front's own copy is closed after (``_connection``). BadRequest 400 if the client sent
         more than its request before the answer (a websocket client waits for it), 503 if
@@ -394,7 +394,8 @@ class Front:
         if reader._buffer:  # type: ignore[attr-defined]  # (what asyncio read past the head)
             raise BadRequest(400, "data sent before the websocket was accepted")
         try:
-            await channel.send(transport.get_extra_info("socket").fileno(), head)
+            assert worker.handoff is not None
+            await worker.handoff.send(transport.get_extra_info("socket").fileno(), head)
         except (OSError, ValueError) as err:
             log.warning("worker %s cannot take a websocket: %s", worker.name, err)
             raise BadRequest(503, f"worker {worker.name} cannot take the connection now"
