@@ -154,6 +154,7 @@ def test_the_platform_is_described_without_importing_torch_and_kept_for_the_next
     assert len(kept) == 1 and json.loads(kept[0].read_text()) == here
     kept[0].write_text(json.dumps({**here, "torch_cpu": "KEPT"}))  # the next one reads it
     assert child()["platform"]["torch_cpu"] == "KEPT"
-    env["ATEN_CPU_CAPABILITY"] = "default"  # another dispatch: another file
-    assert child()["platform"]["aten_cpu_capability"] == "default"
+    other = "avx2" if os.environ.get("ATEN_CPU_CAPABILITY") == "default" else "default"
+    env["ATEN_CPU_CAPABILITY"] = other  # another dispatch (than this run's): another file
+    assert child()["platform"]["aten_cpu_capability"] == other
     assert len(list(tmp_path.glob("torch-platform-*.json"))) == 2
