@@ -87,7 +87,18 @@ class TrialRunner:
         self.controllers = tuple(controllers)
         self._seeds = seeds
         self._start = start
-        self.state: WorldState = self.reset()
+        self._done = False
+        self.reset()
+
+    @property
+    def state(self) -> WorldState:
+        """The worlds now."""
+        return self._state
+
+    @state.setter
+    def state(self, state: WorldState) -> None:
+        self._state = state
+        self._done = bool(state.done.all())  # read a few times a tick: once per state
 
     def reset(self) -> WorldState:
         """Start the trials afresh: the start state, and every controller reset to it."""
@@ -101,7 +112,7 @@ class TrialRunner:
     @property
     def done(self) -> bool:
         """Every trial of the batch has ended."""
-        return bool(self.state.done.all())
+        return self._done
 
     def tick(self) -> tuple[WorldState, np.ndarray]:
         """One frame: both controllers' commands (B, 2, 2), m/s, then the step. Returns the

@@ -56,6 +56,10 @@ class WorldState:
         return int(self.target_pos.shape[1])
 
 
+_FIELDS = tuple(f.name for f in fields(WorldState))
+"""WorldState's field names, in order (``dataclasses.fields`` costs more than the slicing)."""
+
+
 def _overlaps(pos: np.ndarray, min_dist: float) -> np.ndarray:
     """True where any two discs of a layout (..., T, 2) are closer than min_dist."""
     d = pos[..., :, None, :] - pos[..., None, :, :]
@@ -128,17 +132,17 @@ def reset(config: TaskConfig, seeds: int | np.ndarray | Sequence[int]) -> WorldS
 def where(mask: np.ndarray, a: WorldState, b: WorldState) -> WorldState:
     """Per world: ``a`` where mask (B,) is true, else ``b``."""
     out = {}
-    for f in fields(WorldState):
-        x, y = getattr(a, f.name), getattr(b, f.name)
+    for name in _FIELDS:
+        x, y = getattr(a, name), getattr(b, name)
         m = mask.reshape(mask.shape + (1,) * (x.ndim - 1))
-        out[f.name] = np.where(m, x, y)
+        out[name] = np.where(m, x, y)
     return WorldState(**out)
 
 
 def stack(states: Sequence[WorldState]) -> WorldState:
     """The worlds of ``states`` as one batch, in order (each field concatenated)."""
-    return WorldState(**{f.name: np.concatenate([getattr(s, f.name) for s in states])
-                         for f in fields(WorldState)})
+    return WorldState(**{name: np.concatenate([getattr(s, name) for s in states])
+                         for name in _FIELDS})
 
 
 def split(state: WorldState, sizes: Sequence[int]) -> list[WorldState]:
@@ -148,12 +152,12 @@ def split(state: WorldState, sizes: Sequence[int]) -> list[WorldState]:
         raise ValueError(f"sizes {list(sizes)} do not add up to the batch of {state.batch}")
     out, start = [], 0
     for n in sizes:
-        out.append(WorldState(**{f.name: getattr(state, f.name)[start:start + n]
-                                 for f in fields(WorldState)}))
+        out.append(WorldState(**{name: getattr(state, name)[start:start + n]
+                                 for name in _FIELDS}))
         start += n
     return out
 
 
 def take(state: WorldState, worlds: np.ndarray) -> WorldState:
     """The worlds of ``state`` at the indices ``worlds`` (K,), as a batch of K (copies)."""
-    return WorldState(**{f.name: getattr(state, f.name)[worlds] for f in fields(WorldState)})
+    return WorldState(**{name: getattr(state, name)[worlds] for name in _FIELDS})

@@ -36,6 +36,7 @@ from __future__ import annotations
 import itertools
 import math
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -264,7 +265,8 @@ class FieldView:
         self._pack_positions = struct.Struct(f"<{3 * n}f").pack
         herders, targets = ((world.herder_pos[0], world.target_pos[0]) if world is not None
                             else (np.zeros((2, 2)), np.zeros((config.n_targets, 2))))
-        positions, shown = self._discs(herders, targets, targets_inside(targets, config))
+        positions, shown = self._discs(herders, targets,
+                                       targets_inside(targets, config).tolist())
         start: dict[str, np.ndarray] = {
             "batched_positions": np.frombuffer(positions, np.float32).reshape(n, 3).copy(),
             "batched_colors": np.frombuffer(shown, np.uint8).reshape(n, 3).copy()}
@@ -295,7 +297,7 @@ class FieldView:
         return view
 
     def _discs(self, herder_pos: np.ndarray, target_pos: np.ndarray,
-               inside: np.ndarray) -> tuple[bytes, bytes]:
+               inside: Sequence[bool]) -> tuple[bytes, bytes]:
         """The discs' positions (x, y, z of each, float32, m) and colours (RGB of each, uint8)
         for herder_pos (2, 2) and target_pos (T, 2), m, with the targets ``inside`` (T,) bool
         coloured as inside: the two arrays' bytes, in the order of the node's instances
@@ -309,12 +311,11 @@ class FieldView:
         except OverflowError:  # beyond float32 (a world gone wrong): inf, as numpy writes it
             with np.errstate(over="ignore"):
                 positions = np.array(values, np.float32).tobytes()
-        colours = self._fixed_colours + b"".join(
-            [self._target_colours[i] for i in np.asarray(inside, bool).tolist()])
+        colours = self._fixed_colours + b"".join([self._target_colours[i] for i in inside])
         return positions, colours
 
     def frame(self, herder_pos: np.ndarray, target_pos: np.ndarray,
-              inside: np.ndarray) -> bytes:
+              inside: Sequence[bool]) -> bytes:
         """The websocket message, in viser's own form (``server.viser_wire``), that moves the
         discs to herder_pos (2, 2) and target_pos (T, 2), m, coloured by ``inside`` (T,)
         bool: a live trial's frame, sent to the tab by the relay."""

@@ -46,7 +46,7 @@ from herding.drivers import Controller
 from herding.errors import InputError
 from herding.files import atomic_write
 from herding.inputs import ReleaseEvent
-from herding.measures import inside
+from herding.measures import inside, inside_xy
 from herding.rollout import TrialRunner
 from herding.world import WorldState, reset
 from policies.netmath import describe_platform
@@ -292,7 +292,7 @@ class Session(Stage):
                 out["time_left_s"] = round(max(0.0, cfg.trial_length_s - frame * cfg.dt), 2)
                 out["hold_s"] = round(int(world.hold[0]) * cfg.dt, 2)
                 out["hold_goal_s"] = cfg.success_hold_s
-                out["inside"] = int(inside(world.target_pos[0], cfg).sum())
+                out["inside"] = sum(inside_xy(world.target_pos[0].tolist(), cfg))
                 out["targets"] = cfg.n_targets
                 out["frame"] = frame
             if self.state == S.COUNTDOWN:

@@ -30,7 +30,7 @@ from typing import Any
 from starlette.requests import HTTPConnection
 
 from herding.config import TaskConfig
-from herding.measures import inside
+from herding.measures import inside_xy
 from herding.world import WorldState
 from policies.human import GAMEPAD_DEAD_ZONE, POINTER_LAG_S, HumanController
 from server import ratelimit
@@ -290,7 +290,7 @@ class Stage(ABC):
         and a predicting page its own herder's position (``send_frames``)."""
         if world is None:
             return
-        ins = inside(world.target_pos[0], self.config)
+        ins = inside_xy(world.target_pos[0].tolist(), self.config)
         for tab in list(self._views.values()):
             view = tab.view
             if view is None:

@@ -9,6 +9,7 @@ Hann-tapered, zero-padded), is above a threshold (0.5 Hz); averaged over both he
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from typing import cast
 
 import numpy as np
@@ -25,6 +26,7 @@ __all__ = [
     "frame_reward",
     "herder_angles",
     "inside",
+    "inside_xy",
     "osc_fraction",
     "oscillating",
     "trial_return",
@@ -41,6 +43,14 @@ def inside(target_pos: np.ndarray, config: TaskConfig) -> np.ndarray:
     dx = target_pos[..., 0] - config.region_x
     dy = target_pos[..., 1] - config.region_y
     return cast(np.ndarray, dx * dx + dy * dy <= config.inside_radius**2)
+
+
+def inside_xy(target_xy: Iterable[Sequence[float]], config: TaskConfig) -> list[bool]:
+    """``inside`` for one world's targets given as Python floats ([[x, y], ...], m): the same
+    operations in the same order on the same doubles, so the same answer, without numpy's
+    cost per call, which on a few targets is ten times the work (a live frame's colours)."""
+    cx, cy, r2 = config.region_x, config.region_y, config.inside_radius**2
+    return [(x - cx) * (x - cx) + (y - cy) * (y - cy) <= r2 for x, y in target_xy]
 
 
 def frame_reward(target_pos: np.ndarray, config: TaskConfig) -> np.ndarray:

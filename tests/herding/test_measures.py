@@ -11,6 +11,7 @@ from herding.measures import (
     frame_reward,
     herder_angles,
     inside,
+    inside_xy,
     osc_fraction,
     oscillating,
     trial_return,
@@ -92,3 +93,17 @@ def test_herder_angles_in_own_frames():
     th = herder_angles(pos, cfg)
     assert th[0] == pytest.approx([0.0, 0.0])
     assert th[1] == pytest.approx([np.pi / 2, np.pi / 2])
+
+
+def test_inside_xy_gives_insides_answer_on_python_floats_at_the_boundary_too():
+    config = preset("paper")
+    rng = np.random.default_rng(5)
+    r = config.inside_radius
+    angles = rng.uniform(0, 2 * np.pi, 400)
+    radii = np.concatenate([rng.uniform(0, 2 * r, 200),  # around the edge, and on it to the bit
+                            r * np.array([1.0 - 1e-16, 1.0, 1.0 + 1e-16] * 66 + [1.0, 1.0])])
+    pts = np.stack([config.region_x + radii * np.cos(angles),
+                    config.region_y + radii * np.sin(angles)], -1)
+    expected = inside(pts, config).tolist()
+    assert inside_xy(pts.tolist(), config) == expected
+    assert 0 < sum(expected) < len(expected)

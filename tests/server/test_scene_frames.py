@@ -199,7 +199,8 @@ def test_a_frame_moves_every_disc_and_colours_the_targets_inside_the_region():
     view = FieldView(client, config, (0,))
     world = reset(config, 3)
     inside = np.arange(config.n_targets) % 2 == 0
-    document, arrays = read_window(view.frame(world.herder_pos[0], world.target_pos[0], inside))
+    document, arrays = read_window(view.frame(world.herder_pos[0], world.target_pos[0],
+                                              inside.tolist()))
     (message,) = document["messages"]
     assert message["name"] == view.name and message["owner"] == "7"
     sizes = document["binaryBufferLengths"]
