@@ -14,6 +14,7 @@ import contextlib
 import csv
 import io
 import json
+import socket
 import threading
 import time
 import urllib.parse
@@ -24,7 +25,7 @@ import pytest
 
 from herding.record import read_trial
 from server.app import create_app
-from server.run import serving
+from server.run import bind, serving
 from server.visit import VisitRecord, visit_path
 from tests.serverkit import (
     TOKEN,
@@ -305,3 +306,29 @@ def test_a_real_visit_page_over_a_slow_link_is_turned_away_in_plain_words(browse
         visit_path(opts.recordings, "online", "SLOW1").read_text(encoding="utf-8")))
     assert record.consent is None and not record.connection[-1].passed
     assert record.connection[-1].median_ms >= 150
+
+
+def test_the_connections_a_server_accepts_send_small_messages_at_once():
+    """On a listening socket of ``bind``, asyncio (as uvicorn serves it) turns Nagle's
+    algorithm off for every connection it accepts: a frame is not held back until the
+    page acknowledges the one before it."""
+    sock = bind("127.0.0.1", 0)
+
+    async def accept_one() -> int:
+        loop = asyncio.get_running_loop()
+        accepted: asyncio.Future[int] = loop.create_future()
+
+        class Note(asyncio.Protocol):
+            def connection_made(self, transport: asyncio.BaseTransport) -> None:
+                raw = transport.get_extra_info("socket")
+                accepted.set_result(raw.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY))
+
+        server = await loop.create_server(Note, sock=sock)
+        async with server:
+            _, writer = await asyncio.open_connection(*sock.getsockname()[:2])
+            try:
+                return await asyncio.wait_for(accepted, WAIT_S)
+            finally:
+                writer.close()
+
+    assert asyncio.run(accept_one()) != 0
