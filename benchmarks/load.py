@@ -17,11 +17,14 @@ trial's recording and prints one row per N:
   than catch up; it then lasts that much longer);
 - skipped frames: frames missing from the recordings (expected − recorded), summed;
 - CPU: the server's processes' CPU time (the front and its workers) over the trials' wall time
-  (100 % = one core), and the whole machine's busy share of its cores (the scripted clients
-  run on the same machine), with the share its host stole (``steal`` in /proc/stat: a
-  virtual machine's cores waiting while the host runs something else), and a yardstick: the
-  CPU time of a fixed piece of Python and numpy work just before the level, the machine's
-  speed at the moment (rows are comparable where their yardsticks are alike).
+  (100 % = one core), per session-tick, and the workers' part of it split by thread: the worker
+  clock's (the ticks: inputs, decisions, the world's step, recording, scene frames) and the
+  event loop's (the network: websockets in and out); and the whole machine's busy share of
+  its cores (the scripted clients run on the same machine), with the share its host stole
+  (``steal`` in /proc/stat: a virtual machine's cores waiting while the host runs something
+  else), and a yardstick: the CPU time of a fixed piece of Python and numpy work just before
+  the level, the machine's speed at the moment (rows are comparable where their yardsticks
+  are alike).
 
 Everything listens on 127.0.0.1 and every run is bounded by --seconds plus a timeout.
 
@@ -53,7 +56,7 @@ import numpy as np
 import scripted
 
 from herding.record import read_trial
-from server.clock import CLOCKS
+from server.clock import CLOCK_THREAD, CLOCKS
 from server.serve_config import ServeConfig
 
 TOKEN = "load-benchmark"
@@ -61,10 +64,32 @@ STOP_WAIT_S = 30.0
 """How long a level waits for its server to stop after SIGTERM before killing it, s (an
 overloaded server may still be draining its sessions; the row says so)."""
 
-def _cpu_seconds(pid: int) -> float:
-    """User + system CPU time of a process, s."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+def _cpu_seconds(pid: int, task: int | None = None) -> float:
+    """User + system CPU time of a process (or of its thread ``task``), s."""
+    where = f"/proc/{pid}" if task is None else f"/proc/{pid}/task/{task}"
+    fields = Path(f"{where}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _split_cpu(workers: list[int]) -> dict[str, float]:
+    """The workers' CPU time by what their threads do, s: ``ticks``, the worker clock's
+    thread (named ``CLOCK_THREAD``; none on a checkout older than the name), ``network``,
+    the main thread (the event loop: the websockets in and out), and ``other``."""
+    out = {"ticks": 0.0, "network": 0.0, "other": 0.0}
+    for pid in workers:
+        try:
+            tasks = [int(t.name) for t in Path(f"/proc/{pid}/task").iterdir()]
+        except OSError:  # ended
+            continue
+        for tid in tasks:
+            try:
+                name = Path(f"/proc/{pid}/task/{tid}/comm").read_text().strip()
+                cpu = _cpu_seconds(pid, tid)
+            except OSError:  # the thread ended
+                continue
+            kind = "network" if tid == pid else "ticks" if name == CLOCK_THREAD else "other"
+            out[kind] += cpu
+    return out
 
 
 def _machine_busy() -> tuple[int, int, int]:
@@ -181,6 +206,7 @@ def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int,
         time.sleep(2.0)  # every socket and tab connected
         family = _family(proc.pid)
         cpu0, busy0, wall0 = _family_cpu(family), _machine_busy(), time.perf_counter()
+        split0 = _split_cpu(family[1:] or family)
         go.set()
         rounds = math.ceil(n / max_trials) if max_trials else 1  # queued sessions run later
         deadline = time.monotonic() + rounds * (seconds + 5) + 30
@@ -189,6 +215,7 @@ def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int,
         waited_out = len(list(rec.rglob("*.jsonl.gz"))) < n  # CPU is counted up to here
         wall = time.perf_counter() - wall0
         cpu, busy = _family_cpu(family) - cpu0, _machine_busy()
+        split = {k: v - split0[k] for k, v in _split_cpu(family[1:] or family).items()}
         stop.set()
         for t in threads:
             t.join(timeout=5)
@@ -236,6 +263,7 @@ def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int,
         "worst_schedule_lost_s": lost, "longest_trial_wall_s": _stat(np.max, wall_s),
         "server_cpu_percent_of_a_core": 100 * cpu / wall,
         "server_cpu_per_session_tick_us": 1e6 * cpu / max(1, ticks),
+        "worker_cpu_per_session_tick_us": {k: 1e6 * v / max(1, ticks) for k, v in split.items()},
         "machine_busy_percent": 100 * (busy[0] - busy0[0]) / max(1, busy[2] - busy0[2]),
         "machine_steal_percent": 100 * (busy[1] - busy0[1]) / max(1, busy[2] - busy0[2]),
         "yardstick_ms": yardstick,
@@ -276,7 +304,7 @@ def main() -> int:
           f"{'worst p99':>9} {'max':>7}  "
           f"{'>20ms':>6} "
           f"{'fell':>4} {'lost s':>6} {'skipped':>7}  {'server CPU':>10} {'µs/tick':>7} "
-          f"{'machine':>7} {'stolen':>6} {'yardstick':>9}")
+          f"{'ticks':>5} {'net':>4} {'machine':>7} {'stolen':>6} {'yardstick':>9}")
     with tempfile.TemporaryDirectory() as tmp:
         for workers in args.workers or [None]:
             for n in args.sessions:
@@ -297,7 +325,9 @@ def main() -> int:
           "fell: sessions flagged fell_behind; lost s: the most real time a session's schedule "
           "gave up (it ran that much longer); skipped: frames missing. server CPU: the server's "
           "processes (front and workers) together, 100 % = one core; µs/tick: that CPU time "
-          "per session-tick (a trial's tick, with its recording, scene and input); machine: "
+          "per session-tick (a trial's tick, with its recording, scene and input); ticks, net: "
+          "the workers' part of it on their clock's thread and on their event loop's (the "
+          "websockets); machine: "
           "the share of all cores busy; stolen: the share the host took from this virtual "
           "machine's cores; yardstick: the CPU time of a fixed piece of work just before "
           "the level (the machine's speed then: compare rows of like yardsticks).")
@@ -316,7 +346,10 @@ def _row(r: dict[str, Any]) -> None:
           f"{r['sessions_fell_behind']:>4} {r['worst_schedule_lost_s']:6.1f} "
           f"{r['skipped_frames']:>7}  "
           f"{r['server_cpu_percent_of_a_core']:9.0f}% "
-          f"{r['server_cpu_per_session_tick_us']:7.0f} {r['machine_busy_percent']:6.0f}% "
+          f"{r['server_cpu_per_session_tick_us']:7.0f} "
+          f"{r['worker_cpu_per_session_tick_us']['ticks']:5.0f} "
+          f"{r['worker_cpu_per_session_tick_us']['network']:4.0f} "
+          f"{r['machine_busy_percent']:6.0f}% "
           f"{r['machine_steal_percent']:5.1f}% {r['yardstick_ms']:7.0f}ms"
           + ("" if not r["wait_ran_out"] else
              f"  (not all ended in the wait: {r['recordings']} of {n} read; CPU and ticks "

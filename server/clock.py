@@ -18,6 +18,7 @@ falls behind with either.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import threading
@@ -25,6 +26,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -33,8 +35,8 @@ from herding.rollout import TrialRunner, tick_together
 from herding.world import WorldState
 from server.loopcalls import held
 
-__all__ = ["CLOCKS", "MAX_BEHIND_S", "SPIN_S", "Steps", "Tick", "TickStats", "TrialClock",
-           "WorkerClock", "sleep_until"]
+__all__ = ["CLOCKS", "CLOCK_THREAD", "MAX_BEHIND_S", "SPIN_S", "Steps", "Tick", "TickStats",
+           "TrialClock", "WorkerClock", "sleep_until"]
 
 log = logging.getLogger("herding.server")
 
@@ -52,6 +54,9 @@ MAX_BEHIND_S = 0.2
 (no frame is dropped; the trial runs that much longer in real time, and its recording says
 how much in ``schedule_lost_s``). Catching up a long backlog on an overloaded server only
 makes every session later."""
+CLOCK_THREAD = "herding-clock"
+"""The operating system's name of a ``WorkerClock``'s thread (``top -H``, /proc/PID/task/TID/comm:
+``benchmarks/load.py`` tells the ticks' CPU from the network's by it)."""
 _running = 0
 _running_lock = threading.Lock()
 
@@ -309,6 +314,8 @@ class WorkerClock:
         playing.ended.set()
 
     def _loop(self) -> None:
+        with contextlib.suppress(OSError):  # Linux: name the thread for the system's tools
+            Path(f"/proc/self/task/{threading.get_native_id()}/comm").write_text(CLOCK_THREAD)
         try:
             self._run()
         except BaseException as err:  # every trial ends, rather than wait for a dead thread
