@@ -214,8 +214,8 @@ def run(n: int, seconds: float, partner: str, tmp: Path, max_trials: int,
             time.sleep(0.25)
         waited_out = len(list(rec.rglob("*.jsonl.gz"))) < n  # CPU is counted up to here
         wall = time.perf_counter() - wall0
-        cpu, busy = _family_cpu(family) - cpu0, _machine_busy()
         split = {k: v - split0[k] for k, v in _split_cpu(family[1:] or family).items()}
+        cpu, busy = _family_cpu(family) - cpu0, _machine_busy()  # (the split's span within)
         stop.set()
         for t in threads:
             t.join(timeout=5)

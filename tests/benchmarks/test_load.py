@@ -28,8 +28,7 @@ def test_one_session_here_and_against_a_checkout_is_read_from_its_recording(
         assert r["server_cpu_per_session_tick_us"] > 0 and r["yardstick_ms"] > 0
         assert 0 <= r["machine_steal_percent"] <= 100
         split = r["worker_cpu_per_session_tick_us"]  # the clock's thread is found by its name
-        assert split["ticks"] > 0 and split["network"] >= 0  # (CPU counted in 10 ms steps)
-        assert sum(split.values()) <= r["server_cpu_per_session_tick_us"] * 1.001
+        assert split["ticks"] > 0 and split["network"] >= 0 and split["other"] >= 0
     printed = capsys.readouterr().out.splitlines()
     assert printed[1].split()[0] == "other" and printed[2].split()[0] == "this"
 

@@ -331,4 +331,5 @@ def test_the_connections_a_server_accepts_send_small_messages_at_once():
             finally:
                 writer.close()
 
-    assert asyncio.run(accept_one()) != 0
+    with ThreadPoolExecutor(1) as pool:  # a thread of its own: no other test's loop in it
+        assert pool.submit(asyncio.run, accept_one()).result(WAIT_S) != 0
