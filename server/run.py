@@ -49,7 +49,7 @@ def bind(host: str, port: int) -> socket.socket:
     every connection it accepts: with the protocol left 0, asyncio does not know the socket
     for TCP's and leaves Nagle's algorithm on, which holds a small message back while an
     earlier one is unacknowledged (up to a delayed acknowledgement, 40 ms here: a websocket
-    answer in two messages took 44 ms a round, ``benchmarks/ws_floor.py``)."""
+    answer in two messages took 44 ms a round, ``benchmarks/ws_floor.py --nagle``)."""
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     sock = socket.socket(family, socket.SOCK_STREAM, socket.IPPROTO_TCP)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
