@@ -311,7 +311,7 @@ class FieldView:
         except OverflowError:  # beyond float32 (a world gone wrong): inf, as numpy writes it
             with np.errstate(over="ignore"):
                 positions = np.array(values, np.float32).tobytes()
-        colours = self._fixed_colours + b"".join([self._target_colours[i] for i in inside])
+        colours = self._fixed_colours + b"".join([self._target_colours[bool(i)] for i in inside])
         return positions, colours
 
     def frame(self, herder_pos: np.ndarray, target_pos: np.ndarray,
