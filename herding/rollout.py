@@ -87,7 +87,6 @@ class TrialRunner:
         self.controllers = tuple(controllers)
         self._seeds = seeds
         self._start = start
-        self._done = False
         self.reset()
 
     @property
